@@ -1,0 +1,187 @@
+"""Validated, frozen configuration of the multi-AeBS environment (ENV_SPEC.md §2).
+
+Every physical quantity is in SI units and carries its unit in its name.
+Tags in the comments: [P] paper, [R] cited reference, [D] our decision (ENV_SPEC §2.4).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from typing import Any
+
+#: Al-Hourani (2014) S-curve constants (alpha, beta, eta_los_db, eta_nlos_db), paper Table 3 [P] (+ dense urban [R]).
+SCENARIOS: dict[str, tuple[float, float, float, float]] = {
+    "suburban": (4.88, 0.43, 0.1, 21.0),
+    "urban": (9.61, 0.16, 1.0, 20.0),
+    "dense_urban": (12.08, 0.11, 1.6, 23.0),
+    "highrise_urban": (27.23, 0.08, 2.3, 34.0),
+}
+
+#: How communication power is counted (ENV_SPEC §1.11). "per_ue" is the literal Eq. (10) and the default.
+PC_MODES = ("per_ue", "active_beams", "per_bs")
+#: Resource share of Eq. (7): "corrected" = min(1, N_b / N_m) (default); "literal" = the printed, inverted version.
+ETA_MODES = ("corrected", "literal")
+
+
+@dataclass(frozen=True)
+class AeBSConfig:
+    """Every parameter of the simulation; invalid values raise ``ValueError`` naming the field.
+
+    The defaults reproduce ENV_SPEC.md (urban, M = 10, 100 UEs, N_b = 4, P_m ~ N(20 W, (2 W)^2)).
+    """
+
+    # --- scenario and sizes [P]/[D]
+    scenario: str = "urban"
+    n_aebs: int = 10
+    n_ues: int = 100
+    n_beams: int = 4
+    # --- transmit power per AeBS, drawn at each reset [D]
+    tx_power_mean_w: float = 20.0
+    tx_power_std_w: float = 2.0
+    tx_power_min_w: float = 0.1
+    # --- geometry [P]
+    altitude_m: float = 20.0
+    area_m: float = 2000.0
+    max_step_m: float = 100.0
+    obs_range_m: float = 200.0
+    ue_height_m: float = 0.0
+    # --- time [D]
+    dt_s: float = 1.0
+    max_steps: int = 50
+    # --- constraint C4 [D]
+    min_separation_m: float = 10.0
+    # --- radio [P] / [D]
+    carrier_freq_hz: float = 30e9
+    bandwidth_hz: float = 150e6
+    pilot_ratio: float = 2e-4
+    noise_density_dbm_per_hz: float = -174.0
+    speed_of_light_mps: float = 3e8
+    gain_tx_dbi: float = 0.0
+    gain_rx_dbi: float = 0.0
+    noise_figure_db: float = 0.0
+    # --- propulsion, paper Table 1 [P]
+    blade_profile_power_w: float = 112.203
+    induced_power_w: float = 10.574
+    tip_speed_mps: float = 60.0
+    mean_induced_speed_mps: float = 2.486
+    fuselage_drag_ratio: float = 0.5
+    air_density_kg_m3: float = 1.225
+    rotor_solidity: float = 0.0832
+    rotor_disc_area_m2: float = 0.2827
+    # --- model variants (ENV_SPEC §1.8, §1.11)
+    pc_mode: str = "per_ue"
+    eta_mode: str = "corrected"
+    idle_aebs_transmit: bool = True
+    # --- UE layout [D]
+    ue_seed: int = 0
+    resample_ues: bool = False
+    # --- reward shaping [D]
+    collision_penalty: float = 1.0
+    boundary_penalty: float = 0.0
+    # --- observation extension (off by default, ENV_SPEC §6)
+    obs_visibility_bits: bool = False
+
+    def __post_init__(self) -> None:
+        self._check_choice("scenario", SCENARIOS)
+        self._check_choice("pc_mode", PC_MODES)
+        self._check_choice("eta_mode", ETA_MODES)
+        for name in ("n_aebs", "n_ues", "n_beams", "max_steps"):
+            self._check_int(name, minimum=1)
+        self._check_int("ue_seed", minimum=0)
+        for name in ("resample_ues", "idle_aebs_transmit", "obs_visibility_bits"):
+            if not isinstance(getattr(self, name), bool):
+                raise TypeError(f"{name} must be a bool, got {getattr(self, name)!r}")
+        positive = (
+            "tx_power_mean_w", "tx_power_min_w", "altitude_m", "area_m", "max_step_m", "obs_range_m", "dt_s",
+            "carrier_freq_hz", "bandwidth_hz", "speed_of_light_mps", "blade_profile_power_w", "induced_power_w",
+            "tip_speed_mps", "mean_induced_speed_mps", "air_density_kg_m3", "rotor_solidity", "rotor_disc_area_m2",
+        )
+        for name in positive:
+            self._check_float(name, minimum=0.0, strict=True)
+        non_negative = (
+            "tx_power_std_w", "ue_height_m", "min_separation_m", "fuselage_drag_ratio",
+            "collision_penalty", "boundary_penalty", "noise_figure_db",
+        )
+        for name in non_negative:
+            self._check_float(name, minimum=0.0)
+        for name in ("noise_density_dbm_per_hz", "gain_tx_dbi", "gain_rx_dbi"):
+            self._check_float(name)
+        if not 0.0 <= self.pilot_ratio < 1.0:
+            raise ValueError(f"pilot_ratio must be in [0, 1), got {self.pilot_ratio!r}")
+        if self.ue_height_m >= self.altitude_m:
+            raise ValueError(
+                f"ue_height_m must be below altitude_m={self.altitude_m}, got {self.ue_height_m!r}"
+            )
+        if self.min_separation_m >= self.area_m:
+            raise ValueError(f"min_separation_m must be below area_m={self.area_m}, got {self.min_separation_m!r}")
+        # Rejection sampling of the initial layout needs room: n discs of radius d_min/2 must fit easily.
+        packing = self.n_aebs * math.pi * (self.min_separation_m / 2) ** 2 / self.area_m**2
+        if packing > 0.2:
+            raise ValueError(
+                f"n_aebs={self.n_aebs} AeBSs at min_separation_m={self.min_separation_m} do not fit in "
+                f"area_m={self.area_m}: packing density {packing:.2f} > 0.2"
+            )
+
+    # ------------------------------------------------------------------ validation helpers
+    def _check_choice(self, name: str, allowed: Any) -> None:
+        value = getattr(self, name)
+        if value not in allowed:
+            raise ValueError(f"{name} must be one of {sorted(allowed)}, got {value!r}")
+
+    def _check_int(self, name: str, minimum: int) -> None:
+        value = getattr(self, name)
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise TypeError(f"{name} must be an int, got {value!r} ({type(value).__name__})")
+        if value < minimum:
+            raise ValueError(f"{name} must be >= {minimum}, got {value!r}")
+
+    def _check_float(self, name: str, minimum: float | None = None, strict: bool = False) -> None:
+        value = getattr(self, name)
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise TypeError(f"{name} must be a real number, got {value!r} ({type(value).__name__})")
+        if not math.isfinite(value):
+            raise ValueError(f"{name} must be finite, got {value!r}")
+        if minimum is not None and (value <= minimum if strict else value < minimum):
+            rel = ">" if strict else ">="
+            raise ValueError(f"{name} must be {rel} {minimum}, got {value!r}")
+
+    # ------------------------------------------------------------------ derived quantities
+    @property
+    def los_params(self) -> tuple[float, float, float, float]:
+        """(alpha, beta, eta_los_db, eta_nlos_db) of the scenario."""
+        return SCENARIOS[self.scenario]
+
+    @property
+    def noise_power_w(self) -> float:
+        """Thermal noise over the band plus the noise figure, in W (ENV_SPEC §1.6)."""
+        noise_dbm = self.noise_density_dbm_per_hz + 10.0 * math.log10(self.bandwidth_hz) + self.noise_figure_db
+        return 10.0 ** ((noise_dbm - 30.0) / 10.0)
+
+    @property
+    def agent_obs_dim(self) -> int:
+        """Length of one agent's observation (ENV_SPEC §6): 2M, plus M - 1 visibility bits if enabled."""
+        return 2 * self.n_aebs + (self.n_aebs - 1 if self.obs_visibility_bits else 0)
+
+    @property
+    def state_dim(self) -> int:
+        """Length of the global state: positions (2M), P_m / P_mean (M), N_m / N_UE (M), UE histogram if resampled."""
+        return 4 * self.n_aebs + (100 if self.resample_ues else 0)
+
+    def replace(self, **changes: Any) -> AeBSConfig:
+        """A copy with ``changes`` applied (and validated)."""
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The public fields as a plain dict (JSON-serialisable)."""
+        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> AeBSConfig:
+        """Inverse of :meth:`to_dict`; unknown keys raise ``ValueError``."""
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ValueError(f"unknown AeBSConfig fields {unknown}; allowed: {sorted(known)}")
+        return cls(**data)

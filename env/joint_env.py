@@ -1,0 +1,98 @@
+"""Gymnasium front end: the same simulation as one agent with the joint observation and action (ENV_SPEC §8)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from env.config import AeBSConfig
+from env.layout import JointLayout
+from env.parallel_env import RENDER_MODES, check_render_mode
+from env.rendering import DeploymentRenderer
+from env.simulator import AeBSSimulator, validate_actions
+
+
+class MultiAeBSJointEnv(gym.Env):
+    """All M AeBSs as one Gymnasium agent.
+
+    Observation: ``[o_0, …, o_{M-1}, s]`` flattened (float32), the per-agent observations of
+    :class:`~env.MultiAeBSParallelEnv` followed by the global state; :attr:`joint_layout` says how to split it.
+    Action: ``[a_0x, a_0y, a_1x, …]`` in [-1, 1]^(2M); finite values outside are clipped, NaN/inf raise ``ValueError``.
+    Reward: the shared team reward. ``info`` carries the same keys as the parallel env's per-agent infos.
+    Episodes are truncated after ``max_steps`` and never terminate.
+
+    Args:
+        config: scenario parameters (default: :class:`AeBSConfig` defaults).
+        render_mode: ``None``, ``"rgb_array"`` or ``"human"``.
+    """
+
+    metadata = {"render_modes": list(RENDER_MODES), "render_fps": 10}
+
+    def __init__(self, config: AeBSConfig | None = None, render_mode: str | None = None) -> None:
+        super().__init__()
+        self.config = AeBSConfig() if config is None else config
+        if not isinstance(self.config, AeBSConfig):
+            raise TypeError(f"config must be an AeBSConfig, got {type(self.config).__name__}")
+        self.render_mode = check_render_mode(render_mode)
+        self.sim = AeBSSimulator(self.config)
+        cfg = self.config
+        self.joint_layout = JointLayout(
+            n_agents=cfg.n_aebs, agent_obs_dim=cfg.agent_obs_dim, agent_action_dim=2, state_dim=cfg.state_dim
+        )
+        n_obs = cfg.n_aebs * cfg.agent_obs_dim
+        # Agent observations are in [0, 1]; P_m / P_mean in the state is unbounded above.
+        high = np.concatenate([np.ones(n_obs), np.full(cfg.state_dim, np.inf)]).astype(np.float32)
+        self.observation_space = spaces.Box(np.zeros_like(high), high, dtype=np.float32)
+        self.action_space = spaces.Box(-1.0, 1.0, shape=(self.joint_layout.action_dim,), dtype=np.float32)
+        self._renderer: DeploymentRenderer | None = None
+
+    @property
+    def aebs_xy(self) -> np.ndarray:
+        return self.sim.aebs_xy
+
+    @property
+    def ue_xy(self) -> np.ndarray:
+        return self.sim.ue_xy
+
+    @property
+    def tx_power_w(self) -> np.ndarray:
+        return self.sim.tx_power_w
+
+    def state(self) -> np.ndarray:
+        return self.sim.state()
+
+    def _observation(self) -> np.ndarray:
+        return np.concatenate([self.sim.observations().ravel(), self.sim.state()])
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        super().reset(seed=seed)
+        self.sim.reset(self.np_random)
+        if self._renderer is not None:
+            self._renderer.reset()
+        if self.render_mode == "human":
+            self.render()
+        return self._observation(), self.sim.info()
+
+    def step(self, action: Any):
+        if self.sim.metrics is None:
+            raise RuntimeError("step() called before reset()")
+        outcome = self.sim.step(validate_actions(action, self.config.n_aebs, name="action"))
+        if self.render_mode == "human":
+            self.render()
+        return self._observation(), outcome.reward, False, self.sim.truncated, self.sim.info(outcome)
+
+    def render(self):
+        if self.render_mode is None:
+            return None
+        if self._renderer is None:
+            self._renderer = DeploymentRenderer(self.config, self.render_mode)
+            self._renderer.reset()
+        return self._renderer.render(self.sim)
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
