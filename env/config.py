@@ -21,6 +21,8 @@ SCENARIOS: dict[str, tuple[float, float, float, float]] = {
 
 #: How communication power is counted (ENV_SPEC §1.11). "per_ue" is the literal Eq. (10) and the default.
 PC_MODES = ("per_ue", "active_beams", "per_bs")
+#: Bound on the magnitude of the dB-valued fields (antenna gains, noise figure; noise density within 3x this).
+_MAX_ABS_DB = 100.0
 #: Resource share of Eq. (7): "corrected" = min(1, N_b / N_m) (default); "literal" = the printed, inverted version.
 ETA_MODES = ("corrected", "literal")
 
@@ -106,8 +108,17 @@ class AeBSConfig:
         )
         for name in non_negative:
             self._check_float(name, minimum=0.0)
-        for name in ("noise_density_dbm_per_hz", "gain_tx_dbi", "gain_rx_dbi"):
+        for name in ("noise_density_dbm_per_hz", "gain_tx_dbi", "gain_rx_dbi", "pilot_ratio"):
             self._check_float(name)
+        # dB quantities are bounded (generously) so that their linear values can neither overflow nor vanish.
+        for name, low, high in (
+            ("gain_tx_dbi", -_MAX_ABS_DB, _MAX_ABS_DB),
+            ("gain_rx_dbi", -_MAX_ABS_DB, _MAX_ABS_DB),
+            ("noise_figure_db", 0.0, _MAX_ABS_DB),
+            ("noise_density_dbm_per_hz", -3.0 * _MAX_ABS_DB, 0.0),
+        ):
+            if not low <= getattr(self, name) <= high:
+                raise ValueError(f"{name} must be in [{low}, {high}] dB, got {getattr(self, name)!r}")
         if not 0.0 <= self.pilot_ratio < 1.0:
             raise ValueError(f"pilot_ratio must be in [0, 1), got {self.pilot_ratio!r}")
         if self.ue_height_m >= self.altitude_m:
@@ -117,7 +128,7 @@ class AeBSConfig:
         if self.min_separation_m >= self.area_m:
             raise ValueError(f"min_separation_m must be below area_m={self.area_m}, got {self.min_separation_m!r}")
         # Rejection sampling of the initial layout needs room: n discs of radius d_min/2 must fit easily.
-        packing = self.n_aebs * math.pi * (self.min_separation_m / 2) ** 2 / self.area_m**2
+        packing = self.n_aebs * math.pi * (self.min_separation_m / (2.0 * self.area_m)) ** 2
         if packing > 0.2:
             raise ValueError(
                 f"n_aebs={self.n_aebs} AeBSs at min_separation_m={self.min_separation_m} do not fit in "
@@ -127,6 +138,8 @@ class AeBSConfig:
     # ------------------------------------------------------------------ validation helpers
     def _check_choice(self, name: str, allowed: Any) -> None:
         value = getattr(self, name)
+        if not isinstance(value, str):
+            raise TypeError(f"{name} must be a str, one of {sorted(allowed)}, got {value!r} ({type(value).__name__})")
         if value not in allowed:
             raise ValueError(f"{name} must be one of {sorted(allowed)}, got {value!r}")
 

@@ -65,7 +65,7 @@ class MultiAeBSJointEnv(gym.Env):
         return self.sim.state()
 
     def _observation(self) -> np.ndarray:
-        return np.concatenate([self.sim.observations().ravel(), self.sim.state()])
+        return self.sim.joint_observation()
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)

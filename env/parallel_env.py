@@ -99,11 +99,7 @@ class MultiAeBSParallelEnv(ParallelEnv):
         unknown = [a for a in actions if a not in self.possible_agents]
         if missing or unknown:
             raise ValueError(f"actions must have one entry per agent: missing {missing}, unknown {unknown}")
-        bad = {a: np.shape(actions[a]) for a in self.agents if np.size(actions[a]) != 2}
-        if bad:
-            raise ValueError(f"each action must have shape (2,), got {bad}")
-        joint = np.stack([np.asarray(actions[a], dtype=np.float64).reshape(2) for a in self.agents])
-        outcome = self.sim.step(validate_actions(joint, self.config.n_aebs))
+        outcome = self.sim.step(validate_actions(self._joint_action(actions), self.config.n_aebs))
         obs = self.sim.observations()
         info = self.sim.info(outcome)
         truncated = self.sim.truncated
@@ -118,6 +114,20 @@ class MultiAeBSParallelEnv(ParallelEnv):
         if self.render_mode == "human":
             self.render()
         return observations, rewards, terminations, truncations, infos
+
+    def _joint_action(self, actions: dict[str, Any]) -> np.ndarray:
+        """(M, 2) float64 from one action of 2 numbers per agent (any shape of size 2), in agent order."""
+        n = len(self.agents)
+        try:  # one call for the usual case: every action an array of shape (2,)
+            joint = np.array([actions[a] for a in self.agents], dtype=np.float64)
+        except (TypeError, ValueError):
+            joint = None
+        if joint is not None and joint.shape == (n, 2):
+            return joint
+        bad = {a: np.shape(actions[a]) for a in self.agents if np.size(actions[a]) != 2}
+        if bad:
+            raise ValueError(f"each action must have shape (2,), got {bad}")
+        return np.stack([np.asarray(actions[a], dtype=np.float64).reshape(2) for a in self.agents])
 
     def render(self):
         if self.render_mode is None:

@@ -1,13 +1,15 @@
 """The A2G mmWave system model of ENV_SPEC.md §1 (paper Eqs. (1)–(12)) as pure, batched numpy.
 
 Every function broadcasts over arbitrary leading batch dimensions, so one call evaluates many
-layouts; nothing loops in Python over UEs, AeBSs or layouts.
+layouts; nothing loops in Python over UEs, AeBSs or single layouts (a large batch is cut into a few
+cache-sized blocks of layouts, see :func:`_evaluate`).
 
 Units: W, Hz, m, s; dB only for path loss; degrees only inside Eq. (3).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 from dataclasses import dataclass
@@ -16,6 +18,10 @@ import numpy as np
 
 from env.config import SCENARIOS, AeBSConfig
 
+#: From this many (layouts x M x U) entries on, the association is found as "first index equal to the maximum".
+_EQ_ARGMAX_MIN_SIZE = 20_000
+#: Entries (layouts x M x U) per block of a large batch: ~1 MiB per float64 temporary, so the block stays in cache.
+_BLOCK_ENTRIES = 1 << 17
 _DB_TO_NEPER = math.log(10.0) / 10.0  # 10^(-x/10) == exp(-_DB_TO_NEPER * x)
 _RAD_TO_DEG = 180.0 / math.pi
 
@@ -35,6 +41,28 @@ class DeploymentMetrics:
     ue_rate_bps: np.ndarray  #: (..., U) per-UE capacity, Eq. (6), bit/s
 
 
+def _config_cache(fn):
+    """``functools.lru_cache`` keyed on the config, with a fast path for the config of the previous call.
+
+    Hashing an AeBSConfig hashes all of its fields (about a microsecond); the env passes the same config object
+    every step, so an identity check avoids that. Configs are frozen, and the last one is kept referenced, so an
+    identity hit is always a correct hit.
+    """
+    cached = functools.lru_cache(maxsize=64)(fn)
+    last: list = [None, None]  # [config, value]
+
+    @functools.wraps(fn)
+    def wrapper(config):
+        if config is last[0]:
+            return last[1]
+        value = cached(config)
+        last[0], last[1] = config, value
+        return value
+
+    wrapper.cache_clear = cached.cache_clear
+    return wrapper
+
+
 @dataclass(frozen=True)
 class _Constants:
     """Config-derived constants, folded so the hot path does as few array operations as possible."""
@@ -49,7 +77,7 @@ class _Constants:
     rate_scale_bps: float  # (1 - tau/T) * B / ln 2, so that rate = eta * rate_scale * ln(1 + sinr)
 
 
-@functools.lru_cache(maxsize=64)
+@_config_cache
 def _constants(config: AeBSConfig) -> _Constants:
     alpha, beta, eta_los_db, eta_nlos_db = config.los_params
     wavelength_term = (config.speed_of_light_mps / (4.0 * math.pi * config.carrier_freq_hz)) ** 2
@@ -107,10 +135,24 @@ def propulsion_power(speed_mps: np.ndarray, config: AeBSConfig | None = None) ->
     v = np.asarray(speed_mps, dtype=np.float64)
     v2 = v * v
     x = v2 * x_coef
-    return p0_w + v2 * (blade_coef + parasite_coef * v) + p1_w / np.sqrt(np.sqrt(1.0 + x * x) + x)
+    if v.ndim == 0:
+        return p0_w + v2 * (blade_coef + parasite_coef * v) + p1_w / np.sqrt(np.sqrt(1.0 + x * x) + x)
+    # The same expression with in-place temporaries (same operations in the same order, so the same bits).
+    induced = x * x
+    induced += 1.0
+    np.sqrt(induced, out=induced)
+    induced += x
+    np.sqrt(induced, out=induced)
+    np.divide(p1_w, induced, out=induced)
+    power = np.multiply(v, parasite_coef, out=x)
+    power += blade_coef
+    power *= v2
+    power += p0_w
+    power += induced
+    return power
 
 
-@functools.lru_cache(maxsize=64)
+@_config_cache
 def _propulsion_constants(cfg: AeBSConfig) -> tuple[float, float, float, float, float]:
     """(P0, 3 P0 / U_t^2, 1 / (2 v0^2), P1, d0 rho s A / 2) of Eq. (9)."""
     return (
@@ -131,11 +173,13 @@ def received_power_w(aebs_xy: np.ndarray, ue_xy: np.ndarray, tx_power_w: np.ndar
     c = _constants(config)
     aebs = np.asarray(aebs_xy, dtype=np.float64)
     ue = np.asarray(ue_xy, dtype=np.float64)
-    dx = aebs[..., :, None, 0] - ue[..., None, :, 0]
-    dy = aebs[..., :, None, 1] - ue[..., None, :, 1]
-    r2 = dx * dx
-    r2 += dy * dy
-    d2 = r2 + c.altitude_sq_m2
+    # Two (..., M, U) temporaries in all (r2, then d2 in dy's buffer): fewer large allocations on the batch path.
+    r2 = np.subtract(aebs[..., :, None, 0], ue[..., None, :, 0])
+    r2 *= r2
+    dy = np.subtract(aebs[..., :, None, 1], ue[..., None, :, 1])
+    dy *= dy
+    r2 += dy
+    d2 = np.add(r2, c.altitude_sq_m2, out=dy)
     # theta = atan2(h, r) = pi/2 - atan(r/h); atan is 2.5x cheaper than atan2 and r/h never divides by zero.
     # exp(-b theta_deg) = exp(-b pi/2 [deg]) * exp(b atan(r/h) [deg]); the first factor is folded into a constant.
     t = np.sqrt(r2, out=r2)
@@ -160,38 +204,100 @@ def _evaluate(
     config: AeBSConfig,
     speed_mps: np.ndarray | None,
 ) -> DeploymentMetrics:
-    """Unvalidated core of :func:`evaluate_deployment` (the env's hot path calls this)."""
+    """Unvalidated core of :func:`evaluate_deployment` (the env's hot path calls this).
+
+    Large batches are evaluated in blocks of about ``_BLOCK_ENTRIES`` (layout, AeBS, UE) entries, so that the
+    (..., M, U) temporaries stay in cache; every layout's numbers are the same as when it is evaluated alone.
+    """
+    aebs = np.asarray(aebs_xy, dtype=np.float64)
+    ue = np.asarray(ue_xy, dtype=np.float64)
+    if aebs.ndim == 2 and ue.ndim == 2:  # one layout: the env's step
+        return _evaluate_block(aebs, ue, tx_power_w, config, speed_mps)
+    tx = np.asarray(tx_power_w, dtype=np.float64)
+    n_aebs, n_ues = aebs.shape[-2], ue.shape[-2]
+    lead = np.broadcast_shapes(aebs.shape[:-2], ue.shape[:-2], tx.shape[:-1])
+    if speed_mps is not None:
+        lead = np.broadcast_shapes(lead, np.shape(speed_mps)[:-1])
+    n_layouts = math.prod(lead)
+    per_block = max(1, _BLOCK_ENTRIES // max(1, n_aebs * n_ues))
+    if n_layouts <= per_block:
+        return _evaluate_block(aebs, ue, tx, config, speed_mps)
+
+    def flat(a: np.ndarray, core: tuple[int, ...]) -> np.ndarray:
+        return np.broadcast_to(a, lead + core).reshape((n_layouts,) + core)
+
+    aebs_f = flat(aebs, (n_aebs, 2))
+    ue_f = ue if ue.ndim == 2 else flat(ue, (n_ues, 2))
+    tx_f = flat(tx, (n_aebs,))
+    speed_f = None if speed_mps is None else flat(np.asarray(speed_mps, dtype=np.float64), (n_aebs,))
+    blocks = []
+    for start in range(0, n_layouts, per_block):
+        part = slice(start, start + per_block)
+        blocks.append(
+            _evaluate_block(
+                aebs_f[part], ue_f if ue_f.ndim == 2 else ue_f[part], tx_f[part], config,
+                None if speed_f is None else speed_f[part],
+            )
+        )
+    fields = {}
+    for f in dataclasses.fields(DeploymentMetrics):
+        joined = np.concatenate([getattr(b, f.name) for b in blocks])
+        fields[f.name] = joined.reshape(lead + joined.shape[1:])
+    return DeploymentMetrics(**fields)
+
+
+def _evaluate_block(
+    aebs_xy: np.ndarray,
+    ue_xy: np.ndarray,
+    tx_power_w: np.ndarray,
+    config: AeBSConfig,
+    speed_mps: np.ndarray | None,
+) -> DeploymentMetrics:
+    """Eqs. (5)–(12) on one block of layouts, all at once."""
     c = _constants(config)
     tx = np.asarray(tx_power_w, dtype=np.float64)
     rx = received_power_w(aebs_xy, ue_xy, tx, config)  # (..., M, U)
     lead = rx.shape[:-2]
     n_aebs, n_ues = rx.shape[-2], rx.shape[-1]
 
-    association = np.argmax(rx, axis=-2)  # (..., U); ties -> lowest index, as argmax
-    signal = rx.max(axis=-2)  # equals rx at the association, and is cheaper than a gather
+    # ufunc.reduce instead of the ndarray methods: same reduction, without the Python-level method wrapper.
+    signal = np.maximum.reduce(rx, axis=-2)  # (..., U), the serving power
+    if rx.size >= _EQ_ARGMAX_MIN_SIZE:
+        # argmax along a middle axis is slow on big arrays; the first index equal to the maximum is the same
+        # answer (ties -> lowest index) and ~3x cheaper there.
+        association = (rx == signal[..., None, :]).argmax(axis=-2)
+    else:  # (the method is cheaper than the np.argmax wrapper on small arrays)
+        association = rx.argmax(axis=-2)  # (..., U); ties -> lowest index
 
-    n_layouts = math.prod(lead)
-    # One bincount for all layouts: offset each layout's association into its own block of M bins.
-    flat_assoc = association.reshape(n_layouts, n_ues)
-    if n_layouts > 1:
-        flat_assoc = flat_assoc + (np.arange(n_layouts) * n_aebs)[:, None]
-    counts = np.bincount(flat_assoc.ravel(), minlength=n_layouts * n_aebs)
+    if lead:
+        # One bincount for all layouts: offset each layout's association into its own block of M bins.
+        n_layouts = math.prod(lead)
+        flat_assoc = association.reshape(n_layouts, n_ues) + (np.arange(n_layouts) * n_aebs)[:, None]
+        counts = np.bincount(flat_assoc.ravel(), minlength=n_layouts * n_aebs)
+    else:
+        flat_assoc = association
+        counts = np.bincount(association, minlength=n_aebs)
     ues_per_aebs = counts.reshape(lead + (n_aebs,))
 
     if config.idle_aebs_transmit:
-        total_rx = rx.sum(axis=-2)
+        total_rx = np.add.reduce(rx, axis=-2)
     else:  # silent idle AeBSs do not interfere; they serve nobody, so the association is unchanged
         total_rx = np.einsum("...mu,...m->...u", rx, (ues_per_aebs > 0).astype(np.float64))
-    interference = np.maximum(total_rx - signal, 0.0)
-    sinr = signal / (interference + c.noise_w)
+    interference = np.subtract(total_rx, signal, out=total_rx)
+    np.maximum(interference, 0.0, out=interference)
+    interference += c.noise_w
+    sinr = np.divide(signal, interference, out=signal)
 
-    n_serving = counts[flat_assoc].reshape(association.shape).astype(np.float64)  # N_{m(u)} >= 1
+    # Resource share per AeBS (M values per layout), then gathered per UE: N_{m(u)} >= 1 wherever it is read.
+    n_serving = np.maximum(counts, 1)
     if config.eta_mode == "corrected":
-        eta = np.minimum(1.0, config.n_beams / n_serving)
+        eta_per_aebs = np.minimum(1.0, config.n_beams / n_serving)
     else:  # printed Eq. (7), kept for comparison (ENV_SPEC §1.8)
-        eta = np.where(config.n_beams <= n_serving, 1.0, config.n_beams / n_serving)
-    ue_rate = eta * c.rate_scale_bps * np.log1p(sinr)
-    capacity = ue_rate.sum(axis=-1)
+        eta_per_aebs = np.where(config.n_beams <= n_serving, 1.0, config.n_beams / n_serving)
+    eta = eta_per_aebs[flat_assoc].reshape(association.shape)
+    ue_rate = np.multiply(eta, c.rate_scale_bps, out=eta)
+    ue_rate *= np.log1p(sinr)
+    capacity = np.add.reduce(ue_rate, axis=-1)
 
     if config.pc_mode == "per_ue":
         per_aebs_comm = ues_per_aebs * tx
@@ -199,7 +305,7 @@ def _evaluate(
         per_aebs_comm = np.minimum(ues_per_aebs, config.n_beams) * tx
     else:  # per_bs
         per_aebs_comm = np.broadcast_to(tx, ues_per_aebs.shape)
-    comm_power = per_aebs_comm.sum(axis=-1)
+    comm_power = np.add.reduce(per_aebs_comm, axis=-1)
 
     if speed_mps is None:
         propulsion = np.full(lead, n_aebs * _hover_power_w(config))
@@ -207,7 +313,7 @@ def _evaluate(
         speed = np.asarray(speed_mps, dtype=np.float64)
         if speed.shape != lead + (n_aebs,):
             speed = np.broadcast_to(speed, lead + (n_aebs,))
-        propulsion = propulsion_power(speed, config).sum(axis=-1)
+        propulsion = np.add.reduce(propulsion_power(speed, config), axis=-1)
     total = comm_power + propulsion
     return DeploymentMetrics(
         capacity_bps=capacity,
@@ -222,7 +328,7 @@ def _evaluate(
     )
 
 
-@functools.lru_cache(maxsize=64)
+@_config_cache
 def _hover_power_w(config: AeBSConfig) -> float:
     return float(propulsion_power(0.0, config))
 

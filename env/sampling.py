@@ -24,9 +24,14 @@ def sample_tx_power(config: AeBSConfig, rng: np.random.Generator) -> np.ndarray:
 
 def pairwise_distance_m(xy: np.ndarray) -> np.ndarray:
     """(..., M, M) horizontal distances between the rows of ``xy`` (..., M, 2)."""
-    diff = xy[..., :, None, :] - xy[..., None, :, :]
-    diff *= diff
-    return np.sqrt(diff.sum(axis=-1))
+    xy = np.asarray(xy, dtype=np.float64)
+    # Per coordinate: broadcasting over a trailing axis of length 2 is several times slower in numpy.
+    d2 = np.subtract(xy[..., :, None, 0], xy[..., None, :, 0])
+    d2 *= d2
+    dy = np.subtract(xy[..., :, None, 1], xy[..., None, :, 1])
+    dy *= dy
+    d2 += dy
+    return np.sqrt(d2, out=d2)
 
 
 def too_close(xy: np.ndarray, min_separation_m: float) -> np.ndarray:

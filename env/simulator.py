@@ -43,10 +43,16 @@ class AeBSSimulator:
         m = config.n_aebs
         # Observation slot order per agent: self first, then the others in ascending index (self skipped).
         others = np.array([[j for j in range(m) if j != i] for i in range(m)], dtype=np.intp).reshape(m, m - 1)
-        self._obs_order = np.concatenate([np.arange(m)[:, None], others], axis=1)
-        self._others = others
-        self._rows = np.arange(m)[:, None]
+        order = np.concatenate([np.arange(m)[:, None], others], axis=1)  # (M, M)
+        rows = np.arange(m)[:, None]
+        # Flat gather indices of the observation (M, 2M): entry (i, 2k + c) is coordinate c of AeBS order[i, k],
+        # shown if (i, order[i, k]) is within range; the visibility bits (M, M - 1) follow the same order.
+        self._obs_pos_idx = (2 * order[:, :, None] + np.arange(2)).reshape(m, 2 * m)
+        self._obs_vis_idx = np.repeat(rows * m + order, 2, axis=1)
+        self._bits_idx = rows * m + others
         self._diag = np.eye(m, dtype=bool)
+        # Diagonal entries of "distance < d_min" (0 < d_min unless d_min == 0), subtracted from the close count.
+        self._diag_close = m if config.min_separation_m > 0.0 else 0
         self._hover_power_w = float(physics.propulsion_power(0.0, config))
         self.ue_xy = sample_ues(config, np.random.default_rng(config.ue_seed))
         self._ue_histogram = self._histogram(self.ue_xy)
@@ -75,25 +81,34 @@ class AeBSSimulator:
         cfg = self.config
         previous = self.aebs_xy
         target = previous + cfg.max_step_m * actions
-        proposed = np.clip(target, 0.0, cfg.area_m)
+        proposed = np.maximum(target, 0.0)  # clip to the area (C1, C2); two ufuncs are cheaper than np.clip
+        np.minimum(proposed, cfg.area_m, out=proposed)
         clipped_m = float(np.sqrt(((target - proposed) ** 2).sum(axis=-1)).sum()) if cfg.boundary_penalty else 0.0
 
         dist = pairwise_distance_m(proposed)
-        close = (dist < cfg.min_separation_m) & ~self._diag
-        collisions = int(close.sum()) // 2
+        close = dist < cfg.min_separation_m
+        collisions = (np.count_nonzero(close) - self._diag_close) // 2  # attempted pairs
         if collisions:
             # C4: colliding AeBSs fall back to where they were; repeat, since a fallback can hit a newcomer.
-            # Terminates because the previous configuration was collision-free.
+            # Terminates because the previous configuration was collision-free (and stops if nothing changes,
+            # should a caller have placed the AeBSs too close by hand).
+            close &= ~self._diag
             while True:
                 offenders = close.any(axis=1)
                 if not offenders.any():
                     break
-                proposed = np.where(offenders[:, None], previous, proposed)
+                reverted = np.where(offenders[:, None], previous, proposed)
+                if np.array_equal(reverted, proposed):
+                    break
+                proposed = reverted
                 dist = pairwise_distance_m(proposed)
                 close = (dist < cfg.min_separation_m) & ~self._diag
 
         displacement = proposed - previous
-        speed_mps = np.sqrt((displacement * displacement).sum(axis=-1)) / cfg.dt_s
+        displacement *= displacement
+        speed_mps = np.sqrt(np.add.reduce(displacement, axis=-1))
+        if cfg.dt_s != 1.0:
+            speed_mps /= cfg.dt_s
         metrics = physics._evaluate(proposed, self.ue_xy, self.tx_power_w, cfg, speed_mps)
         self.aebs_xy = proposed
         self._dist_m = dist
@@ -111,27 +126,38 @@ class AeBSSimulator:
     # ------------------------------------------------------------------ observations
     def observations(self) -> np.ndarray:
         """(M, obs_dim) float32: own position then the others within ``obs_range_m`` (else 0), all / area."""
+        pos = (self.aebs_xy / self.config.area_m).ravel()
+        return self._agent_observations(pos).astype(np.float32)
+
+    def _agent_observations(self, pos: np.ndarray) -> np.ndarray:
+        """(M, obs_dim) float64 observations from the flattened positions / area ``pos`` (2M,)."""
         cfg = self.config
-        pos = self.aebs_xy / cfg.area_m
-        visible = self._dist_m <= cfg.obs_range_m
-        masked = np.where(visible[:, :, None], pos[None, :, :], 0.0)  # (M, M, 2): row i = what i sees of j
-        obs = masked[self._rows, self._obs_order].reshape(cfg.n_aebs, 2 * cfg.n_aebs)
+        visible = (self._dist_m <= cfg.obs_range_m).ravel()  # (M * M,): entry i * M + j = "i sees j"
+        obs = np.where(visible[self._obs_vis_idx], pos[self._obs_pos_idx], 0.0)
         if cfg.obs_visibility_bits:
-            obs = np.concatenate([obs, visible[self._rows, self._others]], axis=1)
-        return obs.astype(np.float32)
+            obs = np.concatenate([obs, visible[self._bits_idx]], axis=1)
+        return obs
 
     def state(self) -> np.ndarray:
         """Global state (state_dim,) float32: positions / area, P_m / P_mean, N_m / N_UE (+ UE histogram)."""
+        return np.concatenate(self._state_parts()).astype(np.float32)
+
+    def joint_observation(self) -> np.ndarray:
+        """``[o_0, ..., o_{M-1}, s]`` (float32): :meth:`observations` flattened, then :meth:`state`, in one pass."""
+        pos = (self.aebs_xy / self.config.area_m).ravel()
+        return np.concatenate([self._agent_observations(pos).ravel()] + self._state_parts(pos)).astype(np.float32)
+
+    def _state_parts(self, pos: np.ndarray | None = None) -> list[np.ndarray]:
         cfg = self.config
         assert self.metrics is not None, "call reset() first"
         parts = [
-            (self.aebs_xy / cfg.area_m).ravel(),
+            (self.aebs_xy / cfg.area_m).ravel() if pos is None else pos,
             self.tx_power_w / cfg.tx_power_mean_w,
             self.metrics.ues_per_aebs / cfg.n_ues,
         ]
         if cfg.resample_ues:
             parts.append(self._ue_histogram)
-        return np.concatenate(parts).astype(np.float32)
+        return parts
 
     def info(self, outcome: StepOutcome | None = None) -> dict[str, float]:
         """The per-step diagnostics of ENV_SPEC §6/§8 (identical for every agent)."""
@@ -174,4 +200,5 @@ def validate_actions(actions: object, n_aebs: int, name: str = "actions") -> np.
         raise ValueError(f"{name} must have shape ({2 * n_aebs},) or ({n_aebs}, 2), got {arr.shape}")
     if not np.isfinite(arr).all():
         raise ValueError(f"{name} must be finite, got {arr.tolist()}")
-    return np.clip(arr, -1.0, 1.0)
+    clipped = np.maximum(arr, -1.0)  # == np.clip(arr, -1, 1) for finite values, and cheaper
+    return np.minimum(clipped, 1.0, out=clipped)

@@ -1,0 +1,708 @@
+"""Reference deployments of ENV_SPEC.md §5 and §9: random, k-means and the optimized upper bound.
+
+Three layouts frame every deployment result:
+
+* :func:`random_layout` / :func:`mean_random_ee`: what an untrained policy starts from (uniform positions,
+  pairs >= ``min_separation_m`` apart, as at an env reset);
+* :func:`kmeans_layout`: the fair, achievable reference (AeBSs at the centroids of M UE clusters);
+* :func:`optimized_layout` / :func:`optimize_layout`: the upper bound, a multi-start local search that
+  maximises the hover energy efficiency (Eq. (12) with V = 0) of the given UEs and transmit powers.
+
+The optimizer gets its speed from the batched physics: moving one AeBS only changes its row of the
+received-power matrix R (M, U), so all candidate positions of a move are scored at once on (C, U) arrays
+(:class:`_MoveEvaluator`), reproducing the association / SINR / resource-share / capacity math of
+:func:`env.physics.evaluate_deployment` exactly (to rounding).
+
+Helpers :func:`sample_ues` and :func:`sample_tx_power` implement the env's sampling rules (ENV_SPEC §2.4) so
+that references and env agree on the UE layout and the transmit powers of a seed.
+
+Units: m, W, bit/s, bit/J (Mbit/J only in printed output).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from env import sampling
+from env.config import AeBSConfig
+from env.physics import evaluate_deployment, propulsion_power, received_power_w
+
+#: What the ``rng`` arguments accept: anything ``np.random.default_rng`` takes (Generator, int, [int, ...], None).
+RngLike = np.random.Generator | np.random.SeedSequence | int | Sequence[int] | None
+
+#: A move must improve EE by this relative amount; guards against cycling on rounding noise.
+_REL_IMPROVEMENT = 1e-12
+#: Side of the regular grid of candidate sites of the site-swap move (ENV_SPEC §5: 21 x 21 = 441 points).
+_GRID_SIDE = 21
+#: Pattern-search steps (m): 50 m halved down to >= 3 m (50, 25, 12.5, 6.25, 3.125).
+_PATTERN_STEP_START_M = 50.0
+_PATTERN_STEP_MIN_M = 3.0
+#: Unit vectors of the 8 pattern-search directions (axes and diagonals).
+_DIRECTIONS = np.array(
+    [[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0], [1.0, 1.0], [1.0, -1.0], [-1.0, 1.0], [-1.0, -1.0]]
+)
+_DIRECTIONS /= np.linalg.norm(_DIRECTIONS, axis=1, keepdims=True)
+#: Starts of optimize_layout from fresh layouts (k-means, random, UE subsets) before the kicks of the incumbent.
+_N_DIVERSE_STARTS = 8
+#: Most AeBSs one kick relocates.
+_MAX_KICK = 3
+#: Cap on the swap / pattern rounds of one start; each round strictly improves EE, this only bounds the worst case.
+_MAX_ROUNDS = 50
+
+
+# ============================================================================================== validation
+def _check_config(config: object) -> AeBSConfig:
+    if not isinstance(config, AeBSConfig):
+        raise TypeError(f"config must be an AeBSConfig, got {type(config).__name__}")
+    return config
+
+
+def _as_rng(rng: RngLike) -> np.random.Generator:
+    """A Generator passes through; a seed (int, sequence of ints, SeedSequence) or None makes a fresh one."""
+    if isinstance(rng, (bool, str, bytes, float)):
+        raise TypeError(f"rng must be a numpy Generator, a seed or None, got {type(rng).__name__}")
+    try:
+        return np.random.default_rng(rng)
+    except (TypeError, ValueError) as exc:
+        raise TypeError(f"rng must be a numpy Generator, a seed or None, got {rng!r}") from exc
+
+
+def _check_points(name: str, value: object, n_rows: int | None = None) -> np.ndarray:
+    """(N, 2) finite float array (N == n_rows if given)."""
+    arr = np.asarray(value, dtype=np.float64)
+    if arr.ndim != 2 or arr.shape[1] != 2 or arr.shape[0] < 1 or (n_rows is not None and arr.shape[0] != n_rows):
+        want = f"({n_rows}, 2)" if n_rows is not None else "(N, 2) with N >= 1"
+        raise ValueError(f"{name} must have shape {want}, got shape {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} must be finite, got non-finite values")
+    return arr
+
+
+def _check_tx(value: object, config: AeBSConfig) -> np.ndarray:
+    arr = np.asarray(value, dtype=np.float64)
+    if arr.shape != (config.n_aebs,):
+        raise ValueError(f"tx_power_w must have shape ({config.n_aebs},) (config.n_aebs), got shape {arr.shape}")
+    if not np.all(np.isfinite(arr)) or np.any(arr < 0):
+        raise ValueError("tx_power_w must be finite and >= 0 W")
+    return arr
+
+
+def _check_positive_int(name: str, value: object) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+        raise ValueError(f"{name} must be an int >= 1, got {value!r}")
+    return int(value)
+
+
+# ============================================================================================== sampling (env rules)
+def sample_ues(config: AeBSConfig, rng: RngLike) -> np.ndarray:
+    """UE positions i.i.d. uniform on [0, area_m]^2 (ENV_SPEC §2.4), shape (n_ues, 2) in m.
+
+    The env draws them from ``np.random.default_rng(config.ue_seed)``; pass that generator to reproduce them.
+    """
+    return sampling.sample_ues(_check_config(config), _as_rng(rng))
+
+
+def sample_tx_power(config: AeBSConfig, rng: RngLike) -> np.ndarray:
+    """Transmit powers P_m ~ N(tx_power_mean_w, tx_power_std_w^2), truncated below at tx_power_min_w; shape (n_aebs,) W."""
+    return sampling.sample_tx_power(_check_config(config), _as_rng(rng))
+
+
+# ============================================================================================== random reference
+def random_layouts(config: AeBSConfig, rng: RngLike, n: int) -> np.ndarray:
+    """``n`` independent random layouts, shape (n, M, 2) in m, drawn as the env draws its initial positions.
+
+    Each layout is uniform on [0, area_m]^2 subject to all pairs being >= ``min_separation_m`` apart
+    (ENV_SPEC §2.4 "initial AeBS positions"), by vectorized rejection over all layouts at once
+    (:func:`env.sampling.sample_separated_positions`).
+
+    Raises:
+        ValueError: if ``n`` is not an int >= 1.
+    """
+    cfg = _check_config(config)
+    n = _check_positive_int("n", n)
+    return sampling.sample_separated_positions(cfg, _as_rng(rng), n_layouts=n)
+
+
+def random_layout(config: AeBSConfig, rng: RngLike) -> np.ndarray:
+    """One random layout (M, 2) in m: uniform on the square, all pairs >= ``min_separation_m`` apart."""
+    return random_layouts(config, rng, 1)[0]
+
+
+def mean_random_ee(
+    ue_xy: np.ndarray,
+    tx_power_w: np.ndarray,
+    config: AeBSConfig,
+    rng: RngLike,
+    n_layouts: int = 500,
+) -> float:
+    """Mean hover energy efficiency (bit/J) of ``n_layouts`` random layouts: the "random" reference of §5/§9.
+
+    All layouts are scored in one batched :func:`evaluate_deployment` call. Give ``rng`` a stream independent
+    of the one that drew the UEs: with the same seed the first layouts would reproduce the UE coordinates
+    (AeBSs right above UEs), biasing the mean up by ~5 %.
+    """
+    cfg = _check_config(config)
+    ue = _check_points("ue_xy", ue_xy)
+    tx = _check_tx(tx_power_w, cfg)
+    n_layouts = _check_positive_int("n_layouts", n_layouts)
+    layouts = random_layouts(cfg, rng, n_layouts)
+    return float(np.mean(evaluate_deployment(layouts, ue, tx, cfg).energy_efficiency))
+
+
+# ============================================================================================== k-means reference
+def _separate(xy: np.ndarray, config: AeBSConfig, rng: np.random.Generator, max_iter: int = 200) -> np.ndarray:
+    """Nudge points apart until all pairs are >= min_separation_m apart, staying inside the area.
+
+    Each round pushes both points of every close pair away from each other by half the missing distance
+    (plus 0.1 % so that rounding cannot leave them a hair too close); coincident points first get a small
+    random jitter. Clipping at a wall can undo a push, so if nudging does not converge the remaining offenders
+    are re-drawn uniformly (rejection, as in :func:`random_layouts`).
+    """
+    d_min = config.min_separation_m
+    xy = np.clip(np.array(xy, dtype=np.float64), 0.0, config.area_m)
+    n = xy.shape[0]
+    if d_min <= 0.0 or n == 1:
+        return xy
+    off_diag = ~np.eye(n, dtype=bool)
+    for _ in range(max_iter):
+        diff = xy[:, None, :] - xy[None, :, :]  # [i, j] = x_i - x_j: pushes i away from j
+        dist = np.sqrt(np.einsum("ijk,ijk->ij", diff, diff))
+        close = (dist < d_min) & off_diag
+        if not close.any():
+            return xy
+        coincident = np.any(close & (dist == 0.0), axis=1)
+        if coincident.any():  # no direction to push along: jitter them apart first (distinct w.p. 1)
+            xy[coincident] += rng.normal(scale=1e-3 * d_min, size=(int(coincident.sum()), 2))
+            xy = np.clip(xy, 0.0, config.area_m)
+            continue
+        unit = diff / np.where(close, dist, 1.0)[..., None]
+        push_m = np.where(close, 0.5 * (1.001 * d_min - dist), 0.0)
+        xy = np.clip(xy + np.einsum("ij,ijk->ik", push_m, unit), 0.0, config.area_m)
+    for _ in range(1000):
+        bad = sampling.too_close(xy, d_min)
+        if not bad.any():
+            return xy
+        xy[bad] = rng.uniform(0.0, config.area_m, size=(int(bad.sum()), 2))
+    raise RuntimeError("could not separate the AeBSs to min_separation_m")
+
+
+def _kmeans_pp_init(points: np.ndarray, k: int, n_init: int, rng: np.random.Generator) -> np.ndarray:
+    """k-means++ seeding for ``n_init`` independent restarts at once: (n_init, k, 2)."""
+    n_pts = points.shape[0]
+    rows = np.arange(n_init)
+    centers = np.empty((n_init, k, 2))
+    centers[:, 0] = points[rng.integers(0, n_pts, size=n_init)]
+    d2 = np.sum((points[None] - centers[:, :1]) ** 2, axis=-1)  # (n_init, U) squared distance to nearest center
+    for j in range(1, k):
+        total = d2.sum(axis=1)
+        # D^2 sampling; a restart whose points all sit on centers already (duplicates) falls back to uniform.
+        weights = np.where(total[:, None] > 0, d2, 1.0)
+        cum = np.cumsum(weights, axis=1)
+        u = rng.random(n_init) * cum[:, -1]
+        idx = np.minimum(np.sum(cum <= u[:, None], axis=1), n_pts - 1)
+        centers[:, j] = points[idx]
+        d2 = np.minimum(d2, np.sum((points[None] - centers[rows, j][:, None]) ** 2, axis=-1))
+    return centers
+
+
+def _kmeans(points: np.ndarray, k: int, rng: np.random.Generator, n_init: int, max_iter: int) -> np.ndarray:
+    """Lloyd's k-means with k-means++ init, all ``n_init`` restarts run side by side; best inertia wins."""
+    n_pts = points.shape[0]
+    centers = _kmeans_pp_init(points, k, n_init, rng)
+    rows = np.arange(n_init)[:, None]
+    for _ in range(max_iter):
+        d2 = np.sum((points[None, :, None, :] - centers[:, None, :, :]) ** 2, axis=-1)  # (R, U, k)
+        labels = np.argmin(d2, axis=-1)  # (R, U)
+        flat = (labels + rows * k).ravel()
+        counts = np.bincount(flat, minlength=n_init * k).reshape(n_init, k)
+        sums = np.stack(
+            [np.bincount(flat, weights=np.tile(points[:, c], n_init), minlength=n_init * k) for c in range(2)],
+            axis=-1,
+        ).reshape(n_init, k, 2)
+        new = np.where(counts[..., None] > 0, sums / np.maximum(counts, 1)[..., None], centers)
+        # An empty cluster takes over the point worst served by its center (standard repair); rare.
+        for r, j in zip(*np.nonzero(counts == 0)):
+            worst = int(np.argmax(d2[r, np.arange(n_pts), labels[r]]))
+            new[r, j] = points[worst]
+        if np.allclose(new, centers, rtol=0.0, atol=1e-9):
+            centers = new
+            break
+        centers = new
+    d2 = np.sum((points[None, :, None, :] - centers[:, None, :, :]) ** 2, axis=-1)
+    inertia = d2.min(axis=-1).sum(axis=-1)
+    return centers[int(np.argmin(inertia))]
+
+
+def kmeans_layout(
+    ue_xy: np.ndarray,
+    config: AeBSConfig,
+    rng: RngLike,
+    n_init: int = 10,
+    max_iter: int = 100,
+) -> np.ndarray:
+    """AeBSs at the k-means centroids of the UEs (ENV_SPEC §3, §5 "fair / achievable reference"), (M, 2) in m.
+
+    Lloyd iterations from k-means++ seeding, ``n_init`` restarts (vectorized side by side), best inertia kept;
+    the centroids are then nudged apart to ``min_separation_m`` and clipped to the area. With fewer UEs than
+    AeBSs the UEs themselves are used and the remaining AeBSs are placed at random.
+    """
+    cfg = _check_config(config)
+    ue = _check_points("ue_xy", ue_xy)
+    n_init = _check_positive_int("n_init", n_init)
+    max_iter = _check_positive_int("max_iter", max_iter)
+    gen = _as_rng(rng)
+    m = cfg.n_aebs
+    if ue.shape[0] <= m:
+        centers = np.concatenate([ue, gen.uniform(0.0, cfg.area_m, size=(m - ue.shape[0], 2))])
+    else:
+        centers = _kmeans(ue, m, gen, n_init, max_iter)
+    return _separate(centers, cfg, gen)
+
+
+# ============================================================================================== fast move evaluator
+class _MoveEvaluator:
+    """Hover EE of every layout that differs from a base layout in the position of ONE AeBS.
+
+    For candidate c (AeBS k_c moved, new received-power row r_c of shape (U,)) only the statistics of the
+    *other* AeBSs are needed: their strongest power per UE (and its index, lowest on ties as in argmax), the
+    sum of their powers and their UE counts. Those are precomputed once per base layout for every k, so a
+    batch of C candidates costs O(C U) (+ O(C M U) matmuls when idle AeBSs are silent), instead of the
+    O(C M U) of building C full layouts. The math after that is that of ``env.physics._evaluate``:
+    association argmax R, SINR = R_serving / (sum R - R_serving + noise), eta from the serving AeBS's load,
+    rate = eta (1 - tau/T) B log2(1 + SINR), EE = sum rate / (comm power + M P_hover).
+    """
+
+    def __init__(self, ue_xy: np.ndarray, tx_power_w: np.ndarray, config: AeBSConfig, aebs_xy: np.ndarray) -> None:
+        self.ue_xy = ue_xy
+        self.tx_power_w = tx_power_w
+        self.config = config
+        self.n_aebs = tx_power_w.shape[0]
+        self.noise_w = config.noise_power_w
+        self.rate_scale_bps = (1.0 - config.pilot_ratio) * config.bandwidth_hz / math.log(2.0)
+        self.hover_power_w = self.n_aebs * float(propulsion_power(0.0, config))
+        self.n_evaluations = 0
+        self._others = 1.0 - np.eye(self.n_aebs)  # row k sums every AeBS but k
+        self.aebs_xy = np.array(aebs_xy, dtype=np.float64)
+        self.rx_w = received_power_w(self.aebs_xy, ue_xy, tx_power_w, config)  # (M, U)
+        self._refresh()
+
+    # ------------------------------------------------------------------ base-layout statistics
+    def _refresh(self) -> None:
+        rx = self.rx_w
+        n, n_ues = rx.shape
+        cols = np.arange(n_ues)
+        best = np.argmax(rx, axis=0)
+        best_val = rx[best, cols]
+        masked = rx.copy()
+        masked[best, cols] = -np.inf
+        second = np.argmax(masked, axis=0)
+        second_val = masked[second, cols]  # -inf when M == 1: the moved AeBS then serves everybody
+        is_best = best[None, :] == np.arange(n)[:, None]  # (M, U): AeBS k is the strongest at u
+        # Strongest power among the AeBSs other than k, and its index (argmax over m != k, lowest on ties).
+        self._max_other = np.where(is_best, second_val[None, :], best_val[None, :])  # (M, U)
+        self._arg_other = np.where(is_best, second[None, :], best[None, :])  # (M, U)
+        # AeBS k wins UE u iff row > max_other, or row == max_other and k has the lower index (argmax ties);
+        # for the latter, ">= x" is "> nextafter(x, -inf)", so one comparison does both.
+        lower = np.arange(n)[:, None] < self._arg_other
+        self._capture_threshold = np.where(lower, np.nextafter(self._max_other, -np.inf), self._max_other)
+        self._sum_other = self._others @ rx  # (M, U); explicit sum, no total - own cancellation
+        flat = (self._arg_other + np.arange(n)[:, None] * n).ravel()
+        self._count_other = np.bincount(flat, minlength=n * n).reshape(n, n)  # [k, m]: N_m without AeBS k
+        # one-hot (M, U, M) of arg_other: turns per-UE sums into per-AeBS sums with one matmul
+        self._onehot_other = (self._arg_other[:, :, None] == np.arange(n)).astype(np.float64)
+        self.ee = float(self.evaluate(np.array([0]), rx[:1], count=False)[0])
+
+    def move(self, k: int, xy: np.ndarray, row_w: np.ndarray) -> None:
+        """Make the move (AeBS k to ``xy``, whose received-power row is ``row_w``) part of the base layout."""
+        self.aebs_xy[k] = xy
+        self.rx_w[k] = row_w
+        self._refresh()
+
+    def rows(self, ks: np.ndarray, xy: np.ndarray) -> np.ndarray:
+        """Received-power rows (C, U) W of AeBS ``ks[c]`` placed at ``xy[c]``."""
+        return received_power_w(xy, self.ue_xy, self.tx_power_w[ks], self.config)
+
+    # ------------------------------------------------------------------ scoring
+    def metrics(self, ks: np.ndarray, rows_w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(capacity_bps, total_power_w), each (C,), of the layouts "base with AeBS ks[c] given row rows_w[c]"."""
+        cfg = self.config
+        n = self.n_aebs
+        n_cand = ks.shape[0]
+        cand = np.arange(n_cand)
+        max_o = self._max_other[ks]  # (C, U)
+        arg_o = self._arg_other[ks]
+        captured = rows_w > self._capture_threshold[ks]  # argmax ties -> lowest index, see _refresh
+        signal = np.where(captured, rows_w, max_o)
+        assoc = np.where(captured, ks[:, None], arg_o)
+
+        counts = self._count_other[ks].copy()  # (C, M)
+        lost = np.bincount((arg_o + cand[:, None] * n)[captured], minlength=n_cand * n).reshape(n_cand, n)
+        counts -= lost
+        counts[cand, ks] = captured.sum(axis=1)
+
+        if cfg.idle_aebs_transmit:
+            total = self._sum_other[ks] + rows_w
+        else:  # only AeBSs that serve somebody radiate (the moved one included)
+            active = (counts > 0).astype(np.float64)
+            active_k = active[cand, ks].copy()
+            active[cand, ks] = 0.0
+            total = active @ self.rx_w + active_k[:, None] * rows_w
+        interference = np.maximum(total - signal, 0.0)
+        sinr = signal / (interference + self.noise_w)
+
+        n_serving = np.take_along_axis(counts, assoc, axis=1).astype(np.float64)  # >= 1: includes u itself
+        if cfg.eta_mode == "corrected":
+            eta = np.minimum(1.0, cfg.n_beams / n_serving)
+        else:
+            eta = np.where(cfg.n_beams <= n_serving, 1.0, cfg.n_beams / n_serving)
+        capacity = (eta * np.log1p(sinr)).sum(axis=1) * self.rate_scale_bps
+
+        if cfg.pc_mode == "per_ue":
+            comm = counts @ self.tx_power_w
+        elif cfg.pc_mode == "active_beams":
+            comm = np.minimum(counts, cfg.n_beams) @ self.tx_power_w
+        else:  # per_bs
+            comm = np.full(n_cand, self.tx_power_w.sum())
+        return capacity, comm + self.hover_power_w
+
+    def metrics_one(self, k: int, rows_w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`metrics` for C candidates that all move the same AeBS ``k`` (the site-swap batch), faster.
+
+        Avoids every (C, U) gather and ``where``: per-AeBS sums over UEs become (C, U) @ (U, M) matmuls, and the
+        capacity is regrouped as sum_m eta_m * sum_{u in U_m} log(1 + SINR_u).
+        """
+        cfg = self.config
+        captured = rows_w > self._capture_threshold[k]  # (C, U)
+        captured_f = captured.astype(np.float64)
+        onehot = self._onehot_other[k]  # (U, M)
+        n_captured = captured_f.sum(axis=1)
+        counts = self._count_other[k] - captured_f @ onehot  # (C, M), exact small integers in float
+        counts[:, k] = n_captured
+        signal = np.maximum(rows_w, self._max_other[k])
+        if cfg.idle_aebs_transmit:
+            total = rows_w + self._sum_other[k]
+        else:
+            active = (counts > 0).astype(np.float64)
+            active_k = active[:, k].copy()
+            active[:, k] = 0.0
+            total = active @ self.rx_w
+            total += active_k[:, None] * rows_w
+        total -= signal
+        np.maximum(total, 0.0, out=total)  # interference
+        total += self.noise_w
+        np.divide(signal, total, out=total)  # SINR
+        log_rate = np.log1p(total, out=total)
+        served_k = (log_rate * captured_f).sum(axis=1)
+        per_aebs = (log_rate - log_rate * captured_f) @ onehot  # (C, M): sum of log(1+SINR) over U_m, m != k
+        per_aebs[:, k] = served_k
+        n_serving = np.maximum(counts, 1.0)  # a 0-count AeBS has a 0 sum anyway
+        if cfg.eta_mode == "corrected":
+            eta = np.minimum(1.0, cfg.n_beams / n_serving)
+        else:
+            eta = np.where(cfg.n_beams <= n_serving, 1.0, cfg.n_beams / n_serving)
+        capacity = np.einsum("cm,cm->c", eta, per_aebs) * self.rate_scale_bps
+
+        if cfg.pc_mode == "per_ue":
+            comm = counts @ self.tx_power_w
+        elif cfg.pc_mode == "active_beams":
+            comm = np.minimum(counts, cfg.n_beams) @ self.tx_power_w
+        else:  # per_bs
+            comm = np.full(rows_w.shape[0], self.tx_power_w.sum())
+        return capacity, comm + self.hover_power_w
+
+    def evaluate_one(self, k: int, rows_w: np.ndarray) -> np.ndarray:
+        """Hover EE (bit/J), shape (C,), of moving AeBS ``k`` to each of the rows ``rows_w`` (C, U)."""
+        capacity, power = self.metrics_one(k, rows_w)
+        self.n_evaluations += rows_w.shape[0]
+        return capacity / power
+
+    def evaluate(self, ks: np.ndarray, rows_w: np.ndarray, count: bool = True) -> np.ndarray:
+        """Hover EE (bit/J), shape (C,), of the candidate moves (see :meth:`metrics`)."""
+        capacity, power = self.metrics(ks, rows_w)
+        if count:
+            self.n_evaluations += ks.shape[0]
+        return capacity / power
+
+
+# ============================================================================================== local search
+class _Deadline:
+    """Wall-clock deadline that remembers whether it ever stopped the search."""
+
+    def __init__(self, at_s: float) -> None:
+        self.at_s = at_s
+        self.hit = False
+
+    def expired(self) -> bool:
+        if time.perf_counter() > self.at_s:
+            self.hit = True
+        return self.hit
+
+
+def _feasible(candidates_xy: np.ndarray, ks: np.ndarray, aebs_xy: np.ndarray, min_sep_m: float) -> np.ndarray:
+    """(C,) bool: candidate c keeps AeBS ks[c] >= min_sep_m from every OTHER AeBS."""
+    if min_sep_m <= 0.0:
+        return np.ones(candidates_xy.shape[0], dtype=bool)
+    diff = candidates_xy[:, None, :] - aebs_xy[None, :, :]
+    dist2 = np.einsum("cmk,cmk->cm", diff, diff)
+    dist2[np.arange(ks.shape[0]), ks] = np.inf  # its own old position does not count
+    return np.all(dist2 >= min_sep_m**2, axis=1)
+
+
+def _site_swap(
+    ev: _MoveEvaluator,
+    sites_xy: np.ndarray,
+    site_rows_w: np.ndarray,
+    config: AeBSConfig,
+    rng: np.random.Generator,
+    deadline: _Deadline,
+) -> bool:
+    """Move one AeBS at a time (random order) to its best candidate site, until a full pass changes nothing.
+
+    All sites of one AeBS are scored in one batched call. Returns whether EE improved.
+    """
+    n = ev.n_aebs
+    n_sites = sites_xy.shape[0]
+    start_ee = ev.ee
+    for _ in range(_MAX_ROUNDS):
+        moved = False
+        for k in rng.permutation(n):
+            if deadline.expired():
+                return ev.ee > start_ee
+            ks = np.full(n_sites, k)
+            ok = np.flatnonzero(_feasible(sites_xy, ks, ev.aebs_xy, config.min_separation_m))
+            if ok.size == 0:
+                continue
+            ee = ev.evaluate_one(int(k), site_rows_w[k, ok])
+            best = int(np.argmax(ee))
+            if ee[best] > ev.ee * (1.0 + _REL_IMPROVEMENT):
+                s = ok[best]
+                ev.move(int(k), sites_xy[s], site_rows_w[k, s])
+                moved = True
+        if not moved:
+            break
+    return ev.ee > start_ee
+
+
+def _pattern_search(ev: _MoveEvaluator, config: AeBSConfig, deadline: _Deadline) -> bool:
+    """Best-improvement compass search: all M x 8 moves of the current step in one batched call.
+
+    The best improving move is taken and the step kept; without one the step is halved, 50 m -> 3.125 m.
+    Returns whether EE improved.
+    """
+    n = ev.n_aebs
+    ks = np.repeat(np.arange(n), _DIRECTIONS.shape[0])
+    dirs = np.tile(_DIRECTIONS, (n, 1))
+    start_ee = ev.ee
+    step_m = _PATTERN_STEP_START_M
+    while step_m >= _PATTERN_STEP_MIN_M and not deadline.expired():
+        cand_xy = np.clip(ev.aebs_xy[ks] + step_m * dirs, 0.0, config.area_m)
+        ok = np.flatnonzero(_feasible(cand_xy, ks, ev.aebs_xy, config.min_separation_m))
+        improved = False
+        if ok.size:
+            rows_w = ev.rows(ks[ok], cand_xy[ok])
+            ee = ev.evaluate(ks[ok], rows_w)
+            best = int(np.argmax(ee))
+            if ee[best] > ev.ee * (1.0 + _REL_IMPROVEMENT):
+                c = ok[best]
+                ev.move(int(ks[c]), cand_xy[c], rows_w[best])
+                improved = True
+        if not improved:
+            step_m *= 0.5
+    return ev.ee > start_ee
+
+
+def _local_search(
+    ev: _MoveEvaluator,
+    sites_xy: np.ndarray,
+    site_rows_w: np.ndarray,
+    config: AeBSConfig,
+    rng: np.random.Generator,
+    deadline: _Deadline,
+) -> None:
+    """Site-swap, then pattern search, then site-swap (ENV_SPEC §5), repeated while the pair still improves."""
+    _site_swap(ev, sites_xy, site_rows_w, config, rng, deadline)
+    for _ in range(_MAX_ROUNDS):
+        if deadline.expired():
+            return
+        improved = _pattern_search(ev, config, deadline)
+        improved = _site_swap(ev, sites_xy, site_rows_w, config, rng, deadline) or improved
+        if not improved:
+            return
+
+
+def _candidate_sites(ue_xy: np.ndarray, config: AeBSConfig) -> np.ndarray:
+    """Site-swap candidates: every UE position plus a 21 x 21 grid over the area (U + 441 sites)."""
+    axis = np.linspace(0.0, config.area_m, _GRID_SIDE)
+    gx, gy = np.meshgrid(axis, axis, indexing="ij")
+    grid = np.stack([gx.ravel(), gy.ravel()], axis=1)
+    return np.concatenate([np.clip(ue_xy, 0.0, config.area_m), grid])
+
+
+# ============================================================================================== optimized reference
+@dataclass(frozen=True)
+class OptimizationResult:
+    """What :func:`optimize_layout` found and what it cost."""
+
+    layout: np.ndarray  #: (M, 2) best layout found, m
+    energy_efficiency: float  #: its hover EE, bit/J (re-evaluated with evaluate_deployment)
+    n_evaluations: int  #: candidate layouts scored, all starts together
+    wall_time_s: float  #: wall-clock time of the whole search, s
+    cpu_time_s: float  #: CPU time of this process during the search, s (robust to a busy machine)
+    n_starts: int  #: starts completed (== budget unless the time limit hit)
+    timed_out: bool  #: True if time_limit_s stopped the search early
+    start_kinds: tuple[str, ...] = field(default_factory=tuple)  #: "kmeans" | "random" | "ue_subset" | "kick"
+    start_initial_ee: tuple[float, ...] = field(default_factory=tuple)  #: EE (bit/J) of each start's initial layout
+    start_ee: tuple[float, ...] = field(default_factory=tuple)  #: EE (bit/J) after each start's local search
+    history: tuple[tuple[float, int, float], ...] = field(default_factory=tuple)
+    """(elapsed s, evaluations so far, best EE so far in bit/J) after each start."""
+
+
+def _start_layout(
+    kind: str, ue: np.ndarray, config: AeBSConfig, rng: np.random.Generator, incumbent: np.ndarray | None
+) -> np.ndarray:
+    """The initial layout of one start of :func:`optimize_layout`."""
+    if kind == "kmeans":
+        return kmeans_layout(ue, config, rng)
+    if kind == "random":
+        return random_layout(config, rng)
+    if kind == "ue_subset":  # hover above M distinct UEs: the shape of the degenerate optimum (ENV_SPEC §5)
+        idx = rng.choice(ue.shape[0], size=config.n_aebs, replace=ue.shape[0] < config.n_aebs)
+        return _separate(ue[idx], config, rng)
+    # "kick" (iterated local search): relocate 1-3 AeBSs of the best layout so far, each to a random UE
+    # position or a uniform point. Small kicks keep the good part of a local optimum and let the local search
+    # re-balance the rest, which beats fresh restarts per unit of time.
+    assert incumbent is not None
+    xy = incumbent.copy()
+    n_kick = int(rng.integers(1, min(_MAX_KICK, config.n_aebs) + 1))
+    idx = rng.choice(config.n_aebs, size=n_kick, replace=False)
+    to_ue = rng.random(n_kick) < 0.5
+    xy[idx] = np.where(
+        to_ue[:, None], ue[rng.integers(0, ue.shape[0], size=n_kick)], rng.uniform(0.0, config.area_m, (n_kick, 2))
+    )
+    return _separate(xy, config, rng)
+
+
+def _start_kind(i: int) -> str:
+    """Start 0 is k-means, starts 1-7 alternate random layouts and random UE subsets, the rest are kicks."""
+    if i == 0:
+        return "kmeans"
+    if i < _N_DIVERSE_STARTS:
+        return "random" if i % 2 == 1 else "ue_subset"
+    return "kick"
+
+
+def optimize_layout(
+    ue_xy: np.ndarray,
+    tx_power_w: np.ndarray,
+    config: AeBSConfig,
+    rng: RngLike,
+    budget: int = 128,
+    time_limit_s: float | None = 60.0,
+) -> OptimizationResult:
+    """Multi-start local search for the hover-EE-maximising layout: the upper-bound reference of ENV_SPEC §5.
+
+    Starts ("budget" of them): start 0 from k-means, starts 1-7 alternately from uniform random layouts and
+    from random subsets of M UE positions (the spec's 8 starts), every further start from a *kick* of the best
+    layout so far (1-3 AeBSs relocated to random UE positions / uniform points: iterated local search).
+    Each start runs site-swap (move one AeBS at a time to the best of the U UE positions + a 21 x 21 grid,
+    all candidates scored in one batched call), then an 8-direction pattern search (step 50 m halved to
+    3.125 m, all M x 8 moves in one batched call), then site-swap again; pattern + swap repeat while they
+    still improve. Every move keeps all AeBSs inside the area and >= ``min_separation_m`` apart. The result is
+    a lower bound on the true optimum (a local search).
+
+    Args:
+        ue_xy: (U, 2) UE positions, m.
+        tx_power_w: (M,) transmit powers, W (M = config.n_aebs).
+        config: model parameters (scenario, N_b, ...); the objective is Eq. (12) at V = 0.
+        rng: numpy Generator (or int seed / None) driving the start layouts and the move order.
+        budget: number of starts, i.e. of local searches (int >= 1). ``budget=8`` is the spec's best-of-8
+            (~3.85x random on the §5 urban setting, < 1 s); the default 128 (8 starts + 120 kicks) reaches
+            ~4.1x random in ~7 s of CPU on one core (see benchmarks/bench_references.py); doubling it
+            gains < 1 %.
+        time_limit_s: wall-clock cap in s (finite > 0), or None for none. Checked between moves, so the
+            search stops within one batched move of it and returns the best layout so far (``timed_out``).
+
+    Returns:
+        :class:`OptimizationResult`.
+
+    Raises:
+        ValueError: on bad shapes / non-finite inputs (naming the parameter), or a bad ``budget`` /
+            ``time_limit_s``.
+    """
+    cfg = _check_config(config)
+    ue = _check_points("ue_xy", ue_xy)
+    tx = _check_tx(tx_power_w, cfg)
+    if isinstance(budget, bool) or not isinstance(budget, (int, np.integer)) or budget < 1:
+        raise ValueError(f"budget (number of starts) must be an int >= 1, got {budget!r}")
+    if time_limit_s is not None and (
+        isinstance(time_limit_s, bool)
+        or not isinstance(time_limit_s, (int, float, np.floating, np.integer))
+        or not math.isfinite(time_limit_s)
+        or time_limit_s <= 0
+    ):
+        raise ValueError(f"time_limit_s must be a finite number > 0 (seconds) or None, got {time_limit_s!r}")
+    gen = _as_rng(rng)
+
+    t0 = time.perf_counter()
+    cpu0 = time.process_time()
+    deadline = _Deadline(t0 + time_limit_s if time_limit_s is not None else math.inf)
+    sites_xy = _candidate_sites(ue, cfg)
+    # Received-power rows of every AeBS (its own P_m) at every site, computed once: (M, S, U).
+    site_rows_w = received_power_w(
+        np.broadcast_to(sites_xy, (cfg.n_aebs,) + sites_xy.shape), ue, np.repeat(tx[:, None], len(sites_xy), 1), cfg
+    )
+
+    best_xy: np.ndarray | None = None
+    best_ee = -math.inf
+    n_evals = 0
+    kinds: list[str] = []
+    initial_ees: list[float] = []
+    final_ees: list[float] = []
+    history: list[tuple[float, int, float]] = []
+    for i in range(int(budget)):
+        if i > 0 and deadline.expired():
+            break
+        kind = _start_kind(i)
+        ev = _MoveEvaluator(ue, tx, cfg, _start_layout(kind, ue, cfg, gen, best_xy))
+        initial_ees.append(ev.ee)
+        _local_search(ev, sites_xy, site_rows_w, cfg, gen, deadline)
+        n_evals += ev.n_evaluations + 1  # + the start layout itself
+        kinds.append(kind)
+        final_ees.append(ev.ee)
+        if ev.ee > best_ee:
+            best_ee, best_xy = ev.ee, ev.aebs_xy.copy()
+        history.append((time.perf_counter() - t0, n_evals, best_ee))
+
+    assert best_xy is not None
+    # Report the reference physics' number, not the fast evaluator's (they agree to rounding).
+    ee = float(evaluate_deployment(best_xy, ue, tx, cfg).energy_efficiency)
+    return OptimizationResult(
+        layout=best_xy,
+        energy_efficiency=ee,
+        n_evaluations=n_evals,
+        wall_time_s=time.perf_counter() - t0,
+        cpu_time_s=time.process_time() - cpu0,
+        n_starts=len(final_ees),
+        timed_out=deadline.hit,
+        start_kinds=tuple(kinds),
+        start_initial_ee=tuple(initial_ees),
+        start_ee=tuple(final_ees),
+        history=tuple(history),
+    )
+
+
+def optimized_layout(
+    ue_xy: np.ndarray,
+    tx_power_w: np.ndarray,
+    config: AeBSConfig,
+    rng: RngLike,
+    budget: int = 128,
+    time_limit_s: float | None = 60.0,
+) -> np.ndarray:
+    """The layout (M, 2) of :func:`optimize_layout` (same arguments); use that function for EE and cost."""
+    return optimize_layout(ue_xy, tx_power_w, config, rng, budget=budget, time_limit_s=time_limit_s).layout
