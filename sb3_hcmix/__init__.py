@@ -1,0 +1,24 @@
+"""Value-factorised multi-agent DDPG (HCMIX/QMIX/VDN-DDPG) for Stable-Baselines3 on the multi-AeBS env."""
+
+from sb3_hcmix.hcmix import HCMIXDDPG, QMIXDDPG, VDNDDPG, HCMIXPolicy, export_actor
+from sb3_hcmix.mixers import MIXER_NAMES, HGCNMixer, QMixer, VDNMixer, make_mixer
+from sb3_hcmix.presets import PRESETS, get_preset
+from sb3_hcmix.utils import set_torch_threads
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "HCMIXDDPG",
+    "QMIXDDPG",
+    "VDNDDPG",
+    "HCMIXPolicy",
+    "export_actor",
+    "MIXER_NAMES",
+    "HGCNMixer",
+    "QMixer",
+    "VDNMixer",
+    "make_mixer",
+    "PRESETS",
+    "get_preset",
+    "set_torch_threads",
+]

@@ -1,0 +1,176 @@
+"""One registry for every algorithm the project compares: build a model from a name, a config and hyperparameters.
+
+The experiments (``sb3_hcmix.experiments``) and the tuning studies (``tuning``) both go through
+:func:`build_model`, so an algorithm is configured the same way everywhere.
+
+A hyperparameter set is a flat dict of the SB3 constructor's keyword arguments plus three keys of our own:
+
+- ``net_arch``: list of hidden sizes, put into ``policy_kwargs["net_arch"]``;
+- ``noise_std``: standard deviation of Gaussian action noise (0 disables it);
+- ``policy_kwargs``: merged with the above (HCMIX-DDPG's mixer sizes live here).
+"""
+
+from __future__ import annotations
+
+import copy
+from typing import Any
+
+import numpy as np
+from stable_baselines3 import DDPG, SAC, TD3
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.noise import NormalActionNoise
+
+from env import AeBSConfig, MultiAeBSJointEnv
+
+#: The paper's four multi-agent algorithms (Figs. 3–7 compare these).
+PAPER_ALGOS = ("hcmix", "qmix", "vdn", "iddpg")
+#: Stock single-agent SB3 algorithms on the joint env (centralised baselines).
+CENTRALIZED_ALGOS = ("ddpg", "td3", "sac")
+ALGOS = PAPER_ALGOS + CENTRALIZED_ALGOS
+MIXER_OF = {"hcmix": "hgcn", "qmix": "qmix", "vdn": "vdn"}
+DISPLAY_NAMES = {
+    "hcmix": "HCMIX-DDPG",
+    "qmix": "QMIX-DDPG",
+    "vdn": "VDN-DDPG",
+    "iddpg": "IDDPG",
+    "ddpg": "DDPG (joint)",
+    "td3": "TD3 (joint)",
+    "sac": "SAC (joint)",
+}
+
+_COMMON_DEFAULT: dict[str, Any] = {
+    "learning_rate": 1e-3,
+    "buffer_size": 100_000,
+    "learning_starts": 1_000,
+    "batch_size": 256,
+    "tau": 0.005,
+    "gamma": 0.95,
+    "train_freq": 1,
+    "gradient_steps": 1,
+    "net_arch": [64, 64],
+}
+
+#: Paper Table 2 (hidden [64, 64] ReLU, Adam lr 0.01 / 0.01, tau 0.5, eps 0.1, replay 10,000, batch 256).
+_PAPER: dict[str, Any] = {
+    "learning_rate": 0.01,
+    "buffer_size": 10_000,
+    "batch_size": 256,
+    "tau": 0.5,
+    "net_arch": [64, 64],
+    "noise_std": 0.1,
+}
+
+_PRESETS: dict[str, dict[str, dict[str, Any]]] = {
+    "default": {
+        "hcmix": {**_COMMON_DEFAULT, "noise_std": 0.1},
+        "qmix": {**_COMMON_DEFAULT, "noise_std": 0.1},
+        "vdn": {**_COMMON_DEFAULT, "noise_std": 0.1},
+        "iddpg": {**_COMMON_DEFAULT, "noise_std": 0.1},
+        "ddpg": {**_COMMON_DEFAULT, "noise_std": 0.1},
+        "td3": {**_COMMON_DEFAULT, "noise_std": 0.1},
+        "sac": {**_COMMON_DEFAULT},
+    },
+    "paper": {
+        "hcmix": {**_PAPER, "epsilon": 0.1},
+        "qmix": {**_PAPER, "epsilon": 0.1},
+        "vdn": {**_PAPER, "epsilon": 0.1},
+        "iddpg": dict(_PAPER),
+        "ddpg": dict(_PAPER),
+        "td3": dict(_PAPER),
+        "sac": {k: v for k, v in _PAPER.items() if k != "noise_std"},
+    },
+}
+
+
+def check_algo(algo: str) -> str:
+    if algo not in ALGOS:
+        raise ValueError(f"algo must be one of {list(ALGOS)}, got {algo!r}")
+    return algo
+
+
+def preset_hyperparams(algo: str, preset: str = "default") -> dict[str, Any]:
+    """A copy of the named built-in preset ("default" or "paper"), or of a tuned preset shipped in ``tuning/presets``."""
+    check_algo(algo)
+    if preset in _PRESETS:
+        return copy.deepcopy(_PRESETS[preset][algo])
+    if preset == "tuned":
+        from tuning.presets import load_tuned_preset
+
+        return load_tuned_preset(algo)
+    raise ValueError(f"preset must be one of {sorted(_PRESETS) + ['tuned']}, got {preset!r}")
+
+
+def build_model(
+    algo: str,
+    config: AeBSConfig,
+    hyperparams: dict[str, Any] | None = None,
+    *,
+    seed: int | None = None,
+    n_envs: int = 1,
+    device: str = "auto",
+    tensorboard_log: str | None = None,
+    verbose: int = 0,
+) -> BaseAlgorithm:
+    """Build an untrained model of ``algo`` on ``config``.
+
+    Args:
+        algo: one of :data:`ALGOS`.
+        config: the environment.
+        hyperparams: a hyperparameter set (module docstring); ``None`` means the "default" preset.
+        seed: seed of the model and its env(s).
+        n_envs: parallel env copies (for IDDPG: copies of the whole multi-agent env).
+        device: torch device.
+        tensorboard_log: directory for TensorBoard logs, or ``None``.
+        verbose: SB3 verbosity.
+    """
+    check_algo(algo)
+    if not isinstance(config, AeBSConfig):
+        raise TypeError(f"config must be an AeBSConfig, got {type(config).__name__}")
+    if isinstance(n_envs, bool) or not isinstance(n_envs, int) or n_envs < 1:
+        raise ValueError(f"n_envs must be a positive int, got {n_envs!r}")
+    kwargs = preset_hyperparams(algo) if hyperparams is None else copy.deepcopy(hyperparams)
+    policy_kwargs = dict(kwargs.pop("policy_kwargs", None) or {})
+    if "net_arch" in kwargs:
+        policy_kwargs["net_arch"] = list(kwargs.pop("net_arch"))
+    noise_std = float(kwargs.pop("noise_std", 0.0))
+    common = dict(seed=seed, device=device, tensorboard_log=tensorboard_log, verbose=verbose, policy_kwargs=policy_kwargs)
+
+    if algo == "iddpg":
+        from sb3_hcmix.iddpg import make_iddpg
+
+        _noise(noise_std, 2)  # validates
+        # make_iddpg draws independent noise per agent slot from its sigma.
+        return make_iddpg(config, n_envs=n_envs, action_noise_sigma=noise_std, **common, **kwargs)
+
+    env = make_vec_env(MultiAeBSJointEnv, n_envs=n_envs, seed=seed, env_kwargs={"config": config})
+    action_dim = 2 * config.n_aebs
+    if algo in MIXER_OF:
+        from sb3_hcmix.hcmix import HCMIXDDPG
+
+        kwargs.setdefault("mixer", MIXER_OF[algo])
+        _noise(noise_std, action_dim)  # validates
+        return HCMIXDDPG("MlpPolicy", env, action_noise_sigma=noise_std, **common, **kwargs)
+    if algo == "sac":
+        if noise_std:
+            raise ValueError("noise_std does not apply to SAC (it explores with its own stochastic policy)")
+        return SAC("MlpPolicy", env, **common, **kwargs)
+    algo_class = {"ddpg": DDPG, "td3": TD3}[algo]
+    return algo_class("MlpPolicy", env, action_noise=_noise(noise_std, action_dim), **common, **kwargs)
+
+
+def load_model(algo: str, path: str, device: str = "auto") -> BaseAlgorithm:
+    """Load a model saved by ``model.save(path)`` for ``algo`` (without an env; predict works)."""
+    check_algo(algo)
+    if algo in MIXER_OF:
+        from sb3_hcmix.hcmix import HCMIXDDPG
+
+        return HCMIXDDPG.load(path, device=device)
+    cls = {"iddpg": DDPG, "ddpg": DDPG, "td3": TD3, "sac": SAC}[algo]
+    return cls.load(path, device=device)
+
+
+def _noise(std: float, dim: int) -> NormalActionNoise | None:
+    if std < 0 or not np.isfinite(std):
+        raise ValueError(f"noise_std must be a finite number >= 0, got {std!r}")
+    return NormalActionNoise(np.zeros(dim), np.full(dim, std)) if std > 0 else None

@@ -1,0 +1,491 @@
+"""``sb3-hcmix``: train, evaluate and compare AeBS-deployment algorithms, and regenerate the paper's figures.
+
+Which algorithm deploys AeBSs best, and by how much? ::
+
+    sb3-hcmix compare --preset quick            # ~10 min on 2 cores: table + CSV/JSON + plots in results/compare-quick
+    sb3-hcmix compare --preset paper --workers 8
+    sb3-hcmix reproduce fig4 --preset quick     # one of the paper's figures (fig3 ... fig7, or all)
+    sb3-hcmix train --algo hcmix --timesteps 5000 --seed 0 --out runs/hcmix-s0
+    sb3-hcmix evaluate runs/hcmix-s0            # ENV_SPEC §9 metrics + random / k-means / optimized references
+
+Every command is resumable: rerunning it skips finished runs and redoes unfinished ones. ``--workers W`` runs
+independent runs in W processes; ``--storage URL`` shares one sweep between machines (run the same command on each).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import os
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from env import SCENARIOS, AeBSConfig
+from env.config import ETA_MODES, PC_MODES
+from sb3_hcmix.algorithms import ALGOS, CENTRALIZED_ALGOS, DISPLAY_NAMES, PAPER_ALGOS
+
+PROG = "sb3-hcmix"
+
+#: AeBSConfig fields with their own option: (field, type, help). Any other field: ``--env-set FIELD=VALUE``.
+CONFIG_OPTIONS: tuple[tuple[str, type, str], ...] = (
+    ("scenario", str, f"channel scenario, Table 3 ({', '.join(SCENARIOS)})"),
+    ("n_aebs", int, "number of AeBSs M (Fig. 4 sweeps 8-14)"),
+    ("n_ues", int, "number of UEs (Fig. 3)"),
+    ("n_beams", int, "mmWave beams per AeBS N_b (Fig. 6)"),
+    ("tx_power_mean_w", float, "mean transmit power per AeBS, W (Fig. 7)"),
+    ("tx_power_std_w", float, "standard deviation of the transmit power, W"),
+    ("max_steps", int, "steps per episode"),
+    ("ue_seed", int, "seed of the (fixed) UE layout"),
+    ("resample_ues", bool, "draw a new UE layout every episode"),
+    ("dt_s", float, "duration of one step, s"),
+    ("max_step_m", float, "largest move per axis and step, m"),
+    ("min_separation_m", float, "minimum AeBS separation (C4), m"),
+    ("obs_range_m", float, "observation range, m"),
+    ("altitude_m", float, "AeBS altitude, m"),
+    ("gain_tx_dbi", float, "transmit antenna gain, dBi"),
+    ("gain_rx_dbi", float, "receive antenna gain, dBi"),
+    ("noise_figure_db", float, "receiver noise figure, dB"),
+    ("pc_mode", str, f"communication-power reading of Eq. (10) ({', '.join(PC_MODES)})"),
+    ("eta_mode", str, f"resource share of Eq. (7) ({', '.join(ETA_MODES)})"),
+    ("collision_penalty", float, "reward penalty per attempted colliding pair"),
+    ("boundary_penalty", float, "reward penalty per 100 m clipped at the area boundary"),
+)
+_CONFIG_FIELDS = {f.name for f in dataclasses.fields(AeBSConfig)}
+
+
+def _flag(field: str) -> str:
+    return "--" + field.replace("_", "-")
+
+
+# ============================================================================================== argument types
+def _int_type(minimum: int) -> Any:
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be an integer, got {text!r}") from None
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f"must be an integer >= {minimum}, got {value}")
+        return value
+
+    parse.__name__ = f"int>={minimum}"
+    return parse
+
+
+positive_int = _int_type(1)
+non_negative_int = _int_type(0)
+
+
+def positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
+    if not math.isfinite(value) or value <= 0:
+        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text!r}")
+    return value
+
+
+def _number(kind: type) -> Any:
+    def parse(text: str) -> Any:
+        try:
+            return kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be {'an integer' if kind is int else 'a number'}, got {text!r}") from None
+
+    parse.__name__ = kind.__name__
+    return parse
+
+
+def algo_list(text: str) -> list[str]:
+    """``hcmix,qmix`` / ``all`` / ``paper`` / ``centralized`` -> algorithm names (validated)."""
+    out: list[str] = []
+    for token in (t.strip() for t in text.split(",")):
+        if not token:
+            continue
+        if token == "all":
+            out.extend(ALGOS)
+        elif token == "paper":
+            out.extend(PAPER_ALGOS)
+        elif token == "centralized":
+            out.extend(CENTRALIZED_ALGOS)
+        elif token in ALGOS:
+            out.append(token)
+        else:
+            raise argparse.ArgumentTypeError(
+                f"unknown algorithm {token!r} (choose from {', '.join(ALGOS)}, or all / paper / centralized)"
+            )
+    if not out:
+        raise argparse.ArgumentTypeError("needs at least one algorithm")
+    return out
+
+
+# ============================================================================================== option groups
+def add_config_options(parser: argparse.ArgumentParser) -> None:
+    """One option per useful AeBSConfig field (validated by AeBSConfig itself), plus ``--env-set``."""
+    g = parser.add_argument_group("environment (AeBSConfig; default: the preset's / the paper's defaults)")
+    defaults = AeBSConfig()
+    for field, kind, text in CONFIG_OPTIONS:
+        default = getattr(defaults, field)
+        if kind is bool:
+            g.add_argument(_flag(field), dest=f"cfg_{field}", action=argparse.BooleanOptionalAction, default=None,
+                           help=f"{text} (default {default})")
+        else:
+            g.add_argument(_flag(field), dest=f"cfg_{field}", type=_number(kind) if kind is not str else str,
+                           default=None, metavar=kind.__name__.upper(), help=f"{text} (default {default})")
+    g.add_argument("--env-set", dest="env_set", action="append", default=[], metavar="FIELD=VALUE",
+                   help="any other AeBSConfig field (value parsed as JSON), repeatable, e.g. --env-set pilot_ratio=1e-3")
+
+
+def config_overrides(args: argparse.Namespace, parser: argparse.ArgumentParser) -> dict[str, Any]:
+    """The AeBSConfig fields set on the command line (``--env-set`` first, named options win)."""
+    data: dict[str, Any] = {}
+    for item in getattr(args, "env_set", []) or []:
+        if "=" not in item:
+            parser.error(f"argument --env-set: expected FIELD=VALUE, got {item!r}")
+        key, raw = item.split("=", 1)
+        key = key.strip().replace("-", "_")
+        if key not in _CONFIG_FIELDS:
+            parser.error(f"argument --env-set: unknown AeBSConfig field {key!r} (known: {', '.join(sorted(_CONFIG_FIELDS))})")
+        try:
+            data[key] = json.loads(raw)
+        except json.JSONDecodeError:
+            data[key] = raw  # a bare string, e.g. scenario=urban
+    for field, _kind, _text in CONFIG_OPTIONS:
+        value = getattr(args, f"cfg_{field}", None)
+        if value is not None:
+            data[field] = value
+    return data
+
+
+def validate_config(data: dict[str, Any], parser: argparse.ArgumentParser, base: dict[str, Any] | None = None) -> None:
+    """Build the AeBSConfig once so that a bad value is an argparse error naming the option (exit code 2)."""
+    try:
+        AeBSConfig.from_dict({**(base or {}), **data})
+    except (ValueError, TypeError) as exc:
+        msg = str(exc)
+        named = [f for f in data if f in msg]
+        if named:
+            field = max(named, key=len)  # the most specific field name in the message
+            option = _flag(field) if any(f == field for f, *_ in CONFIG_OPTIONS) else f"--env-set {field}"
+            parser.error(f"argument {option}: {msg}")
+        parser.error(f"invalid environment configuration: {msg}")
+
+
+def add_experiment_options(parser: argparse.ArgumentParser, command: str) -> None:
+    """Options shared by ``compare`` and ``reproduce``."""
+    from sb3_hcmix.experiments.sweeps import PRESETS, describe_preset
+
+    default_algos = "hcmix,qmix,vdn,iddpg,ddpg" if command == "compare" else "hcmix,qmix,vdn,iddpg"
+    g = parser.add_argument_group("experiment")
+    g.add_argument("--preset", choices=sorted(PRESETS), default="quick",
+                   help="budget: " + " | ".join(describe_preset(p) for p in PRESETS.values()))
+    g.add_argument("--algos", type=algo_list, default=None, metavar="A,B,...",
+                   help=f"algorithms, comma-separated, from {', '.join(ALGOS)} (or all / paper / centralized); "
+                        f"default {default_algos}")
+    g.add_argument("--seeds", type=positive_int, default=None, metavar="K",
+                   help="training seeds per algorithm and setting (default: the preset's)")
+    g.add_argument("--timesteps", type=positive_int, default=None, metavar="N",
+                   help="environment steps per run (default: the preset's)")
+    g.add_argument("--hyperparams", default=None, metavar="default|paper|tuned|FILE.json",
+                   help="hyperparameter set: built-in default, the paper's Table 2, the tuned presets, or a JSON file "
+                        "(one dict for every algorithm, or {algo: dict})")
+    g.add_argument("--eval-episodes", type=positive_int, default=None, metavar="N",
+                   help="deterministic evaluation episodes per run (default 10, ENV_SPEC §9)")
+    g.add_argument("--no-optimizer", dest="optimizer", action="store_false",
+                   help="skip the (slow) optimized-layout reference; 'fraction of optimized' is then blank")
+    g.add_argument("--out", default=None, metavar="DIR",
+                   help=f"output directory (default results/{command}-<preset>)")
+    w = parser.add_argument_group("parallelism and resumption")
+    w.add_argument("--workers", type=positive_int, default=1, metavar="W",
+                   help="worker processes on this machine, one torch thread each (default 1)")
+    w.add_argument("--storage", default=None, metavar="URL_OR_PATH",
+                   help="share the sweep between machines through an Optuna storage: a database URL "
+                        "(postgresql://user:pw@host/db, mysql://..., sqlite:///file.db) or a journal file "
+                        "(.journal/.log) on a shared filesystem; run the same command on each machine. Run "
+                        "directories are written under --out of the machine that ran them (use a shared "
+                        "filesystem to collect the models; metrics also go into the storage, so every machine's "
+                        "table is complete)")
+    w.add_argument("--study-name", default=None, help="study name in --storage (default: derived from the sweep)")
+    w.add_argument("--stale-after", dest="stale_after_s", type=positive_float, default=600.0, metavar="SECONDS",
+                   help="--storage: a running run without heartbeat for this long counts as dead and is redone")
+    w.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
+                   help="progress bars (default: on a terminal only)")
+    add_config_options(parser)
+
+
+# ============================================================================================== parser
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n\n")[0],
+                                     epilog=__doc__.split("\n\n", 1)[1],
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--version", action="version", version=f"{PROG} {_version()}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+
+    # ---------------------------------------------------------------- train
+    p = sub.add_parser("train", help="train one algorithm on one configuration (one run directory)",
+                       description="Train one algorithm, evaluate it (ENV_SPEC §9) and save model, metrics and "
+                                   "config into --out atomically. Rerunning with the same options skips a finished "
+                                   "run; an unfinished directory is redone.")
+    p.add_argument("--algo", required=True, choices=list(ALGOS),
+                   help="; ".join(f"{a}: {DISPLAY_NAMES[a]}" for a in ALGOS))
+    p.add_argument("--timesteps", type=positive_int, default=5000, metavar="N", help="environment steps (default 5000)")
+    p.add_argument("--seed", type=non_negative_int, default=0, help="training seed (default 0)")
+    p.add_argument("--out", required=True, metavar="DIR", help="run directory to create")
+    p.add_argument("--hyperparams", default="default", metavar="default|paper|tuned|FILE.json",
+                   help="hyperparameter set (default: default)")
+    p.add_argument("--eval-episodes", type=positive_int, default=10, metavar="N",
+                   help="deterministic evaluation episodes (default 10)")
+    p.add_argument("--eval-seed", type=non_negative_int, default=None, metavar="S",
+                   help="reset seed of the first evaluation episode (default 100000)")
+    p.add_argument("--curve-every", type=non_negative_int, default=None, metavar="N",
+                   help="environment steps between learning-curve evaluations (default: timesteps / 10; 0: none)")
+    p.add_argument("--force", action="store_true", help="retrain even if --out holds a finished run")
+    p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
+                   help="progress bar (default: on a terminal only)")
+    add_config_options(p)
+
+    # ---------------------------------------------------------------- evaluate
+    p = sub.add_parser("evaluate", help="evaluate a trained run directory against the references",
+                       description="Deployment EE, episode EE, capacity and energy (ENV_SPEC §9) of the model in DIR "
+                                   "on deterministic episodes, with the random / k-means / optimized layouts on the "
+                                   "same UE layouts and transmit powers. Writes DIR/evaluation.json.")
+    p.add_argument("run_dir", metavar="DIR", help="a run directory written by train / compare / reproduce")
+    p.add_argument("--episodes", type=positive_int, default=None, metavar="N",
+                   help="evaluation episodes (default: the run's)")
+    p.add_argument("--eval-seed", type=non_negative_int, default=None, metavar="S",
+                   help="reset seed of the first episode (default: the run's)")
+    p.add_argument("--random-layouts", type=positive_int, default=500, metavar="N",
+                   help="random layouts averaged for the random reference (default 500)")
+    p.add_argument("--optimizer-budget", type=positive_int, default=8, metavar="STARTS",
+                   help="starts of the layout optimizer (default 8, ENV_SPEC §5)")
+    p.add_argument("--optimizer-time-limit", type=positive_float, default=60.0, metavar="SECONDS",
+                   help="time cap of one optimizer run (default 60)")
+    p.add_argument("--no-optimizer", dest="optimizer", action="store_false", help="skip the optimized reference")
+    p.add_argument("--json", action="store_true", help="print the result as JSON instead of a table")
+
+    # ---------------------------------------------------------------- compare
+    p = sub.add_parser("compare", help="train every algorithm on one configuration and print one table",
+                       description="Train every algorithm (default: the paper's four + DDPG on the joint env) for "
+                                   "several seeds on one configuration, evaluate, and print per algorithm: deployment "
+                                   "EE mean ± 95% CI, episode EE, capacity, energy, fraction of the optimized layout, "
+                                   "normalised score vs random/k-means, training time. Writes compare.csv/json, "
+                                   "learning_curves.png, deployment_ee.png and deployment_maps.png to --out.")
+    add_experiment_options(p, "compare")
+
+    # ---------------------------------------------------------------- reproduce
+    from sb3_hcmix.experiments.sweeps import FIGURES
+
+    p = sub.add_parser("reproduce", help="regenerate the paper's result figures (fig3 ... fig7, all)",
+                       description="The paper's sweeps with its four algorithms: "
+                                   + "; ".join(f"{f.name}: {f.title} ({f.x_field} in {list(f.x_values)}"
+                                               + (f" x {f.series_field} in {list(f.series_values)}" if f.series_field
+                                                  else "") + ")" for f in FIGURES.values())
+                                   + ". Writes <fig>.png (paper layout), <fig>_deployment.png, <fig>.csv, <fig>.json.")
+    p.add_argument("figures", nargs="+", choices=[*FIGURES, "all"], metavar="FIGURE",
+                   help=f"one or more of {', '.join(FIGURES)}, or all")
+    p.add_argument("--plot-metric", choices=("episode", "deployment"), default="episode",
+                   help="what <fig>.png shows: episode means with flight (the paper's quantity, default) or the "
+                        "final deployment")
+    add_experiment_options(p, "reproduce")
+
+    # ---------------------------------------------------------------- tune
+    _add_tune_parser(sub)
+    return parser
+
+
+def _add_tune_parser(sub: Any) -> None:
+    """``tune``: the tuning package's own options, or a stub that explains why it is unavailable."""
+    try:
+        from tuning.cli import add_tune_arguments
+    except Exception as exc:  # ImportError, or a half-written module: keep the rest of the CLI usable
+        p = sub.add_parser("tune", help="tune hyperparameters with Optuna (unavailable: see --help)",
+                           description=f"unavailable: the tuning package could not be imported ({exc})")
+        p.add_argument("rest", nargs=argparse.REMAINDER)
+        p.set_defaults(tune_unavailable=f"{type(exc).__name__}: {exc}")
+        return
+    p = sub.add_parser("tune", help="tune hyperparameters of one algorithm with Optuna (resumable, multi-machine)",
+                       description="Run, resume or join an Optuna study; export the best trial as a preset for "
+                                   "--hyperparams tuned / FILE.json.")
+    add_tune_arguments(p)
+
+
+def _version() -> str:
+    try:
+        from sb3_hcmix import __version__
+
+        return __version__
+    except Exception:
+        return "?"
+
+
+# ============================================================================================== commands
+def cmd_train(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    from sb3_hcmix.experiments.runs import (
+        DEFAULT_EVAL_SEED,
+        EvalSettings,
+        TrainSpec,
+        execute_train,
+        is_done,
+        read_json,
+    )
+    from sb3_hcmix.experiments.sweeps import resolve_hyperparams
+
+    overrides = config_overrides(args, parser)
+    validate_config(overrides, parser)
+    try:
+        hp = resolve_hyperparams(args.algo, args.hyperparams)
+    except (ValueError, FileNotFoundError) as exc:
+        parser.error(f"argument --hyperparams: {exc}")
+    curve_every = args.curve_every if args.curve_every is not None else max(1, args.timesteps // 10)
+    ev = EvalSettings(n_episodes=args.eval_episodes,
+                      seed=DEFAULT_EVAL_SEED if args.eval_seed is None else args.eval_seed,
+                      curve_every=curve_every, curve_episodes=min(3, args.eval_episodes))
+    spec = TrainSpec(algo=args.algo, config=AeBSConfig.from_dict(overrides).to_dict(), hyperparams=hp,
+                     hyperparams_source=args.hyperparams, timesteps=args.timesteps, seed=args.seed, eval=ev)
+    out = Path(args.out)
+    if is_done(out) and not args.force:
+        old = read_json(out / "spec.json")
+        if _comparable(old) != _comparable(spec.to_dict()):
+            parser.error(f"argument --out: {out} holds a finished run with different settings; "
+                         "choose another --out or pass --force to replace it")
+        print(f"{out}: already finished (same settings); nothing to do (--force retrains)", file=sys.stderr)
+    metrics = execute_train(spec, out, progress=args.progress, force=args.force)
+    print_run_summary(metrics, out)
+    return 0
+
+
+def _comparable(spec: dict[str, Any]) -> str:
+    return json.dumps(spec, sort_keys=True, default=repr)
+
+
+def print_run_summary(metrics: dict[str, Any], out: Path) -> None:
+    from sb3_hcmix.experiments.tables import fmt
+
+    summary = metrics["evaluation"]["summary"]
+    name = DISPLAY_NAMES.get(metrics["algo"], metrics["algo"])
+
+    def cell(key: str, pattern: str) -> str:
+        s = summary[key]
+        return fmt(s["mean"] if s["mean"] is not None else math.nan,
+                   s["half_width"] if s["half_width"] is not None else math.nan, pattern)
+
+    print(f"{name}, seed {metrics['seed']}, {metrics['timesteps']} env steps, trained in {metrics['train_wall_s']:.0f} s")
+    print(f"  deployment EE {cell('deployment_ee_mbit_per_j', '{:.3f}')} Mbit/J; "
+          f"episode EE {cell('episode_ee_mbit_per_j', '{:.3f}')} Mbit/J; "
+          f"capacity {cell('episode_capacity_mbps', '{:,.0f}')} Mbit/s; "
+          f"energy {cell('episode_power_w', '{:,.0f}')} J/step  (mean ± 95% CI over evaluation episodes)")
+    print(f"  saved in {out} (model.zip, metrics.json, config.json); references: {PROG} evaluate {out}")
+
+
+def cmd_evaluate(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    from sb3_hcmix.experiments.evaluate import evaluate_run_dir, print_evaluation
+
+    run_dir = Path(args.run_dir)
+    try:
+        doc = evaluate_run_dir(run_dir, episodes=args.episodes, eval_seed=args.eval_seed,
+                               n_random_layouts=args.random_layouts,
+                               optimizer_budget=args.optimizer_budget if args.optimizer else None,
+                               optimizer_time_limit_s=args.optimizer_time_limit)
+    except FileNotFoundError as exc:
+        parser.error(f"argument DIR: {exc}")
+    if args.json:
+        print(json.dumps(doc["summary"], indent=1))
+    else:
+        print_evaluation(doc)
+    return 0
+
+
+def _experiment_options(args: argparse.Namespace, parser: argparse.ArgumentParser) -> Any:
+    from sb3_hcmix.experiments.compare import ExperimentOptions
+    from sb3_hcmix.experiments.sweeps import get_preset, resolve_hyperparams
+
+    overrides = config_overrides(args, parser)
+    validate_config(overrides, parser, base=get_preset(args.preset).config)
+    algos = list(dict.fromkeys(args.algos)) if args.algos else None
+    if args.hyperparams is not None:
+        used = algos or (get_preset(args.preset).compare_algos if args.command == "compare" else PAPER_ALGOS)
+        for algo in used:
+            try:
+                resolve_hyperparams(algo, args.hyperparams)
+            except (ValueError, FileNotFoundError) as exc:
+                parser.error(f"argument --hyperparams: {exc}")
+    if args.storage is not None:
+        _check_storage(args.storage, parser)
+    return ExperimentOptions(preset=args.preset, algos=algos, seeds=args.seeds, timesteps=args.timesteps,
+                             config=overrides, hyperparams=args.hyperparams, eval_episodes=args.eval_episodes,
+                             optimizer=args.optimizer, workers=args.workers, storage=args.storage,
+                             study_name=args.study_name, out=args.out, progress=args.progress,
+                             stale_after_s=args.stale_after_s)
+
+
+def _check_storage(storage: str, parser: argparse.ArgumentParser) -> None:
+    """Fail fast (exit 2) on a storage that cannot be opened, before any training starts."""
+    try:
+        from tuning.storage import resolve_storage
+    except ImportError as exc:
+        parser.error(f"argument --storage: needs the tuning package ({exc})")
+    try:
+        resolve_storage(storage, default_path=os.devnull)
+    except (ValueError, OSError) as exc:
+        parser.error(f"argument --storage: {exc}")
+
+
+def cmd_compare(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    from sb3_hcmix.experiments.compare import run_compare
+
+    return run_compare(_experiment_options(args, parser))
+
+
+def cmd_reproduce(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    from sb3_hcmix.experiments.reproduce import parse_figures, run_reproduce
+
+    opts = _experiment_options(args, parser)
+    return run_reproduce(parse_figures(args.figures), opts, metric_kind=args.plot_metric)
+
+
+def cmd_tune(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    reason = getattr(args, "tune_unavailable", None)
+    if reason is not None:
+        print(f"{PROG} tune: error: hyperparameter tuning is not available in this installation "
+              f"(the 'tuning' package could not be imported: {reason})", file=sys.stderr)
+        return 2
+    from tuning.cli import run_tune
+
+    return int(run_tune(args) or 0)
+
+
+COMMANDS = {"train": cmd_train, "evaluate": cmd_evaluate, "compare": cmd_compare, "reproduce": cmd_reproduce,
+            "tune": cmd_tune}
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``sb3-hcmix``; returns the exit status (argparse errors exit with 2)."""
+    from sb3_hcmix.utils import set_torch_threads
+
+    set_torch_threads(None)  # one torch thread unless SB3_HCMIX_TORCH_THREADS says otherwise
+    from sb3_hcmix.experiments.sweeps import sigterm_as_interrupt
+
+    parser = build_parser()
+    args = parser.parse_args(list(argv) if argv is not None else None)
+    sub = parser._subparsers._group_actions[0].choices[args.command]  # type: ignore[union-attr]
+    previous = sigterm_as_interrupt()  # `kill` cleans up like Ctrl-C: no half-written run under its final name
+    try:
+        return COMMANDS[args.command](args, sub)
+    except KeyboardInterrupt:
+        print(f"\n{PROG}: interrupted; finished runs are kept, rerun the same command to resume", file=sys.stderr)
+        return 130
+    finally:
+        if previous is not None:
+            import signal
+
+            signal.signal(signal.SIGTERM, previous)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,168 @@
+"""``sb3-hcmix compare``: train every algorithm on one configuration, evaluate, and answer "which deploys best?".
+
+Outputs under ``out`` (default ``results/compare-<preset>``):
+
+- ``runs/<setting>/<algo>-<hash>/seed<S>/``: one directory per run (model, metrics, config; see
+  :mod:`sb3_hcmix.experiments.runs`), ``references/<setting>/<hash>.json``: the reference layouts;
+- ``compare.csv`` / ``compare.json``: the table (per algorithm: mean and 95 % CI of deployment EE, episode EE,
+  capacity, energy, fraction of the optimized layout, normalised score, training time; then the references);
+- ``learning_curves.png``, ``deployment_ee.png`` (bars with the references as lines), ``deployment_maps.png``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from env import AeBSConfig
+from sb3_hcmix.experiments import plots, tables
+from sb3_hcmix.experiments.runs import EvalSettings, ReferenceSettings, write_json_atomic
+from sb3_hcmix.experiments.sweeps import (
+    Preset,
+    QueueReport,
+    Sweep,
+    collect_results,
+    get_preset,
+    resolve_hyperparams,
+    run_jobs,
+    study_name_for,
+)
+
+
+@dataclass
+class ExperimentOptions:
+    """What ``compare`` and ``reproduce`` share (the CLI fills it; ``None`` means "the preset's value").
+
+    Attributes:
+        preset: ``quick`` or ``paper``.
+        algos: algorithms (None: the command's default).
+        seeds: number of training seeds.
+        timesteps: environment steps per run.
+        config: AeBSConfig overrides on top of the preset's config.
+        hyperparams: ``default`` / ``paper`` / ``tuned`` / a JSON file.
+        eval_episodes: evaluation episodes per run.
+        optimizer: whether to compute the optimized-layout reference (slow).
+        workers: worker processes on this machine.
+        storage: Optuna storage shared with other machines (None: local only).
+        study_name: override of the storage study's name.
+        out: output directory.
+        progress: progress bars (None: only on a terminal).
+        stale_after_s: storage heartbeat age after which a RUNNING run counts as dead.
+    """
+
+    preset: str = "quick"
+    algos: Sequence[str] | None = None
+    seeds: int | None = None
+    timesteps: int | None = None
+    config: Mapping[str, Any] = field(default_factory=dict)
+    hyperparams: str | None = None
+    eval_episodes: int | None = None
+    optimizer: bool = True
+    workers: int = 1
+    storage: str | None = None
+    study_name: str | None = None
+    out: str | Path | None = None
+    progress: bool | None = None
+    stale_after_s: float = 600.0
+
+
+def resolved_settings(opts: ExperimentOptions, preset: Preset) -> tuple[EvalSettings, ReferenceSettings]:
+    """The preset's evaluation / reference settings with the options' overrides."""
+    ev = preset.eval
+    if opts.eval_episodes is not None:
+        ev = dataclasses.replace(ev, n_episodes=opts.eval_episodes, curve_episodes=min(ev.curve_episodes, opts.eval_episodes))
+    refs = preset.references
+    if not opts.optimizer:
+        refs = dataclasses.replace(refs, optimizer_budget=None)
+    return ev, refs
+
+
+def base_config(opts: ExperimentOptions, preset: Preset) -> dict[str, Any]:
+    """The preset's config with the command-line overrides, validated (``ValueError`` names the field)."""
+    return AeBSConfig.from_dict({**preset.config, **dict(opts.config)}).to_dict()
+
+
+def build_compare_sweep(opts: ExperimentOptions) -> tuple[Sweep, dict[str, Any]]:
+    """The jobs of ``compare`` and the settings they were built from (for the run record)."""
+    preset = get_preset(opts.preset)
+    algos = tuple(opts.algos) if opts.algos else preset.compare_algos
+    n_seeds = opts.seeds if opts.seeds is not None else preset.seeds
+    timesteps = opts.timesteps if opts.timesteps is not None else preset.timesteps
+    source = opts.hyperparams or preset.hyperparams
+    ev, refs = resolved_settings(opts, preset)
+    cfg = base_config(opts, preset)
+    hp = {a: resolve_hyperparams(a, source) for a in algos}
+    sweep = Sweep(name=f"compare-{preset.name}")
+    sweep.add_setting(cfg, algos, range(n_seeds), timesteps, hp, source, ev, refs)
+    info = {"preset": preset.name, "algos": list(algos), "seeds": n_seeds, "timesteps": timesteps,
+            "hyperparams": source, "config": cfg, "eval": dataclasses.asdict(ev), "references": dataclasses.asdict(refs)}
+    return sweep, info
+
+
+def default_out(command: str, preset: str) -> Path:
+    return Path("results") / f"{command}-{preset}"
+
+
+def execute_sweep(sweep: Sweep, opts: ExperimentOptions, out: Path, log: Callable[[str], None]) -> tuple[
+        QueueReport, dict[str, dict[str, Any]]]:
+    """Run (or resume, or join) the sweep and load every finished result."""
+    report = run_jobs(sweep.jobs, out, workers=opts.workers, storage=opts.storage,
+                      study_name=opts.study_name or study_name_for(sweep), progress=opts.progress,
+                      stale_after_s=opts.stale_after_s, log=log)
+    results = collect_results(sweep.jobs, out, report.remote_results)
+    return report, results
+
+
+def run_compare(opts: ExperimentOptions, log: Callable[[str], None] | None = None) -> int:
+    """The ``compare`` command; returns the exit status (0: all runs finished, 1: some failed)."""
+    log = log or (lambda msg: print(msg, file=sys.stderr))
+    t0 = time.perf_counter()
+    sweep, info = build_compare_sweep(opts)
+    out = Path(opts.out) if opts.out else default_out("compare", info["preset"])
+    out.mkdir(parents=True, exist_ok=True)
+    log(f"compare: {len(info['algos'])} algorithms x {info['seeds']} seed(s) x {info['timesteps']} env steps on "
+        f"{tables.describe_config(info['config'])}; output in {out}")
+    report, results = execute_sweep(sweep, opts, out, log)
+
+    rows, ref_rows = tables.aggregate(sweep.train, sweep.references, results)
+    title = f"compare --preset {info['preset']}: {tables.describe_config(info['config'])}"
+    tables.print_table(rows, ref_rows, title)
+    answer = tables.headline(rows, ref_rows)
+    print(answer)
+    wall = time.perf_counter() - t0
+    extra = {"headline": answer, "settings": info, "wall_s": wall,
+             "failures": [{"key": k, "error": e} for k, e in report.failures]}
+    paths = tables.write_results(out, "compare", rows, ref_rows, extra)
+    paths += make_compare_plots(sweep, results, rows, ref_rows, out)
+    write_json_atomic(out / "run_info.json", {"command": "compare", **extra, "ran": report.ran,
+                                              "skipped": report.skipped, "total": report.total})
+    print(f"wrote {', '.join(str(p) for p in paths)}")
+    print(f"wall time {wall:.0f} s ({report.ran} run(s) executed, {report.skipped} already finished)")
+    if report.failures:
+        for key, err in report.failures:
+            print(f"FAILED {key}: {err}", file=sys.stderr)
+        return 1
+    return 0
+
+
+def make_compare_plots(sweep: Sweep, results: Mapping[str, dict[str, Any]], rows: Sequence[Mapping[str, Any]],
+                       ref_rows: Sequence[Mapping[str, Any]], out: Path) -> list[Path]:
+    """Learning curves, bar chart and deployment maps of a one-setting sweep (skipped when nothing finished)."""
+    if not rows:
+        return []
+    paths = [plots.plot_learning_curves(rows, ref_rows, out / "learning_curves.png"),
+             plots.plot_bars(rows, ref_rows, out / "deployment_ee.png")]
+    first: dict[str, dict[str, Any]] = {}
+    for spec in sorted(sweep.train, key=lambda s: s.seed):
+        if spec.key in results and spec.algo not in first:
+            first[spec.algo] = results[spec.key]
+    setting, ref_spec = next(iter(sweep.references.items()))
+    refs = results.get(ref_spec.key)
+    config = next(s.config for s in sweep.train if s.setting == setting)
+    paths.append(plots.plot_deployment_maps(first, refs, config, out / "deployment_maps.png"))
+    return paths

@@ -1,0 +1,132 @@
+"""``sb3-hcmix evaluate DIR``: a trained run against the three references, on the same episodes (ENV_SPEC §9).
+
+The references of a (config, evaluation seeds, budget) are cached on disk as a reference file
+(:class:`~sb3_hcmix.experiments.runs.ReferenceSpec`): under the sweep's root when DIR is a run of a
+``compare`` / ``reproduce`` output (shared with the table), else under ``DIR/references/``.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sb3_hcmix.algorithms import DISPLAY_NAMES, load_model
+from sb3_hcmix.evaluation import evaluate_deployment_policy, mean_confidence_interval
+from sb3_hcmix.experiments.runs import (
+    EvalSettings,
+    ReferenceSettings,
+    ReferenceSpec,
+    TrainSpec,
+    _evaluation_payload,
+    execute_reference,
+    is_done,
+    read_json,
+    write_json_atomic,
+)
+from sb3_hcmix.experiments.tables import fmt
+
+_ROWS = (
+    ("deployment_ee_mbit_per_j", "Deployment EE (hover, final layout)", "Mbit/J", "{:.3f}"),
+    ("episode_ee_mbit_per_j", "Episode EE (with flight)", "Mbit/J", "{:.3f}"),
+    ("episode_capacity_mbps", "Capacity, episode mean", "Mbit/s", "{:,.0f}"),
+    ("final_capacity_mbps", "Capacity, final step", "Mbit/s", "{:,.0f}"),
+    ("episode_power_w", "Energy, episode mean", "J/step", "{:,.0f}"),
+    ("final_power_w", "Energy, final step", "J/step", "{:,.0f}"),
+    ("collisions", "Collisions per episode", "", "{:.1f}"),
+)
+
+
+def _root_of(run_dir: Path, spec: TrainSpec) -> Path:
+    """The sweep root if ``run_dir`` sits at its key inside one (so the references cache is shared), else DIR."""
+    parts = Path(spec.key).parts
+    resolved = run_dir.resolve()
+    if len(resolved.parts) > len(parts) and resolved.parts[-len(parts):] == parts:
+        return Path(*resolved.parts[: -len(parts)])
+    return run_dir
+
+
+def evaluate_run_dir(
+    run_dir: str | Path,
+    *,
+    episodes: int | None = None,
+    eval_seed: int | None = None,
+    n_random_layouts: int = 500,
+    optimizer_budget: int | None = 8,
+    optimizer_time_limit_s: float | None = 60.0,
+) -> dict[str, Any]:
+    """Evaluate the model of a finished run directory with its references; write and return ``evaluation.json``.
+
+    Raises:
+        FileNotFoundError: if ``run_dir`` is not a finished run directory.
+    """
+    run_dir = Path(run_dir)
+    if not is_done(run_dir):
+        raise FileNotFoundError(f"{run_dir} is not a finished run directory (no valid done.json / metrics.json)")
+    spec = TrainSpec.from_dict(read_json(run_dir / "spec.json"))
+    cfg = spec.aebs_config()
+    n = episodes if episodes is not None else spec.eval.n_episodes
+    seed = eval_seed if eval_seed is not None else spec.eval.seed
+    model = load_model(spec.algo, str(run_dir / "model.zip"), device="cpu")
+    result = evaluate_deployment_policy(model, cfg, n_episodes=n, seed=seed)
+    ref_spec = ReferenceSpec(config=spec.config, eval=EvalSettings(n_episodes=n, seed=seed),
+                             references=ReferenceSettings(n_random_layouts=n_random_layouts,
+                                                          optimizer_budget=optimizer_budget,
+                                                          optimizer_time_limit_s=optimizer_time_limit_s))
+    ref_path = _root_of(run_dir, spec) / ref_spec.key
+    refs = execute_reference(ref_spec, ref_path, progress=None)
+
+    def arr(key: str) -> np.ndarray:
+        return np.array([np.nan if v is None else v for v in refs[key]], dtype=float)
+
+    rnd, km, opt = arr("random_ee_mbit_per_j"), arr("kmeans_ee_mbit_per_j"), arr("optimized_ee_mbit_per_j")
+    dep = result.deployment_ee_mbit_per_j
+    with np.errstate(divide="ignore", invalid="ignore"):
+        frac, norm = dep / opt, (dep - rnd) / (km - rnd)
+    summary: dict[str, Any] = {"algo": spec.algo, "name": DISPLAY_NAMES.get(spec.algo, spec.algo), "seed": spec.seed,
+                               "n_episodes": n, "eval_seed": seed, "metrics": {}}
+    for key, *_ in _ROWS:
+        s = mean_confidence_interval(getattr(result, key))
+        summary["metrics"][key] = {"mean": s.mean, "ci95": s.half_width}
+    for key, values in (("random_ee_mbit_per_j", rnd), ("kmeans_ee_mbit_per_j", km), ("optimized_ee_mbit_per_j", opt),
+                        ("fraction_of_optimized", frac), ("normalized_score", norm)):
+        if np.all(np.isfinite(values)):
+            s = mean_confidence_interval(values)
+            summary["metrics"][key] = {"mean": s.mean, "ci95": s.half_width}
+        else:
+            summary["metrics"][key] = {"mean": math.nan, "ci95": math.nan}
+    doc = {"summary": summary, "evaluation": _evaluation_payload(result), "references_file": str(ref_path),
+           "fraction_of_optimized": frac, "normalized_score": norm}
+    write_json_atomic(run_dir / "evaluation.json", doc)
+    doc["summary"] = read_json(run_dir / "evaluation.json")["summary"]  # JSON form (NaN -> None) for printing
+    return doc
+
+
+def print_evaluation(doc: dict[str, Any], file: Any = None) -> None:
+    """Console table of :func:`evaluate_run_dir`."""
+    from sb3_hcmix.experiments.tables import plain_table
+
+    file = file or sys.stdout
+    s = summary = doc["summary"]
+    m = summary["metrics"]
+
+    def cell(key: str, pattern: str) -> str:
+        v = m.get(key, {})
+        mean, half = v.get("mean"), v.get("ci95")
+        return fmt(math.nan if mean is None else mean, math.nan if half is None else half, pattern)
+
+    body = [[label, cell(key, pattern), unit] for key, label, unit, pattern in _ROWS]
+    body += [
+        ["Random layout EE (reference)", cell("random_ee_mbit_per_j", "{:.3f}"), "Mbit/J"],
+        ["k-means layout EE (reference)", cell("kmeans_ee_mbit_per_j", "{:.3f}"), "Mbit/J"],
+        ["Optimized layout EE (reference)", cell("optimized_ee_mbit_per_j", "{:.3f}"), "Mbit/J"],
+        ["Fraction of optimized", cell("fraction_of_optimized", "{:.1%}"), ""],
+        ["Normalised score (0 random, 1 k-means)", cell("normalized_score", "{:.2f}"), ""],
+    ]
+    title = (f"{s['name']} (seed {s['seed']}): {s['n_episodes']} deterministic episodes from reset seed "
+             f"{s['eval_seed']}")
+    print(plain_table(["Metric", "Mean ± 95% CI", "Unit"], body, title, "references on the same UE layouts and "
+                      "transmit powers"), file=file)

@@ -1,0 +1,148 @@
+"""``sb3-hcmix reproduce fig3|fig4|fig5|fig6|fig7|all``: the paper's sweeps with its four algorithms.
+
+Every point of a figure is one setting (the preset's config with the swept field changed) trained for every algorithm
+and seed; settings shared by several figures (the default configuration appears in all five) are run once. Outputs
+under ``out`` (default ``results/reproduce-<preset>``): the run directories and reference files (``runs/``,
+``references/``), and per figure ``<fig>.png`` (the paper's layout; fig3/fig4: (a) EE (b) capacity (c) energy),
+``<fig>_deployment.png`` (the same with the final deployment's EE / capacity / energy), ``<fig>.csv`` and
+``<fig>.json``.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+from env import AeBSConfig
+from sb3_hcmix.algorithms import DISPLAY_NAMES, PAPER_ALGOS
+from sb3_hcmix.experiments import plots, tables
+from sb3_hcmix.experiments.compare import (
+    ExperimentOptions,
+    base_config,
+    default_out,
+    execute_sweep,
+    resolved_settings,
+)
+from sb3_hcmix.experiments.runs import setting_slug, write_json_atomic
+from sb3_hcmix.experiments.sweeps import FIGURES, Sweep, get_preset, resolve_hyperparams
+
+
+def parse_figures(names: Sequence[str]) -> list[str]:
+    """``["all"]`` -> every figure; otherwise the names, validated and deduplicated in order."""
+    out: list[str] = []
+    for name in names:
+        if name == "all":
+            out.extend(FIGURES)
+        elif name in FIGURES:
+            out.append(name)
+        else:
+            raise ValueError(f"figure must be one of {[*FIGURES, 'all']}, got {name!r}")
+    return list(dict.fromkeys(out))
+
+
+def build_reproduce_sweep(figures: Sequence[str], opts: ExperimentOptions) -> tuple[Sweep, dict[str, Any]]:
+    """One sweep over the settings of all requested figures (shared settings once)."""
+    preset = get_preset(opts.preset)
+    algos = tuple(opts.algos) if opts.algos else PAPER_ALGOS
+    n_seeds = opts.seeds if opts.seeds is not None else preset.reproduce_seeds
+    timesteps = opts.timesteps if opts.timesteps is not None else preset.reproduce_timesteps
+    source = opts.hyperparams or preset.hyperparams
+    ev, refs = resolved_settings(opts, preset)
+    base = base_config(opts, preset)
+    hp = {a: resolve_hyperparams(a, source) for a in algos}
+    sweep = Sweep(name=f"reproduce-{'-'.join(figures)}-{preset.name}")
+    points: dict[str, list[tuple[dict[str, Any], Any, Any]]] = {}
+    for name in figures:
+        fig = FIGURES[name]
+        pts = []
+        for cfg in fig.settings(base):
+            sweep.add_setting(cfg, algos, range(n_seeds), timesteps, hp, source, ev, refs)
+            full = AeBSConfig.from_dict(cfg).to_dict()
+            pts.append((full, cfg[fig.x_field], cfg.get(fig.series_field) if fig.series_field else None))
+        points[name] = pts
+    info = {"preset": preset.name, "figures": list(figures), "algos": list(algos), "seeds": n_seeds,
+            "timesteps": timesteps, "hyperparams": source, "base_config": base, "points": points}
+    return sweep, info
+
+
+def run_reproduce(figures: Sequence[str], opts: ExperimentOptions, metric_kind: str = "episode",
+                  log: Callable[[str], None] | None = None) -> int:
+    """The ``reproduce`` command; returns the exit status (0: all runs finished, 1: some failed)."""
+    log = log or (lambda msg: print(msg, file=sys.stderr))
+    t0 = time.perf_counter()
+    figures = parse_figures(figures)
+    sweep, info = build_reproduce_sweep(figures, opts)
+    out = Path(opts.out) if opts.out else default_out("reproduce", info["preset"])
+    out.mkdir(parents=True, exist_ok=True)
+    n_settings = len(sweep.references)
+    log(f"reproduce {' '.join(figures)}: {n_settings} settings x {len(info['algos'])} algorithms x {info['seeds']} "
+        f"seed(s) x {info['timesteps']} env steps = {len(sweep.train)} runs; output in {out}")
+    report, results = execute_sweep(sweep, opts, out, log)
+    rows, ref_rows = tables.aggregate(sweep.train, sweep.references, results)
+    by_setting: dict[str, list[dict[str, Any]]] = {}
+    for r in rows:
+        by_setting.setdefault(r["setting"], []).append(r)
+    paths: list[Path] = []
+    for name in figures:
+        fig = FIGURES[name]
+        fig_rows: list[dict[str, Any]] = []
+        fig_refs: list[dict[str, Any]] = []
+        for cfg, x, series in info["points"][name]:
+            slug = setting_slug(cfg)
+            for r in by_setting.get(slug, []):
+                fig_rows.append({**r, "figure": name, "x": x, "series": series})
+            for r in ref_rows:
+                if r["setting"] == slug:
+                    fig_refs.append({**r, "figure": name, "x": x, "series": series})
+        print_figure_table(fig, fig_rows, metric_kind)
+        paths += tables.write_results(out, name, fig_rows, fig_refs, {"figure": name, "title": fig.title,
+                                                                      "x_field": fig.x_field,
+                                                                      "series_field": fig.series_field})
+        if fig_rows:
+            paths.append(plots.plot_figure(fig, fig_rows, out / f"{name}.png", metric_kind))
+            other = "deployment" if metric_kind == "episode" else "episode"
+            paths.append(plots.plot_figure(fig, fig_rows, out / f"{name}_{other}.png", other))
+    wall = time.perf_counter() - t0
+    write_json_atomic(out / "run_info.json", {"command": "reproduce", "settings": {k: v for k, v in info.items()
+                                                                                  if k != "points"},
+                                              "wall_s": wall, "ran": report.ran, "skipped": report.skipped,
+                                              "total": report.total,
+                                              "failures": [{"key": k, "error": e} for k, e in report.failures]})
+    print(f"wrote {', '.join(str(p) for p in paths)}")
+    print(f"wall time {wall:.0f} s ({report.ran} run(s) executed, {report.skipped} already finished)")
+    if report.failures:
+        for key, err in report.failures:
+            print(f"FAILED {key}: {err}", file=sys.stderr)
+        return 1
+    return 0
+
+
+def print_figure_table(fig: Any, rows: Sequence[dict[str, Any]], metric_kind: str) -> None:
+    """One pivot table per panel: algorithms (x series) down, the swept values across."""
+    metric_of = {"ee": ("episode_ee" if metric_kind == "episode" else "deployment_ee", "{:.3f}"),
+                 "capacity": ("capacity" if metric_kind == "episode" else "final_capacity", "{:,.0f}"),
+                 "energy": ("energy" if metric_kind == "episode" else "final_energy", "{:,.0f}")}
+    panels = list(fig.panels)
+    if "ee" in panels and metric_kind == "episode":
+        metric_of["deployment"] = ("deployment_ee", "{:.3f}")
+        panels.append("deployment")
+    xs = list(fig.x_values)
+    for panel in panels:
+        metric, pattern = metric_of[panel]
+        headers = [("series / " if fig.series_field else "") + "algorithm"] + [f"{fig.x_field}={x}" for x in xs]
+        body = []
+        series = fig.series_values if fig.series_field else (None,)
+        for s in series:
+            for algo in dict.fromkeys(r["algo"] for r in rows):
+                cells = [(f"{s} / " if s is not None else "") + DISPLAY_NAMES.get(algo, algo)]
+                for x in xs:
+                    match = [r for r in rows if r["algo"] == algo and r["x"] == x and r["series"] == s]
+                    cells.append(tables.fmt(match[0][f"{metric}_mean"], match[0][f"{metric}_ci95"], pattern)
+                                 if match else "-")
+                body.append(cells)
+        title = f"{fig.name} {panel} ({metric}): {fig.title}"
+        print(tables.plain_table(headers, body, title, "mean ± 95% CI"))
+        print()

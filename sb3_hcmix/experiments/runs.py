@@ -1,0 +1,652 @@
+"""One experiment run = one directory, written atomically, so that a sweep can always be resumed.
+
+A *train run* (algorithm, setting, seed) lives in ``<root>/<key>/`` with
+
+- ``spec.json``: everything that defines the run (algorithm, full :class:`env.AeBSConfig`, hyperparameters,
+  timesteps, seed, evaluation settings); ``config.json`` and ``hyperparams.json`` repeat two parts of it for
+  convenience;
+- ``model.zip``: the trained SB3 model (``sb3_hcmix.algorithms.load_model`` reloads it);
+- ``metrics.json``: the learning curve, the final evaluation (ENV_SPEC §9, per episode) and the wall times;
+- ``done.json``: written last. **A run is finished iff its directory holds a valid done.json.**
+
+Atomicity: a run is built in a hidden sibling ``.<name>.tmp-<host>-<pid>`` and moved into place with one
+``os.replace`` only once ``done.json`` is in it, so the final directory either does not exist, or is complete.
+A crash or Ctrl-C therefore never leaves a corrupt run under its final name; a half-built temp directory is removed
+on the way out (or, after ``kill -9``, by the next command on the same host). A final directory *without*
+``done.json`` (copied by hand, or left by an older version) is treated as unfinished and redone.
+
+A *reference job* (ENV_SPEC §5/§9: random, k-means and optimized layouts on the evaluation episodes of a setting)
+is one JSON file ``<root>/references/<setting>/<hash>.json``, written to a temp file and ``os.replace``-d too; it is
+the on-disk cache of the slow optimizer.
+
+Keys are derived from the content of the spec (a hash of the config, the hyperparameters, the budget and the
+evaluation settings), so changing any option gives a new run instead of silently reusing an old one, while the
+same setting reached from two figures (e.g. the default configuration appears in every sweep) is run only once.
+
+Timesteps are *environment steps* for every algorithm. IDDPG's SB3 model counts one timestep per agent slot
+(``n_aebs`` per environment step, see :mod:`sb3_hcmix.iddpg`), so its budget, ``learning_starts`` and
+``buffer_size`` are multiplied by ``n_aebs``: every algorithm sees the same number of environment steps, the same
+warm-up and a replay memory spanning the same number of environment steps (one gradient step per env step).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import copy
+import dataclasses
+import hashlib
+import json
+import math
+import os
+import platform
+import re
+import shutil
+import socket
+import time
+import uuid
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from env import AeBSConfig
+
+#: Marker file that defines "this run is finished".
+DONE_FILE = "done.json"
+#: Reset seed of the first evaluation episode (kept far from the training seeds 0, 1, 2, ...).
+DEFAULT_EVAL_SEED = 100_000
+#: Version of the on-disk layout; bump it if the content of metrics.json changes incompatibly.
+FORMAT_VERSION = 1
+
+_DEFAULT_CONFIG = AeBSConfig().to_dict()
+
+
+# ============================================================================================== small helpers
+def canonical_json(obj: Any) -> str:
+    """Deterministic JSON (sorted keys, no spaces): the input of every content hash."""
+    return json.dumps(obj, sort_keys=True, separators=(",", ":"), default=repr)
+
+
+def content_hash(obj: Any, n: int = 8) -> str:
+    """First ``n`` hex digits of the SHA-256 of :func:`canonical_json` ``(obj)``."""
+    return hashlib.sha256(canonical_json(obj).encode()).hexdigest()[:n]
+
+
+def _hostname() -> str:
+    """This machine's name, reduced to characters that are safe in file names."""
+    return re.sub(r"[^A-Za-z0-9_.-]", "_", socket.gethostname()) or "host"
+
+
+def pid_alive(pid: int) -> bool:
+    """Whether a process with this id exists on this machine (signal 0 checks without sending anything)."""
+    if pid <= 0:
+        return False
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # exists, owned by someone else
+        return True
+    return True
+
+
+def _to_jsonable(obj: Any) -> Any:
+    """numpy scalars / arrays and NaN into plain JSON (NaN and inf become None: strict JSON has neither)."""
+    if isinstance(obj, dict):
+        return {str(k): _to_jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_to_jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return _to_jsonable(obj.tolist())
+    if isinstance(obj, (np.integer,)):
+        return int(obj)
+    if isinstance(obj, (np.floating, float)):
+        value = float(obj)
+        return value if math.isfinite(value) else None
+    if isinstance(obj, np.bool_):
+        return bool(obj)
+    return obj
+
+
+def write_json_atomic(path: str | os.PathLike[str], data: Any) -> None:
+    """Write ``data`` as JSON to ``path`` atomically: temp file in the same directory, fsync, ``os.replace``.
+
+    Readers see either the old file or the complete new one, never a truncated file (POSIX rename semantics).
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp-{_hostname()}-{os.getpid()}-{uuid.uuid4().hex[:6]}")
+    try:
+        with open(tmp, "w", encoding="utf-8") as fh:
+            json.dump(_to_jsonable(data), fh, indent=1, allow_nan=False)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    finally:
+        with contextlib.suppress(FileNotFoundError):
+            tmp.unlink()
+
+
+def read_json(path: str | os.PathLike[str]) -> Any:
+    """Parse a JSON file (``None`` values stand for NaN, see :func:`_to_jsonable`)."""
+    with open(path, encoding="utf-8") as fh:
+        return json.load(fh)
+
+
+def _tmp_name(final: Path) -> Path:
+    return final.with_name(f".{final.name}.tmp-{_hostname()}-{os.getpid()}")
+
+
+_TMP_RE = re.compile(r"^\.(?P<name>.+)\.tmp-(?P<host>[A-Za-z0-9_.-]+?)-(?P<pid>\d+)(?:-[0-9a-f]+)?$")
+
+
+def cleanup_stale_tmp(directory: str | os.PathLike[str]) -> int:
+    """Remove temp files / directories left in ``directory`` by dead processes *of this host*; return how many.
+
+    Temp names carry the host and pid of their writer; on another host a pid says nothing, so only this host's
+    leftovers are removed (another machine's in-progress run on a shared filesystem is left alone).
+    """
+    directory = Path(directory)
+    if not directory.is_dir():
+        return 0
+    host, removed = _hostname(), 0
+    for entry in directory.iterdir():
+        m = _TMP_RE.match(entry.name)
+        if not m or m["host"] != host or pid_alive(int(m["pid"])):
+            continue
+        if entry.is_dir() and not entry.is_symlink():
+            shutil.rmtree(entry, ignore_errors=True)
+        else:
+            with contextlib.suppress(FileNotFoundError):
+                entry.unlink()
+        removed += 1
+    return removed
+
+
+# ============================================================================================== specs
+@dataclass(frozen=True)
+class EvalSettings:
+    """How a trained policy is evaluated (ENV_SPEC §9) and how often during training (the learning curve).
+
+    Attributes:
+        n_episodes: final evaluation episodes (deterministic actions; §9 asks for >= 10).
+        seed: reset seed of the first episode; episode k uses ``seed + k``, the same for every algorithm and seed.
+        curve_every: environment steps between learning-curve points (0: only the start and the end).
+        curve_episodes: episodes per learning-curve point (the first ``curve_episodes`` of the final ones).
+    """
+
+    n_episodes: int = 10
+    seed: int = DEFAULT_EVAL_SEED
+    curve_every: int = 0
+    curve_episodes: int = 3
+
+    def __post_init__(self) -> None:
+        for name, minimum in (("n_episodes", 1), ("seed", 0), ("curve_every", 0), ("curve_episodes", 1)):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+                raise ValueError(f"{name} must be an int >= {minimum}, got {value!r}")
+
+
+@dataclass(frozen=True)
+class ReferenceSettings:
+    """Budget of the reference layouts (:func:`sb3_hcmix.evaluation.reference_scores`).
+
+    Attributes:
+        n_random_layouts: random layouts averaged per episode (ENV_SPEC §5: 500).
+        optimizer_budget: starts of the optimizer (spec: 8); ``None`` skips it (fraction of optimized = NaN).
+        optimizer_time_limit_s: wall-clock cap of one optimizer run (``None``: none).
+    """
+
+    n_random_layouts: int = 500
+    optimizer_budget: int | None = 8
+    optimizer_time_limit_s: float | None = 60.0
+
+    def __post_init__(self) -> None:
+        if isinstance(self.n_random_layouts, bool) or not isinstance(self.n_random_layouts, int) or self.n_random_layouts < 1:
+            raise ValueError(f"n_random_layouts must be an int >= 1, got {self.n_random_layouts!r}")
+        if self.optimizer_budget is not None and (
+            isinstance(self.optimizer_budget, bool) or not isinstance(self.optimizer_budget, int) or self.optimizer_budget < 1
+        ):
+            raise ValueError(f"optimizer_budget must be an int >= 1 or None, got {self.optimizer_budget!r}")
+        limit = self.optimizer_time_limit_s
+        if limit is not None and (not isinstance(limit, (int, float)) or not math.isfinite(limit) or limit <= 0):
+            raise ValueError(f"optimizer_time_limit_s must be a number > 0 or None, got {limit!r}")
+
+
+def setting_slug(config: Mapping[str, Any]) -> str:
+    """Readable, unique directory name of a configuration: its non-default fields plus a content hash.
+
+    E.g. ``default-1a2b3c4d`` or ``n_aebs=8,scenario=suburban-5e6f7a8b``. The hash covers the full config, so two
+    configs never share a name; the readable part is capped so the name stays short.
+    """
+    diff = [f"{k}={config[k]}" for k in sorted(config) if _DEFAULT_CONFIG.get(k, object()) != config[k]]
+    readable = ",".join(diff) if diff else "default"
+    readable = re.sub(r"[^A-Za-z0-9_.,=+-]", "_", readable)[:80]
+    return f"{readable}-{content_hash(config)}"
+
+
+def describe_config(config: Mapping[str, Any]) -> str:
+    """Short human description of the non-default fields of a config (``"defaults"`` if none)."""
+    diff = [f"{k}={config[k]}" for k in sorted(config) if _DEFAULT_CONFIG.get(k, object()) != config[k]]
+    return ", ".join(diff) if diff else "defaults"
+
+
+@dataclass(frozen=True)
+class TrainSpec:
+    """Everything that defines one training run; its :attr:`key` is the run directory relative to the root.
+
+    Attributes:
+        algo: one of :data:`sb3_hcmix.algorithms.ALGOS`.
+        config: the full environment configuration (``AeBSConfig.to_dict()``).
+        hyperparams: the hyperparameter set given to :func:`sb3_hcmix.algorithms.build_model`.
+        hyperparams_source: where they came from (``"default"``, ``"paper"``, ``"tuned"``, a file name).
+        timesteps: environment steps of training.
+        seed: training seed.
+        eval: evaluation settings.
+    """
+
+    algo: str
+    config: dict[str, Any]
+    hyperparams: dict[str, Any]
+    hyperparams_source: str
+    timesteps: int
+    seed: int
+    eval: EvalSettings = EvalSettings()
+
+    kind = "train"
+
+    @property
+    def setting(self) -> str:
+        return setting_slug(self.config)
+
+    @property
+    def key(self) -> str:
+        """``runs/<setting>/<algo>-<hash>/seed<S>``; the hash covers hyperparameters, budget and evaluation."""
+        h = content_hash([self.hyperparams, self.timesteps, dataclasses.asdict(self.eval), FORMAT_VERSION])
+        return f"runs/{self.setting}/{self.algo}-{h}/seed{self.seed}"
+
+    def aebs_config(self) -> AeBSConfig:
+        return AeBSConfig.from_dict(self.config)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "kind": self.kind,
+            "algo": self.algo,
+            "config": self.config,
+            "hyperparams": self.hyperparams,
+            "hyperparams_source": self.hyperparams_source,
+            "timesteps": self.timesteps,
+            "seed": self.seed,
+            "eval": dataclasses.asdict(self.eval),
+            "format_version": FORMAT_VERSION,
+        }
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> TrainSpec:
+        return cls(
+            algo=data["algo"],
+            config=dict(data["config"]),
+            hyperparams=dict(data["hyperparams"]),
+            hyperparams_source=data.get("hyperparams_source", "?"),
+            timesteps=int(data["timesteps"]),
+            seed=int(data["seed"]),
+            eval=EvalSettings(**data["eval"]),
+        )
+
+
+@dataclass(frozen=True)
+class ReferenceSpec:
+    """The reference layouts of one setting on the evaluation episodes of :attr:`eval`; one JSON file."""
+
+    config: dict[str, Any]
+    eval: EvalSettings
+    references: ReferenceSettings = ReferenceSettings()
+
+    kind = "reference"
+
+    @property
+    def setting(self) -> str:
+        return setting_slug(self.config)
+
+    @property
+    def key(self) -> str:
+        h = content_hash([self.eval.n_episodes, self.eval.seed, dataclasses.asdict(self.references), FORMAT_VERSION])
+        return f"references/{self.setting}/{h}.json"
+
+    def aebs_config(self) -> AeBSConfig:
+        return AeBSConfig.from_dict(self.config)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "kind": self.kind,
+            "config": self.config,
+            "eval": dataclasses.asdict(self.eval),
+            "references": dataclasses.asdict(self.references),
+            "format_version": FORMAT_VERSION,
+        }
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> ReferenceSpec:
+        return cls(
+            config=dict(data["config"]),
+            eval=EvalSettings(**data["eval"]),
+            references=ReferenceSettings(**data["references"]),
+        )
+
+
+Job = TrainSpec | ReferenceSpec
+
+
+def job_from_dict(data: Mapping[str, Any]) -> Job:
+    """Inverse of ``job.to_dict()`` for both kinds."""
+    return TrainSpec.from_dict(data) if data["kind"] == "train" else ReferenceSpec.from_dict(data)
+
+
+# ============================================================================================== done / load
+def is_done(path: str | os.PathLike[str]) -> bool:
+    """Whether the run directory (or reference file) at ``path`` is finished and readable."""
+    path = Path(path)
+    try:
+        if path.suffix == ".json":
+            read_json(path)
+            return True
+        marker = read_json(path / DONE_FILE)
+        return isinstance(marker, dict) and (path / "metrics.json").is_file()
+    except (OSError, ValueError):
+        return False
+
+
+def load_result(path: str | os.PathLike[str]) -> dict[str, Any]:
+    """The metrics of a finished train run directory, or the content of a reference file."""
+    path = Path(path)
+    return read_json(path if path.suffix == ".json" else path / "metrics.json")
+
+
+# ============================================================================================== training
+def sb3_budget(algo: str, config: AeBSConfig, timesteps: int, hyperparams: Mapping[str, Any]) -> tuple[int, dict]:
+    """SB3 ``total_timesteps`` and the hyperparameters as SB3 must see them, for ``timesteps`` env steps.
+
+    Only IDDPG differs (module docstring): its SB3 counters run in agent slots, so the budget, ``learning_starts``
+    and ``buffer_size`` are scaled by ``n_aebs`` to keep every algorithm on the same environment-step footing.
+    """
+    hp = copy.deepcopy(dict(hyperparams))
+    if algo != "iddpg":
+        return int(timesteps), hp
+    m = config.n_aebs
+    hp["learning_starts"] = int(hp.get("learning_starts", 100)) * m  # 100: SB3 DDPG's default
+    hp["buffer_size"] = int(hp.get("buffer_size", 1_000_000)) * m
+    return int(timesteps) * m, hp
+
+
+def steps_per_env_step(algo: str, config: AeBSConfig) -> int:
+    """SB3 timesteps per environment step (``n_aebs`` agent slots for IDDPG, 1 otherwise)."""
+    return config.n_aebs if algo == "iddpg" else 1
+
+
+def _make_curve_callback(
+    config: AeBSConfig,
+    eval_settings: EvalSettings,
+    per_env_step: int,
+    timesteps: int,
+    progress: Callable[[int], None] | None,
+):
+    """An SB3 callback that records the learning curve (deterministic deployment EE on fixed episodes)."""
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    from sb3_hcmix.evaluation import evaluate_deployment_policy
+
+    class LearningCurveCallback(BaseCallback):
+        """Every ``curve_every`` env steps: deployment and episode EE on ``curve_episodes`` fixed episodes."""
+
+        def __init__(self) -> None:
+            super().__init__(verbose=0)
+            self.points: list[dict[str, float]] = []
+            self.eval_wall_s = 0.0
+            self.eval_cpu_s = 0.0
+            self._next = eval_settings.curve_every if eval_settings.curve_every > 0 else math.inf
+            self._last_reported = 0
+
+        def env_steps(self) -> int:
+            return self.num_timesteps // per_env_step
+
+        def record(self) -> None:
+            t0, c0 = time.perf_counter(), time.process_time()
+            res = evaluate_deployment_policy(
+                self.model, config, n_episodes=eval_settings.curve_episodes, seed=eval_settings.seed
+            )
+            self.eval_wall_s += time.perf_counter() - t0
+            self.eval_cpu_s += time.process_time() - c0
+            self.points.append(
+                {
+                    "env_steps": self.env_steps(),
+                    "deployment_ee_mbit_per_j": res.mean("deployment_ee_mbit_per_j"),
+                    "episode_ee_mbit_per_j": res.mean("episode_ee_mbit_per_j"),
+                }
+            )
+
+        def _on_training_start(self) -> None:
+            self.record()  # the untrained policy: where every curve starts
+
+        def _on_step(self) -> bool:
+            steps = self.env_steps()
+            if progress is not None and steps > self._last_reported:
+                progress(steps - self._last_reported)
+                self._last_reported = steps
+            if steps >= self._next and steps < timesteps:
+                self._next += eval_settings.curve_every
+                self.record()
+            return True
+
+    return LearningCurveCallback()
+
+
+def _evaluation_payload(result: Any) -> dict[str, Any]:
+    """The JSON part of an :class:`~sb3_hcmix.evaluation.EvaluationResult` kept in metrics.json.
+
+    The UE positions are dropped: they follow from ``config.ue_seed`` (and would dominate the file's size).
+    """
+    data = result.to_dict()
+    data.pop("ue_xy", None)
+    data.pop("config", None)
+    return data
+
+
+def execute_train(
+    spec: TrainSpec,
+    run_dir: str | os.PathLike[str],
+    *,
+    progress: bool | None = False,
+    on_progress: Callable[[int], None] | None = None,
+    force: bool = False,
+) -> dict[str, Any]:
+    """Train, evaluate and save one run into ``run_dir`` atomically; return its metrics.
+
+    If ``run_dir`` is already finished, nothing is done and its metrics are returned (``metrics["skipped"]``).
+
+    Args:
+        spec: the run.
+        run_dir: the final run directory.
+        progress: show a tqdm bar over the environment steps (None: only on a terminal).
+        on_progress: called with the number of new environment steps as training advances (for outer bars).
+        force: retrain even if ``run_dir`` is finished; the old run is replaced only once the new one is complete.
+    """
+    from sb3_hcmix.algorithms import build_model
+    from sb3_hcmix.evaluation import evaluate_deployment_policy
+    from sb3_hcmix.utils import set_torch_threads
+
+    final = Path(run_dir)
+    if is_done(final) and not force:
+        metrics = load_result(final)
+        metrics["skipped"] = True
+        return metrics
+    final.parent.mkdir(parents=True, exist_ok=True)
+    cleanup_stale_tmp(final.parent)
+    set_torch_threads(None)  # 1 unless SB3_HCMIX_TORCH_THREADS says otherwise (10x faster on 2 cores)
+
+    cfg = spec.aebs_config()
+    total_timesteps, sb3_hp = sb3_budget(spec.algo, cfg, spec.timesteps, spec.hyperparams)
+    tmp = _tmp_name(final)
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    tmp.mkdir(parents=True)
+    bar = None
+    try:
+        write_json_atomic(tmp / "spec.json", spec.to_dict())
+        write_json_atomic(tmp / "config.json", spec.config)
+        write_json_atomic(tmp / "hyperparams.json", {"source": spec.hyperparams_source, "hyperparams": spec.hyperparams,
+                                                      "sb3_kwargs": sb3_hp, "sb3_total_timesteps": total_timesteps})
+        if progress is not False:
+            from tqdm.auto import tqdm
+
+            # disable=None: automatic, i.e. shown on a terminal, silent in logs and pipes
+            bar = tqdm(total=spec.timesteps, desc=f"{spec.algo} seed {spec.seed}", unit="step", leave=False,
+                       dynamic_ncols=True, disable=None if progress is None else False)
+
+        def advance(n: int) -> None:
+            if bar is not None:
+                bar.update(n)
+            if on_progress is not None:
+                on_progress(n)
+
+        t_start, cpu_start = time.perf_counter(), time.process_time()
+        model = build_model(spec.algo, cfg, sb3_hp, seed=spec.seed, device="cpu")
+        callback = _make_curve_callback(cfg, spec.eval, steps_per_env_step(spec.algo, cfg), spec.timesteps, advance)
+        t_learn, cpu_learn = time.perf_counter(), time.process_time()
+        model.learn(total_timesteps, callback=callback)
+        learn_wall_s = time.perf_counter() - t_learn
+        # CPU time as well: on a loaded machine it still says what the run costs on an idle core (1 torch thread)
+        learn_cpu_s = time.process_time() - cpu_learn
+        # SB3's save writes the zip in place; save under a temp name and rename so model.zip is never partial
+        model.save(tmp / "model.tmp.zip")
+        os.replace(tmp / "model.tmp.zip", tmp / "model.zip")
+
+        t_eval = time.perf_counter()
+        result = evaluate_deployment_policy(model, cfg, n_episodes=spec.eval.n_episodes, seed=spec.eval.seed)
+        eval_wall_s = time.perf_counter() - t_eval
+        callback.points.append(
+            {
+                "env_steps": spec.timesteps,
+                "deployment_ee_mbit_per_j": float(np.mean(result.deployment_ee_mbit_per_j[: spec.eval.curve_episodes])),
+                "episode_ee_mbit_per_j": float(np.mean(result.episode_ee_mbit_per_j[: spec.eval.curve_episodes])),
+            }
+        )
+        metrics = {
+            "key": spec.key,
+            "algo": spec.algo,
+            "seed": spec.seed,
+            "setting": spec.setting,
+            "timesteps": spec.timesteps,
+            "config": spec.config,
+            # training time excludes the learning-curve evaluations, so algorithms compare on learning cost
+            "train_wall_s": learn_wall_s - callback.eval_wall_s,
+            "curve_eval_wall_s": callback.eval_wall_s,
+            "eval_wall_s": eval_wall_s,
+            "total_wall_s": time.perf_counter() - t_start,
+            "train_cpu_s": learn_cpu_s - callback.eval_cpu_s,
+            "total_cpu_s": time.process_time() - cpu_start,
+            "learning_curve": callback.points,
+            "evaluation": _evaluation_payload(result),
+            "host": _hostname(),
+            "python": platform.python_version(),
+        }
+        write_json_atomic(tmp / "metrics.json", metrics)
+        write_json_atomic(tmp / DONE_FILE, {"key": spec.key, "finished_unix": time.time(), "host": _hostname(),
+                                            "pid": os.getpid()})
+        _publish(tmp, final, replace_done=force)
+        return metrics
+    finally:
+        if bar is not None:
+            bar.close()
+        if tmp.exists():
+            shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _publish(tmp: Path, final: Path, replace_done: bool = False) -> None:
+    """Move the complete ``tmp`` directory to ``final`` (one rename), replacing an unfinished ``final``.
+
+    If another worker finished the same run meanwhile (a finished ``final`` appeared), its result is kept and ours
+    dropped: both are complete, and keeping the first avoids ever deleting a finished run -- unless
+    ``replace_done`` (``train --force``) asks for the new one.
+    """
+    for _ in range(3):
+        if is_done(final) and not replace_done:
+            return
+        if final.exists():
+            # unfinished leftover: move it aside first (rename is atomic; rmtree of the aside copy is not)
+            aside = final.with_name(f".{final.name}.stale-{_hostname()}-{os.getpid()}-{uuid.uuid4().hex[:6]}")
+            with contextlib.suppress(FileNotFoundError):
+                os.replace(final, aside)
+            shutil.rmtree(aside, ignore_errors=True)
+        try:
+            os.replace(tmp, final)
+            return
+        except OSError:
+            continue  # someone else published (or left something) in between: look again
+    raise OSError(f"could not move the finished run {tmp} to {final}")
+
+
+# ============================================================================================== references
+def execute_reference(spec: ReferenceSpec, path: str | os.PathLike[str], *,
+                      progress: bool | None = False) -> dict[str, Any]:
+    """Compute the reference layouts of ``spec`` and write them to ``path`` atomically (skipped if present).
+
+    Episodes are computed one at a time so that a progress bar can follow the slow optimizer.
+    """
+    from sb3_hcmix.evaluation import reference_scores
+
+    path = Path(path)
+    if is_done(path):
+        data = load_result(path)
+        data["skipped"] = True
+        return data
+    path.parent.mkdir(parents=True, exist_ok=True)
+    cleanup_stale_tmp(path.parent)
+    t0 = time.perf_counter()
+    cfg = spec.aebs_config()
+    seeds = range(spec.eval.seed, spec.eval.seed + spec.eval.n_episodes)
+    if progress is not False:
+        from tqdm.auto import tqdm
+
+        seeds = tqdm(seeds, desc="references", unit="episode", leave=False, disable=None if progress is None else False)
+    parts = [
+        references_payload(reference_scores(
+            cfg, seed=s, n_episodes=1,
+            n_random_layouts=spec.references.n_random_layouts,
+            optimizer_budget=spec.references.optimizer_budget,
+            optimizer_time_limit_s=spec.references.optimizer_time_limit_s,
+        ))
+        for s in seeds
+    ]
+    data = {k: (sum((p[k] for p in parts), []) if isinstance(parts[0][k], list) else parts[0][k]) for k in parts[0]}
+    data.update(key=spec.key, setting=spec.setting, spec=spec.to_dict(), wall_s=time.perf_counter() - t0)
+    write_json_atomic(path, data)
+    return data
+
+
+def references_payload(refs: Any) -> dict[str, Any]:
+    """JSON form of a :class:`~sb3_hcmix.evaluation.ReferenceScores` (per-episode fields are lists)."""
+    out: dict[str, Any] = {}
+    for f in dataclasses.fields(refs):
+        if f.name == "config":
+            continue
+        out[f.name] = _to_jsonable(getattr(refs, f.name))
+    return out
+
+
+# ============================================================================================== dispatch
+def execute_job(job: Job, root: str | os.PathLike[str], *, progress: bool | None = False,
+                on_progress: Callable[[int], None] | None = None) -> dict[str, Any]:
+    """Run one job (train run or reference file) under ``root``; finished jobs are skipped."""
+    path = Path(root) / job.key
+    if isinstance(job, TrainSpec):
+        return execute_train(job, path, progress=progress, on_progress=on_progress)
+    return execute_reference(job, path, progress=progress)
+
+
+def job_cost(job: Job) -> int:
+    """A rough relative cost (for scheduling the longest jobs first and for progress bars)."""
+    if isinstance(job, TrainSpec):
+        return int(job.timesteps)
+    return 1

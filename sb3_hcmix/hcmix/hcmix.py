@@ -1,0 +1,463 @@
+"""HCMIX-DDPG (and QMIX-DDPG, VDN-DDPG): value-factorised multi-agent DDPG on SB3's DDPG.
+
+The joint env packs every agent's observation and the global state into one flat observation and takes the joint
+action (see :class:`env.layout.JointLayout`); this algorithm keeps SB3's rollout, replay buffer, logging, callbacks
+and save/load machinery and replaces the networks (:mod:`sb3_hcmix.hcmix.policies`) and the loss (:meth:`train`):
+
+- critic: one-step TD on the mixed team value Q_tot(s, a) = f(Q_1(o_1, a_1), ..., Q_n(o_n, a_n); s, o) with the team
+  reward, bootstrapping through time-limit truncations;
+- actors: FACMAC's centralised policy gradient through the mixer, -Q_tot(s, mu_1(o_1), ..., mu_n(o_n)) plus a small
+  penalty on the pre-tanh actions;
+- Polyak targets for actors, critics and mixer; Gaussian exploration noise after a uniform warm-up, plus the paper's
+  per-agent epsilon-random actions as an option.
+"""
+
+from __future__ import annotations
+
+import io
+import pathlib
+from collections import deque
+from typing import Any, ClassVar, TypeVar
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3 import DDPG
+from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.noise import ActionNoise, NormalActionNoise
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
+from stable_baselines3.common.utils import polyak_update, safe_mean
+from torch.nn import functional as F
+
+from env.layout import JointLayout
+from sb3_hcmix.hcmix.policies import HCMIXPolicy, MlpPolicy
+from sb3_hcmix.mixers import check_mixer_name
+from sb3_hcmix.utils import set_torch_threads
+
+SelfHCMIXDDPG = TypeVar("SelfHCMIXDDPG", bound="HCMIXDDPG")
+
+#: Per-step info keys of the multi-AeBS env averaged over each finished episode and logged as ``rollout/<key>``.
+EPISODE_MEAN_INFO_KEYS: tuple[str, ...] = ("capacity_mbps", "power_w", "ee_mbit_per_j")
+#: Info keys logged with their value at the episode's last step (the deployment quality), as ``rollout/final_<key>``.
+FINAL_INFO_KEYS: tuple[str, ...] = ("ee_mbit_per_j", "hover_ee_mbit_per_j")
+
+
+class HCMIXDDPG(DDPG):
+    """Hypergraph-convolution-mix DDPG (He et al. 2023), a FACMAC-style value-factorised multi-agent DDPG.
+
+    The number of agents and the observation layout come from the env's ``joint_layout`` attribute
+    (an :class:`env.layout.JointLayout`); nothing else needs to be passed.
+
+    :param policy: The policy model to use (``"MlpPolicy"`` or an :class:`HCMIXPolicy` subclass).
+    :param env: The joint multi-agent environment (a ``gymnasium.Env`` or ``VecEnv`` exposing ``joint_layout``),
+        or ``None`` when loading a trained model.
+    :param learning_rate: Adam learning rate of actors and critic/mixer (a float or a schedule of the progress).
+    :param buffer_size: Size of the replay buffer.
+    :param learning_starts: Number of uniform random warm-up steps before learning starts.
+    :param batch_size: Minibatch size of each gradient update.
+    :param tau: Polyak coefficient of the targets (actors, critics, mixer).
+    :param gamma: Discount factor.
+    :param train_freq: Update the model every ``train_freq`` steps (or ``(n, "episode")``).
+    :param gradient_steps: Gradient steps after each rollout (``-1``: as many as env steps collected).
+    :param action_noise: Exploration noise on the joint action; ``None`` builds a Gaussian noise of scale
+        ``action_noise_sigma``.
+    :param action_noise_sigma: Standard deviation of the default Gaussian action noise (in [-1, 1] action units);
+        0 disables it. Ignored when ``action_noise`` is given.
+    :param epsilon: The paper's epsilon-greedy: after the warm-up, each agent's action is replaced, with probability
+        ``epsilon`` and independently per agent and env, by a uniform random action in [-1, 1].
+    :param mixer: ``"hgcn"`` (HCMIX), ``"qmix"`` or ``"vdn"``; stored in ``policy_kwargs["mixer"]``.
+    :param actor_reg_coef: Weight of FACMAC's mean squared pre-tanh action penalty in the actor loss.
+    :param replay_buffer_class: Replay buffer class (default :class:`ReplayBuffer`).
+    :param replay_buffer_kwargs: Keyword arguments of the replay buffer on creation.
+    :param optimize_memory_usage: SB3's memory-efficient replay buffer (incompatible with timeout handling).
+    :param n_steps: n-step returns (SB3's ``NStepReplayBuffer``) when > 1.
+    :param torch_threads: Torch intra-op threads: ``None`` reads ``SB3_HCMIX_TORCH_THREADS`` and defaults to 1;
+        ``<= 0`` leaves torch's setting alone.
+    :param stats_window_size: Episodes averaged by the rollout logs.
+    :param tensorboard_log: The log location for tensorboard (if None, no logging).
+    :param policy_kwargs: Keyword arguments of the policy (see :class:`HCMIXPolicy`: ``net_arch``,
+        ``share_actor_params``, ``share_critic_params``, ``hgcn_self_loops``, ``hgcn_n_edges``, ...).
+    :param verbose: Verbosity level: 0 none, 1 info, 2 debug.
+    :param seed: Seed for the pseudo random generators.
+    :param device: Device (``"cpu"``, ``"cuda"``, ``"auto"``).
+    :param _init_setup_model: Whether to build the networks at creation.
+    """
+
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": MlpPolicy}
+    policy: HCMIXPolicy
+    #: Mixer used when neither ``mixer`` nor ``policy_kwargs["mixer"]`` is given.
+    default_mixer: ClassVar[str] = "hgcn"
+
+    def __init__(
+        self,
+        policy: str | type[HCMIXPolicy],
+        env: GymEnv | str | None,
+        learning_rate: float | Schedule = 1e-3,
+        buffer_size: int = 100_000,
+        learning_starts: int = 1_000,
+        batch_size: int = 256,
+        tau: float = 0.005,
+        gamma: float = 0.99,
+        train_freq: int | tuple[int, str] = 1,
+        gradient_steps: int = 1,
+        action_noise: ActionNoise | None = None,
+        action_noise_sigma: float = 0.1,
+        epsilon: float = 0.0,
+        mixer: str | None = None,
+        actor_reg_coef: float = 1e-3,
+        replay_buffer_class: type[ReplayBuffer] | None = None,
+        replay_buffer_kwargs: dict[str, Any] | None = None,
+        optimize_memory_usage: bool = False,
+        n_steps: int = 1,
+        torch_threads: int | None = None,
+        stats_window_size: int = 100,
+        tensorboard_log: str | None = None,
+        policy_kwargs: dict[str, Any] | None = None,
+        verbose: int = 0,
+        seed: int | None = None,
+        device: th.device | str = "auto",
+        _init_setup_model: bool = True,
+    ) -> None:
+        self.torch_threads = torch_threads
+        set_torch_threads(torch_threads)
+        # SB3 would only assert; say what is wrong before it does
+        _check_action_space(env)
+        if not 0.0 <= float(epsilon) <= 1.0:
+            raise ValueError(f"epsilon must be in [0, 1], got {epsilon!r}")
+        if action_noise_sigma < 0:
+            raise ValueError(f"action_noise_sigma must be >= 0, got {action_noise_sigma!r}")
+        policy_kwargs = dict(policy_kwargs or {})  # never mutate the caller's dict
+        if mixer is not None and "mixer" in policy_kwargs and policy_kwargs["mixer"] != mixer:
+            raise ValueError(f"mixer={mixer!r} conflicts with policy_kwargs['mixer']={policy_kwargs['mixer']!r}")
+        policy_kwargs["mixer"] = check_mixer_name(
+            mixer if mixer is not None else policy_kwargs.get("mixer", self.default_mixer)
+        )
+
+        super().__init__(
+            policy=policy,
+            env=env,  # type: ignore[arg-type]
+            learning_rate=learning_rate,
+            buffer_size=buffer_size,
+            learning_starts=learning_starts,
+            batch_size=batch_size,
+            tau=tau,
+            gamma=gamma,
+            train_freq=train_freq,
+            gradient_steps=gradient_steps,
+            action_noise=action_noise,
+            replay_buffer_class=replay_buffer_class,
+            replay_buffer_kwargs=replay_buffer_kwargs,
+            optimize_memory_usage=optimize_memory_usage,
+            n_steps=n_steps,
+            tensorboard_log=tensorboard_log,
+            policy_kwargs=policy_kwargs,
+            verbose=verbose,
+            seed=seed,
+            device=device,
+            _init_setup_model=False,
+        )
+        self._stats_window_size = stats_window_size
+        self.epsilon = float(epsilon)
+        self.actor_reg_coef = float(actor_reg_coef)
+        self.action_noise_sigma = float(action_noise_sigma)
+        if not (isinstance(self.policy_class, type) and issubclass(self.policy_class, HCMIXPolicy)):
+            raise TypeError(f"{type(self).__name__} needs an HCMIXPolicy (or 'MlpPolicy'), got {self.policy_class!r}")
+        self._info_buffers: dict[str, deque] | None = None
+        self._info_sums: dict[str, np.ndarray] | None = None
+        self._info_counts: np.ndarray | None = None
+        self._epsilon_rng: np.random.Generator | None = None
+
+        if _init_setup_model:
+            self._setup_model()
+
+    # ------------------------------------------------------------------ setup
+    @property
+    def joint_layout(self) -> JointLayout:
+        """The :class:`env.layout.JointLayout` the policy was built for."""
+        return self.policy.joint_layout
+
+    def _env_layout(self) -> JointLayout | None:
+        """The layout announced by the env (None without an env)."""
+        if self.env is None:
+            return None
+        try:
+            layout = self.env.get_attr("joint_layout")[0]
+        except AttributeError:
+            layout = None
+        if layout is None:
+            raise TypeError(
+                f"{type(self).__name__} needs a multi-AeBS joint env exposing `joint_layout` (an env.layout.JointLayout: "
+                "n_agents, agent_obs_dim, agent_action_dim, state_dim), e.g. env.MultiAeBSJointEnv; "
+                f"got {_env_name(self.env)} without it"
+            )
+        if isinstance(layout, dict):
+            layout = JointLayout.from_dict(layout)
+        if not isinstance(layout, JointLayout):
+            raise TypeError(f"env.joint_layout must be an env.layout.JointLayout, got {type(layout).__name__}")
+        return layout
+
+    def _setup_model(self) -> None:
+        layout = self._env_layout()
+        stored = self.policy_kwargs.get("joint_layout")
+        if layout is not None:
+            if stored is not None and JointLayout.from_dict(dict(stored)) != layout:
+                raise ValueError(f"the env's joint_layout {layout} differs from the model's {stored}")
+            self.policy_kwargs["joint_layout"] = layout.to_dict()
+        elif stored is None:
+            raise TypeError(
+                f"{type(self).__name__} needs a multi-AeBS joint env exposing `joint_layout`, "
+                "or policy_kwargs['joint_layout'] when built without an env"
+            )
+        if self.replay_buffer_class is None and not self.optimize_memory_usage:
+            # bootstrap at time-limit truncations (the 50-step episode limit is not a terminal state)
+            self.replay_buffer_kwargs.setdefault("handle_timeout_termination", True)
+        if self.action_noise is None and self.action_noise_sigma > 0 and self.env is not None:
+            dim = int(np.prod(self.action_space.shape))
+            self.action_noise = NormalActionNoise(np.zeros(dim), self.action_noise_sigma * np.ones(dim))
+        if getattr(self, "_epsilon_rng", None) is None:
+            self._epsilon_rng = np.random.default_rng(self.seed)
+        super()._setup_model()
+        # cached once: building these lists walks every submodule, which costs more than the small updates themselves
+        self._actor_params = list(self.actor.parameters())
+        self._actor_target_params = list(self.actor_target.parameters())
+        self._critic_params = list(self.critic.parameters())
+        self._critic_target_params = list(self.critic_target.parameters())
+
+    def set_random_seed(self, seed: int | None = None) -> None:
+        """Seed python, numpy, torch, the env, the action space and the epsilon-exploration generator.
+
+        :param seed: The seed (None: leave everything as it is).
+        """
+        super().set_random_seed(seed)
+        if seed is not None:
+            self._epsilon_rng = np.random.default_rng(seed)
+
+    def _create_aliases(self) -> None:
+        super()._create_aliases()
+        self.mixer = self.critic.mixer
+        self.mixer_target = self.critic_target.mixer
+
+    def _excluded_save_params(self) -> list[str]:
+        return [
+            *super()._excluded_save_params(),
+            "mixer",
+            "mixer_target",
+            "_actor_params",
+            "_actor_target_params",
+            "_critic_params",
+            "_critic_target_params",
+            "_info_buffers",
+            "_info_sums",
+            "_info_counts",
+        ]
+
+    def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
+        # the mixer is part of the critic: "policy" holds its weights, "critic.optimizer" its Adam state
+        return ["policy", "actor.optimizer", "critic.optimizer"], []
+
+    # ------------------------------------------------------------------ training
+    def train(self, gradient_steps: int, batch_size: int = 100) -> None:
+        """Critic/mixer TD step, then the actor step through the mixer, then Polyak updates.
+
+        :param gradient_steps: Number of gradient steps.
+        :param batch_size: Minibatch size.
+        """
+        self.policy.set_training_mode(True)
+        self._update_learning_rate([self.actor.optimizer, self.critic.optimizer])
+
+        actor_losses, critic_losses = [], []
+        for _ in range(gradient_steps):
+            self._n_updates += 1
+            replay_data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
+            discounts = replay_data.discounts if replay_data.discounts is not None else self.gamma
+
+            with th.no_grad():
+                # DDPG: no target policy smoothing. ``dones`` is 0 at time-limit truncations (timeout handling).
+                next_actions = self.actor_target(replay_data.next_observations)
+                next_q = self.critic_target.q_tot(replay_data.next_observations, next_actions)
+                target_q = replay_data.rewards + (1 - replay_data.dones) * discounts * next_q
+
+            current_q = self.critic.q_tot(replay_data.observations, replay_data.actions)
+            critic_loss = F.mse_loss(current_q, target_q)
+            critic_losses.append(critic_loss.item())
+            self.critic.optimizer.zero_grad()
+            critic_loss.backward()
+            self.critic.optimizer.step()
+
+            # FACMAC: every agent's action from the current actors, the gradient reaches each actor through the mixer
+            pre_tanh = self.actor.forward_preactivation(replay_data.observations)
+            policy_actions = th.tanh(pre_tanh).flatten(1)
+            # the mixer is a constant here (its weights get no actor gradient): the frozen path skips its graph
+            actor_loss = -self.critic.q_tot(replay_data.observations, policy_actions, frozen_mixer=True).mean()
+            if self.actor_reg_coef > 0:
+                actor_loss = actor_loss + self.actor_reg_coef * pre_tanh.pow(2).mean()
+            actor_losses.append(actor_loss.item())
+            self.actor.optimizer.zero_grad()
+            # only the actor's gradients: skips the critic weight gradients this loss would otherwise accumulate
+            actor_loss.backward(inputs=self._actor_params)
+            self.actor.optimizer.step()
+
+            polyak_update(self._critic_params, self._critic_target_params, self.tau)
+            polyak_update(self._actor_params, self._actor_target_params, self.tau)
+            polyak_update(self.critic_batch_norm_stats, self.critic_batch_norm_stats_target, 1.0)
+            polyak_update(self.actor_batch_norm_stats, self.actor_batch_norm_stats_target, 1.0)
+
+        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
+        if len(actor_losses) > 0:
+            self.logger.record("train/actor_loss", np.mean(actor_losses))
+        self.logger.record("train/critic_loss", np.mean(critic_losses))
+
+    def _sample_action(
+        self,
+        learning_starts: int,
+        action_noise: ActionNoise | None = None,
+        n_envs: int = 1,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """SB3's exploration (uniform warm-up, then policy + noise), plus per-agent epsilon-random actions.
+
+        :param learning_starts: Number of warm-up steps.
+        :param action_noise: Action noise.
+        :param n_envs: Number of envs.
+        :return: The action for the env and the scaled action for the replay buffer.
+        """
+        action, buffer_action = super()._sample_action(learning_starts, action_noise, n_envs)
+        if self.epsilon > 0 and self.num_timesteps >= learning_starts:
+            layout = self.joint_layout
+            rng = self._epsilon_rng
+            replace = rng.random((n_envs, layout.n_agents)) < self.epsilon
+            if replace.any():
+                scaled = np.array(buffer_action, dtype=np.float32).reshape(
+                    n_envs, layout.n_agents, layout.agent_action_dim
+                )
+                uniform = rng.uniform(-1.0, 1.0, size=scaled.shape).astype(np.float32)
+                scaled[replace] = uniform[replace]
+                buffer_action = scaled.reshape(n_envs, layout.action_dim)
+                action = self.policy.unscale_action(buffer_action)
+        return action, buffer_action
+
+    # ------------------------------------------------------------------ logging of the env's metrics
+    def _setup_learn(
+        self,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        reset_num_timesteps: bool = True,
+        tb_log_name: str = "run",
+        progress_bar: bool = False,
+    ) -> tuple[int, Any]:
+        result = super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
+        if self._info_buffers is None or reset_num_timesteps:
+            keys = [*EPISODE_MEAN_INFO_KEYS, *(f"final_{k}" for k in FINAL_INFO_KEYS)]
+            self._info_buffers = {key: deque(maxlen=self._stats_window_size) for key in keys}
+        # an episode in progress when learn() was called again restarts its sums (the env was reset or not: either
+        # way, the partial sums belong to a different learn() call)
+        self._info_sums = None
+        self._info_counts = None
+        return result
+
+    def _update_info_buffer(self, infos: list[dict[str, Any]], dones: np.ndarray | None = None) -> None:
+        super()._update_info_buffer(infos, dones)
+        if self._info_buffers is None:
+            return
+        n = len(infos)
+        if self._info_sums is None or self._info_counts is None or len(self._info_counts) != n:
+            self._info_sums = {key: np.zeros(n) for key in EPISODE_MEAN_INFO_KEYS}
+            self._info_counts = np.zeros(n, dtype=np.int64)
+        if dones is None:
+            dones = np.zeros(n, dtype=bool)
+        for idx, info in enumerate(infos):
+            counted = False
+            for key in EPISODE_MEAN_INFO_KEYS:
+                if key in info:
+                    self._info_sums[key][idx] += float(info[key])
+                    counted = True
+            if counted:
+                self._info_counts[idx] += 1
+            if dones[idx]:
+                if self._info_counts[idx] > 0:
+                    for key in EPISODE_MEAN_INFO_KEYS:
+                        self._info_buffers[key].append(self._info_sums[key][idx] / self._info_counts[idx])
+                for key in FINAL_INFO_KEYS:
+                    if key in info:
+                        self._info_buffers[f"final_{key}"].append(float(info[key]))
+                for key in EPISODE_MEAN_INFO_KEYS:
+                    self._info_sums[key][idx] = 0.0
+                self._info_counts[idx] = 0
+
+    def dump_logs(self) -> None:
+        """SB3's logs plus ``rollout/<info key>``: the env's metrics averaged over the last finished episodes."""
+        if self._info_buffers is not None:
+            for key, buffer in self._info_buffers.items():
+                if len(buffer) > 0:
+                    self.logger.record(f"rollout/{key}", safe_mean(list(buffer)))
+        super().dump_logs()
+
+    def learn(
+        self: SelfHCMIXDDPG,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        log_interval: int = 4,
+        tb_log_name: str | None = None,
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ) -> SelfHCMIXDDPG:
+        """Train the model (see :meth:`stable_baselines3.common.base_class.BaseAlgorithm.learn`).
+
+        :param total_timesteps: Number of env steps to train for.
+        :param callback: Callback(s) called at every step.
+        :param log_interval: Log every ``log_interval`` episodes.
+        :param tb_log_name: Name of the tensorboard run (default: the class name).
+        :param reset_num_timesteps: Whether to reset the timestep counter (False to continue a run).
+        :param progress_bar: Display a progress bar (tqdm + rich).
+        :return: The trained model.
+        """
+        return super().learn(
+            total_timesteps=total_timesteps,
+            callback=callback,
+            log_interval=log_interval,
+            tb_log_name=tb_log_name or type(self).__name__,
+            reset_num_timesteps=reset_num_timesteps,
+            progress_bar=progress_bar,
+        )
+
+    # ------------------------------------------------------------------ decentralised execution
+    def export_actor(
+        self, path: str | pathlib.Path | io.BufferedIOBase, agent: int = 0, method: str = "script"
+    ) -> None:
+        """Export one agent's actor as a standalone TorchScript file (see :func:`sb3_hcmix.hcmix.export.export_actor`).
+
+        :param path: Output file.
+        :param agent: Agent index in [0, n_agents).
+        :param method: ``"script"`` (torch.jit.script), ``"trace"`` (torch.jit.trace) or ``"export"`` (torch.export).
+        """
+        from sb3_hcmix.hcmix.export import export_actor
+
+        export_actor(self, path, agent=agent, method=method)
+
+
+def _env_name(venv: Any) -> str:
+    """A readable name of the (first) env inside a VecEnv, for error messages."""
+    envs = getattr(venv, "envs", None)
+    inner = envs[0] if envs else venv
+    return type(getattr(inner, "unwrapped", inner)).__name__
+
+
+def _check_action_space(env: Any) -> None:
+    """Raise a clear TypeError for non-Box action spaces (SB3 only asserts)."""
+    if env is None or isinstance(env, str):
+        return
+    space = getattr(env, "action_space", None)
+    if space is not None and not isinstance(space, spaces.Box):
+        raise TypeError(f"HCMIXDDPG needs a continuous Box action space (the joint action in [-1, 1]), got {space}")
+
+
+class QMIXDDPG(HCMIXDDPG):
+    """QMIX-DDPG: :class:`HCMIXDDPG` with the QMIX mixer (no hypergraph convolution) by default."""
+
+    default_mixer: ClassVar[str] = "qmix"
+
+
+class VDNDDPG(HCMIXDDPG):
+    """VDN-DDPG: :class:`HCMIXDDPG` with the sum mixer by default."""
+
+    default_mixer: ClassVar[str] = "vdn"

@@ -1,0 +1,510 @@
+"""Factored actor-critic policy of HCMIX/QMIX/VDN-DDPG.
+
+- :class:`FactoredActor`: one deterministic policy per agent, mu_i(o_i) -> a_i in [-1, 1], read from the joint
+  observation ``[o_0, ..., o_{n-1}, s]`` and written back as the joint action ``[a_0, ..., a_{n-1}]``.
+- :class:`FactoredCritic`: per-agent critics Q_i(o_i, a_i) for all agents in one batched module, plus the mixer
+  (so the critic optimizer, the critic target and SB3's ``critic``/``critic_target`` aliases all cover the mixer).
+- :class:`HCMIXPolicy`: holds both and their targets, with the attribute names TD3/DDPG expect.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.policies import BaseModel, BasePolicy
+from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
+from torch import nn
+
+from env.layout import JointLayout
+from sb3_hcmix.mixers import check_mixer_name, make_mixer
+
+
+class BatchedLinear(nn.Module):
+    """n independent linear layers applied in one batched matmul.
+
+    Input and output are agent-major, ``(n, B, in) -> (n, B, out)``, so consecutive layers chain without transposes.
+    Each agent's layer is initialised like :class:`torch.nn.Linear` (uniform in +-1/sqrt(in)).
+
+    :param n: Number of independent layers (agents).
+    :param in_features: Input width.
+    :param out_features: Output width.
+    """
+
+    def __init__(self, n: int, in_features: int, out_features: int) -> None:
+        super().__init__()
+        self.n, self.in_features, self.out_features = n, in_features, out_features
+        bound = 1.0 / math.sqrt(in_features)
+        self.weight = nn.Parameter(th.empty(n, in_features, out_features).uniform_(-bound, bound))
+        self.bias = nn.Parameter(th.empty(n, 1, out_features).uniform_(-bound, bound))
+
+    def forward(self, x: th.Tensor) -> th.Tensor:
+        return th.baddbmm(self.bias, x, self.weight)
+
+    def extra_repr(self) -> str:
+        return f"n={self.n}, in_features={self.in_features}, out_features={self.out_features}"
+
+    def agent_linear(self, agent: int) -> nn.Linear:
+        """A standalone :class:`torch.nn.Linear` copy of one agent's layer."""
+        layer = nn.Linear(self.in_features, self.out_features)
+        with th.no_grad():
+            layer.weight.copy_(self.weight[agent].T)
+            layer.bias.copy_(self.bias[agent, 0])
+        return layer
+
+
+class AgentMLP(nn.Module):
+    """An MLP evaluated for every agent at once: ``(B, n, in) -> (B, n, out)``.
+
+    With ``shared=True`` one network serves all agents: the agent dimension folds into the batch, so each layer is
+    one (B*n, in) GEMM. Otherwise every agent has its own weights, stored as (n, in, out) tensors and evaluated with
+    batched matmuls, never a Python loop over agents.
+
+    ``agent_id=True`` (shared weights only) gives every agent its identity as an agent-id one-hot appended to its
+    input. It is implemented as what that input does to the first layer, W [x; e_i] + b = W_x x + (b + W_e[:, i]),
+    i.e. a learned per-agent bias of the first layer: the same function and parameter count, without
+    concatenating n extra input columns to every row.
+
+    :param n_agents: Number of agents n.
+    :param in_dim: Input width per agent (without the agent id).
+    :param out_dim: Output width per agent.
+    :param net_arch: Hidden layer widths.
+    :param activation_fn: Activation between layers (none after the last layer).
+    :param shared: Share the weights across agents.
+    :param agent_id: Condition the shared network on the agent id (ignored with separate weights).
+    """
+
+    def __init__(
+        self,
+        n_agents: int,
+        in_dim: int,
+        out_dim: int,
+        net_arch: list[int],
+        activation_fn: type[nn.Module] = nn.ReLU,
+        shared: bool = True,
+        agent_id: bool = False,
+    ) -> None:
+        super().__init__()
+        self.n_agents, self.in_dim, self.out_dim, self.shared = n_agents, in_dim, out_dim, shared
+        self.agent_id = agent_id and shared
+        widths = [in_dim, *net_arch, out_dim]
+        layers: list[nn.Module] = []
+        for i, (w_in, w_out) in enumerate(zip(widths[:-1], widths[1:])):
+            layers.append(nn.Linear(w_in, w_out) if shared else BatchedLinear(n_agents, w_in, w_out))
+            if i < len(widths) - 2:
+                layers.append(activation_fn())
+        self.net = nn.Sequential(*layers)
+        if self.agent_id:
+            # initialised as nn.Linear(in_dim + n, .) would initialise the one-hot columns and the bias
+            first: nn.Linear = self.net[0]  # type: ignore[assignment]
+            bound = 1.0 / math.sqrt(in_dim + n_agents)
+            with th.no_grad():
+                first.weight.uniform_(-bound, bound)
+                first.bias.uniform_(-bound, bound)
+            self.agent_bias = nn.Parameter(th.empty(n_agents, first.out_features).uniform_(-bound, bound))
+        else:
+            self.register_parameter("agent_bias", None)
+
+    def forward(self, x: th.Tensor) -> th.Tensor:
+        if not self.shared:
+            return self.net(x.transpose(0, 1)).transpose(0, 1)
+        batch = x.shape[0]
+        h = x.reshape(batch * self.n_agents, self.in_dim)
+        if self.agent_bias is None:
+            h = self.net(h)
+        else:
+            layers = iter(self.net)
+            h = next(layers)(h).view(batch, self.n_agents, -1) + self.agent_bias
+            h = h.view(batch * self.n_agents, -1)
+            for layer in layers:
+                h = layer(h)
+        return h.view(batch, self.n_agents, self.out_dim)
+
+    def agent_network(self, agent: int) -> nn.Sequential:
+        """A standalone copy of agent ``agent``'s network (plain Linear/activation layers, on the CPU).
+
+        With an agent id, the agent's row of the per-agent bias is folded into the first layer's bias, so the copy
+        takes the bare observation.
+        """
+        layers: list[nn.Module] = []
+        for index, layer in enumerate(self.net):
+            if isinstance(layer, BatchedLinear):
+                layers.append(layer.agent_linear(agent))
+            elif isinstance(layer, nn.Linear):
+                copy = nn.Linear(layer.in_features, layer.out_features)
+                copy.load_state_dict(layer.state_dict())
+                if index == 0 and self.agent_bias is not None:
+                    with th.no_grad():
+                        copy.bias.add_(self.agent_bias[agent])
+                layers.append(copy)
+            else:
+                layers.append(type(layer)())
+        return nn.Sequential(*layers).cpu()
+
+
+class FactoredActor(BasePolicy):
+    """Decentralised deterministic actors: a_i = tanh(mu_i(o_i)), each from its own observation only.
+
+    :param observation_space: Joint observation space, shape (layout.obs_dim,).
+    :param action_space: Joint action space, shape (layout.action_dim,).
+    :param joint_layout: Block sizes of the joint vectors.
+    :param net_arch: Hidden layer widths of each agent's network.
+    :param activation_fn: Activation function.
+    :param share_params: One network for all agents (with an agent-id one-hot appended to o_i, as EPyMARL's
+        ``obs_agent_id``) instead of separate weights per agent.
+    :param normalize_images: Unused (SB3 signature compatibility).
+    """
+
+    def __init__(
+        self,
+        observation_space: spaces.Box,
+        action_space: spaces.Box,
+        joint_layout: JointLayout,
+        net_arch: list[int],
+        activation_fn: type[nn.Module] = nn.ReLU,
+        share_params: bool = True,
+        normalize_images: bool = True,
+    ) -> None:
+        super().__init__(observation_space, action_space, normalize_images=normalize_images, squash_output=True)
+        self.joint_layout = joint_layout
+        self.net_arch = list(net_arch)
+        self.activation_fn = activation_fn
+        self.share_params = share_params
+        self.mu = AgentMLP(
+            joint_layout.n_agents,
+            joint_layout.agent_obs_dim,
+            joint_layout.agent_action_dim,
+            self.net_arch,
+            activation_fn,
+            shared=share_params,
+            agent_id=share_params,
+        )
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        data = super()._get_constructor_parameters()
+        data.update(
+            dict(
+                joint_layout=self.joint_layout,
+                net_arch=self.net_arch,
+                activation_fn=self.activation_fn,
+                share_params=self.share_params,
+            )
+        )
+        return data
+
+    def forward_preactivation(self, obs: th.Tensor) -> th.Tensor:
+        """(B, obs_dim) joint observations -> (B, n, action_dim) pre-tanh actions."""
+        agent_obs, _ = self.joint_layout.split_obs(obs.float())
+        return self.mu(agent_obs)
+
+    def forward(self, obs: th.Tensor) -> th.Tensor:
+        """(B, obs_dim) joint observations -> (B, action_dim) joint actions in [-1, 1]."""
+        return th.tanh(self.forward_preactivation(obs)).flatten(1)
+
+    def _predict(self, observation: PyTorchObs, deterministic: bool = False) -> th.Tensor:
+        # deterministic policy: exploration noise is added by the algorithm, not here
+        return self(observation)  # type: ignore[arg-type]
+
+
+class FactoredCritic(BaseModel):
+    """Per-agent critics Q_i(o_i, a_i), batched over agents, and the mixer that turns them into Q_tot(s, a).
+
+    :param observation_space: Joint observation space.
+    :param action_space: Joint action space.
+    :param joint_layout: Block sizes of the joint vectors.
+    :param net_arch: Hidden layer widths of each agent's critic.
+    :param mixer: ``"hgcn"``, ``"qmix"`` or ``"vdn"``.
+    :param activation_fn: Activation function.
+    :param share_params: One critic network for all agents (FACMAC) instead of separate weights.
+    :param agent_id: Append the agent-id one-hot to the shared critic's input (FACMAC gives it none).
+    :param mixer_kwargs: Keyword arguments of :func:`sb3_hcmix.mixers.make_mixer`.
+    :param normalize_images: Unused (SB3 signature compatibility).
+    """
+
+    def __init__(
+        self,
+        observation_space: spaces.Box,
+        action_space: spaces.Box,
+        joint_layout: JointLayout,
+        net_arch: list[int],
+        mixer: str = "hgcn",
+        activation_fn: type[nn.Module] = nn.ReLU,
+        share_params: bool = True,
+        agent_id: bool = False,
+        mixer_kwargs: dict[str, Any] | None = None,
+        normalize_images: bool = True,
+    ) -> None:
+        super().__init__(observation_space, action_space, normalize_images=normalize_images)
+        self.joint_layout = joint_layout
+        self.share_params = share_params
+        self.agent_id = agent_id and share_params
+        # SB3's ContinuousCritic attribute, read by some callers; nothing is shared with the actor here
+        self.share_features_extractor = False
+        self.n_critics = 1
+        n = joint_layout.n_agents
+        in_dim = joint_layout.agent_obs_dim + joint_layout.agent_action_dim
+        self.q_net = AgentMLP(n, in_dim, 1, list(net_arch), activation_fn, shared=share_params, agent_id=self.agent_id)
+        self.mixer = make_mixer(mixer, n, joint_layout.state_dim, joint_layout.agent_obs_dim, **(mixer_kwargs or {}))
+
+    def split(self, obs: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        """(B, obs_dim) -> agent observations (B, n, agent_obs_dim) and state (B, state_dim)."""
+        return self.joint_layout.split_obs(obs.float())
+
+    def agent_q_values(self, agent_obs: th.Tensor, actions: th.Tensor) -> th.Tensor:
+        """(B, n, obs_dim) observations and (B, action_dim) joint actions -> (B, n) per-agent values Q_i(o_i, a_i)."""
+        return self.q_net(th.cat([agent_obs, self.joint_layout.split_actions(actions)], dim=-1)).squeeze(-1)
+
+    def q_tot(self, obs: th.Tensor, actions: th.Tensor, frozen_mixer: bool = False) -> th.Tensor:
+        """(B, obs_dim), (B, action_dim) -> (B, 1) mixed team value Q_tot(s, a).
+
+        :param obs: Joint observations.
+        :param actions: Joint actions.
+        :param frozen_mixer: Treat the mixer's parameters as constants (the same value; gradients reach the agent
+            values and, through them, the actions, but not the mixer). Used for the actor loss, where it is cheaper.
+        """
+        agent_obs, state = self.split(obs)
+        agent_qs = self.agent_q_values(agent_obs, actions)
+        if frozen_mixer:
+            return self.mixer.frozen_forward(agent_qs, state, agent_obs)
+        return self.mixer(agent_qs, state, agent_obs)
+
+    def forward(self, obs: th.Tensor, actions: th.Tensor) -> tuple[th.Tensor, ...]:
+        """SB3's ContinuousCritic interface: a one-tuple holding Q_tot (B, 1)."""
+        return (self.q_tot(obs, actions),)
+
+    def q1_forward(self, obs: th.Tensor, actions: th.Tensor) -> th.Tensor:
+        """SB3's ContinuousCritic interface: Q_tot (B, 1)."""
+        return self.q_tot(obs, actions)
+
+
+class HCMIXPolicy(BasePolicy):
+    """Policy (factored actor + factored critic with mixer, and their targets) for HCMIX/QMIX/VDN-DDPG.
+
+    :param observation_space: Joint observation space ``Box((layout.obs_dim,))``.
+    :param action_space: Joint action space ``Box((layout.action_dim,))``.
+    :param lr_schedule: Learning rate schedule (could be constant).
+    :param joint_layout: The env's :class:`env.layout.JointLayout` as a dict (``layout.to_dict()``); the algorithm
+        fills it in from the env, so ``load`` without an env can rebuild the policy.
+    :param net_arch: Hidden widths of each agent's networks: a list for both, or ``dict(pi=[...], qf=[...])``.
+        Default ``[64, 64]`` (the paper's Table 2).
+    :param activation_fn: Activation function.
+    :param mixer: ``"hgcn"`` (HCMIX), ``"qmix"`` or ``"vdn"``.
+    :param share_actor_params: One actor network for all agents (agent-id one-hot appended) instead of separate weights.
+    :param share_critic_params: One per-agent critic network for all agents (FACMAC) instead of separate weights.
+    :param critic_agent_id: Append the agent-id one-hot to the shared critic's input.
+    :param mixer_embed_dim: QMIX mixing width (qmix and hgcn).
+    :param hypernet_embed: QMIX hypernetwork hidden width (qmix and hgcn).
+    :param hgcn_n_edges: Number of learned hyperedges (hgcn).
+    :param hgcn_self_loops: Add the self-loop hyperedges of eq. 16 (hgcn).
+    :param normalize_images: Unused (SB3 signature compatibility).
+    :param optimizer_class: The optimizer, ``th.optim.Adam`` by default.
+    :param optimizer_kwargs: Extra keyword arguments of the optimizer (not the learning rate); default for Adam:
+        ``{"fused": True}``.
+    :param n_critics: Number of critics; DDPG injects 1 and only 1 is supported.
+    :param share_features_extractor: Must be False (there is no features extractor to share).
+    """
+
+    actor: FactoredActor
+    actor_target: FactoredActor
+    critic: FactoredCritic
+    critic_target: FactoredCritic
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Space,
+        lr_schedule: Schedule,
+        joint_layout: dict[str, int] | JointLayout | None = None,
+        net_arch: list[int] | dict[str, list[int]] | None = None,
+        activation_fn: type[nn.Module] = nn.ReLU,
+        mixer: str = "hgcn",
+        share_actor_params: bool = True,
+        share_critic_params: bool = True,
+        critic_agent_id: bool = False,
+        mixer_embed_dim: int = 32,
+        hypernet_embed: int = 64,
+        hgcn_n_edges: int = 32,
+        hgcn_self_loops: bool = False,
+        normalize_images: bool = True,
+        optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
+        optimizer_kwargs: dict[str, Any] | None = None,
+        n_critics: int = 1,
+        share_features_extractor: bool = False,
+    ) -> None:
+        if optimizer_kwargs is None and optimizer_class is th.optim.Adam:
+            # the fused kernel is ~5x faster than the per-tensor loop for these many small tensors (CPU and CUDA)
+            optimizer_kwargs = {"fused": True}
+        super().__init__(
+            observation_space,
+            action_space,
+            optimizer_class=optimizer_class,
+            optimizer_kwargs=optimizer_kwargs,
+            normalize_images=normalize_images,
+            squash_output=True,
+        )
+        if joint_layout is None:
+            raise ValueError(
+                "HCMIXPolicy needs joint_layout (the env's JointLayout or its to_dict()); "
+                "HCMIXDDPG fills it in from an env exposing `joint_layout`"
+            )
+        layout = joint_layout if isinstance(joint_layout, JointLayout) else JointLayout.from_dict(dict(joint_layout))
+        if not isinstance(action_space, spaces.Box):
+            raise TypeError(f"HCMIXPolicy needs a Box action space, got {action_space}")
+        if not isinstance(observation_space, spaces.Box) or len(observation_space.shape) != 1:
+            raise TypeError(f"HCMIXPolicy needs a flat Box observation space, got {observation_space}")
+        if observation_space.shape != (layout.obs_dim,):
+            raise ValueError(
+                f"observation space shape {observation_space.shape} does not match joint_layout {layout} "
+                f"(expected ({layout.obs_dim},))"
+            )
+        if action_space.shape != (layout.action_dim,):
+            raise ValueError(
+                f"action space shape {action_space.shape} does not match joint_layout {layout} "
+                f"(expected ({layout.action_dim},))"
+            )
+        check_mixer_name(mixer)
+        if isinstance(n_critics, bool) or n_critics != 1:
+            raise ValueError(f"n_critics must be 1 for HCMIX/QMIX/VDN-DDPG (one mixed Q_tot), got {n_critics!r}")
+        if share_features_extractor:
+            raise ValueError("share_features_extractor=True is not supported: the factored networks have no extractor")
+        for name, value in (
+            ("share_actor_params", share_actor_params),
+            ("share_critic_params", share_critic_params),
+            ("critic_agent_id", critic_agent_id),
+            ("hgcn_self_loops", hgcn_self_loops),
+        ):
+            if not isinstance(value, bool):
+                raise TypeError(f"{name} must be a bool, got {value!r}")
+
+        if net_arch is None:
+            net_arch = [64, 64]
+        if isinstance(net_arch, dict):
+            unknown = set(net_arch) - {"pi", "qf"}
+            if unknown or not {"pi", "qf"} <= set(net_arch):
+                raise ValueError(f"net_arch as a dict needs exactly the keys 'pi' and 'qf', got {sorted(net_arch)}")
+            actor_arch, critic_arch = list(net_arch["pi"]), list(net_arch["qf"])
+        else:
+            actor_arch, critic_arch = list(net_arch), list(net_arch)
+
+        self.joint_layout = layout
+        self.net_arch = net_arch
+        self.activation_fn = activation_fn
+        self.mixer_name = mixer
+        self.share_actor_params = share_actor_params
+        self.share_critic_params = share_critic_params
+        self.critic_agent_id = critic_agent_id
+        self.mixer_kwargs = dict(embed_dim=mixer_embed_dim, hypernet_embed=hypernet_embed)
+        if mixer == "hgcn":
+            self.mixer_kwargs.update(n_edges=hgcn_n_edges, self_loops=hgcn_self_loops)
+        self._hgcn_n_edges = hgcn_n_edges
+        self._hgcn_self_loops = hgcn_self_loops
+        self.n_critics = n_critics
+        self.share_features_extractor = share_features_extractor
+        self.actor_kwargs = dict(
+            observation_space=observation_space,
+            action_space=action_space,
+            joint_layout=layout,
+            net_arch=actor_arch,
+            activation_fn=activation_fn,
+            share_params=share_actor_params,
+            normalize_images=normalize_images,
+        )
+        self.critic_kwargs = dict(
+            observation_space=observation_space,
+            action_space=action_space,
+            joint_layout=layout,
+            net_arch=critic_arch,
+            mixer=mixer,
+            activation_fn=activation_fn,
+            share_params=share_critic_params,
+            agent_id=critic_agent_id,
+            mixer_kwargs=self.mixer_kwargs,
+            normalize_images=normalize_images,
+        )
+        self._build(lr_schedule)
+
+    def _build(self, lr_schedule: Schedule) -> None:
+        self.actor = self.make_actor()
+        self.actor_target = self.make_actor()
+        self.actor_target.load_state_dict(self.actor.state_dict())
+        self.actor.optimizer = self.optimizer_class(
+            self.actor.parameters(),
+            lr=lr_schedule(1),  # type: ignore[call-arg]
+            **self.optimizer_kwargs,
+        )
+        # the mixer lives inside the critic: one optimizer, one target, one Polyak update cover both
+        self.critic = self.make_critic()
+        self.critic_target = self.make_critic()
+        self.critic_target.load_state_dict(self.critic.state_dict())
+        self.critic.optimizer = self.optimizer_class(
+            self.critic.parameters(),
+            lr=lr_schedule(1),  # type: ignore[call-arg]
+            **self.optimizer_kwargs,
+        )
+        # targets are never trained
+        self.actor_target.set_training_mode(False)
+        self.critic_target.set_training_mode(False)
+        for param in [*self.actor_target.parameters(), *self.critic_target.parameters()]:
+            param.requires_grad_(False)
+
+    def make_actor(self) -> FactoredActor:
+        """A fresh :class:`FactoredActor` on the policy's device."""
+        return FactoredActor(**self.actor_kwargs).to(self.device)  # type: ignore[arg-type]
+
+    def make_critic(self) -> FactoredCritic:
+        """A fresh :class:`FactoredCritic` (with its mixer) on the policy's device."""
+        return FactoredCritic(**self.critic_kwargs).to(self.device)  # type: ignore[arg-type]
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        data = super()._get_constructor_parameters()
+        data.update(
+            dict(
+                joint_layout=self.joint_layout.to_dict(),
+                net_arch=self.net_arch,
+                activation_fn=self.activation_fn,
+                mixer=self.mixer_name,
+                share_actor_params=self.share_actor_params,
+                share_critic_params=self.share_critic_params,
+                critic_agent_id=self.critic_agent_id,
+                mixer_embed_dim=self.mixer_kwargs["embed_dim"],
+                hypernet_embed=self.mixer_kwargs["hypernet_embed"],
+                hgcn_n_edges=self._hgcn_n_edges,
+                hgcn_self_loops=self._hgcn_self_loops,
+                lr_schedule=self._dummy_schedule,  # not needed to load the policy alone
+                optimizer_class=self.optimizer_class,
+                optimizer_kwargs=self.optimizer_kwargs,
+                n_critics=self.n_critics,
+                share_features_extractor=self.share_features_extractor,
+            )
+        )
+        return data
+
+    def forward(self, observation: PyTorchObs, deterministic: bool = False) -> th.Tensor:
+        return self._predict(observation, deterministic=deterministic)
+
+    def _predict(self, observation: PyTorchObs, deterministic: bool = False) -> th.Tensor:
+        # deterministic actors: ``deterministic`` is ignored, exploration noise is the algorithm's
+        return self.actor(observation)  # type: ignore[arg-type]
+
+    def set_training_mode(self, mode: bool) -> None:
+        """Put the online actor and critic in training (True) or evaluation (False) mode.
+
+        SB3 flips the mode twice per env step (predict, then train); ``nn.Module.train`` recurses through every
+        submodule each time, which cost ~1 ms per step here, so the flags are set from a cached flat list instead
+        (same effect: nothing in these networks overrides ``train()``).
+
+        :param mode: Training mode flag.
+        """
+        modules = self.__dict__.get("_online_modules")
+        if modules is None:
+            modules = [*self.actor.modules(), *self.critic.modules()]
+            self.__dict__["_online_modules"] = modules  # plain attribute: not a registered submodule list
+        for module in modules:
+            # bypass nn.Module.__setattr__ (the slow path for plain attributes); ``training`` lives in __dict__
+            module.__dict__["training"] = mode
+        self.training = mode
+
+
+MlpPolicy = HCMIXPolicy

@@ -1,0 +1,286 @@
+"""Monotonic value mixers: Q_tot = f(Q_1, ..., Q_n; s, o_1..o_n) with dQ_tot/dQ_i >= 0.
+
+Every mixer has the same interface::
+
+    forward(agent_qs: (B, n), state: (B, state_dim), agent_obs: (B, n, obs_dim)) -> (B, 1)
+
+so the critic can swap them freely; mixers that do not need ``state`` or ``agent_obs`` ignore them.
+
+- :class:`VDNMixer`: the sum (Sunehag et al. 2018).
+- :class:`QMixer`: the PyMARL/EPyMARL QMIX hypernetwork mixer (Rashid et al. 2018).
+- :class:`HGCNMixer`: two hypergraph convolutions (paper eqs. 14-17) followed by QMIX on the global state (HCMIX).
+"""
+
+from __future__ import annotations
+
+import torch as th
+from torch import nn
+from torch.nn import functional as F
+
+#: Names accepted by :func:`make_mixer` (and by the ``mixer`` argument of the algorithms).
+MIXER_NAMES: tuple[str, ...] = ("hgcn", "qmix", "vdn")
+
+
+def check_mixer_name(name: str, parameter: str = "mixer") -> str:
+    """Validate a mixer name.
+
+    :param name: The name to check.
+    :param parameter: The parameter name to quote in the error message.
+    :return: ``name`` unchanged.
+    :raises ValueError: If ``name`` is not one of :data:`MIXER_NAMES`.
+    """
+    if not isinstance(name, str) or name not in MIXER_NAMES:
+        raise ValueError(f"{parameter} must be one of {list(MIXER_NAMES)}, got {name!r}")
+    return name
+
+
+class VDNMixer(nn.Module):
+    """Value decomposition network: Q_tot = sum_i Q_i (no parameters).
+
+    :param n_agents: Number of agents (only checked against the input).
+    """
+
+    def __init__(self, n_agents: int) -> None:
+        super().__init__()
+        self.n_agents = n_agents
+
+    def forward(
+        self, agent_qs: th.Tensor, state: th.Tensor | None = None, agent_obs: th.Tensor | None = None
+    ) -> th.Tensor:
+        """:return: (B, 1) sum of the (B, n) agent values."""
+        return agent_qs.sum(dim=-1, keepdim=True)
+
+    def frozen_forward(
+        self, agent_qs: th.Tensor, state: th.Tensor | None = None, agent_obs: th.Tensor | None = None
+    ) -> th.Tensor:
+        """Same value as :meth:`forward`, differentiable in ``agent_qs`` only (see :meth:`QMixer.frozen_forward`)."""
+        return self.forward(agent_qs, state, agent_obs)
+
+
+class QMixer(nn.Module):
+    """QMIX mixing network conditioned on the global state (EPyMARL layout, two-layer hypernetworks).
+
+    Q_tot = w_final(s)^T ELU(W_1(s)^T Q + b_1(s)) + V(s), with abs() on W_1 and w_final so Q_tot is monotone in Q.
+
+    The first layers of the four state networks (w_1, w_final, b_1, V) all read the same state; they are stored as one
+    fused linear layer, which is the same parametrisation (same fan-in, so the same default initialisation) but one
+    matmul instead of four on the hot path.
+
+    :param n_agents: Number of agents n.
+    :param state_dim: Length of the global state s.
+    :param embed_dim: Width of the mixing layer (QMIX: 32).
+    :param hypernet_embed: Hidden width of the two-layer hypernetworks for the weights (QMIX: 64).
+    """
+
+    def __init__(self, n_agents: int, state_dim: int, embed_dim: int = 32, hypernet_embed: int = 64) -> None:
+        super().__init__()
+        for name, value in (
+            ("n_agents", n_agents),
+            ("state_dim", state_dim),
+            ("embed_dim", embed_dim),
+            ("hypernet_embed", hypernet_embed),
+        ):
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f"{name} must be a positive int, got {value!r}")
+        self.n_agents = n_agents
+        self.state_dim = state_dim
+        self.embed_dim = embed_dim
+        self.hypernet_embed = hypernet_embed
+        # [hidden of w_1 | hidden of w_final | b_1 | hidden of V]
+        self._splits = (hypernet_embed, hypernet_embed, embed_dim, embed_dim)
+        self.hyper_in = nn.Linear(state_dim, sum(self._splits))
+        self.hyper_w_1 = nn.Linear(hypernet_embed, embed_dim * n_agents)
+        self.hyper_w_final = nn.Linear(hypernet_embed, embed_dim)
+        self.v_out = nn.Linear(embed_dim, 1)
+
+    def hyper_weights(self, state: th.Tensor) -> tuple[th.Tensor, th.Tensor, th.Tensor, th.Tensor]:
+        """The state-conditioned mixing weights: |W_1| (B, n, embed), b_1 (B, embed), |w_final| (B, embed), V (B, 1)."""
+        h_w1, h_wf, b_1, h_v = self.hyper_in(state).split(self._splits, dim=-1)
+        w_1 = self.hyper_w_1(F.relu(h_w1)).abs().view(state.shape[0], self.n_agents, self.embed_dim)
+        w_final = self.hyper_w_final(F.relu(h_wf)).abs()
+        v = self.v_out(F.relu(h_v))
+        return w_1, b_1, w_final, v
+
+    @staticmethod
+    def mix(agent_qs: th.Tensor, weights: tuple[th.Tensor, th.Tensor, th.Tensor, th.Tensor]) -> th.Tensor:
+        """(B, n) agent values and :meth:`hyper_weights` -> (B, 1) Q_tot."""
+        w_1, b_1, w_final, v = weights
+        # per-sample (1 x n) @ (n x embed) as multiply-and-sum: bmm on these tiny matrices is slower on CPU
+        hidden = F.elu((agent_qs.unsqueeze(-1) * w_1).sum(dim=1) + b_1)  # (B, embed)
+        return (hidden * w_final).sum(dim=-1, keepdim=True) + v
+
+    def forward(self, agent_qs: th.Tensor, state: th.Tensor, agent_obs: th.Tensor | None = None) -> th.Tensor:
+        """:return: (B, 1) Q_tot for (B, n) agent values and (B, state_dim) states."""
+        return self.mix(agent_qs, self.hyper_weights(state))
+
+    def frozen_forward(self, agent_qs: th.Tensor, state: th.Tensor, agent_obs: th.Tensor | None = None) -> th.Tensor:
+        """Same value as :meth:`forward`, differentiable in ``agent_qs`` only (the mixer's parameters as constants).
+
+        The actor loss needs dQ_tot/dQ_i but no mixer gradient; computing the state-dependent weights without
+        autograd skips recording (and walking) the hypernetwork graph.
+        """
+        with th.no_grad():
+            weights = self.hyper_weights(state)
+        return self.mix(agent_qs, weights)
+
+
+def _safe_pow(x: th.Tensor, exponent: float) -> th.Tensor:
+    """x**exponent (exponent < 0) with 0 where x == 0 (empty hyperedges / isolated vertices), never inf or NaN.
+
+    inf**exponent is 0 for a negative exponent, so masking the zeros to inf before the power does it in two ops.
+    Only ever called on detached degrees, so no gradient flows through the masked branch.
+    """
+    return th.where(x > 0, x, th.inf).pow(exponent)
+
+
+class HGCNMixer(nn.Module):
+    """HCMIX mixer: two hypergraph convolutions of the agent values (paper eqs. 14-17), then QMIX on the state.
+
+    - Incidence (eq. 15): H_1 = ReLU(Linear(o_i)) for each agent's own observation, H of shape (n, n_edges), H >= 0.
+    - Optional self-loops (eq. 16's block-diagonal H_a term, as the authors' HGCN-MIX code implements it): n extra
+      hyperedges mean(H_1) * I appended to H, with the mean one detached scalar over the batch.
+    - One layer: x' = D^-1/2 H W B^-1 H^T D^-1/2 x with W = diag(|w|) (w learnable, initialised to ones),
+      B = diag(column sums of H), D = diag(row sums of H |W|). B and D come from a detached H and |w|, as in the
+      reference code, and inverse degrees of empty hyperedges / all-zero rows are 0 instead of inf.
+    - Two layers with their own w and the same H, no nonlinearity between them (eq. 17); node features are the scalar
+      Q_i, so eq. 14's projection P is absorbed into |w| (a non-negative scalar per layer would be redundant).
+    - The refined Q' then goes through :class:`QMixer` on the global state.
+
+    Every factor is non-negative (ReLU H, |w|, abs in QMIX), so Q_tot is monotone in every Q_i.
+
+    :param n_agents: Number of agents n.
+    :param state_dim: Length of the global state s.
+    :param agent_obs_dim: Length of one agent's observation o_i.
+    :param n_edges: Number of learned hyperedges (the reference uses 32).
+    :param self_loops: Append the n self-loop hyperedges of eq. 16.
+    :param embed_dim: Width of the QMIX mixing layer.
+    :param hypernet_embed: Hidden width of the QMIX hypernetworks.
+    """
+
+    def __init__(
+        self,
+        n_agents: int,
+        state_dim: int,
+        agent_obs_dim: int,
+        n_edges: int = 32,
+        self_loops: bool = False,
+        embed_dim: int = 32,
+        hypernet_embed: int = 64,
+    ) -> None:
+        super().__init__()
+        for name, value in (("agent_obs_dim", agent_obs_dim), ("n_edges", n_edges)):
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f"{name} must be a positive int, got {value!r}")
+        if not isinstance(self_loops, bool):
+            raise TypeError(f"self_loops must be a bool, got {self_loops!r}")
+        self.n_agents = n_agents
+        self.n_edges = n_edges
+        self.self_loops = self_loops
+        self.incidence = nn.Linear(agent_obs_dim, n_edges)
+        total_edges = n_edges + (n_agents if self_loops else 0)
+        self.edge_weight_1 = nn.Parameter(th.ones(total_edges))
+        self.edge_weight_2 = nn.Parameter(th.ones(total_edges))
+        self.qmix = QMixer(n_agents, state_dim, embed_dim=embed_dim, hypernet_embed=hypernet_embed)
+        if self_loops:
+            self.register_buffer("_eye", th.eye(n_agents), persistent=False)
+
+    def hypergraph(self, agent_obs: th.Tensor) -> th.Tensor:
+        """(B, n, obs_dim) observations -> (B, n, n_edges [+ n]) non-negative incidence matrix."""
+        h = F.relu(self.incidence(agent_obs))
+        if self.self_loops:
+            mean = h.detach().mean()
+            h = th.cat([h, (mean * self._eye).expand(h.shape[0], -1, -1)], dim=-1)
+        return h
+
+    @staticmethod
+    def convolve(x: th.Tensor, h: th.Tensor, edge_weight: th.Tensor, inv_edge_degree: th.Tensor) -> th.Tensor:
+        """One normalised hypergraph convolution of scalar node features.
+
+        :param x: (B, n) node features (agent values).
+        :param h: (B, n, E) incidence matrix (gradients flow through it).
+        :param edge_weight: (E,) raw hyperedge weights w (|w| is used).
+        :param inv_edge_degree: (B, E) B^-1 diagonal, from the detached H.
+        :return: (B, n) = D^-1/2 H |W| B^-1 H^T D^-1/2 x.
+        """
+        w = edge_weight.abs()
+        # vertex degree from detached H and |w| (reference code); no gradient, so the masking cannot create NaNs
+        inv_sqrt_vertex_degree = _safe_pow(h.detach() @ w.detach(), -0.5)  # (B, n)
+        y = inv_sqrt_vertex_degree * x  # (B, n)
+        # broadcast-multiply-and-sum instead of bmm: batched (1 x n) @ (n x E) products are ~5x slower on CPU,
+        # mostly in their backward
+        edge = (y.unsqueeze(-1) * h).sum(dim=1) * (w * inv_edge_degree)  # (B, E) = B^-1 |W| H^T D^-1/2 x
+        return inv_sqrt_vertex_degree * (h * edge.unsqueeze(1)).sum(dim=-1)
+
+    def refine(self, agent_qs: th.Tensor, agent_obs: th.Tensor) -> th.Tensor:
+        """Eq. 17: Q' = HGCN_2(HGCN_1(Q)), (B, n) -> (B, n)."""
+        h = self.hypergraph(agent_obs)
+        inv_edge_degree = _safe_pow(h.detach().sum(dim=1), -1.0)  # (B, E)
+        x = self.convolve(agent_qs, h, self.edge_weight_1, inv_edge_degree)
+        return self.convolve(x, h, self.edge_weight_2, inv_edge_degree)
+
+    def propagation_matrix(self, agent_obs: th.Tensor) -> th.Tensor:
+        """The (B, n, n) matrix M of the two layers, Q' = M Q (M = A_2 A_1, A_l = D_l^-1/2 H |W_l| B^-1 H^T D_l^-1/2)."""
+        h = self.hypergraph(agent_obs)
+        inv_edge_degree = _safe_pow(h.detach().sum(dim=1), -1.0)
+        matrices = []
+        for edge_weight in (self.edge_weight_1, self.edge_weight_2):
+            w = edge_weight.abs()
+            inv_sqrt_vertex_degree = _safe_pow(h.detach() @ w.detach(), -0.5)  # (B, n)
+            scaled = h * inv_sqrt_vertex_degree.unsqueeze(-1)  # D^-1/2 H
+            matrices.append(th.bmm(scaled * (w * inv_edge_degree).unsqueeze(1), scaled.transpose(1, 2)))
+        return th.bmm(matrices[1], matrices[0])
+
+    def forward(self, agent_qs: th.Tensor, state: th.Tensor, agent_obs: th.Tensor) -> th.Tensor:
+        """:return: (B, 1) Q_tot."""
+        return self.qmix(self.refine(agent_qs, agent_obs), state)
+
+    def frozen_forward(self, agent_qs: th.Tensor, state: th.Tensor, agent_obs: th.Tensor) -> th.Tensor:
+        """Same value as :meth:`forward`, differentiable in ``agent_qs`` only (the mixer's parameters as constants).
+
+        For the actor loss the two convolutions are a fixed linear map of Q: M is built once without autograd and
+        the gradient flows through one small (B, n, n) product instead of the (B, n, n_edges) hypergraph operations.
+        """
+        with th.no_grad():
+            propagation = self.propagation_matrix(agent_obs)
+            weights = self.qmix.hyper_weights(state)
+        refined = (propagation * agent_qs.unsqueeze(1)).sum(dim=-1)  # (B, n): Q'_i = sum_j M_ij Q_j
+        return self.qmix.mix(refined, weights)
+
+
+def make_mixer(
+    name: str,
+    n_agents: int,
+    state_dim: int,
+    agent_obs_dim: int,
+    embed_dim: int = 32,
+    hypernet_embed: int = 64,
+    n_edges: int = 32,
+    self_loops: bool = False,
+) -> nn.Module:
+    """Build a mixer by name.
+
+    :param name: ``"hgcn"``, ``"qmix"`` or ``"vdn"``.
+    :param n_agents: Number of agents.
+    :param state_dim: Length of the global state.
+    :param agent_obs_dim: Length of one agent's observation (HGCN incidence input).
+    :param embed_dim: QMIX mixing width (qmix, hgcn).
+    :param hypernet_embed: QMIX hypernetwork hidden width (qmix, hgcn).
+    :param n_edges: Number of learned hyperedges (hgcn).
+    :param self_loops: Add eq. 16's self-loop hyperedges (hgcn).
+    :return: The mixer module.
+    :raises ValueError: On an unknown ``name``.
+    """
+    check_mixer_name(name)
+    if name == "vdn":
+        return VDNMixer(n_agents)
+    if name == "qmix":
+        return QMixer(n_agents, state_dim, embed_dim=embed_dim, hypernet_embed=hypernet_embed)
+    return HGCNMixer(
+        n_agents,
+        state_dim,
+        agent_obs_dim,
+        n_edges=n_edges,
+        self_loops=self_loops,
+        embed_dim=embed_dim,
+        hypernet_embed=hypernet_embed,
+    )

@@ -1,0 +1,194 @@
+"""The ``sb3-hcmix`` command line end to end on a tiny configuration, and its option validation."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from sb3_hcmix.cli import main
+from sb3_hcmix.experiments.runs import is_done, read_json
+
+#: 3 AeBSs, 20 UEs, 10-step episodes: a few hundred steps train in seconds.
+TINY = ["--n-aebs", "3", "--n-ues", "20", "--max-steps", "10"]
+
+
+@pytest.fixture()
+def fast_hp(tmp_path: Path) -> str:
+    """A hyperparameter file (flat dict: every algorithm) that starts learning after 100 steps with small batches."""
+    path = tmp_path / "hp.json"
+    path.write_text(json.dumps({"learning_starts": 100, "batch_size": 32}))
+    return str(path)
+
+
+def _exit_code(argv: list[str]) -> int:
+    with pytest.raises(SystemExit) as exc:
+        main(argv)
+    return int(exc.value.code)
+
+
+# ============================================================================================== help
+def test_help_of_every_command(capsys: pytest.CaptureFixture[str]) -> None:
+    for argv in (["--help"], ["train", "--help"], ["evaluate", "--help"], ["compare", "--help"],
+                 ["reproduce", "--help"], ["tune", "--help"]):
+        assert _exit_code(argv) == 0, argv
+        out = capsys.readouterr().out
+        assert "usage: sb3-hcmix" in out, argv
+    _exit_code(["compare", "--help"])
+    text = capsys.readouterr().out
+    assert "--preset" in text and "quick" in text and "--workers" in text and "--storage" in text
+
+
+def test_real_subprocess_help() -> None:
+    """The installed entry point (or ``python -m sb3_hcmix.cli``) runs in a fresh process."""
+    script = Path(sys.executable).with_name("sb3-hcmix")
+    cmd = [str(script)] if script.exists() else [sys.executable, "-m", "sb3_hcmix.cli"]
+    res = subprocess.run([*cmd, "--help"], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr
+    assert "compare" in res.stdout and "reproduce" in res.stdout
+    res = subprocess.run([sys.executable, "-m", "sb3_hcmix.cli", "train", "--algo", "nope", "--out", "x"],
+                         capture_output=True, text=True, timeout=120)
+    assert res.returncode == 2
+    assert "--algo" in res.stderr and "invalid choice" in res.stderr
+
+
+# ============================================================================================== validation
+@pytest.mark.parametrize(
+    ("argv", "needle"),
+    [
+        (["train", "--algo", "foo", "--out", "x"], "--algo"),
+        (["train", "--algo", "vdn", "--timesteps", "-5", "--out", "x"], "--timesteps"),
+        (["train", "--algo", "vdn", "--timesteps", "ten", "--out", "x"], "--timesteps"),
+        (["train", "--algo", "vdn", "--out", "x", "--n-aebs", "0"], "--n-aebs"),
+        (["train", "--algo", "vdn", "--out", "x", "--scenario", "mars"], "--scenario"),
+        (["train", "--algo", "vdn", "--out", "x", "--tx-power-mean-w", "-1"], "--tx-power-mean-w"),
+        (["train", "--algo", "vdn", "--out", "x", "--env-set", "nonsense=1"], "--env-set"),
+        (["train", "--algo", "vdn", "--out", "x", "--hyperparams", "no-such-file.json"], "--hyperparams"),
+        (["compare", "--algos", "hcmix,foo"], "--algos"),
+        (["compare", "--seeds", "0"], "--seeds"),
+        (["compare", "--workers", "0"], "--workers"),
+        (["compare", "--preset", "huge"], "--preset"),
+        (["compare", "--n-ues", "0"], "--n-ues"),
+        (["compare", "--storage", "ftp://host/db"], "--storage"),
+        (["reproduce", "fig9"], "FIGURE"),
+        (["evaluate", "/no/such/run"], "DIR"),
+    ],
+)
+def test_invalid_options_exit_2_naming_the_option(argv: list[str], needle: str,
+                                                   capsys: pytest.CaptureFixture[str]) -> None:
+    assert _exit_code(argv) == 2
+    err = capsys.readouterr().err
+    assert needle in err, err
+    assert "error" in err
+
+
+# ============================================================================================== end to end
+def test_train_evaluate_compare_end_to_end(tmp_path: Path, fast_hp: str, capsys: pytest.CaptureFixture[str]) -> None:
+    run = tmp_path / "run"
+    assert main(["train", "--algo", "vdn", "--timesteps", "300", "--seed", "0", "--out", str(run),
+                 "--hyperparams", fast_hp, "--eval-episodes", "3", "--no-progress", *TINY]) == 0
+    assert is_done(run)
+    for name in ("model.zip", "metrics.json", "config.json", "spec.json", "done.json"):
+        assert (run / name).is_file(), name
+    metrics = read_json(run / "metrics.json")
+    assert metrics["timesteps"] == 300 and len(metrics["evaluation"]["deployment_ee_mbit_per_j"]) == 3
+    assert len(metrics["learning_curve"]) >= 3  # start, periodic points, end
+    assert read_json(run / "config.json")["n_aebs"] == 3
+    out = capsys.readouterr().out
+    assert "VDN-DDPG" in out and "deployment EE" in out
+
+    # evaluate: the trained model against the three references on the same episodes
+    assert main(["evaluate", str(run), "--episodes", "2", "--random-layouts", "20", "--optimizer-budget", "1",
+                 "--optimizer-time-limit", "2"]) == 0
+    out = capsys.readouterr().out
+    for needle in ("Deployment EE", "Episode EE", "Capacity", "Energy", "k-means", "Optimized", "Normalised score"):
+        assert needle in out, needle
+    ev = read_json(run / "evaluation.json")
+    assert ev["summary"]["metrics"]["kmeans_ee_mbit_per_j"]["mean"] > 0
+
+    # rerunning train with the same options is a no-op; different options on the same --out are refused
+    mtime = (run / "done.json").stat().st_mtime_ns
+    assert main(["train", "--algo", "vdn", "--timesteps", "300", "--seed", "0", "--out", str(run),
+                 "--hyperparams", fast_hp, "--eval-episodes", "3", "--no-progress", *TINY]) == 0
+    assert (run / "done.json").stat().st_mtime_ns == mtime
+    assert _exit_code(["train", "--algo", "vdn", "--timesteps", "301", "--out", str(run), *TINY]) == 2
+    capsys.readouterr()
+
+    # compare: 2 algorithms, 1 seed, a few hundred steps, 2 worker processes
+    out_dir = tmp_path / "cmp"
+    assert main(["compare", "--preset", "quick", "--algos", "vdn,iddpg", "--seeds", "1", "--timesteps", "200",
+                 "--hyperparams", fast_hp, "--eval-episodes", "2", "--workers", "2", "--out", str(out_dir),
+                 "--no-progress", *TINY]) == 0
+    out = capsys.readouterr().out
+    assert "VDN-DDPG" in out and "IDDPG" in out and "Best deployment" in out
+    for name in ("compare.csv", "compare.json", "learning_curves.png", "deployment_ee.png", "deployment_maps.png"):
+        assert (out_dir / name).is_file() and (out_dir / name).stat().st_size > 0, name
+    doc = read_json(out_dir / "compare.json")
+    assert {r["algo"] for r in doc["rows"]} == {"vdn", "iddpg"}
+    assert {r["reference"] for r in doc["references"]} == {"random", "kmeans", "optimized"}
+    header = (out_dir / "compare.csv").read_text().splitlines()[0]
+    for col in ("deployment_ee_mean", "deployment_ee_ci95", "episode_ee_mean", "capacity_mean", "energy_mean",
+                "fraction_of_optimized_mean", "normalized_score_mean", "train_wall_s_mean"):
+        assert col in header, col
+
+    # the same command again: everything finished, nothing retrained
+    dones = sorted(out_dir.glob("runs/*/*/seed*/done.json"))
+    assert len(dones) == 2
+    stamps = [p.stat().st_mtime_ns for p in dones]
+    assert main(["compare", "--preset", "quick", "--algos", "vdn,iddpg", "--seeds", "1", "--timesteps", "200",
+                 "--hyperparams", fast_hp, "--eval-episodes", "2", "--out", str(out_dir), "--no-progress",
+                 *TINY]) == 0
+    assert [p.stat().st_mtime_ns for p in dones] == stamps
+    assert "0 run(s) executed" in capsys.readouterr().out
+
+
+def test_reproduce_smoke(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """fig6 (number of beams) with one algorithm, no learning: the sweep, its table, CSV/JSON and plot."""
+    out_dir = tmp_path / "rep"
+    assert main(["reproduce", "fig6", "--algos", "vdn", "--seeds", "1", "--timesteps", "20", "--eval-episodes", "1",
+                 "--no-optimizer", "--out", str(out_dir), "--no-progress", "--n-aebs", "3", "--n-ues", "20",
+                 "--max-steps", "5"]) == 0
+    out = capsys.readouterr().out
+    assert "fig6" in out and "n_beams=10" in out
+    for name in ("fig6.png", "fig6_deployment.png", "fig6.csv", "fig6.json"):
+        assert (out_dir / name).is_file(), name
+    doc = read_json(out_dir / "fig6.json")
+    assert sorted(r["x"] for r in doc["rows"]) == [1, 2, 4, 6, 8, 10]
+
+
+def test_tune_subcommand_is_wired(capsys: pytest.CaptureFixture[str]) -> None:
+    """``tune`` calls the tuning package (here: list the search spaces), or explains why it cannot."""
+    code = main(["tune", "--list-spaces"])
+    out, err = capsys.readouterr()
+    if code == 2:
+        assert "tuning" in err
+    else:
+        assert code == 0 and out.strip()
+
+
+def test_keyboard_interrupt_leaves_no_partial_run(tmp_path: Path, fast_hp: str, monkeypatch: pytest.MonkeyPatch,
+                                                  capsys: pytest.CaptureFixture[str]) -> None:
+    """Ctrl-C during training: exit code 130, no final directory, no temp directory left behind."""
+    import sb3_hcmix.experiments.runs as runs
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(runs, "_evaluation_payload", interrupted)
+    run = tmp_path / "run"
+    assert main(["train", "--algo", "vdn", "--timesteps", "50", "--out", str(run), "--eval-episodes", "1",
+                 "--no-progress", *TINY]) == 130
+    assert "interrupted" in capsys.readouterr().err
+    assert not run.exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["hp.json"]
+
+
+def test_readme_main_command_is_documented() -> None:
+    """The README's main job is ``sb3-hcmix compare --preset quick``; the CLI must accept exactly that."""
+    from sb3_hcmix.cli import build_parser
+
+    args = build_parser().parse_args(["compare", "--preset", "quick"])
+    assert args.command == "compare" and args.preset == "quick"

@@ -1,0 +1,631 @@
+"""HCMIX/QMIX/VDN-DDPG on the multi-AeBS joint env: training, SB3 integration, save/load, export, errors, learning."""
+
+from __future__ import annotations
+
+import glob
+import os
+import subprocess
+import sys
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.callbacks import CheckpointCallback, EvalCallback
+from stable_baselines3.common.evaluation import evaluate_policy
+from stable_baselines3.common.logger import configure
+from stable_baselines3.common.monitor import Monitor
+from stable_baselines3.common.noise import NormalActionNoise
+from stable_baselines3.common.vec_env import DummyVecEnv
+
+from env import AeBSConfig, MultiAeBSJointEnv
+from env import references as refs
+from env.layout import JointLayout
+from env.physics import evaluate_deployment
+from sb3_hcmix import HCMIXDDPG, QMIXDDPG, VDNDDPG, get_preset, set_torch_threads
+from sb3_hcmix.hcmix import HCMIXPolicy
+from sb3_hcmix.hcmix.export import agent_actor, export_actor
+from sb3_hcmix.mixers import HGCNMixer, QMixer, VDNMixer
+from sb3_hcmix.presets import PRESETS
+from sb3_hcmix.utils import TORCH_THREADS_ENV_VAR, resolve_torch_threads
+
+TINY = AeBSConfig(n_aebs=3, n_ues=30, max_steps=20)
+FAST = dict(learning_starts=50, batch_size=32, buffer_size=2_000, policy_kwargs=dict(net_arch=[16, 16]))
+MIXER_CLASSES = {"hgcn": HGCNMixer, "qmix": QMixer, "vdn": VDNMixer}
+
+
+def make_env(config: AeBSConfig = TINY) -> MultiAeBSJointEnv:
+    return MultiAeBSJointEnv(config)
+
+
+def make_vec_env(n_envs: int, config: AeBSConfig = TINY) -> DummyVecEnv:
+    return DummyVecEnv([lambda: Monitor(make_env(config)) for _ in range(n_envs)])
+
+
+def fast_model(cls=HCMIXDDPG, env=None, **kwargs) -> HCMIXDDPG:
+    params = {**FAST, **kwargs}
+    params["policy_kwargs"] = {**FAST["policy_kwargs"], **kwargs.get("policy_kwargs", {})}
+    return cls("MlpPolicy", make_env() if env is None else env, seed=0, **params)
+
+
+def joint_obs(n: int = 8, seed: int = 0) -> np.ndarray:
+    env = make_env()
+    obs = []
+    for i in range(n):
+        o, _ = env.reset(seed=seed + i)
+        o, *_ = env.step(env.action_space.sample())
+        obs.append(o)
+    return np.stack(obs)
+
+
+def state_dicts_equal(a: dict, b: dict) -> None:
+    assert a.keys() == b.keys()
+    for key in a:
+        _assert_nested_equal(a[key], b[key], key)
+
+
+def _assert_nested_equal(x, y, where: str) -> None:
+    if isinstance(x, th.Tensor):
+        assert isinstance(y, th.Tensor) and th.equal(x, y), where
+    elif isinstance(x, dict):
+        assert x.keys() == y.keys(), where
+        for k in x:
+            _assert_nested_equal(x[k], y[k], f"{where}.{k}")
+    elif isinstance(x, (list, tuple)):
+        assert len(x) == len(y), where
+        for i, (u, v) in enumerate(zip(x, y)):
+            _assert_nested_equal(u, v, f"{where}[{i}]")
+    else:
+        assert x == y, where
+
+
+# ---------------------------------------------------------------------------------------------- fake envs
+class NoLayoutEnv(gym.Env):
+    """A Box env without ``joint_layout`` (a plain single-agent env)."""
+
+    observation_space = spaces.Box(-1.0, 1.0, (4,), np.float32)
+    action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        return np.zeros(4, np.float32), {}
+
+    def step(self, action):
+        return np.zeros(4, np.float32), 0.0, False, False, {}
+
+
+class DiscreteJointEnv(NoLayoutEnv):
+    """Announces a joint layout but has a discrete action space."""
+
+    joint_layout = JointLayout(n_agents=1, agent_obs_dim=2, agent_action_dim=2, state_dim=2)
+    action_space = spaces.Discrete(3)
+
+
+class WrongLayoutEnv(NoLayoutEnv):
+    """Announces a layout that does not match its spaces."""
+
+    joint_layout = JointLayout(n_agents=2, agent_obs_dim=2, agent_action_dim=2, state_dim=2)
+
+
+# ---------------------------------------------------------------------------------------------- construction
+def test_layout_comes_from_env_and_is_stored_in_policy_kwargs() -> None:
+    env = make_env()
+    model = fast_model(env=env)
+    assert model.joint_layout == env.joint_layout
+    assert model.policy_kwargs["joint_layout"] == env.joint_layout.to_dict()
+    assert model.policy_kwargs["mixer"] == "hgcn"
+    assert isinstance(model.policy, HCMIXPolicy)
+    # the mixer is inside the critic: trained by the critic optimizer, covered by the critic target
+    assert model.mixer is model.critic.mixer and model.mixer_target is model.critic_target.mixer
+    optimised = {id(p) for group in model.critic.optimizer.param_groups for p in group["params"]}
+    assert all(id(p) in optimised for p in model.mixer.parameters())
+    assert len(list(model.mixer.parameters())) > 0
+    # DDPG: one critic, time-limit truncations bootstrap
+    assert model.policy.n_critics == 1
+    assert model.replay_buffer.handle_timeout_termination
+
+
+@pytest.mark.parametrize("cls, mixer", [(HCMIXDDPG, "hgcn"), (QMIXDDPG, "qmix"), (VDNDDPG, "vdn")])
+def test_default_mixer_of_each_class(cls, mixer: str) -> None:
+    model = fast_model(cls)
+    assert isinstance(model.mixer, MIXER_CLASSES[mixer])
+    assert model.policy_kwargs["mixer"] == mixer
+
+
+def test_mixer_argument_and_policy_kwargs() -> None:
+    assert isinstance(fast_model(mixer="vdn").mixer, VDNMixer)
+    assert isinstance(fast_model(policy_kwargs=dict(mixer="qmix")).mixer, QMixer)
+    with pytest.raises(ValueError, match="conflicts"):
+        fast_model(mixer="vdn", policy_kwargs=dict(mixer="qmix"))
+
+
+def test_policy_options_build_the_requested_networks() -> None:
+    model = fast_model(
+        policy_kwargs=dict(
+            share_actor_params=False,
+            share_critic_params=False,
+            hgcn_self_loops=True,
+            hgcn_n_edges=8,
+            mixer_embed_dim=16,
+            hypernet_embed=24,
+            net_arch=dict(pi=[8], qf=[12, 12]),
+        )
+    )
+    n = TINY.n_aebs
+    first_actor = model.actor.mu.net[0]
+    assert first_actor.weight.shape == (n, TINY.agent_obs_dim, 8)  # (n_agents, in, out): batched, separate weights
+    assert model.critic.q_net.net[0].weight.shape == (n, TINY.agent_obs_dim + 2, 12)
+    assert model.mixer.edge_weight_1.shape == (8 + n,)
+    assert model.mixer.qmix.embed_dim == 16 and model.mixer.qmix.hypernet_embed == 24
+    shared = fast_model()
+    assert shared.actor.mu.agent_bias.shape == (n, 16)  # agent id of the shared actor
+    assert shared.critic.q_net.agent_bias is None  # FACMAC: no agent id in the shared critic
+    assert fast_model(policy_kwargs=dict(critic_agent_id=True)).critic.q_net.agent_bias.shape == (n, 16)
+
+
+def test_shared_actor_agent_id_equals_one_hot_input() -> None:
+    """The per-agent first-layer bias is exactly a linear layer over [o_i, onehot(i)]."""
+    model = fast_model()
+    mu = model.actor.mu
+    obs = th.as_tensor(joint_obs(4))
+    agent_obs, _ = model.joint_layout.split_obs(obs)
+    first = mu.net[0]
+    n = TINY.n_aebs
+    full = th.nn.Linear(TINY.agent_obs_dim + n, first.out_features)
+    with th.no_grad():
+        full.weight.copy_(th.cat([first.weight, mu.agent_bias.T], dim=1))
+        full.bias.copy_(first.bias)
+        onehot = th.eye(n).expand(obs.shape[0], n, n)
+        expected = mu.net[1:](full(th.cat([agent_obs, onehot], dim=-1)))
+        th.testing.assert_close(mu(agent_obs), expected)
+
+
+def test_separate_weights_match_per_agent_loop() -> None:
+    model = fast_model(policy_kwargs=dict(share_actor_params=False, share_critic_params=False))
+    obs = th.as_tensor(joint_obs(5))
+    agent_obs, _ = model.joint_layout.split_obs(obs)
+    with th.no_grad():
+        batched = model.actor.forward_preactivation(obs)
+        for i in range(TINY.n_aebs):
+            th.testing.assert_close(batched[:, i], model.actor.mu.agent_network(i)(agent_obs[:, i]))
+
+
+def test_actor_is_decentralised() -> None:
+    """Agent i's action depends on o_i only: changing the others' observations or the state leaves it unchanged."""
+    for share in (True, False):
+        model = fast_model(policy_kwargs=dict(share_actor_params=share))
+        obs = th.as_tensor(joint_obs(6))
+        layout = model.joint_layout
+        with th.no_grad():
+            base = layout.split_actions(model.actor(obs))
+            for i in range(layout.n_agents):
+                perturbed = obs.clone()
+                keep = slice(i * layout.agent_obs_dim, (i + 1) * layout.agent_obs_dim)
+                noise = th.rand_like(perturbed)
+                noise[:, keep] = perturbed[:, keep]
+                out = layout.split_actions(model.actor(noise))
+                th.testing.assert_close(out[:, i], base[:, i])
+
+
+# ---------------------------------------------------------------------------------------------- training
+@pytest.mark.parametrize("mixer", ["hgcn", "qmix", "vdn"])
+@pytest.mark.parametrize("n_envs", [1, 2])
+def test_trains_every_mixer(mixer: str, n_envs: int) -> None:
+    model = fast_model(env=make_vec_env(n_envs), mixer=mixer)
+    before = [p.detach().clone() for p in model.policy.parameters()]
+    model.learn(160)
+    assert model.num_timesteps >= 160
+    assert model._n_updates > 0
+    after = list(model.policy.parameters())
+    assert any(not th.equal(b, a) for b, a in zip(before, after))
+    assert all(th.isfinite(p).all() for p in after)
+    assert model.replay_buffer.n_envs == n_envs
+
+
+@pytest.mark.parametrize("mixer", ["hgcn", "qmix"])
+def test_trains_with_separate_weights_and_self_loops(mixer: str) -> None:
+    model = fast_model(
+        mixer=mixer,
+        policy_kwargs=dict(share_actor_params=False, share_critic_params=False, hgcn_self_loops=mixer == "hgcn"),
+    )
+    model.learn(120)
+    assert all(th.isfinite(p).all() for p in model.policy.parameters())
+
+
+def test_train_logs_sb3_keys_and_env_metrics(tmp_path) -> None:
+    model = fast_model(learning_starts=20)
+    model.set_logger(configure(str(tmp_path), ["csv"]))
+    model.learn(120, log_interval=1)
+    import csv
+
+    with open(tmp_path / "progress.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    keys = set(rows[-1])
+    for key in ("train/actor_loss", "train/critic_loss", "train/n_updates", "rollout/ep_rew_mean"):
+        assert key in keys, key
+    for key in (
+        "rollout/capacity_mbps",
+        "rollout/power_w",
+        "rollout/ee_mbit_per_j",
+        "rollout/final_hover_ee_mbit_per_j",
+    ):
+        assert key in keys, key
+        values = [float(r[key]) for r in rows if r.get(key)]
+        assert values and all(np.isfinite(values)) and all(v > 0 for v in values)
+
+
+def test_tensorboard_log_writes_rollout_ee(tmp_path) -> None:
+    model = fast_model(tensorboard_log=str(tmp_path))
+    model.learn(100, log_interval=1)
+    files = glob.glob(str(tmp_path / "HCMIXDDPG_1" / "events.out.tfevents.*"))
+    assert files, os.listdir(tmp_path)
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    acc = EventAccumulator(files[0])
+    acc.Reload()
+    tags = acc.Tags()["scalars"]
+    assert "rollout/ee_mbit_per_j" in tags and "train/critic_loss" in tags
+
+
+def test_td_target_bootstraps_through_truncation() -> None:
+    """The 20-step limit is a truncation: stored as done + timeout, sampled with done = 0."""
+    model = fast_model(learning_starts=1_000)
+    model.learn(TINY.max_steps * 2)
+    buffer = model.replay_buffer
+    last = TINY.max_steps - 1
+    assert buffer.dones[last, 0] == 1 and buffer.timeouts[last, 0] == 1
+    data = buffer._get_samples(np.array([last]), env=None)
+    assert float(data.dones[0, 0]) == 0.0
+
+
+def test_polyak_targets_cover_actor_critic_and_mixer() -> None:
+    model = fast_model(tau=0.25, learning_starts=40)
+    model.learn(60)
+    actor_t = [p.detach().clone() for p in model.actor_target.parameters()]
+    critic_t = [p.detach().clone() for p in model.critic_target.parameters()]
+    model.train(gradient_steps=1, batch_size=16)
+    for old, new, online in zip(actor_t, model.actor_target.parameters(), model.actor.parameters()):
+        th.testing.assert_close(new, 0.75 * old + 0.25 * online)
+    for old, new, online in zip(critic_t, model.critic_target.parameters(), model.critic.parameters()):
+        th.testing.assert_close(new, 0.75 * old + 0.25 * online)
+    mixer_keys = [k for k in model.critic_target.state_dict() if k.startswith("mixer.")]
+    assert mixer_keys
+
+
+def test_gradient_reaches_every_actor_through_the_mixer() -> None:
+    model = fast_model(policy_kwargs=dict(share_actor_params=False))
+    model.learn(60)
+    obs = th.as_tensor(joint_obs(16))
+    model.actor.optimizer.zero_grad()
+    loss = -model.critic.q_tot(obs, model.actor(obs)).mean()
+    loss.backward()
+    grad = model.actor.mu.net[0].weight.grad  # (n_agents, in, out)
+    assert grad is not None
+    assert all(grad[i].abs().sum() > 0 for i in range(TINY.n_aebs))
+
+
+def test_same_seed_same_run() -> None:
+    # one after the other: SB3's action noise draws from the global numpy RNG, which each model's seed resets
+    a = fast_model(epsilon=0.2)
+    a.learn(100)
+    b = fast_model(epsilon=0.2)
+    b.learn(100)
+    for pa, pb in zip(a.policy.state_dict().values(), b.policy.state_dict().values()):
+        assert th.equal(pa, pb)
+
+
+# ---------------------------------------------------------------------------------------------- exploration
+def test_epsilon_one_gives_uniform_actions_not_the_policy() -> None:
+    model = fast_model(epsilon=1.0, action_noise_sigma=0.0, learning_starts=0)
+    model._last_obs = model.env.reset()
+    policy_action, _ = model.predict(model._last_obs, deterministic=True)
+    actions = np.concatenate([model._sample_action(0, None, 1)[1] for _ in range(400)])
+    assert np.all(np.abs(actions) <= 1.0)
+    assert not np.any(np.isclose(actions, policy_action, atol=1e-7).all(axis=1))
+    assert abs(actions.mean()) < 0.05 and abs(actions.std() - 1 / np.sqrt(3)) < 0.03
+    # and the env action equals the stored (scaled) action for the [-1, 1] box
+    env_action, buffer_action = model._sample_action(0, None, 1)
+    np.testing.assert_allclose(env_action, buffer_action)
+
+
+def test_epsilon_zero_without_noise_is_the_policy() -> None:
+    model = fast_model(epsilon=0.0, action_noise_sigma=0.0, learning_starts=0)
+    assert model.action_noise is None
+    model._last_obs = model.env.reset()
+    policy_action, _ = model.predict(model._last_obs, deterministic=True)
+    np.testing.assert_allclose(model._sample_action(0, None, 1)[1], policy_action, atol=1e-6)
+
+
+def test_epsilon_replaces_whole_agent_actions_with_probability_epsilon() -> None:
+    model = fast_model(epsilon=0.3, action_noise_sigma=0.0, learning_starts=0)
+    model._last_obs = model.env.reset()
+    policy_action, _ = model.predict(model._last_obs, deterministic=True)
+    policy_agents = policy_action.reshape(TINY.n_aebs, 2)
+    replaced = []
+    for _ in range(500):
+        agents = model._sample_action(0, None, 1)[1].reshape(TINY.n_aebs, 2)
+        same = np.isclose(agents, policy_agents, atol=1e-6)
+        assert np.all(same.all(axis=1) | ~same.any(axis=1))  # an agent's action is kept or replaced as a whole
+        replaced.append(~same.all(axis=1))
+    assert abs(np.mean(replaced) - 0.3) < 0.05
+
+
+def test_warmup_is_uniform_and_noise_is_gaussian_by_default() -> None:
+    model = fast_model()
+    assert isinstance(model.action_noise, NormalActionNoise)
+    custom = fast_model(action_noise=NormalActionNoise(np.zeros(6), 0.3 * np.ones(6)))
+    assert np.allclose(custom.action_noise._sigma, 0.3)
+
+
+# ---------------------------------------------------------------------------------------------- save / load
+@pytest.mark.parametrize("mixer, share", [("hgcn", True), ("qmix", False), ("vdn", True)])
+def test_save_load_round_trip_is_exact(tmp_path, mixer: str, share: bool) -> None:
+    model = fast_model(mixer=mixer, policy_kwargs=dict(share_actor_params=share, hgcn_self_loops=share))
+    model.learn(120)
+    path, buffer_path = tmp_path / "model.zip", tmp_path / "buffer.pkl"
+    model.save(path)
+    model.save_replay_buffer(buffer_path)
+
+    loaded = type(model).load(path, env=make_env())
+    loaded.load_replay_buffer(buffer_path)
+    # every parameter: online, targets, mixer (inside the critics)
+    state_dicts_equal(model.policy.state_dict(), loaded.policy.state_dict())
+    assert any(k.startswith("critic_target.mixer.") for k in loaded.policy.state_dict()) or mixer == "vdn"
+    # optimizer states (Adam moments and step counts)
+    state_dicts_equal(model.actor.optimizer.state_dict(), loaded.actor.optimizer.state_dict())
+    state_dicts_equal(model.critic.optimizer.state_dict(), loaded.critic.optimizer.state_dict())
+    assert len(loaded.critic.optimizer.state) == len(list(loaded.critic.parameters()))
+    # replay buffer
+    for name in ("observations", "next_observations", "actions", "rewards", "dones", "timeouts"):
+        np.testing.assert_array_equal(getattr(model.replay_buffer, name), getattr(loaded.replay_buffer, name))
+    assert loaded.replay_buffer.pos == model.replay_buffer.pos
+    # same algorithm settings
+    assert loaded.policy_kwargs == model.policy_kwargs and loaded.epsilon == model.epsilon
+    assert loaded._n_updates == model._n_updates and loaded.num_timesteps == model.num_timesteps
+    # predictions
+    obs = joint_obs(8)
+    np.testing.assert_array_equal(model.predict(obs, deterministic=True)[0], loaded.predict(obs, deterministic=True)[0])
+    # training continues
+    n_updates = loaded._n_updates
+    loaded.learn(60, reset_num_timesteps=False)
+    assert loaded._n_updates > n_updates and loaded.num_timesteps >= model.num_timesteps + 60
+
+
+def test_load_without_env_and_set_parameters(tmp_path) -> None:
+    model = fast_model(mixer="hgcn")
+    model.learn(80)
+    model.save(tmp_path / "m")
+    bare = HCMIXDDPG.load(tmp_path / "m")  # no env: the layout comes from policy_kwargs
+    obs = joint_obs(4)
+    np.testing.assert_array_equal(model.predict(obs, deterministic=True)[0], bare.predict(obs, deterministic=True)[0])
+    fresh = fast_model(mixer="hgcn")
+    fresh.set_parameters(str(tmp_path / "m.zip"))
+    state_dicts_equal(model.policy.state_dict(), fresh.policy.state_dict())
+    state_dicts_equal(model.critic.optimizer.state_dict(), fresh.critic.optimizer.state_dict())
+
+
+def test_load_into_wrong_env_fails(tmp_path) -> None:
+    model = fast_model()
+    model.save(tmp_path / "m")
+    with pytest.raises(ValueError):
+        HCMIXDDPG.load(tmp_path / "m", env=make_env(AeBSConfig(n_aebs=4, n_ues=30, max_steps=20)))
+
+
+def test_policy_save_load(tmp_path) -> None:
+    model = fast_model()
+    model.policy.save(str(tmp_path / "policy.pt"))
+    policy = HCMIXPolicy.load(str(tmp_path / "policy.pt"))
+    obs = joint_obs(3)
+    np.testing.assert_array_equal(model.policy.predict(obs)[0], policy.predict(obs)[0])
+
+
+# ---------------------------------------------------------------------------------------------- export (CTDE)
+@pytest.mark.parametrize("share, method", [(True, "script"), (False, "script"), (True, "trace"), (False, "export")])
+def test_exported_actor_reproduces_predict(tmp_path, share: bool, method: str) -> None:
+    model = fast_model(policy_kwargs=dict(share_actor_params=share))
+    model.learn(80)
+    obs = joint_obs(6)
+    joint_action, _ = model.predict(obs, deterministic=True)
+    layout = model.joint_layout
+    agent_obs, _ = layout.split_obs(obs)
+    for agent in range(layout.n_agents):
+        path = tmp_path / f"actor_{agent}.pt"
+        model.export_actor(path, agent=agent, method=method)
+        actor = th.export.load(str(path)).module() if method == "export" else th.jit.load(str(path))
+        out = actor(th.as_tensor(agent_obs[:, agent])).numpy()
+        np.testing.assert_allclose(out, layout.split_actions(joint_action)[:, agent], rtol=1e-5, atol=1e-6)
+        single_obs = th.as_tensor(agent_obs[:1, agent]) if method == "export" else th.as_tensor(agent_obs[0, agent])
+        single = actor(single_obs).numpy()
+        assert single.shape[-1] == layout.agent_action_dim
+        assert np.all(np.abs(single) <= 1.0)
+
+
+def test_exported_actor_runs_with_torch_alone(tmp_path) -> None:
+    model = fast_model()
+    path = tmp_path / "actor.pt"
+    export_actor(model, path, agent=1)
+    obs = joint_obs(1)
+    expected = model.joint_layout.split_actions(model.predict(obs, deterministic=True)[0])[0, 1]
+    agent_obs = model.joint_layout.split_obs(obs)[0][0, 1]
+    code = (
+        "import sys, torch\n"
+        f"actor = torch.jit.load({str(path)!r})\n"
+        f"print(' '.join(repr(float(v)) for v in actor(torch.tensor({agent_obs.tolist()!r}))))\n"
+        "assert not any(m.startswith(('stable_baselines3', 'sb3_hcmix', 'env')) for m in sys.modules)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=tmp_path)
+    np.testing.assert_allclose([float(v) for v in out.stdout.split()], expected, rtol=1e-5, atol=1e-6)
+
+
+def test_export_rejects_bad_agent(tmp_path) -> None:
+    model = fast_model()
+    with pytest.raises(ValueError, match="agent"):
+        model.export_actor(tmp_path / "a.pt", agent=TINY.n_aebs)
+    with pytest.raises(ValueError, match="method"):
+        model.export_actor(tmp_path / "a.pt", agent=0, method="onnx")
+    assert isinstance(agent_actor(model, 0), th.nn.Module)
+
+
+# ---------------------------------------------------------------------------------------------- SB3 integration
+def test_callbacks_evaluate_policy_and_progress_bar(tmp_path) -> None:
+    model = fast_model()
+    eval_cb = EvalCallback(
+        Monitor(make_env()), n_eval_episodes=2, eval_freq=60, log_path=str(tmp_path / "eval"), verbose=0
+    )
+    ckpt_cb = CheckpointCallback(save_freq=60, save_path=str(tmp_path / "ckpt"), name_prefix="hcmix")
+    model.learn(130, callback=[eval_cb, ckpt_cb], progress_bar=True)
+    assert (tmp_path / "eval" / "evaluations.npz").exists()
+    checkpoints = sorted(glob.glob(str(tmp_path / "ckpt" / "hcmix_*_steps.zip")))
+    assert len(checkpoints) >= 2
+    HCMIXDDPG.load(checkpoints[-1], env=make_env())
+    mean, std = evaluate_policy(model, Monitor(make_env()), n_eval_episodes=2)
+    assert np.isfinite(mean) and np.isfinite(std)
+
+
+def test_device_cpu_and_auto() -> None:
+    model = fast_model(device="cpu")
+    assert model.device.type == "cpu" and next(model.policy.parameters()).device.type == "cpu"
+    model.learn(60)
+    auto = fast_model(device="auto")
+    assert auto.device.type == ("cuda" if th.cuda.is_available() else "cpu")
+
+
+def test_predict_shapes() -> None:
+    model = fast_model()
+    obs = joint_obs(3)
+    assert model.predict(obs[0], deterministic=True)[0].shape == (2 * TINY.n_aebs,)
+    actions = model.predict(obs, deterministic=True)[0]
+    assert actions.shape == (3, 2 * TINY.n_aebs) and np.all(np.abs(actions) <= 1)
+
+
+# ---------------------------------------------------------------------------------------------- bad input
+def test_unknown_mixer_is_a_clear_error() -> None:
+    with pytest.raises(ValueError, match=r"mixer must be one of \['hgcn', 'qmix', 'vdn'\], got 'gnn'"):
+        HCMIXDDPG("MlpPolicy", make_env(), mixer="gnn")
+    with pytest.raises(ValueError, match="mixer"):
+        HCMIXDDPG("MlpPolicy", make_env(), policy_kwargs=dict(mixer="sum"))
+
+
+def test_env_without_joint_layout_is_a_clear_error() -> None:
+    with pytest.raises(TypeError, match="needs a multi-AeBS joint env exposing `joint_layout`"):
+        HCMIXDDPG("MlpPolicy", NoLayoutEnv())
+    with pytest.raises(TypeError, match="joint_layout"):
+        HCMIXDDPG("MlpPolicy", gym.make("Pendulum-v1"))
+
+
+def test_non_box_action_space_is_a_clear_error() -> None:
+    with pytest.raises(TypeError, match="Box action space"):
+        HCMIXDDPG("MlpPolicy", DiscreteJointEnv())
+
+
+def test_layout_not_matching_spaces_is_a_clear_error() -> None:
+    with pytest.raises(ValueError, match="does not match joint_layout"):
+        HCMIXDDPG("MlpPolicy", WrongLayoutEnv())
+
+
+def test_other_bad_arguments() -> None:
+    with pytest.raises(ValueError, match="n_critics"):
+        fast_model(policy_kwargs=dict(n_critics=2))
+    with pytest.raises(ValueError, match="epsilon"):
+        fast_model(epsilon=1.5)
+    with pytest.raises(TypeError, match="HCMIXPolicy"):
+        from stable_baselines3.td3.policies import TD3Policy
+
+        HCMIXDDPG(TD3Policy, make_env())
+
+
+# ---------------------------------------------------------------------------------------------- presets / utils
+@pytest.mark.parametrize("name", sorted(PRESETS))
+def test_presets_are_accepted(name: str) -> None:
+    kwargs = get_preset(name)
+    kwargs["learning_starts"] = 20
+    model = HCMIXDDPG("MlpPolicy", make_env(), **kwargs)
+    model.learn(40)
+    assert model.policy.actor.net_arch == [64, 64]
+
+
+def test_paper_preset_is_table_2() -> None:
+    paper = get_preset("paper")
+    assert paper["learning_rate"] == 0.01 and paper["tau"] == 0.5 and paper["epsilon"] == 0.1
+    assert paper["buffer_size"] == 10_000 and paper["batch_size"] == 256
+    assert paper["policy_kwargs"]["net_arch"] == [64, 64]
+    paper["policy_kwargs"]["net_arch"].append(1)
+    assert get_preset("paper")["policy_kwargs"]["net_arch"] == [64, 64]  # a copy
+    with pytest.raises(ValueError, match="preset"):
+        get_preset("fast")
+
+
+def test_torch_threads(monkeypatch) -> None:
+    monkeypatch.delenv(TORCH_THREADS_ENV_VAR, raising=False)
+    assert resolve_torch_threads(None) == 1
+    monkeypatch.setenv(TORCH_THREADS_ENV_VAR, "2")
+    assert resolve_torch_threads(None) == 2
+    assert resolve_torch_threads(3) == 3
+    monkeypatch.setenv(TORCH_THREADS_ENV_VAR, "x")
+    with pytest.raises(ValueError, match=TORCH_THREADS_ENV_VAR):
+        resolve_torch_threads(None)
+    monkeypatch.delenv(TORCH_THREADS_ENV_VAR)
+    try:
+        assert set_torch_threads(2) == 2
+        fast_model()  # the algorithm defaults to one thread
+        assert th.get_num_threads() == 1
+        fast_model(torch_threads=2)
+        assert th.get_num_threads() == 2
+        assert set_torch_threads(0) == 2  # <= 0 leaves it alone
+    finally:
+        th.set_num_threads(1)
+
+
+# ---------------------------------------------------------------------------------------------- learning
+# A small, dense scenario so that a short run has a clear signal: 3 AeBSs and 10 UEs (fixed, ue_seed 0) on 400 m x
+# 400 m, 20-step episodes, at most 20 m per step (so exploring never costs the ~8 kW of a 100 m/s flight). Random
+# layouts score ~5.2 Mbit/J here, k-means ~11.7, the optimiser ~17. Tuned over training seeds 0-7: after 4,000 steps
+# the deployment EE is 1.22-1.68x the random mean (mean 1.45x; seeds 0 and 1: 1.51x and 1.33x). Fewer steps, a
+# gradient step every env step, lr 2e-3 or gamma 0.95 / noise 0.2 were less robust; VDN-DDPG with the same settings
+# stays at or below random.
+LEARN_CONFIG = AeBSConfig(n_aebs=3, n_ues=10, max_steps=20, area_m=400.0, max_step_m=20.0)
+LEARN_KWARGS: dict = dict(
+    learning_rate=1e-3,
+    buffer_size=20_000,
+    learning_starts=400,
+    batch_size=64,
+    tau=0.01,
+    gamma=0.9,
+    train_freq=2,
+    gradient_steps=1,
+    action_noise_sigma=0.3,
+    policy_kwargs=dict(net_arch=[32, 32]),
+)
+LEARN_STEPS = 4_000
+LEARN_MARGIN = 1.15
+
+
+def deployment_ee(model: HCMIXDDPG, config: AeBSConfig, n_episodes: int = 8, seed: int = 10_000) -> tuple[float, float]:
+    """Mean hover EE (Mbit/J) of the final positions of deterministic episodes, and the mean of random layouts.
+
+    Each evaluation episode starts from a fresh random layout (and transmit powers); the random reference is the
+    mean hover EE of 300 random layouts with that episode's UEs and transmit powers (ENV_SPEC section 9).
+    """
+    env = MultiAeBSJointEnv(config)
+    final, random = [], []
+    for episode in range(n_episodes):
+        obs, _ = env.reset(seed=seed + episode)
+        random.append(refs.mean_random_ee(env.ue_xy, env.tx_power_w, config, np.random.default_rng(episode), 300))
+        done = False
+        while not done:
+            action, _ = model.predict(obs, deterministic=True)
+            obs, _, terminated, truncated, info = env.step(action)
+            done = terminated or truncated
+        hover = evaluate_deployment(env.aebs_xy, env.ue_xy, env.tx_power_w, config).energy_efficiency
+        assert np.isclose(hover * 1e-6, info["hover_ee_mbit_per_j"])
+        final.append(hover)
+    return float(np.mean(final)) * 1e-6, float(np.mean(random)) * 1e-6
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_hcmix_learns_a_better_than_random_deployment(seed: int) -> None:
+    model = HCMIXDDPG("MlpPolicy", MultiAeBSJointEnv(LEARN_CONFIG), seed=seed, **LEARN_KWARGS)
+    model.learn(LEARN_STEPS)
+    learned, random = deployment_ee(model, LEARN_CONFIG)
+    assert learned > LEARN_MARGIN * random, f"seed {seed}: deployment EE {learned:.3f} vs random {random:.3f} Mbit/J"

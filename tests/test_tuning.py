@@ -1,0 +1,335 @@
+"""Tuning studies: workers sharing a storage, resume after a killed worker, PostgreSQL, divergence, errors, export."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+import uuid
+from pathlib import Path
+
+import optuna
+import pytest
+from optuna.trial import TrialState
+
+from env import AeBSConfig
+from sb3_hcmix.algorithms import ALGOS, build_model, preset_hyperparams
+from tuning import presets as tuned_presets
+from tuning.cli import main as tune_main
+from tuning.export import best_preset, export_best
+from tuning.objective import TuneSettings
+from tuning.spaces import SEARCH_SPACES, get_space, parse_assignments
+from tuning.storage import _with_driver, redact, resolve_storage
+from tuning.study import HOST_ID, fail_stale_trials, finished_trials, is_finished, open_study, run_study
+
+REPO = Path(__file__).resolve().parents[1]
+TINY = AeBSConfig(n_aebs=3, n_ues=20, max_steps=10)
+#: Pinned hyperparameters that make a tiny trial take about a second.
+FAST = {"learning_starts": 100, "batch_size": 64, "net_width": 64, "train_freq": 4, "utd_ratio": 0.25}
+TINY_ARGS = ["--n-aebs", "3", "--n-ues", "20", "--max-steps", "10", "--eval-episodes", "2", "--pruner", "none"]
+SHIPPED = ("hcmix", "qmix", "ddpg")
+
+optuna.logging.set_verbosity(optuna.logging.WARNING)
+
+
+def _set_args(fixed: dict) -> list[str]:
+    out: list[str] = []
+    for key, value in fixed.items():
+        out += ["--set", f"{key}={json.dumps(value)}"]
+    return out
+
+
+def _cli(storage: str, study: str, trials: int, *extra: str, timesteps: int = 200, fixed: dict | None = None) -> list[str]:
+    return [
+        sys.executable, "-m", "tuning", "--algo", "vdn", "--trials", str(trials), "--storage", storage,
+        "--study", study, "--timesteps", str(timesteps), "--eval-freq", "100", *TINY_ARGS,
+        *_set_args(FAST if fixed is None else fixed), *extra,
+    ]
+
+
+def _env() -> dict[str, str]:
+    return {**os.environ, "SB3_HCMIX_TORCH_THREADS": "1", "PYTHONPATH": str(REPO)}
+
+
+def _run(cmd: list[str], cwd: Path, timeout: float = 150) -> subprocess.CompletedProcess:
+    proc = subprocess.run(cmd, cwd=cwd, env=_env(), capture_output=True, text=True, timeout=timeout)
+    assert proc.returncode == 0, f"{cmd} failed ({proc.returncode}):\n{proc.stderr[-3000:]}"
+    return proc
+
+
+def _load(storage, study: str, tmp: Path) -> optuna.Study:
+    return optuna.load_study(study_name=study, storage=resolve_storage(storage, tmp / "unused.journal"))
+
+
+# ============================================================================================== workers
+def test_two_workers_share_one_journal_study(tmp_path):
+    storage = str(tmp_path / "study.journal")
+    _run(_cli(storage, "two", 4, "--workers", "2"), tmp_path)
+    study = _load(storage, "two", tmp_path)
+    trials = study.get_trials()
+    assert [t.state for t in trials] == [TrialState.COMPLETE] * 4
+    assert sorted(t.number for t in trials) == [0, 1, 2, 3]
+    assert len({t.user_attrs["pid"] for t in trials}) == 2, "both worker processes must have run trials"
+    assert len({json.dumps(t.params, sort_keys=True) for t in trials}) == 4, "workers must sample distinct trials"
+    for t in trials:
+        assert t.user_attrs["hyperparams"]["learning_starts"] == 100
+        assert len(t.user_attrs["seed_values"]) == 2  # two training seeds per trial by default
+        assert t.value == pytest.approx(sum(t.user_attrs["seed_values"]) / 2)
+
+
+def test_killed_worker_resumes_without_losing_or_repeating_trials(tmp_path):
+    storage = str(tmp_path / "study.journal")
+    slow = {**FAST, "train_freq": 1, "utd_ratio": 1.0}  # a few seconds per trial: room to kill one mid-trial
+    cmd = _cli(storage, "kill", 3, timesteps=600, fixed=slow)
+    proc = subprocess.Popen(cmd, cwd=tmp_path, env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    victim = None
+    try:
+        deadline = time.time() + 120
+        while time.time() < deadline and proc.poll() is None:
+            time.sleep(0.2)
+            if not Path(storage).exists():
+                continue
+            trials = _load(storage, "kill", tmp_path).get_trials()
+            done = [t for t in trials if t.state == TrialState.COMPLETE]
+            running = [t for t in trials if t.state == TrialState.RUNNING and "hyperparams" in t.user_attrs]
+            if done and running:
+                victim = running[0].number
+                proc.send_signal(signal.SIGKILL)
+                break
+    finally:
+        if proc.poll() is None and victim is None:
+            proc.kill()
+        proc.wait(timeout=30)
+    assert victim is not None, f"never saw a running trial after a complete one:\n{proc.stderr.read().decode()[-2000:]}"
+    before = {t.number: (t.params, t.value) for t in _load(storage, "kill", tmp_path).get_trials()
+              if t.state == TrialState.COMPLETE}
+    assert 1 <= len(before) < 3
+
+    _run(cmd, tmp_path)  # the same command resumes the study
+
+    study = _load(storage, "kill", tmp_path)
+    trials = {t.number: t for t in study.get_trials()}
+    killed = trials[victim]
+    assert killed.state == TrialState.FAIL, "the interrupted trial must not count as complete"
+    assert killed.user_attrs["interrupted"] is True
+    assert "interrupted" in killed.user_attrs["fail_reason"]
+    for number, (params, value) in before.items():  # finished trials intact
+        assert trials[number].state == TrialState.COMPLETE
+        assert (trials[number].params, trials[number].value) == (params, value)
+    complete = [t for t in trials.values() if t.state == TrialState.COMPLETE]
+    assert len(complete) == 3, "exactly the remainder was run: nothing repeated"
+    assert len(finished_trials(study)) == 3
+    assert len(trials) == 4  # 3 complete + the interrupted one
+
+
+def _postgres_url() -> str | None:
+    url = os.environ.get("SB3_HCMIX_POSTGRES_URL")
+    if url:
+        return url.strip()
+    path = REPO / ".ci" / "postgres_url"
+    return path.read_text().strip() if path.is_file() else None
+
+
+def test_two_workers_on_postgresql(tmp_path):
+    url = _postgres_url()
+    if not url:
+        pytest.skip("no PostgreSQL server: set SB3_HCMIX_POSTGRES_URL or run .ci/postgres.sh (writes .ci/postgres_url)")
+    name = f"test-pg-{uuid.uuid4().hex[:12]}"
+    storage = resolve_storage(url, tmp_path / "unused.journal")
+    try:
+        # two separate commands against one URL: what two machines would run
+        cmd = _cli(url, name, 4)
+        procs = [subprocess.Popen(cmd, cwd=tmp_path, env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+                 for _ in range(2)]
+        for p in procs:
+            _, err = p.communicate(timeout=150)
+            assert p.returncode == 0, err.decode()[-3000:]
+        study = optuna.load_study(study_name=name, storage=storage)
+        finished = finished_trials(study)
+        assert len(finished) == 4
+        assert len({t.number for t in finished}) == 4
+        assert all(t.state == TrialState.COMPLETE for t in finished)
+        assert len({t.user_attrs["pid"] for t in finished}) == 2, "both workers must have run trials"
+    finally:
+        try:
+            optuna.delete_study(study_name=name, storage=storage)
+        except KeyError:
+            pass
+
+
+# ============================================================================================== behaviour
+def test_diverging_trial_fails_with_reason_and_study_goes_on(tmp_path):
+    settings = TuneSettings(algo="vdn", config=TINY, timesteps=200, eval_freq=100, eval_episodes=2,
+                            fixed={**FAST, "learning_starts": 50, "train_freq": 1, "utd_ratio": 1.0})
+    study = open_study(settings, run_dir=tmp_path, study_name="div", pruner="none")
+    with pytest.warns(UserWarning, match="out of range"):
+        study.enqueue_trial({"learning_rate": 1e6})  # far outside the space: the networks blow up
+        study = run_study("vdn", TINY, n_trials=2, run_dir=tmp_path, study_name="div", pruner="none",
+                          timesteps=200, eval_freq=100, eval_episodes=2, fixed=settings.fixed)
+    first, second = study.get_trials()
+    assert first.state == TrialState.FAIL
+    assert first.user_attrs["diverged"] is True
+    assert first.user_attrs["fail_reason"].startswith("diverged: non-finite")
+    assert is_finished(first)  # a diverged trial counts: its hyperparameters were tried
+    assert second.state == TrialState.COMPLETE and second.value > 0
+
+
+def test_stale_trials_of_dead_or_silent_workers_are_failed(tmp_path):
+    study = optuna.create_study(storage=resolve_storage(None, tmp_path / "s.journal"), study_name="stale")
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    cases = {
+        "dead": {"host": HOST_ID, "pid": dead.pid, "heartbeat": time.time()},
+        "silent": {"host": "elsewhere:1234", "pid": 1, "heartbeat": time.time() - 1000},
+        "alive": {"host": "elsewhere:1234", "pid": 1, "heartbeat": time.time()},
+        "self": {"host": HOST_ID, "pid": os.getpid(), "heartbeat": time.time()},
+    }
+    numbers = {}
+    for name, attrs in cases.items():
+        trial = study.ask()
+        for key, value in attrs.items():
+            trial.set_user_attr(key, value)
+        numbers[name] = trial.number
+    failed = fail_stale_trials(study, grace_period=120)
+    assert sorted(failed) == sorted([numbers["dead"], numbers["silent"]])
+    trials = {t.number: t for t in study.get_trials()}
+    for name in ("dead", "silent"):
+        assert trials[numbers[name]].state == TrialState.FAIL
+        assert trials[numbers[name]].user_attrs["interrupted"] is True
+        assert not is_finished(trials[numbers[name]])
+    for name in ("alive", "self"):
+        assert trials[numbers[name]].state == TrialState.RUNNING
+
+
+def test_resume_with_other_settings_is_refused(tmp_path):
+    run_study("vdn", TINY, n_trials=1, run_dir=tmp_path, study_name="s", pruner="none", timesteps=100,
+              eval_freq=0, eval_episodes=1, fixed=FAST)
+    with pytest.raises(ValueError, match="different settings.*timesteps"):
+        run_study("vdn", TINY, n_trials=2, run_dir=tmp_path, study_name="s", pruner="none", timesteps=200,
+                  eval_freq=0, eval_episodes=1, fixed=FAST)
+
+
+# ============================================================================================== errors
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["--algo", "nope", "--trials", "2"], "invalid choice: 'nope'"),
+        (["--algo", "vdn", "--trials", "0"], "must be >= 1"),
+        (["--algo", "vdn", "--trials", "2", "--space", "nope"], "invalid choice: 'nope'"),
+    ],
+)
+def test_cli_rejects_bad_arguments(argv, message, capsys, tmp_path):
+    with pytest.raises(SystemExit) as info:
+        tune_main([*argv, "--run-dir", str(tmp_path)])
+    assert info.value.code == 2
+    assert message in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    ("extra", "message"),
+    [
+        (["--storage", "redis://localhost/0"], "storage URL scheme must be one of"),
+        (["--storage", "study.txt"], "path ending in .db/.sqlite"),
+        (["--storage", "postgresql://nobody@127.0.0.1:1/none"], "cannot open storage"),
+        (["--space", "hcmix"], "search space 'hcmix' applies to ['hcmix'], not to algo 'vdn'"),
+        (["--set", "learning_rate=fast"], "learning_rate must be a finite number"),
+        (["--set", "noequals"], "expected KEY=VALUE"),
+        (["--env-set", "n_aebs=0"], "n_aebs must be >= 1"),
+    ],
+)
+def test_cli_reports_invalid_values_clearly(extra, message, capsys, tmp_path):
+    code = tune_main(["--algo", "vdn", "--trials", "2", "--run-dir", str(tmp_path), *extra])
+    assert code == 2
+    assert message in capsys.readouterr().err
+
+
+def test_python_api_rejects_bad_arguments(tmp_path):
+    with pytest.raises(ValueError, match="algo must be one of"):
+        run_study("nope", TINY, n_trials=1, run_dir=tmp_path)
+    with pytest.raises(ValueError, match="n_trials must be an int >= 1"):
+        run_study("vdn", TINY, n_trials=0, run_dir=tmp_path)
+    with pytest.raises(ValueError, match="workers must be an int >= 1"):
+        run_study("vdn", TINY, n_trials=1, workers=0, run_dir=tmp_path)
+    with pytest.raises(ValueError, match="search space must be one of"):
+        run_study("vdn", TINY, n_trials=1, space="bogus", run_dir=tmp_path)
+    with pytest.raises(ValueError, match="n_seeds must be an int >= 1"):
+        run_study("vdn", TINY, n_trials=1, n_seeds=0, run_dir=tmp_path)
+    with pytest.raises(ValueError, match="storage URL scheme"):
+        run_study("vdn", TINY, n_trials=1, storage="ftp://x", run_dir=tmp_path)
+    assert not any(tmp_path.iterdir()), "invalid arguments must not create anything"
+
+
+def test_storage_urls():
+    assert _with_driver("postgresql://u@h/db").startswith("postgresql+psycopg")  # psycopg 3, the [postgres] extra
+    assert _with_driver("postgres://u@h/db").startswith("postgresql+")
+    assert _with_driver("postgresql+psycopg2://u@h/db") == "postgresql+psycopg2://u@h/db"
+    assert redact("postgresql://user:secret@host/db") == "postgresql://user:***@host/db"
+    assert parse_assignments(["a=1", "b=[64, 64]", "c=auto", "d=true"]) == {"a": 1, "b": [64, 64], "c": "auto", "d": True}
+
+
+# ============================================================================================== spaces, export
+@pytest.mark.parametrize("algo", ALGOS)
+def test_every_search_space_builds_a_model(algo):
+    space = get_space(algo)
+    study = optuna.create_study(sampler=optuna.samplers.RandomSampler(seed=0))
+    for _ in range(3):
+        trial = study.ask()
+        hp = space.sample(trial)
+        assert json.loads(json.dumps(hp)) == hp, "a hyperparameter set must survive JSON"
+        model = build_model(algo, TINY, hp, seed=0)
+        assert model.learning_rate == hp["learning_rate"]
+        study.tell(trial, 0.0)
+    assert set(SEARCH_SPACES) >= set(ALGOS)
+
+
+def test_export_best_writes_a_preset_build_model_accepts(tmp_path, capsys):
+    study = run_study("vdn", TINY, n_trials=2, run_dir=tmp_path, study_name="exp", pruner="none",
+                      timesteps=100, eval_freq=0, eval_episodes=1, fixed=FAST)
+    out = export_best(study, tmp_path / "vdn.json")
+    doc = json.loads(out.read_text())
+    assert set(doc) >= {"algo", "config", "hyperparams", "value", "study", "n_trials", "date"}
+    assert doc["algo"] == "vdn" and doc["study"] == "exp" and doc["n_trials"] == 2
+    assert doc["value"] == max(t.value for t in study.get_trials())
+    assert AeBSConfig.from_dict(doc["config"]) == TINY
+    hp = tuned_presets.load_hyperparams_file(out, algo="vdn")
+    assert hp == doc["hyperparams"]
+    build_model("vdn", TINY, hp, seed=1)
+    with pytest.raises(ValueError, match="preset for 'vdn', not for 'ddpg'"):
+        tuned_presets.load_hyperparams_file(out, algo="ddpg")
+
+    # the CLI exports an existing study without running trials
+    code = tune_main(["--algo", "vdn", "--study", "exp", "--run-dir", str(tmp_path), "--timesteps", "100",
+                      "--eval-freq", "0", "--eval-episodes", "1", "--pruner", "none", "--n-aebs", "3", "--n-ues",
+                      "20", "--max-steps", "10", *_set_args(FAST), "--export-best", "--out", str(tmp_path / "b.json")])
+    assert code == 0, capsys.readouterr().err
+    assert json.loads((tmp_path / "b.json").read_text())["hyperparams"] == hp
+
+
+def test_export_without_completed_trials_is_an_error(tmp_path):
+    settings = TuneSettings(algo="vdn", config=TINY)
+    study = open_study(settings, run_dir=tmp_path, study_name="empty")
+    with pytest.raises(ValueError, match="no completed trial"):
+        best_preset(study)
+
+
+@pytest.mark.parametrize("algo", SHIPPED)
+def test_shipped_tuned_presets_build(algo):
+    assert algo in tuned_presets.available_tuned_presets()
+    doc = tuned_presets.read_preset_file(tuned_presets.tuned_preset_path(algo))
+    assert doc["algo"] == algo and AeBSConfig.from_dict(doc["config"]) == AeBSConfig()
+    hp = preset_hyperparams(algo, "tuned")
+    assert hp == doc["hyperparams"]
+    build_model(algo, TINY, hp, seed=0)
+
+
+def test_missing_tuned_preset_lists_the_available_ones(monkeypatch, tmp_path):
+    (tmp_path / "qmix.json").write_text(json.dumps({"algo": "qmix", "hyperparams": {"learning_rate": 1e-3}}))
+    monkeypatch.setattr(tuned_presets, "PRESET_DIR", tmp_path)
+    with pytest.raises(ValueError, match=r"no tuned preset for 'sac'; tuned presets exist for \['qmix'\]"):
+        tuned_presets.load_tuned_preset("sac")
+    assert tuned_presets.load_tuned_preset("qmix") == {"learning_rate": 1e-3}
+    with pytest.raises(FileNotFoundError, match="does not exist"):
+        tuned_presets.load_hyperparams_file(tmp_path / "missing.json")

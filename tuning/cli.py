@@ -1,0 +1,201 @@
+"""``sb3-hcmix tune`` / ``python -m tuning``: run (or resume, or join) a tuning study and export its best preset.
+
+Examples::
+
+    # 16 finished trials of HCMIX-DDPG on the default configuration, 2 worker processes, journal file under runs/tune
+    python -m tuning --algo hcmix --trials 16 --workers 2
+    # the same command again after an interruption finishes the remaining trials
+    # several machines: the same command with one database URL
+    python -m tuning --algo hcmix --trials 64 --storage postgresql://user:pw@db-host/optuna
+    # write the best hyperparameters as a preset (train/compare/reproduce: --hyperparams tuned or a file)
+    python -m tuning --algo hcmix --export-best --out tuning/presets/hcmix.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import logging
+import os
+import sys
+from pathlib import Path
+from typing import Any
+
+from env import AeBSConfig
+from sb3_hcmix.algorithms import ALGOS
+
+#: Config fields that get their own option (``--n-aebs`` ...); any other field: ``--env-set FIELD=VALUE``.
+CONFIG_OPTIONS: tuple[tuple[str, type], ...] = (
+    ("scenario", str),
+    ("n_aebs", int),
+    ("n_ues", int),
+    ("max_steps", int),
+    ("ue_seed", int),
+    ("pc_mode", str),
+)
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be an integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
+    return value
+
+
+def _non_negative_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be an integer, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {value}")
+    return value
+
+
+def _add(parser: argparse.ArgumentParser, *flags: str, **kwargs: Any) -> None:
+    """``add_argument`` unless the parser already has the option (the main CLI may share config options)."""
+    if any(flag in parser._option_string_actions for flag in flags):
+        return
+    parser.add_argument(*flags, **kwargs)
+
+
+def add_tune_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add the options of ``tune`` to ``parser`` (config options already present are left alone)."""
+    from tuning.spaces import SEARCH_SPACES
+    from tuning.study import DEFAULT_RUN_DIR, PRUNERS
+
+    g = parser.add_argument_group("study")
+    _add(g, "--algo", choices=list(ALGOS), default=None, help="algorithm to tune (required)")
+    _add(g, "--trials", type=_positive_int, default=None, metavar="N",
+         help="the study's total target of finished trials (rerunning the command resumes and runs only the rest); "
+              "optional with --export-best")
+    _add(g, "--workers", type=_positive_int, default=1, metavar="W", help="worker processes on this machine")
+    _add(g, "--storage", default=None, metavar="URL_OR_PATH",
+         help="Optuna storage: a database URL (postgresql://, mysql://, sqlite:///) shared by several machines, or "
+              "a .journal/.log (journal) or .db (SQLite) file; default: <run-dir>/<study>/study.journal")
+    _add(g, "--study", default=None, metavar="NAME", help="study name (default <algo>-default / <algo>-<config hash>)")
+    _add(g, "--run-dir", default=DEFAULT_RUN_DIR, help="root of the default storage (default %(default)s)")
+    _add(g, "--space", default=None, choices=sorted(SEARCH_SPACES), help="search space (default: the algo's own)")
+    _add(g, "--set", dest="fixed", action="append", default=[], metavar="KEY=VALUE",
+         help="pin a hyperparameter for every trial (JSON value), e.g. --set learning_rate=1e-3; repeatable")
+    _add(g, "--pruner", default="median", choices=list(PRUNERS), help="pruning of the periodic evaluations")
+    _add(g, "--sampler-seed", type=int, default=None, help="seed of the TPE sampler (mixed with each worker's pid)")
+    _add(g, "--timeout", type=float, default=None, metavar="SECONDS",
+         help="start no trial after this many seconds (running trials finish; rerun the command to go on)")
+    _add(g, "--list-spaces", action="store_true", help="print the search spaces and exit")
+
+    b = parser.add_argument_group("trial budget")
+    _add(b, "--timesteps", type=_positive_int, default=3000, help="environment steps of training per seed")
+    _add(b, "--eval-freq", type=_non_negative_int, default=1000,
+         help="environment steps between the evaluations that feed the pruner (0: only at the end)")
+    _add(b, "--eval-episodes", type=_positive_int, default=5, help="episodes per evaluation")
+    _add(b, "--seeds", dest="n_seeds", type=_positive_int, default=2, help="training seeds per trial (objective: mean)")
+    _add(b, "--seed", type=_non_negative_int, default=0, help="first training seed")
+    _add(b, "--n-envs", type=_positive_int, default=1, help="parallel env copies per model")
+    _add(b, "--heartbeat-interval", type=_positive_int, default=30, help="seconds between worker heartbeats")
+    _add(b, "--grace-period", type=_positive_int, default=120,
+         help="seconds without heartbeat after which a running trial counts as interrupted")
+
+    e = parser.add_argument_group("export")
+    _add(e, "--export-best", action="store_true", help="write the best trial's hyperparameters as a preset file")
+    _add(e, "--out", default=None, help="preset file of --export-best (default <run-dir>/<study>/best.json)")
+
+    c = parser.add_argument_group("environment (AeBSConfig)")
+    for field, kind in CONFIG_OPTIONS:
+        _add(c, "--" + field.replace("_", "-"), dest=field, type=kind, default=None, help=f"AeBSConfig.{field}")
+    _add(c, "--config", dest="config_file", default=None, metavar="JSON", help="AeBSConfig fields from a JSON file")
+    _add(c, "--env-set", dest="env_set", action="append", default=[], metavar="FIELD=VALUE",
+         help="any AeBSConfig field (JSON value); repeatable")
+
+
+def config_from_args(args: argparse.Namespace) -> AeBSConfig:
+    """The AeBSConfig of the parsed options: defaults, then ``--config`` file, ``--env-set`` and named options."""
+    from tuning.spaces import parse_assignments
+
+    existing = getattr(args, "config", None)
+    if isinstance(existing, AeBSConfig):  # the main CLI may build it already
+        return existing
+    data: dict[str, Any] = {}
+    path = getattr(args, "config_file", None)
+    if path is None and isinstance(existing, (str, os.PathLike)):  # a main CLI's own --config FILE
+        path = existing
+    if path:
+        try:
+            loaded = json.loads(Path(path).read_text())
+        except (OSError, json.JSONDecodeError) as exc:
+            raise ValueError(f"cannot read --config {path!r}: {exc}") from exc
+        data.update(loaded.get("config", loaded) if isinstance(loaded, dict) else {})
+    data.update(parse_assignments(getattr(args, "env_set", None)))
+    fields = {f.name for f in dataclasses.fields(AeBSConfig)}
+    for name in fields:
+        value = getattr(args, name, None)
+        if value is not None and name not in ("config",):
+            data[name] = value
+    return AeBSConfig.from_dict(data)
+
+
+def _configure_logging() -> None:
+    import optuna
+
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    optuna.logging.set_verbosity(optuna.logging.INFO)
+
+
+def run_tune(args: argparse.Namespace) -> int:
+    """Run ``tune`` from parsed options; returns the exit status (0 ok, 2 invalid arguments, 1 failure)."""
+    from tuning.export import export_best
+    from tuning.objective import TuneSettings
+    from tuning.spaces import SEARCH_SPACES, parse_assignments
+    from tuning.study import open_study, run_study, study_summary
+
+    if getattr(args, "list_spaces", False):
+        for space in SEARCH_SPACES.values():
+            print(space.describe())
+        return 0
+    try:
+        if not getattr(args, "algo", None):
+            raise ValueError(f"--algo is required (one of {list(ALGOS)})")
+        config = config_from_args(args)
+        fixed = parse_assignments(args.fixed)
+        if args.trials is None and not args.export_best:
+            raise ValueError("--trials N is required (or --export-best to export an existing study)")
+        common = dict(storage=args.storage, study_name=args.study, run_dir=args.run_dir, pruner=args.pruner,
+                      sampler_seed=args.sampler_seed, heartbeat_interval=args.heartbeat_interval,
+                      grace_period=args.grace_period)
+        budget = dict(space=args.space, timesteps=args.timesteps, eval_freq=args.eval_freq,
+                      eval_episodes=args.eval_episodes, n_seeds=args.n_seeds, seed=args.seed, fixed=fixed,
+                      n_envs=args.n_envs)
+        _configure_logging()
+        if args.trials is not None:
+            study = run_study(args.algo, config, n_trials=args.trials, workers=args.workers,
+                              timeout=getattr(args, "timeout", None), **common, **budget)
+        else:
+            settings = TuneSettings(algo=args.algo, config=config, **budget)
+            study = open_study(settings, create=False, **common)
+        summary = study_summary(study)
+        print(json.dumps(summary, indent=2, default=str))
+        if args.export_best:
+            out = args.out or Path(args.run_dir) / study.study_name / "best.json"
+            path = export_best(study, out)
+            print(f"wrote {path}")
+    except (ValueError, TypeError, FileNotFoundError) as exc:
+        print(f"sb3-hcmix tune: error: {exc}", file=sys.stderr)
+        return 2
+    except RuntimeError as exc:
+        print(f"sb3-hcmix tune: failed: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print("sb3-hcmix tune: interrupted; run the same command again to resume the study", file=sys.stderr)
+        return 130
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m tuning", description=__doc__.split("\n\n")[0],
+                                     formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__)
+    add_tune_arguments(parser)
+    return run_tune(parser.parse_args(argv))

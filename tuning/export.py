@@ -1,0 +1,55 @@
+"""Write the best trial of a study as a preset file that ``train``, ``compare`` and ``reproduce`` accept."""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+import optuna
+from optuna.trial import TrialState
+
+from tuning.study import finished_trials, settings_of
+
+
+def best_preset(study: optuna.Study) -> dict[str, Any]:
+    """The preset document of the study's best COMPLETE trial.
+
+    Raises:
+        ValueError: if the study has no completed trial.
+    """
+    complete = [t for t in study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,)) if t.value is not None]
+    if not complete:
+        raise ValueError(f"study {study.study_name!r} has no completed trial to export yet")
+    best = max(complete, key=lambda t: t.value)
+    settings = settings_of(study)
+    hyperparams = best.user_attrs.get("hyperparams")
+    if not isinstance(hyperparams, dict):
+        raise ValueError(f"trial {best.number} of study {study.study_name!r} has no recorded hyperparams")
+    return {
+        "algo": settings.algo,
+        "config": settings.config.to_dict(),
+        "hyperparams": hyperparams,
+        "value": best.value,
+        "value_name": "mean deployment EE over the training seeds, Mbit/J",
+        "seed_values": best.user_attrs.get("seed_values"),
+        "study": study.study_name,
+        "trial": best.number,
+        "params": best.params,
+        "n_trials": len(finished_trials(study)),
+        "budget": {k: v for k, v in settings.to_dict().items() if k not in ("algo", "config")},
+        "date": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+    }
+
+
+def export_best(study: optuna.Study, out: str | os.PathLike[str]) -> Path:
+    """Write :func:`best_preset` of ``study`` to ``out`` (JSON); return the path."""
+    doc = best_preset(study)
+    path = Path(out)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(doc, indent=2) + "\n")
+    os.replace(tmp, path)
+    return path

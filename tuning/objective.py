@@ -1,0 +1,268 @@
+"""The objective of a tuning trial: train on ``n_seeds`` seeds, report periodic deployment EE, return the mean.
+
+- Budget knobs (:class:`TuneSettings`): environment steps per seed, evaluation frequency and episodes, seeds.
+- Every ``eval_freq`` environment steps :class:`TrialEvalCallback` evaluates the deployment EE (hover EE of the
+  final layout, ENV_SPEC §9) with deterministic actions on ``eval_episodes`` fixed episodes and reports it to the
+  trial (step = ``seed_index * evals_per_seed + k``, so every trial reports the same steps) for median pruning.
+- The objective is the mean over the seeds of the deployment EE after training.
+- Divergence (a non-finite loss in SB3's logger, non-finite network parameters, a non-finite EE) raises
+  :class:`TrialDiverged`; the study records the trial as FAIL with ``user_attrs["fail_reason"]`` and goes on.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+import optuna
+import torch as th
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.callbacks import BaseCallback
+
+from env import AeBSConfig
+from sb3_hcmix.algorithms import build_model, check_algo
+from tuning.spaces import get_space
+
+#: Reset seed of the first evaluation episode of every tuning evaluation (kept apart from the training seeds).
+EVAL_SEED = 1_000_000
+#: Logger keys watched for divergence.
+LOSS_KEYS = ("train/critic_loss", "train/actor_loss", "train/ent_coef_loss", "train/ent_coef")
+
+
+class TrialDiverged(Exception):
+    """Training produced non-finite numbers (loss, parameters, EE): the trial fails, the study goes on."""
+
+
+@dataclasses.dataclass(frozen=True)
+class TuneSettings:
+    """What a study optimises and with which budget (stored in the study; a resumed study must match).
+
+    Attributes:
+        algo: one of :data:`sb3_hcmix.algorithms.ALGOS`.
+        config: the environment.
+        space: search space name (default: the algorithm's own).
+        timesteps: environment steps of training per seed (for IDDPG, SB3 counts ``n_aebs`` agent slots per step;
+            the budget is converted so that every algorithm gets the same number of environment steps).
+        eval_freq: environment steps between periodic evaluations (pruning points); 0 disables them.
+        eval_episodes: evaluation episodes of each evaluation (deterministic actions, fixed reset seeds).
+        n_seeds: training seeds per trial (the objective is their mean); the paper's protocol asks for >= 2.
+        seed: first training seed (trial seeds are ``seed .. seed + n_seeds - 1``, the same for every trial).
+        fixed: hyperparameters pinned for every trial (not sampled), e.g. ``{"learning_rate": 1e-3}``.
+        n_envs: parallel env copies per model.
+    """
+
+    algo: str
+    config: AeBSConfig = dataclasses.field(default_factory=AeBSConfig)
+    space: str | None = None
+    timesteps: int = 3000
+    eval_freq: int = 1000
+    eval_episodes: int = 5
+    n_seeds: int = 2
+    seed: int = 0
+    fixed: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+    n_envs: int = 1
+
+    def __post_init__(self) -> None:
+        check_algo(self.algo)
+        if not isinstance(self.config, AeBSConfig):
+            raise TypeError(f"config must be an AeBSConfig, got {type(self.config).__name__}")
+        for name, minimum in (("timesteps", 1), ("eval_freq", 0), ("eval_episodes", 1), ("n_seeds", 1),
+                              ("seed", 0), ("n_envs", 1)):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
+                raise ValueError(f"{name} must be an int >= {minimum}, got {value!r}")
+        space = get_space(self.algo, self.space)  # raises on a bad/incompatible name
+        object.__setattr__(self, "space", space.name)
+        object.__setattr__(self, "fixed", space.check_fixed(self.fixed))
+
+    @property
+    def search_space(self):
+        return get_space(self.algo, self.space)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-friendly form (stored as the study's ``settings`` user attribute)."""
+        out = dataclasses.asdict(self)
+        out["config"] = self.config.to_dict()
+        out["fixed"] = dict(self.fixed)
+        return out
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> TuneSettings:
+        data = dict(data)
+        data["config"] = AeBSConfig.from_dict(data["config"])
+        return cls(**data)
+
+
+# ============================================================================================== evaluation
+def deployment_ee(model: BaseAlgorithm, config: AeBSConfig, n_episodes: int, seed: int = EVAL_SEED) -> float:
+    """Mean deployment EE (Mbit/J) of ``model`` over ``n_episodes`` deterministic episodes reset with ``seed + k``."""
+    from sb3_hcmix.evaluation import evaluate_deployment_policy
+
+    result = evaluate_deployment_policy(model, config, n_episodes=n_episodes, seed=seed, deterministic=True)
+    return float(np.mean(result.deployment_ee_mbit_per_j))
+
+
+def _nonfinite_parameters(model: BaseAlgorithm) -> str | None:
+    for name, param in model.policy.named_parameters():
+        if not bool(th.isfinite(param).all()):
+            return name
+    return None
+
+
+class TrialEvalCallback(BaseCallback):
+    """Watch for divergence every step; every ``eval_freq`` env steps evaluate deployment EE and report it.
+
+    Args:
+        trial: the Optuna trial (``None``: evaluate and record only).
+        config: the environment of the evaluations.
+        eval_freq: environment steps between evaluations (0: none).
+        eval_episodes: episodes per evaluation.
+        steps_per_env_step: SB3 timesteps per environment step (``n_envs``, times ``n_aebs`` for IDDPG).
+        step_offset: added to the evaluation index in ``trial.report`` (``seed_index * evals_per_seed``).
+    """
+
+    def __init__(
+        self,
+        trial: optuna.Trial | None,
+        config: AeBSConfig,
+        eval_freq: int,
+        eval_episodes: int,
+        steps_per_env_step: int = 1,
+        step_offset: int = 0,
+    ) -> None:
+        super().__init__(verbose=0)
+        self.trial = trial
+        self.config = config
+        self.eval_freq = int(eval_freq)
+        self.eval_episodes = int(eval_episodes)
+        self.steps_per_env_step = int(steps_per_env_step)
+        self.step_offset = int(step_offset)
+        self.evaluations: list[tuple[int, float]] = []  # (env steps, deployment EE)
+        self.pruned = False
+        self._next_eval = self.eval_freq
+
+    def env_steps(self) -> int:
+        return self.num_timesteps // self.steps_per_env_step
+
+    def _check_losses(self) -> None:
+        values = self.model.logger.name_to_value
+        for key in LOSS_KEYS:
+            if key in values and not math.isfinite(float(values[key])):
+                raise TrialDiverged(f"non-finite {key} ({values[key]}) after {self.env_steps()} env steps")
+
+    def evaluate(self) -> float:
+        bad = _nonfinite_parameters(self.model)
+        if bad is not None:
+            raise TrialDiverged(f"non-finite network parameter {bad!r} after {self.env_steps()} env steps")
+        ee = deployment_ee(self.model, self.config, self.eval_episodes)
+        if not math.isfinite(ee):
+            raise TrialDiverged(f"non-finite deployment EE ({ee}) after {self.env_steps()} env steps")
+        self.evaluations.append((self.env_steps(), ee))
+        return ee
+
+    def _on_step(self) -> bool:
+        self._check_losses()
+        if self.eval_freq <= 0 or self.env_steps() < self._next_eval:
+            return True
+        self._next_eval += self.eval_freq
+        ee = self.evaluate()
+        if self.trial is not None:
+            self.trial.report(ee, self.step_offset + len(self.evaluations) - 1)
+            if self.trial.should_prune():
+                self.pruned = True
+                return False
+        return True
+
+
+# ============================================================================================== training
+def train_and_evaluate(
+    settings: TuneSettings,
+    hyperparams: Mapping[str, Any],
+    seed: int,
+    trial: optuna.Trial | None = None,
+    seed_index: int = 0,
+) -> tuple[float, TrialEvalCallback]:
+    """Train one model of ``settings.algo`` with ``hyperparams`` and return its final deployment EE.
+
+    Raises:
+        TrialDiverged: on non-finite losses, parameters or EE.
+        optuna.TrialPruned: when the pruner stops the trial at a periodic evaluation.
+    """
+    algo, cfg = settings.algo, settings.config
+    steps_per_env_step = settings.n_envs * (cfg.n_aebs if algo == "iddpg" else 1)
+    evals_per_seed = settings.timesteps // settings.eval_freq if settings.eval_freq else 0
+    model = build_model(algo, cfg, dict(hyperparams), seed=seed, n_envs=settings.n_envs, device="cpu")
+    callback = TrialEvalCallback(
+        trial, cfg, settings.eval_freq, settings.eval_episodes, steps_per_env_step, seed_index * evals_per_seed
+    )
+    try:
+        model.learn(settings.timesteps * steps_per_env_step, callback=callback)
+    except TrialDiverged:
+        raise
+    except (ValueError, RuntimeError, FloatingPointError) as exc:
+        # NaN weights produce NaN actions, which the env or torch reject: report that as divergence
+        bad = _nonfinite_parameters(model)
+        if bad is not None:
+            raise TrialDiverged(f"non-finite network parameter {bad!r} ({type(exc).__name__}: {exc})") from exc
+        raise
+    if callback.pruned:
+        raise optuna.TrialPruned(f"pruned at env step {callback.env_steps()} (seed {seed})")
+    callback.model = model
+    if callback.evaluations and callback.evaluations[-1][0] == callback.env_steps():
+        final = callback.evaluations[-1][1]  # the last periodic evaluation was at the end of training
+    else:
+        final = callback.evaluate()
+    return final, callback
+
+
+class Objective:
+    """``objective(trial)``: sample hyperparameters, train ``n_seeds`` models, return the mean deployment EE.
+
+    Records on the trial: ``hyperparams`` (the build_model set), ``seed_values``, ``evaluations``, ``train_time_s``;
+    on divergence ``fail_reason`` and ``diverged`` before raising :class:`TrialDiverged`.
+    """
+
+    def __init__(self, settings: TuneSettings) -> None:
+        self.settings = settings
+
+    def __call__(self, trial: optuna.Trial) -> float:
+        s = self.settings
+        hp = s.search_space.sample(trial, s.fixed)
+        trial.set_user_attr("hyperparams", _jsonable(hp))
+        start = time.perf_counter()
+        values: list[float] = []
+        curves: list[list[list[float]]] = []
+        try:
+            for i in range(s.n_seeds):
+                value, callback = train_and_evaluate(s, hp, s.seed + i, trial=trial, seed_index=i)
+                values.append(value)
+                curves.append([[float(t), float(v)] for t, v in callback.evaluations])
+                trial.set_user_attr("seed_values", values)
+        except TrialDiverged as exc:
+            trial.set_user_attr("fail_reason", f"diverged: {exc}")
+            trial.set_user_attr("diverged", True)
+            trial.set_user_attr("train_time_s", time.perf_counter() - start)
+            raise
+        except KeyboardInterrupt:
+            trial.set_user_attr("fail_reason", "interrupted: KeyboardInterrupt")
+            trial.set_user_attr("interrupted", True)
+            raise
+        finally:
+            trial.set_user_attr("evaluations", curves)
+        trial.set_user_attr("train_time_s", time.perf_counter() - start)
+        return float(np.mean(values))
+
+
+def _jsonable(value: Any) -> Any:
+    """Plain JSON types (tuples -> lists, numpy scalars -> Python)."""
+    if isinstance(value, Mapping):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, np.generic):
+        return value.item()
+    return value

@@ -1,0 +1,116 @@
+"""Optuna storages: an embedded file by default, any database URL to share a study across machines."""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+import re
+import warnings
+from pathlib import Path
+
+import optuna
+
+_URL_SCHEMES = ("sqlite", "postgresql", "postgres", "mysql", "mariadb", "oracle", "mssql")
+#: SQLAlchemy drivers tried, in order, for a URL without an explicit ``+driver`` (module, driver name).
+_DRIVERS = {
+    "postgresql": (("psycopg", "psycopg"), ("psycopg2", "psycopg2"), ("pg8000", "pg8000")),
+    "mysql": (("MySQLdb", "mysqldb"), ("pymysql", "pymysql"), ("mysql.connector", "mysqlconnector")),
+}
+_EXTRAS = {"postgresql": "pip install 'sb3-hcmix[postgres]' (psycopg 3)", "mysql": "pip install pymysql"}
+
+
+def resolve_storage(
+    storage: str | os.PathLike[str] | None,
+    default_path: str | os.PathLike[str],
+    *,
+    heartbeat_interval: int = 30,
+    grace_period: int = 120,
+):
+    """Turn a ``--storage`` argument into an Optuna storage.
+
+    - ``None``: an Optuna journal file at ``default_path`` (embedded, safe for several processes on one machine:
+      the journal is append-only with file locks, so an interrupted worker never corrupts finished trials);
+    - a path ending in ``.log``/``.journal``/``.jsonl``: a journal file there;
+    - a path ending in ``.db``/``.sqlite``/``.sqlite3``: SQLite there (``sqlite:///...``);
+    - a database URL (``postgresql://…``, ``mysql://…``, ``sqlite:///…``): an RDB storage, the multi-machine option.
+      Without an explicit driver (``postgresql+psycopg://``) the first installed one is used (psycopg 3, then
+      psycopg2, pg8000; for MySQL mysqlclient, PyMySQL, mysql-connector). ``postgres://`` means ``postgresql://``.
+
+    RDB storages get Optuna's heartbeat (``heartbeat_interval``, ``grace_period`` seconds), so that a trial whose
+    worker was killed is marked FAIL by the next worker instead of staying RUNNING forever.
+
+    Raises:
+        ValueError: for an unsupported URL scheme, a missing database driver, an unreachable database, an empty
+            string or a path with an unknown suffix.
+    """
+    if storage is None:
+        return _journal(Path(default_path))
+    text = os.fspath(storage)
+    if not text.strip():
+        raise ValueError("storage must be a database URL or a file path, got an empty string")
+    if "://" in text:
+        url = _with_driver(text)
+        try:
+            return _rdb(url, heartbeat_interval, grace_period)
+        except Exception as exc:  # sqlalchemy's OperationalError, ArgumentError, ...
+            raise ValueError(f"cannot open storage {redact(text)}: {type(exc).__name__}: {_first_line(exc)}") from exc
+    path = Path(text)
+    if path.suffix in (".db", ".sqlite", ".sqlite3"):
+        path.parent.mkdir(parents=True, exist_ok=True)
+        return _rdb(f"sqlite:///{path.resolve()}", heartbeat_interval, grace_period)
+    if path.suffix in (".log", ".journal", ".jsonl"):
+        return _journal(path)
+    raise ValueError(
+        f"storage must be a database URL or a path ending in .db/.sqlite (SQLite) or .log/.journal (journal file), "
+        f"got {text!r}"
+    )
+
+
+def describe_storage(storage: str | os.PathLike[str] | None, default_path: str | os.PathLike[str]) -> str:
+    """A human-readable name of the storage (passwords redacted)."""
+    if storage is None:
+        return f"journal file {Path(default_path)}"
+    text = os.fspath(storage)
+    return redact(text) if "://" in text else f"file {text}"
+
+
+def redact(url: str) -> str:
+    """``scheme://user:secret@host`` -> ``scheme://user:***@host``."""
+    return re.sub(r"(://[^/:@]*:)[^@/]*@", r"\1***@", url)
+
+
+def _first_line(exc: BaseException) -> str:
+    return (str(exc).strip().splitlines() or [""])[0]
+
+
+def _with_driver(url: str) -> str:
+    head, rest = url.split("://", 1)
+    scheme, _, driver = head.partition("+")
+    scheme = scheme.lower()
+    if scheme not in _URL_SCHEMES:
+        raise ValueError(f"storage URL scheme must be one of {list(_URL_SCHEMES)}, got {scheme!r} in {redact(url)!r}")
+    if scheme == "postgres":
+        scheme = "postgresql"
+    if scheme == "mariadb" and not driver:
+        scheme = "mysql"
+    if driver or scheme not in _DRIVERS:
+        return f"{scheme}{'+' + driver if driver else ''}://{rest}"
+    for module, name in _DRIVERS[scheme]:
+        if importlib.util.find_spec(module.split(".")[0]) is not None:
+            return f"{scheme}+{name}://{rest}"
+    raise ValueError(
+        f"no database driver for {scheme}:// URLs is installed (tried {[m for m, _ in _DRIVERS[scheme]]}); "
+        f"{_EXTRAS[scheme]}"
+    )
+
+
+def _rdb(url: str, heartbeat_interval: int, grace_period: int) -> optuna.storages.RDBStorage:
+    with warnings.catch_warnings():  # heartbeat is "experimental" since Optuna 2.9; we rely on it knowingly
+        warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+        return optuna.storages.RDBStorage(url, heartbeat_interval=heartbeat_interval, grace_period=grace_period)
+
+
+def _journal(path: Path):
+    path.parent.mkdir(parents=True, exist_ok=True)
+    backend = optuna.storages.journal.JournalFileBackend(str(path))
+    return optuna.storages.JournalStorage(backend)
