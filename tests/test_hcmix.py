@@ -629,3 +629,20 @@ def test_hcmix_learns_a_better_than_random_deployment(seed: int) -> None:
     model.learn(LEARN_STEPS)
     learned, random = deployment_ee(model, LEARN_CONFIG)
     assert learned > LEARN_MARGIN * random, f"seed {seed}: deployment EE {learned:.3f} vs random {random:.3f} Mbit/J"
+
+
+def test_foreach_polyak_update_is_bitwise_sb3_polyak_update() -> None:
+    """The fused Polyak update of train() gives exactly SB3's polyak_update result."""
+    from stable_baselines3.common.utils import polyak_update
+
+    from sb3_hcmix.hcmix.hcmix import _polyak_update_foreach
+
+    gen = th.Generator().manual_seed(3)
+    shapes = [(4, 5), (7,), (2, 3, 6), (1,)]
+    params = [th.randn(s, generator=gen) for s in shapes]
+    targets = [th.randn(s, generator=gen) for s in shapes]
+    expected = [t.clone() for t in targets]
+    polyak_update(params, expected, 0.005)
+    _polyak_update_foreach(params, targets, 0.005)
+    for got, want in zip(targets, expected):
+        assert th.equal(got, want)

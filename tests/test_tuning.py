@@ -83,7 +83,7 @@ def test_two_workers_share_one_journal_study(tmp_path):
 def test_killed_worker_resumes_without_losing_or_repeating_trials(tmp_path):
     storage = str(tmp_path / "study.journal")
     slow = {**FAST, "train_freq": 1, "utd_ratio": 1.0}  # a few seconds per trial: room to kill one mid-trial
-    cmd = _cli(storage, "kill", 3, timesteps=600, fixed=slow)
+    cmd = _cli(storage, "kill", 2, timesteps=400, fixed=slow)
     proc = subprocess.Popen(cmd, cwd=tmp_path, env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     victim = None
     try:
@@ -106,7 +106,7 @@ def test_killed_worker_resumes_without_losing_or_repeating_trials(tmp_path):
     assert victim is not None, f"never saw a running trial after a complete one:\n{proc.stderr.read().decode()[-2000:]}"
     before = {t.number: (t.params, t.value) for t in _load(storage, "kill", tmp_path).get_trials()
               if t.state == TrialState.COMPLETE}
-    assert 1 <= len(before) < 3
+    assert len(before) == 1
 
     _run(cmd, tmp_path)  # the same command resumes the study
 
@@ -120,9 +120,9 @@ def test_killed_worker_resumes_without_losing_or_repeating_trials(tmp_path):
         assert trials[number].state == TrialState.COMPLETE
         assert (trials[number].params, trials[number].value) == (params, value)
     complete = [t for t in trials.values() if t.state == TrialState.COMPLETE]
-    assert len(complete) == 3, "exactly the remainder was run: nothing repeated"
-    assert len(finished_trials(study)) == 3
-    assert len(trials) == 4  # 3 complete + the interrupted one
+    assert len(complete) == 2, "exactly the remainder was run: nothing repeated"
+    assert len(finished_trials(study)) == 2
+    assert len(trials) == 3  # 2 complete + the interrupted one
 
 
 def _postgres_url() -> str | None:

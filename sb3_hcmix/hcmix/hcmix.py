@@ -223,6 +223,9 @@ class HCMIXDDPG(DDPG):
         self._actor_target_params = list(self.actor_target.parameters())
         self._critic_params = list(self.critic.parameters())
         self._critic_target_params = list(self.critic_target.parameters())
+        # one Polyak update over critics, mixer and actors (same tau): two foreach kernels instead of two ops a tensor
+        self._polyak_params = [*self._critic_params, *self._actor_params]
+        self._polyak_target_params = [*self._critic_target_params, *self._actor_target_params]
 
     def set_random_seed(self, seed: int | None = None) -> None:
         """Seed python, numpy, torch, the env, the action space and the epsilon-exploration generator.
@@ -247,6 +250,8 @@ class HCMIXDDPG(DDPG):
             "_actor_target_params",
             "_critic_params",
             "_critic_target_params",
+            "_polyak_params",
+            "_polyak_target_params",
             "_info_buffers",
             "_info_sums",
             "_info_counts",
@@ -298,10 +303,10 @@ class HCMIXDDPG(DDPG):
             actor_loss.backward(inputs=self._actor_params)
             self.actor.optimizer.step()
 
-            polyak_update(self._critic_params, self._critic_target_params, self.tau)
-            polyak_update(self._actor_params, self._actor_target_params, self.tau)
-            polyak_update(self.critic_batch_norm_stats, self.critic_batch_norm_stats_target, 1.0)
-            polyak_update(self.actor_batch_norm_stats, self.actor_batch_norm_stats_target, 1.0)
+            _polyak_update_foreach(self._polyak_params, self._polyak_target_params, self.tau)
+            if self.critic_batch_norm_stats or self.actor_batch_norm_stats:
+                polyak_update(self.critic_batch_norm_stats, self.critic_batch_norm_stats_target, 1.0)
+                polyak_update(self.actor_batch_norm_stats, self.actor_batch_norm_stats_target, 1.0)
 
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
         if len(actor_losses) > 0:
@@ -433,6 +438,16 @@ class HCMIXDDPG(DDPG):
         from sb3_hcmix.hcmix.export import export_actor
 
         export_actor(self, path, agent=agent, method=method)
+
+
+def _polyak_update_foreach(params: list[th.Tensor], target_params: list[th.Tensor], tau: float) -> None:
+    """SB3's :func:`polyak_update` (target = (1 - tau) * target + tau * param, the same two ops in the same order, so
+    bitwise the same result) with one multi-tensor kernel per op instead of two kernel launches per tensor."""
+    if len(params) != len(target_params):
+        raise ValueError(f"{len(params)} parameters but {len(target_params)} target parameters")
+    with th.no_grad():
+        th._foreach_mul_(target_params, 1 - tau)
+        th._foreach_add_(target_params, params, alpha=tau)
 
 
 def _env_name(venv: Any) -> str:
