@@ -1,15 +1,16 @@
-"""``sb3-hcmix``: train, evaluate and compare AeBS-deployment algorithms, and regenerate the paper's figures.
+"""sb3-hcmix: train, evaluate and compare AeBS-deployment algorithms, and regenerate the paper's figures.
 
-Which algorithm deploys AeBSs best, and by how much? ::
+Which algorithm deploys AeBSs best, and by how much?
 
-    sb3-hcmix compare --preset quick            # ~10 min on 2 cores: table + CSV/JSON + plots in results/compare-quick
-    sb3-hcmix compare --preset paper --workers 8
-    sb3-hcmix reproduce fig4 --preset quick     # one of the paper's figures (fig3 ... fig7, or all)
+    sb3-hcmix compare --preset quick --workers 2   # ~5 min on 2 idle cores: table, CSV/JSON, plots in results/compare-quick
+    sb3-hcmix compare --preset paper --workers 8   # the paper's sizes, 5 seeds
+    sb3-hcmix reproduce fig4 --preset quick        # one of the paper's figures (fig3 ... fig7, or all)
     sb3-hcmix train --algo hcmix --timesteps 5000 --seed 0 --out runs/hcmix-s0
-    sb3-hcmix evaluate runs/hcmix-s0            # ENV_SPEC §9 metrics + random / k-means / optimized references
+    sb3-hcmix evaluate runs/hcmix-s0               # ENV_SPEC §9 metrics + random / k-means / optimized references
 
-Every command is resumable: rerunning it skips finished runs and redoes unfinished ones. ``--workers W`` runs
-independent runs in W processes; ``--storage URL`` shares one sweep between machines (run the same command on each).
+Every command is resumable: rerunning it skips finished runs and redoes unfinished ones; Ctrl-C leaves no corrupt
+file. --workers W runs independent runs in W processes (one torch thread each); --storage URL shares one sweep
+between machines through an Optuna storage (run the same command on each machine).
 """
 
 from __future__ import annotations

@@ -175,7 +175,9 @@ def test_killed_worker_loses_no_finished_result(tmp_path: Path, use_storage: boo
     if use_storage:
         queue = OptunaQueue(storage, "killed", tmp_path / "unused.journal")
         states = {t.number: t.state.name for t in queue.trials()}
-        assert sorted(states.values()).count("COMPLETE") == 2 and "FAIL" in states.values()  # the killed attempt
+        # one COMPLETE trial per run (where the kill landed decides whether a FAIL trial of it exists too)
+        assert list(states.values()).count("COMPLETE") == 2
+        assert set(states.values()) <= {"COMPLETE", "FAIL"}
         assert set(queue.completed_results()) == {j.key for j in jobs}
 
 
