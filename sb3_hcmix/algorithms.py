@@ -22,6 +22,7 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.noise import NormalActionNoise
 
 from env import AeBSConfig, MultiAeBSJointEnv
+from sb3_hcmix.presets import get_preset as get_hcmix_preset
 
 #: The paper's four multi-agent algorithms (Figs. 3–7 compare these).
 PAPER_ALGOS = ("hcmix", "qmix", "vdn", "iddpg")
@@ -51,15 +52,21 @@ _COMMON_DEFAULT: dict[str, Any] = {
     "net_arch": [64, 64],
 }
 
-#: Paper Table 2 (hidden [64, 64] ReLU, Adam lr 0.01 / 0.01, tau 0.5, eps 0.1, replay 10,000, batch 256).
-_PAPER: dict[str, Any] = {
-    "learning_rate": 0.01,
-    "buffer_size": 10_000,
-    "batch_size": 256,
-    "tau": 0.5,
-    "net_arch": [64, 64],
-    "noise_std": 0.1,
-}
+
+def _registry_format(kwargs: dict[str, Any]) -> dict[str, Any]:
+    """HCMIXDDPG keyword arguments -> a hyperparameter set of this module (JSON-serialisable)."""
+    out = copy.deepcopy(kwargs)
+    policy_kwargs = out.pop("policy_kwargs", {})
+    out["net_arch"] = list(policy_kwargs["net_arch"])  # ReLU is the default activation of every algorithm here
+    out["noise_std"] = out.pop("action_noise_sigma")
+    return out
+
+
+#: Paper Table 2 (hidden [64, 64] ReLU, Adam lr 0.01 / 0.01, tau 0.5, eps 0.1, replay 10,000, batch 256), from the
+#: single source :data:`sb3_hcmix.presets.PRESETS`; the other algorithms take the same values except the
+#: mixing learners' epsilon and warm-up (they keep SB3's own warm-up).
+_PAPER_MIXING: dict[str, Any] = _registry_format(get_hcmix_preset("paper"))
+_PAPER: dict[str, Any] = {k: v for k, v in _PAPER_MIXING.items() if k not in ("epsilon", "learning_starts")}
 
 _PRESETS: dict[str, dict[str, dict[str, Any]]] = {
     "default": {
@@ -72,9 +79,9 @@ _PRESETS: dict[str, dict[str, dict[str, Any]]] = {
         "sac": {**_COMMON_DEFAULT},
     },
     "paper": {
-        "hcmix": {**_PAPER, "epsilon": 0.1},
-        "qmix": {**_PAPER, "epsilon": 0.1},
-        "vdn": {**_PAPER, "epsilon": 0.1},
+        "hcmix": dict(_PAPER_MIXING),
+        "qmix": dict(_PAPER_MIXING),
+        "vdn": dict(_PAPER_MIXING),
         "iddpg": dict(_PAPER),
         "ddpg": dict(_PAPER),
         "td3": dict(_PAPER),
