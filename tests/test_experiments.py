@@ -307,6 +307,8 @@ def test_reproduce_sweeps_share_settings_and_follow_the_paper() -> None:
     # 5 UE counts + 4 AeBS counts, the default (100 UEs, 10 AeBSs) shared
     assert len(sweep.references) == 8
     assert len({j.key for j in sweep.jobs if isinstance(j, TrainSpec)}) == 8 * 4
+    # the shared default setting is one run per (algo, seed), not one per figure (else its CI would be over copies)
+    assert len(sweep.train) == 8 * 4
     sweep5, _ = build_reproduce_sweep(["fig5"], ExperimentOptions(preset="paper", algos=["hcmix"]))
     assert len(sweep5.references) == 12 and len(sweep5.train) == 12 * 5  # the paper preset: 5 seeds
 

@@ -251,12 +251,17 @@ class Sweep:
         cfg = AeBSConfig.from_dict(dict(config)).to_dict()  # validates and fills every field
         ref = ReferenceSpec(config=cfg, eval=eval_settings, references=reference_settings)
         self.references.setdefault(ref.setting, ref)
+        # A setting shared by several figures is added once per figure: keep each run once, or the tables would
+        # count one seed several times (and report a zero-width interval).
+        known = {spec.key for spec in self.train}
         for algo in algos:
             for seed in seeds:
-                self.train.append(
-                    TrainSpec(algo=algo, config=cfg, hyperparams=hyperparams[algo], hyperparams_source=hyperparams_source,
-                              timesteps=int(timesteps), seed=int(seed), eval=eval_settings)
-                )
+                spec = TrainSpec(algo=algo, config=cfg, hyperparams=hyperparams[algo],
+                                 hyperparams_source=hyperparams_source, timesteps=int(timesteps), seed=int(seed),
+                                 eval=eval_settings)
+                if spec.key not in known:
+                    known.add(spec.key)
+                    self.train.append(spec)
 
 
 def study_name_for(sweep: Sweep) -> str:
