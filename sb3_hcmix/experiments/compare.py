@@ -87,20 +87,49 @@ def base_config(opts: ExperimentOptions, preset: Preset) -> dict[str, Any]:
     return AeBSConfig.from_dict({**preset.config, **dict(opts.config)}).to_dict()
 
 
-def build_compare_sweep(opts: ExperimentOptions) -> tuple[Sweep, dict[str, Any]]:
-    """The jobs of ``compare`` and the settings they were built from (for the run record)."""
+@dataclass(frozen=True)
+class SweepPlan:
+    """What ``compare`` and ``reproduce`` resolve from the options and the preset before building their sweeps."""
+
+    preset: Preset
+    algos: tuple[str, ...]
+    n_seeds: int
+    timesteps: int
+    source: str  #: hyperparameter source (default / paper / tuned / file)
+    hyperparams: dict[str, dict[str, Any]]
+    eval: EvalSettings
+    references: ReferenceSettings
+    config: dict[str, Any]
+
+
+def plan_sweep(opts: ExperimentOptions, default_algos: Sequence[str], seeds_field: str, timesteps_field: str) -> SweepPlan:
+    """Options over preset: ``seeds_field`` / ``timesteps_field`` name the preset's defaults for this command."""
     preset = get_preset(opts.preset)
-    algos = tuple(opts.algos) if opts.algos else preset.compare_algos
-    n_seeds = opts.seeds if opts.seeds is not None else preset.seeds
-    timesteps = opts.timesteps if opts.timesteps is not None else preset.timesteps
+    algos = tuple(opts.algos) if opts.algos else tuple(default_algos)
     source = opts.hyperparams or preset.hyperparams
     ev, refs = resolved_settings(opts, preset)
-    cfg = base_config(opts, preset)
-    hp = {a: resolve_hyperparams(a, source) for a in algos}
-    sweep = Sweep(name=f"compare-{preset.name}")
-    sweep.add_setting(cfg, algos, range(n_seeds), timesteps, hp, source, ev, refs)
-    info = {"preset": preset.name, "algos": list(algos), "seeds": n_seeds, "timesteps": timesteps,
-            "hyperparams": source, "config": cfg, "eval": dataclasses.asdict(ev), "references": dataclasses.asdict(refs)}
+    return SweepPlan(
+        preset=preset,
+        algos=algos,
+        n_seeds=opts.seeds if opts.seeds is not None else getattr(preset, seeds_field),
+        timesteps=opts.timesteps if opts.timesteps is not None else getattr(preset, timesteps_field),
+        source=source,
+        hyperparams={a: resolve_hyperparams(a, source) for a in algos},
+        eval=ev,
+        references=refs,
+        config=base_config(opts, preset),
+    )
+
+
+def build_compare_sweep(opts: ExperimentOptions) -> tuple[Sweep, dict[str, Any]]:
+    """The jobs of ``compare`` and the settings they were built from (for the run record)."""
+    plan = plan_sweep(opts, get_preset(opts.preset).compare_algos, "seeds", "timesteps")
+    sweep = Sweep(name=f"compare-{plan.preset.name}")
+    sweep.add_setting(plan.config, plan.algos, range(plan.n_seeds), plan.timesteps, plan.hyperparams, plan.source,
+                      plan.eval, plan.references)
+    info = {"preset": plan.preset.name, "algos": list(plan.algos), "seeds": plan.n_seeds, "timesteps": plan.timesteps,
+            "hyperparams": plan.source, "config": plan.config, "eval": dataclasses.asdict(plan.eval),
+            "references": dataclasses.asdict(plan.references)}
     return sweep, info
 
 

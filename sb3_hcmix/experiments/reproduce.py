@@ -19,15 +19,9 @@ from typing import Any
 from env import AeBSConfig
 from sb3_hcmix.algorithms import DISPLAY_NAMES, PAPER_ALGOS
 from sb3_hcmix.experiments import plots, tables
-from sb3_hcmix.experiments.compare import (
-    ExperimentOptions,
-    base_config,
-    default_out,
-    execute_sweep,
-    resolved_settings,
-)
+from sb3_hcmix.experiments.compare import ExperimentOptions, default_out, execute_sweep, plan_sweep
 from sb3_hcmix.experiments.runs import setting_slug, write_json_atomic
-from sb3_hcmix.experiments.sweeps import FIGURES, Sweep, get_preset, resolve_hyperparams
+from sb3_hcmix.experiments.sweeps import FIGURES, Sweep
 
 
 def parse_figures(names: Sequence[str]) -> list[str]:
@@ -45,26 +39,20 @@ def parse_figures(names: Sequence[str]) -> list[str]:
 
 def build_reproduce_sweep(figures: Sequence[str], opts: ExperimentOptions) -> tuple[Sweep, dict[str, Any]]:
     """One sweep over the settings of all requested figures (shared settings once)."""
-    preset = get_preset(opts.preset)
-    algos = tuple(opts.algos) if opts.algos else PAPER_ALGOS
-    n_seeds = opts.seeds if opts.seeds is not None else preset.reproduce_seeds
-    timesteps = opts.timesteps if opts.timesteps is not None else preset.reproduce_timesteps
-    source = opts.hyperparams or preset.hyperparams
-    ev, refs = resolved_settings(opts, preset)
-    base = base_config(opts, preset)
-    hp = {a: resolve_hyperparams(a, source) for a in algos}
-    sweep = Sweep(name=f"reproduce-{'-'.join(figures)}-{preset.name}")
+    plan = plan_sweep(opts, PAPER_ALGOS, "reproduce_seeds", "reproduce_timesteps")
+    sweep = Sweep(name=f"reproduce-{'-'.join(figures)}-{plan.preset.name}")
     points: dict[str, list[tuple[dict[str, Any], Any, Any]]] = {}
     for name in figures:
         fig = FIGURES[name]
         pts = []
-        for cfg in fig.settings(base):
-            sweep.add_setting(cfg, algos, range(n_seeds), timesteps, hp, source, ev, refs)
+        for cfg in fig.settings(plan.config):
+            sweep.add_setting(cfg, plan.algos, range(plan.n_seeds), plan.timesteps, plan.hyperparams, plan.source,
+                              plan.eval, plan.references)
             full = AeBSConfig.from_dict(cfg).to_dict()
             pts.append((full, cfg[fig.x_field], cfg.get(fig.series_field) if fig.series_field else None))
         points[name] = pts
-    info = {"preset": preset.name, "figures": list(figures), "algos": list(algos), "seeds": n_seeds,
-            "timesteps": timesteps, "hyperparams": source, "base_config": base, "points": points}
+    info = {"preset": plan.preset.name, "figures": list(figures), "algos": list(plan.algos), "seeds": plan.n_seeds,
+            "timesteps": plan.timesteps, "hyperparams": plan.source, "base_config": plan.config, "points": points}
     return sweep, info
 
 

@@ -31,7 +31,6 @@ are complete on every machine, only the ``model.zip`` files stay where they were
 from __future__ import annotations
 
 import contextlib
-import json
 import math
 import os
 import threading
@@ -199,12 +198,10 @@ def resolve_hyperparams(algo: str, source: str) -> dict[str, Any]:
     if not path.is_file():
         raise FileNotFoundError(f"--hyperparams must be default, paper, tuned or an existing JSON file; "
                                 f"{source!r} is none of these")
-    try:
-        data = json.loads(path.read_text())
-    except json.JSONDecodeError as exc:
-        raise ValueError(f"hyperparameter file {source!r} is not valid JSON: {exc}") from exc
-    if not isinstance(data, dict):
-        raise ValueError(f"hyperparameter file {source!r} must hold a JSON object")
+    from tuning.presets import read_preset_file  # one parser for every hyperparameter file
+
+    doc = read_preset_file(path)
+    data = doc["hyperparams"]
     if any(k in ALGOS for k in data):
         own = data.get(algo)
         base = preset_hyperparams(algo, "default")
@@ -213,10 +210,10 @@ def resolve_hyperparams(algo: str, source: str) -> dict[str, Any]:
         if not isinstance(own, dict):
             raise ValueError(f"entry {algo!r} of {source!r} must be a JSON object")
         return {**base, **own}
-    if "hyperparams" in data:
-        if data.get("algo") not in (None, algo):
-            raise ValueError(f"hyperparameter file {source!r} is a preset for {data['algo']!r}, not for {algo!r}")
-        return dict(data["hyperparams"])
+    if "algo" in doc:  # an export of ``tune --export-best``: complete, for one algorithm
+        if doc["algo"] not in (None, algo):
+            raise ValueError(f"hyperparameter file {source!r} is a preset for {doc['algo']!r}, not for {algo!r}")
+        return dict(data)
     return {**preset_hyperparams(algo, "default"), **data}
 
 
