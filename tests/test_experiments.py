@@ -191,10 +191,9 @@ def test_optuna_queue_two_workers_run_each_job_exactly_once(tmp_path: Path) -> N
     queue = OptunaQueue(storage, "two", tmp_path / "unused.journal")
     trials = queue.trials()
     keys = [t.user_attrs["run_key"] for t in trials]
-    # Every job is in the queue; ``report.ran == len(jobs)`` above says none ran twice. A worker that finds the queue
-    # empty re-enqueues missing jobs, and under load it can race a claim on the journal storage (no transactions) and
-    # queue a job twice; the second trial then finds the run finished and skips it, which is all that matters here.
-    assert sorted(set(keys)) == sorted(j.key for j in jobs)
+    # one trial per job: a worker that finds the queue empty must not add a second one for a run another worker has
+    # finished but not yet reported (that race once added a COMPLETE trial without a worker)
+    assert sorted(keys) == sorted(j.key for j in jobs)
     assert all(t.state.name == "COMPLETE" for t in trials)
     pids = {t.user_attrs["worker_pid"] for t in trials}
     assert os.getpid() not in pids  # run by the worker processes
@@ -262,6 +261,26 @@ def test_optuna_queue_duplicates_and_stale_trials(tmp_path: Path, kind: str) -> 
         import optuna
 
         optuna.delete_study(study_name=queue.study_name, storage=queue.storage)
+
+
+def test_enqueue_missing_leaves_a_finished_run_to_its_live_worker(tmp_path: Path) -> None:
+    """A run whose done.json exists while its trial is still RUNNING (the worker is about to report) is neither
+    re-enqueued nor recorded a second time; once that worker is gone, the finished run is recorded."""
+    queue = OptunaQueue(str(tmp_path / "q.journal"), "race", tmp_path / "unused.journal", stale_after_s=3600)
+    job = tiny_reference()
+    assert queue.enqueue_missing([job], tmp_path) == 1
+    trial_id, number, key = queue.claim()
+    result = execute_job(job, tmp_path, progress=False)
+    assert is_done(tmp_path / key)
+    assert queue.enqueue_missing([job], tmp_path) == 0
+    assert [t.state.name for t in queue.trials()] == ["RUNNING"]
+    queue.complete(trial_id, number, result, 1.0)
+    assert [t.state.name for t in queue.trials()] == ["COMPLETE"]
+    # the same situation, but the worker died before reporting: recover_stale frees the trial, the run is recorded
+    other = OptunaQueue(str(tmp_path / "q2.journal"), "race", tmp_path / "unused.journal", stale_after_s=0.0)
+    assert other.enqueue_missing([job], tmp_path) == 0  # already done here: recorded at once, nothing to run
+    assert [t.state.name for t in other.trials()] == ["COMPLETE"]
+    assert other.trials()[0].user_attrs["result"]["key"] == job.key
 
 
 _TWO_MACHINES = ["compare", "--algos", "vdn,ddpg", "--seeds", "2", "--timesteps", "40", "--eval-episodes", "2",

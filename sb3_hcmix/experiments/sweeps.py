@@ -537,12 +537,14 @@ class OptunaQueue:
             trials = by_key.get(job.key, [])
             if any(t.state == TS.COMPLETE for t in trials):
                 continue
+            # a live trial first: its worker may have written done.json and not yet told the storage, and it will
+            # (or, if it died, recover_stale marks it FAIL and the next call records the finished run)
+            if any(t.state in (TS.WAITING, TS.RUNNING) for t in trials):
+                continue
             if is_done(root / job.key):
                 # finished here, but its worker died before telling the storage: record it now, so that machines
                 # without this directory still get its metrics
                 self.record_finished(job, load_result(root / job.key))
-                continue
-            if any(t.state in (TS.WAITING, TS.RUNNING) for t in trials):
                 continue
             errors = sum(1 for t in trials if t.state == TS.FAIL and "error" in t.user_attrs)
             if errors >= max_errors:
