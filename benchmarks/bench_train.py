@@ -120,6 +120,64 @@ def env_only_rate(config: AeBSConfig, steps: int) -> float:
     return steps / (time.perf_counter() - start)
 
 
+def network_floor_ms(config: AeBSConfig, batch_size: int, hidden: int = 64, repeats: int = 200) -> float:
+    """A lower bound on one HCMIX/QMIX/VDN-DDPG train step: only the dense products and ReLUs of its per-agent
+    networks (no mixer, no optimizer, no replay sampling, no autograd), in ms (median).
+
+    One train step evaluates a [hidden, hidden] ReLU MLP on n * batch rows five times (target actor, target critic,
+    critic, actor, critic again for the actor loss) and backpropagates through three of them: critic loss (weight
+    gradients), actor loss through the critic (input gradients), actor (weight gradients). Written here as bare
+    matrix products on the same shapes, so what the step costs beyond this is the mixer and the framework.
+    """
+    gen = th.Generator().manual_seed(0)
+    rows = config.n_aebs * batch_size
+    obs_dim = MultiAeBSJointEnv(config).joint_layout.agent_obs_dim
+    act_dim = 2
+
+    def mlp(in_dim: int, out_dim: int) -> list[th.Tensor]:
+        dims = [in_dim, hidden, hidden, out_dim]
+        return [th.randn(a, b, generator=gen) / a**0.5 for a, b in zip(dims[:-1], dims[1:])]
+
+    actor, actor_target = mlp(obs_dim, act_dim), mlp(obs_dim, act_dim)
+    critic, critic_target = mlp(obs_dim + act_dim, 1), mlp(obs_dim + act_dim, 1)
+    obs, next_obs = th.randn(rows, obs_dim, generator=gen), th.randn(rows, obs_dim, generator=gen)
+    actions, grad_q = th.randn(rows, act_dim, generator=gen), th.randn(rows, 1, generator=gen)
+
+    def forward(x: th.Tensor, w: list[th.Tensor]) -> tuple[th.Tensor, tuple[th.Tensor, ...]]:
+        h1 = (x @ w[0]).relu_()
+        h2 = (h1 @ w[1]).relu_()
+        return h2 @ w[2], (x, h1, h2)
+
+    def backward(g: th.Tensor, w: list[th.Tensor], acts: tuple[th.Tensor, ...], weight_grads: bool,
+                 input_grad: bool) -> th.Tensor | None:
+        for layer in (2, 1, 0):
+            layer_input = acts[layer]  # x, then the ReLU outputs h1, h2
+            if weight_grads:
+                layer_input.t() @ g
+            if layer > 0:
+                g = th.ops.aten.threshold_backward(g @ w[layer].t(), layer_input, 0.0)
+        return g @ w[0].t() if input_grad else None
+
+    def step() -> None:
+        next_actions, _ = forward(next_obs, actor_target)
+        forward(th.cat([next_obs, next_actions.tanh()], 1), critic_target)
+        _, acts = forward(th.cat([obs, actions], 1), critic)
+        backward(grad_q, critic, acts, weight_grads=True, input_grad=False)
+        policy_actions, actor_acts = forward(obs, actor)
+        _, acts = forward(th.cat([obs, policy_actions.tanh()], 1), critic)
+        grad_in = backward(grad_q, critic, acts, weight_grads=False, input_grad=True)
+        backward(grad_in[:, obs_dim:].contiguous(), actor, actor_acts, weight_grads=True, input_grad=False)
+
+    for _ in range(20):
+        step()
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        step()
+        times.append(time.perf_counter() - start)
+    return 1e3 * statistics.median(times)
+
+
 def _current_rss_mib() -> float:
     """Resident set size now (Linux ``/proc``), or the peak where that is unavailable."""
     try:
@@ -217,6 +275,7 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
             rates[algo].append(args.steps / (time.perf_counter() - start))
 
     env_rate = env_only_rate(config, 2_000)
+    floor_ms = network_floor_ms(config, args.batch_size)
     ddpg_rate = statistics.median(rates["ddpg"]) if "ddpg" in rates else float("nan")
     results: dict[str, dict[str, float]] = {}
     for algo in algos:
@@ -256,8 +315,15 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
             row += f" {r['peak_mib']:.0f} | {r['growth_mib']:+.1f} | {r['torch_mib']:.2f} | {r['buffer_mib']:.0f} |"
         print(row)
     print(f"| env only (random actions) | {env_rate:.0f} | | | |" + (" | | | |" if not args.no_memory else ""))
+    print(
+        f"\nLower bound of one HCMIX/QMIX/VDN-DDPG train step, the dense products and ReLUs of its per-agent networks "
+        f"alone (no mixer, optimizer or autograd; `network_floor_ms`): {floor_ms:.2f} ms"
+    )
+    if "ddpg" in rates:
+        print(f"Stock DDPG's whole env step (collection + train): {1e3 / ddpg_rate:.2f} ms")
     for note in notes:
         print(f"\n{note}")
+    results["floor"] = dict(train_step_ms=floor_ms)
     return results
 
 
