@@ -208,28 +208,14 @@ def test_optuna_queue_two_workers_run_each_job_exactly_once(tmp_path: Path) -> N
     assert again.ran == 0 and again.skipped == len(jobs)
 
 
-def _postgres_url() -> str | None:
-    url = os.environ.get("SB3_HCMIX_POSTGRES_URL")
-    if url:
-        return url.strip()
-    path = Path(__file__).resolve().parents[1] / ".ci" / "postgres_url"
-    return path.read_text().strip() if path.is_file() else None
-
-
 @pytest.mark.parametrize("kind", ["journal", "sqlite", "postgresql"])
-def test_optuna_queue_duplicates_and_stale_trials(tmp_path: Path, kind: str) -> None:
+def test_optuna_queue_duplicates_and_stale_trials(tmp_path: Path, kind: str, request: pytest.FixtureRequest) -> None:
     """Claiming, duplicate detection and dead-worker recovery on each kind of storage."""
     import uuid
 
     if kind == "postgresql":
-        storage = _postgres_url()
-        if not storage:
-            pytest.skip("no PostgreSQL server: set SB3_HCMIX_POSTGRES_URL or run .ci/postgres.sh")
-        try:
-            queue = OptunaQueue(storage, f"dup-{uuid.uuid4().hex[:10]}", tmp_path / "unused.journal",
-                                stale_after_s=3600)
-        except ValueError as exc:
-            pytest.skip(f"PostgreSQL not reachable: {exc}")
+        storage = request.getfixturevalue("postgres_url")
+        queue = OptunaQueue(storage, f"dup-{uuid.uuid4().hex[:10]}", tmp_path / "unused.journal", stale_after_s=3600)
     else:
         storage = str(tmp_path / ("q.journal" if kind == "journal" else "q.db"))
         queue = OptunaQueue(storage, "dup", tmp_path / "unused.journal", stale_after_s=3600)

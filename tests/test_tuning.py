@@ -125,18 +125,8 @@ def test_killed_worker_resumes_without_losing_or_repeating_trials(tmp_path):
     assert len(trials) == 3  # 2 complete + the interrupted one
 
 
-def _postgres_url() -> str | None:
-    url = os.environ.get("SB3_HCMIX_POSTGRES_URL")
-    if url:
-        return url.strip()
-    path = REPO / ".ci" / "postgres_url"
-    return path.read_text().strip() if path.is_file() else None
-
-
-def test_two_workers_on_postgresql(tmp_path):
-    url = _postgres_url()
-    if not url:
-        pytest.skip("no PostgreSQL server: set SB3_HCMIX_POSTGRES_URL or run .ci/postgres.sh (writes .ci/postgres_url)")
+def test_two_workers_on_postgresql(tmp_path, postgres_url):
+    url = postgres_url
     name = f"test-pg-{uuid.uuid4().hex[:12]}"
     storage = resolve_storage(url, tmp_path / "unused.journal")
     try:
