@@ -13,6 +13,7 @@ A hyperparameter set is a flat dict of the SB3 constructor's keyword arguments p
 from __future__ import annotations
 
 import copy
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
@@ -181,3 +182,30 @@ def _noise(std: float, dim: int) -> NormalActionNoise | None:
     if std < 0 or not np.isfinite(std):
         raise ValueError(f"noise_std must be a finite number >= 0, got {std!r}")
     return NormalActionNoise(np.zeros(dim), np.full(dim, std)) if std > 0 else None
+
+
+def sb3_budget(algo: str, config: AeBSConfig, timesteps: int, hyperparams: Mapping[str, Any]) -> tuple[int, dict]:
+    """SB3 ``total_timesteps`` and the hyperparameters as SB3 must see them, for ``timesteps`` env steps.
+
+    Only IDDPG differs: its SB3 counters run in agent slots (one env step is ``n_aebs`` SB3 timesteps), so the
+    budget, ``learning_starts`` and ``buffer_size`` are scaled by ``n_aebs`` to keep every algorithm on the same
+    environment-step footing. Experiments and tuning studies both convert through here.
+
+    :param algo: Algorithm name.
+    :param config: The environment configuration.
+    :param timesteps: Environment steps of training (per env copy).
+    :param hyperparams: Hyperparameters in environment-step units (a copy is returned, the input is untouched).
+    :return: ``(total_timesteps for one env copy, hyperparameters for build_model)``.
+    """
+    hp = copy.deepcopy(dict(hyperparams))
+    if check_algo(algo) != "iddpg":
+        return int(timesteps), hp
+    m = config.n_aebs
+    hp["learning_starts"] = int(hp.get("learning_starts", 100)) * m  # 100: SB3 DDPG's default
+    hp["buffer_size"] = int(hp.get("buffer_size", 1_000_000)) * m
+    return int(timesteps) * m, hp
+
+
+def steps_per_env_step(algo: str, config: AeBSConfig) -> int:
+    """SB3 timesteps per environment step (``n_aebs`` agent slots for IDDPG, 1 otherwise)."""
+    return config.n_aebs if check_algo(algo) == "iddpg" else 1

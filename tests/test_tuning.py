@@ -323,3 +323,18 @@ def test_missing_tuned_preset_lists_the_available_ones(monkeypatch, tmp_path):
     assert tuned_presets.load_tuned_preset("qmix") == {"learning_rate": 1e-3}
     with pytest.raises(FileNotFoundError, match="does not exist"):
         tuned_presets.load_hyperparams_file(tmp_path / "missing.json")
+
+
+def test_iddpg_trial_gets_the_experiments_env_step_budget():
+    """IDDPG counts agent slots: a trial converts budget, learning_starts and buffer_size like the experiments do."""
+    from sb3_hcmix.algorithms import preset_hyperparams
+    from tuning.objective import train_and_evaluate
+
+    hp = {**preset_hyperparams("iddpg"), "learning_starts": 40, "buffer_size": 1_000, "batch_size": 16}
+    settings = TuneSettings(algo="iddpg", config=TINY, timesteps=60, eval_freq=0, eval_episodes=1)
+    _, callback = train_and_evaluate(settings, hp, seed=0)
+    model = callback.model
+    assert model.num_timesteps == 60 * TINY.n_aebs
+    assert model.learning_starts == 40 * TINY.n_aebs
+    assert model.replay_buffer.buffer_size * model.n_envs == 1_000 * TINY.n_aebs
+    assert hp["learning_starts"] == 40  # the caller's (env-step) hyperparameters are untouched

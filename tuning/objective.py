@@ -24,7 +24,7 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
 
 from env import AeBSConfig
-from sb3_hcmix.algorithms import build_model, check_algo
+from sb3_hcmix.algorithms import build_model, check_algo, sb3_budget, steps_per_env_step
 from tuning.spaces import get_space
 
 #: Reset seed of the first evaluation episode of every tuning evaluation (kept apart from the training seeds).
@@ -193,14 +193,16 @@ def train_and_evaluate(
         optuna.TrialPruned: when the pruner stops the trial at a periodic evaluation.
     """
     algo, cfg = settings.algo, settings.config
-    steps_per_env_step = settings.n_envs * (cfg.n_aebs if algo == "iddpg" else 1)
+    # IDDPG counts agent slots: budget, learning_starts and buffer_size converted as the experiments do
+    _, sb3_hyperparams = sb3_budget(algo, cfg, settings.timesteps, hyperparams)
+    slots_per_env_step = settings.n_envs * steps_per_env_step(algo, cfg)
     evals_per_seed = settings.timesteps // settings.eval_freq if settings.eval_freq else 0
-    model = build_model(algo, cfg, dict(hyperparams), seed=seed, n_envs=settings.n_envs, device="cpu")
+    model = build_model(algo, cfg, sb3_hyperparams, seed=seed, n_envs=settings.n_envs, device="cpu")
     callback = TrialEvalCallback(
-        trial, cfg, settings.eval_freq, settings.eval_episodes, steps_per_env_step, seed_index * evals_per_seed
+        trial, cfg, settings.eval_freq, settings.eval_episodes, slots_per_env_step, seed_index * evals_per_seed
     )
     try:
-        model.learn(settings.timesteps * steps_per_env_step, callback=callback)
+        model.learn(settings.timesteps * slots_per_env_step, callback=callback)
     except TrialDiverged:
         raise
     except (ValueError, RuntimeError, FloatingPointError) as exc:

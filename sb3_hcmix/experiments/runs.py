@@ -32,7 +32,6 @@ warm-up and a replay memory spanning the same number of environment steps (one g
 from __future__ import annotations
 
 import contextlib
-import copy
 import dataclasses
 import hashlib
 import json
@@ -365,26 +364,6 @@ def load_result(path: str | os.PathLike[str]) -> dict[str, Any]:
 
 
 # ============================================================================================== training
-def sb3_budget(algo: str, config: AeBSConfig, timesteps: int, hyperparams: Mapping[str, Any]) -> tuple[int, dict]:
-    """SB3 ``total_timesteps`` and the hyperparameters as SB3 must see them, for ``timesteps`` env steps.
-
-    Only IDDPG differs (module docstring): its SB3 counters run in agent slots, so the budget, ``learning_starts``
-    and ``buffer_size`` are scaled by ``n_aebs`` to keep every algorithm on the same environment-step footing.
-    """
-    hp = copy.deepcopy(dict(hyperparams))
-    if algo != "iddpg":
-        return int(timesteps), hp
-    m = config.n_aebs
-    hp["learning_starts"] = int(hp.get("learning_starts", 100)) * m  # 100: SB3 DDPG's default
-    hp["buffer_size"] = int(hp.get("buffer_size", 1_000_000)) * m
-    return int(timesteps) * m, hp
-
-
-def steps_per_env_step(algo: str, config: AeBSConfig) -> int:
-    """SB3 timesteps per environment step (``n_aebs`` agent slots for IDDPG, 1 otherwise)."""
-    return config.n_aebs if algo == "iddpg" else 1
-
-
 def _make_curve_callback(
     config: AeBSConfig,
     eval_settings: EvalSettings,
@@ -472,7 +451,7 @@ def execute_train(
         on_progress: called with the number of new environment steps as training advances (for outer bars).
         force: retrain even if ``run_dir`` is finished; the old run is replaced only once the new one is complete.
     """
-    from sb3_hcmix.algorithms import build_model
+    from sb3_hcmix.algorithms import build_model, sb3_budget, steps_per_env_step
     from sb3_hcmix.evaluation import evaluate_deployment_policy
     from sb3_hcmix.utils import set_torch_threads
 
