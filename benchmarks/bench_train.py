@@ -131,8 +131,8 @@ def network_floor_ms(config: AeBSConfig, batch_size: int, hidden: int = 64, repe
     """
     gen = th.Generator().manual_seed(0)
     rows = config.n_aebs * batch_size
-    obs_dim = MultiAeBSJointEnv(config).joint_layout.agent_obs_dim
-    act_dim = 2
+    layout = MultiAeBSJointEnv(config).joint_layout
+    obs_dim, act_dim = layout.agent_obs_dim, layout.agent_action_dim
 
     def mlp(in_dim: int, out_dim: int) -> list[th.Tensor]:
         dims = [in_dim, hidden, hidden, out_dim]

@@ -9,6 +9,7 @@ Usage::
 
     python benchmarks/profile_train_step.py                 # hgcn, qmix and vdn; M = 10, 100 UEs, batch 256
     python benchmarks/profile_train_step.py --mixers hgcn --steps 500
+    python benchmarks/profile_train_step.py --mixers hgcn --compile-mixer     # torch.compile of the mixers
 """
 
 from __future__ import annotations
@@ -31,12 +32,25 @@ PHASES = (
 )
 
 
-def profile(mixer: str, config: AeBSConfig, batch_size: int, warmup: int, steps: int) -> dict[str, float]:
-    """Median CPU ms of each phase of one gradient step (and their sum, ``total``)."""
+def profile(mixer: str, config: AeBSConfig, batch_size: int, warmup: int, steps: int,
+            compile_mixer: bool = False) -> dict[str, float]:
+    """Median CPU ms of each phase of one gradient step (and their sum, ``total``).
+
+    ``compile_mixer`` wraps the online and target mixers' ``forward`` and ``frozen_forward`` in ``torch.compile``
+    (inductor, static shapes) first; the compile time is reported as ``compile_s``.
+    """
     model = HCMIXDDPG("MlpPolicy", MultiAeBSJointEnv(config), mixer=mixer, batch_size=batch_size,
                       learning_starts=warmup, seed=0, device="cpu", torch_threads=1,
                       policy_kwargs=dict(net_arch=[64, 64]))
     model.learn(warmup + 10)
+    compile_s = 0.0
+    if compile_mixer:
+        start = time.perf_counter()
+        for module in (model.critic.mixer, model.critic_target.mixer):
+            module.forward = th.compile(module.forward, dynamic=False)
+            module.frozen_forward = th.compile(module.frozen_forward, dynamic=False)
+        model.train(2, batch_size)  # compiles every graph the step uses
+        compile_s = time.perf_counter() - start
     times: dict[str, list[float]] = {name: [] for name in PHASES}
     critic, critic_target = model.critic, model.critic_target
     marks: list[float] = []
@@ -85,6 +99,7 @@ def profile(mixer: str, config: AeBSConfig, batch_size: int, warmup: int, steps:
                 times[name].append(end - start)
     result = {name: 1e3 * statistics.median(values) for name, values in times.items()}
     result["total"] = sum(result.values())
+    result["compile_s"] = compile_s
     return result
 
 
@@ -96,11 +111,17 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
     parser.add_argument("--batch-size", type=int, default=256)
     parser.add_argument("--n-aebs", type=int, default=10)
     parser.add_argument("--n-ues", type=int, default=100)
+    parser.add_argument("--compile-mixer", action="store_true", help="torch.compile the mixers first")
     args = parser.parse_args(argv)
     set_torch_threads(1)
     config = AeBSConfig(n_aebs=args.n_aebs, n_ues=args.n_ues)
-    results = {m: profile(m, config, args.batch_size, args.warmup, args.steps) for m in args.mixers}
-    print(f"\nCPU ms per gradient step (median of {args.steps}), M = {args.n_aebs}, batch {args.batch_size}, 1 thread\n")
+    results = {m: profile(m, config, args.batch_size, args.warmup, args.steps, args.compile_mixer)
+               for m in args.mixers}
+    compiled = ""
+    if args.compile_mixer:
+        compiled = ", mixers compiled (" + ", ".join(f"{results[m]['compile_s']:.0f} s" for m in args.mixers) + ")"
+    print(f"\nCPU ms per gradient step (median of {args.steps}), M = {args.n_aebs}, batch {args.batch_size}, "
+          f"1 thread{compiled}\n")
     print("| phase | " + " | ".join(args.mixers) + " |")
     print("|---|" + "---:|" * len(args.mixers))
     for name in (*PHASES, "total"):

@@ -194,7 +194,7 @@ def train_and_evaluate(
     """
     algo, cfg = settings.algo, settings.config
     # IDDPG counts agent slots: budget, learning_starts and buffer_size converted as the experiments do
-    _, sb3_hyperparams = sb3_budget(algo, cfg, settings.timesteps, hyperparams)
+    total_timesteps, sb3_hyperparams = sb3_budget(algo, cfg, settings.timesteps, hyperparams)
     slots_per_env_step = settings.n_envs * steps_per_env_step(algo, cfg)
     evals_per_seed = settings.timesteps // settings.eval_freq if settings.eval_freq else 0
     model = build_model(algo, cfg, sb3_hyperparams, seed=seed, n_envs=settings.n_envs, device="cpu")
@@ -202,7 +202,7 @@ def train_and_evaluate(
         trial, cfg, settings.eval_freq, settings.eval_episodes, slots_per_env_step, seed_index * evals_per_seed
     )
     try:
-        model.learn(settings.timesteps * slots_per_env_step, callback=callback)
+        model.learn(total_timesteps * settings.n_envs, callback=callback)
     except TrialDiverged:
         raise
     except (ValueError, RuntimeError, FloatingPointError) as exc:

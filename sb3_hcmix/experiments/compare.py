@@ -170,13 +170,16 @@ def run_compare(opts: ExperimentOptions, log: Callable[[str], None] | None = Non
     paths += make_compare_plots(sweep, results, rows, ref_rows, out)
     write_json_atomic(out / "run_info.json", {"command": "compare", **extra, "ran": report.ran,
                                               "skipped": report.skipped, "total": report.total})
+    return report_outcome(paths, wall, report)
+
+
+def report_outcome(paths: Sequence[Path], wall: float, report: QueueReport) -> int:
+    """Print what a sweep command wrote, its wall time and its failed runs; return the exit status (1 on failures)."""
     print(f"wrote {', '.join(str(p) for p in paths)}")
     print(f"wall time {wall:.0f} s ({report.ran} run(s) executed, {report.skipped} already finished)")
-    if report.failures:
-        for key, err in report.failures:
-            print(f"FAILED {key}: {err}", file=sys.stderr)
-        return 1
-    return 0
+    for key, err in report.failures:
+        print(f"FAILED {key}: {err}", file=sys.stderr)
+    return 1 if report.failures else 0
 
 
 def make_compare_plots(sweep: Sweep, results: Mapping[str, dict[str, Any]], rows: Sequence[Mapping[str, Any]],

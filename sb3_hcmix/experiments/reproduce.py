@@ -19,7 +19,13 @@ from typing import Any
 from env import AeBSConfig
 from sb3_hcmix.algorithms import DISPLAY_NAMES, PAPER_ALGOS
 from sb3_hcmix.experiments import plots, tables
-from sb3_hcmix.experiments.compare import ExperimentOptions, default_out, execute_sweep, plan_sweep
+from sb3_hcmix.experiments.compare import (
+    ExperimentOptions,
+    default_out,
+    execute_sweep,
+    plan_sweep,
+    report_outcome,
+)
 from sb3_hcmix.experiments.runs import setting_slug, write_json_atomic
 from sb3_hcmix.experiments.sweeps import FIGURES, Sweep
 
@@ -99,13 +105,7 @@ def run_reproduce(figures: Sequence[str], opts: ExperimentOptions, metric_kind: 
                                               "wall_s": wall, "ran": report.ran, "skipped": report.skipped,
                                               "total": report.total,
                                               "failures": [{"key": k, "error": e} for k, e in report.failures]})
-    print(f"wrote {', '.join(str(p) for p in paths)}")
-    print(f"wall time {wall:.0f} s ({report.ran} run(s) executed, {report.skipped} already finished)")
-    if report.failures:
-        for key, err in report.failures:
-            print(f"FAILED {key}: {err}", file=sys.stderr)
-        return 1
-    return 0
+    return report_outcome(paths, wall, report)
 
 
 def print_figure_table(fig: Any, rows: Sequence[dict[str, Any]], metric_kind: str) -> None:
