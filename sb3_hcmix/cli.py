@@ -331,6 +331,7 @@ def cmd_train(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
         DEFAULT_EVAL_SEED,
         EvalSettings,
         TrainSpec,
+        check_replaceable_run,
         execute_train,
         is_done,
         read_json,
@@ -350,8 +351,17 @@ def cmd_train(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     spec = TrainSpec(algo=args.algo, config=AeBSConfig.from_dict(overrides).to_dict(), hyperparams=hp,
                      hyperparams_source=args.hyperparams, timesteps=args.timesteps, seed=args.seed, eval=ev)
     out = Path(args.out)
-    if is_done(out) and not args.force:
-        old = read_json(out / "spec.json")
+    if not is_done(out) or args.force:
+        try:
+            check_replaceable_run(out)
+        except FileExistsError as exc:
+            parser.error(f"argument --out: {exc}")
+    else:
+        try:
+            old = read_json(out / "spec.json")
+        except (OSError, ValueError) as exc:
+            parser.error(f"argument --out: {out} holds a finished run without a readable spec.json ({exc}); "
+                         "choose another --out")
         if _comparable(old) != _comparable(spec.to_dict()):
             parser.error(f"argument --out: {out} holds a finished run with different settings; "
                          "choose another --out or pass --force to replace it")
@@ -440,14 +450,21 @@ def _check_storage(storage: str, parser: argparse.ArgumentParser) -> None:
 def cmd_compare(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     from sb3_hcmix.experiments.compare import run_compare
 
-    return run_compare(_experiment_options(args, parser))
+    opts = _experiment_options(args, parser)
+    try:
+        return run_compare(opts)
+    except FileExistsError as exc:  # --out is someone else's folder: refused before any work
+        parser.error(f"argument --out: {exc}")
 
 
 def cmd_reproduce(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     from sb3_hcmix.experiments.reproduce import parse_figures, run_reproduce
 
     opts = _experiment_options(args, parser)
-    return run_reproduce(parse_figures(args.figures), opts, metric_kind=args.plot_metric)
+    try:
+        return run_reproduce(parse_figures(args.figures), opts, metric_kind=args.plot_metric)
+    except FileExistsError as exc:  # --out is someone else's folder: refused before any work
+        parser.error(f"argument --out: {exc}")
 
 
 def cmd_tune(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:

@@ -192,3 +192,59 @@ def test_readme_main_command_is_documented() -> None:
 
     args = build_parser().parse_args(["compare", "--preset", "quick"])
     assert args.command == "compare" and args.preset == "quick"
+
+
+# ============================================================================================== nothing a user owns is lost
+def test_train_refuses_a_folder_that_is_not_a_run_and_leaves_it_untouched(tmp_path: Path, fast_hp: str,
+                                                                          capsys: pytest.CaptureFixture[str]) -> None:
+    folder = tmp_path / "thesis"
+    folder.mkdir()
+    (folder / "thesis.txt").write_text("four years of work")
+    code = _exit_code(["train", "--algo", "vdn", "--timesteps", "20", "--out", str(folder), "--hyperparams", fast_hp,
+                       "--eval-episodes", "1", "--no-progress", *TINY])
+    err = capsys.readouterr().err
+    assert code == 2 and "--out" in err and "left untouched" in err and "Traceback" not in err
+    assert sorted(p.name for p in folder.iterdir()) == ["thesis.txt"]
+    assert (folder / "thesis.txt").read_text() == "four years of work"
+    # the API refuses as well (a sweep's run key holding someone else's files)
+    from sb3_hcmix.experiments.runs import TrainSpec, execute_train
+
+    spec = TrainSpec(algo="vdn", config={"n_aebs": 3, "n_ues": 20, "max_steps": 10}, hyperparams={},
+                     hyperparams_source="test", timesteps=20, seed=0)
+    with pytest.raises(FileExistsError, match="left untouched"):
+        execute_train(spec, folder)
+    assert (folder / "thesis.txt").read_text() == "four years of work"
+
+
+def test_train_force_keeps_a_users_file_inside_a_run(tmp_path: Path, fast_hp: str,
+                                                     capsys: pytest.CaptureFixture[str]) -> None:
+    run = tmp_path / "run"
+    argv = ["train", "--algo", "vdn", "--timesteps", "20", "--out", str(run), "--hyperparams", fast_hp,
+            "--eval-episodes", "1", "--no-progress", *TINY]
+    assert main(argv) == 0
+    (run / "notes.txt").write_text("mine")
+    assert _exit_code([*argv, "--force"]) == 2
+    assert "notes.txt" in capsys.readouterr().err
+    assert (run / "notes.txt").read_text() == "mine" and is_done(run)
+
+
+def test_train_out_dot_is_a_one_line_error(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                           capsys: pytest.CaptureFixture[str]) -> None:
+    monkeypatch.chdir(tmp_path)
+    assert _exit_code(["train", "--algo", "vdn", "--timesteps", "20", "--out", ".", *TINY]) == 2
+    err = capsys.readouterr().err
+    assert "--out" in err and "current directory" in err and "Traceback" not in err
+
+
+def test_compare_refuses_an_output_folder_that_is_not_ours(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    folder = tmp_path / "papers"
+    folder.mkdir()
+    (folder / "compare.csv").write_text("my own table")
+    (folder / "draft.tex").write_text("x")
+    for argv in (["compare", "--algos", "vdn", "--seeds", "1", "--timesteps", "20", "--no-optimizer"],
+                 ["reproduce", "fig6", "--algos", "vdn", "--seeds", "1", "--timesteps", "20", "--no-optimizer"]):
+        assert _exit_code([*argv, "--out", str(folder), "--no-progress", *TINY]) == 2
+        err = capsys.readouterr().err
+        assert "--out" in err and "draft.tex" in err
+    assert sorted(p.name for p in folder.iterdir()) == ["compare.csv", "draft.tex"]
+    assert (folder / "compare.csv").read_text() == "my own table"

@@ -338,3 +338,30 @@ def test_iddpg_trial_gets_the_experiments_env_step_budget():
     assert model.learning_starts == 40 * TINY.n_aebs
     assert model.replay_buffer.buffer_size * model.n_envs == 1_000 * TINY.n_aebs
     assert hp["learning_starts"] == 40  # the caller's (env-step) hyperparameters are untouched
+
+
+def test_export_best_never_overwrites_a_file_it_did_not_write(tmp_path):
+    study = run_study("vdn", TINY, n_trials=1, run_dir=tmp_path, study_name="keep", pruner="none",
+                      timesteps=100, eval_freq=0, eval_episodes=1, fixed=FAST)
+    mine = tmp_path / "notes.json"
+    mine.write_text('{"my": "notes"}')
+    with pytest.raises(FileExistsError, match="left untouched"):
+        export_best(study, mine)
+    assert mine.read_text() == '{"my": "notes"}'
+    out = export_best(study, tmp_path / "best.json")
+    assert export_best(study, out) == out  # its own preset is replaced
+
+
+def test_export_best_of_a_missing_study_leaves_no_journal(tmp_path, capsys):
+    code = tune_main(["--algo", "vdn", "--study", "nothing", "--run-dir", str(tmp_path), "--export-best"])
+    assert code == 2 and "no study 'nothing'" in capsys.readouterr().err
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("name", ["thesis.journal", "notes.db"])
+def test_storage_file_that_is_not_ours_is_refused_untouched(tmp_path, name):
+    path = tmp_path / name
+    path.write_text("my thesis\n")
+    with pytest.raises(ValueError, match="left untouched"):
+        resolve_storage(str(path), tmp_path / "unused.journal")
+    assert path.read_text() == "my thesis\n"

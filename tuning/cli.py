@@ -182,7 +182,7 @@ def run_tune(args: argparse.Namespace) -> int:
             out = args.out or Path(args.run_dir) / study.study_name / "best.json"
             path = export_best(study, out)
             print(f"wrote {path}")
-    except (ValueError, TypeError, FileNotFoundError) as exc:
+    except (ValueError, TypeError, FileNotFoundError, FileExistsError) as exc:
         print(f"sb3-hcmix tune: error: {exc}", file=sys.stderr)
         return 2
     except RuntimeError as exc:

@@ -48,8 +48,24 @@ def export_best(study: optuna.Study, out: str | os.PathLike[str]) -> Path:
     """Write :func:`best_preset` of ``study`` to ``out`` (JSON); return the path."""
     doc = best_preset(study)
     path = Path(out)
+    _check_replaceable_preset(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
     tmp.write_text(json.dumps(doc, indent=2) + "\n")
     os.replace(tmp, path)
     return path
+
+
+def _check_replaceable_preset(path: Path) -> None:
+    """Refuse (``FileExistsError``) to overwrite anything but a preset this module wrote (a user's file is kept)."""
+    if not os.path.lexists(path):
+        return
+    doc = None
+    if path.is_file():
+        try:
+            doc = json.loads(path.read_text())
+        except (OSError, ValueError):
+            doc = None
+    if not (isinstance(doc, dict) and {"algo", "hyperparams", "study", "trial"} <= set(doc)):
+        raise FileExistsError(f"--out {str(path)!r} exists and is not a preset written by --export-best; it is left "
+                              "untouched: choose another --out")

@@ -6,6 +6,7 @@ import importlib.util
 import os
 import re
 import warnings
+from collections.abc import Callable
 from pathlib import Path
 
 import optuna
@@ -56,6 +57,7 @@ def resolve_storage(
             raise ValueError(f"cannot open storage {redact(text)}: {type(exc).__name__}: {_first_line(exc)}") from exc
     path = Path(text)
     if path.suffix in (".db", ".sqlite", ".sqlite3"):
+        _check_own_file(path, "an SQLite database", lambda head: head.startswith(b"SQLite format 3\x00"))
         path.parent.mkdir(parents=True, exist_ok=True)
         return _rdb(f"sqlite:///{path.resolve()}", heartbeat_interval, grace_period)
     if path.suffix in (".log", ".journal", ".jsonl"):
@@ -110,7 +112,31 @@ def _rdb(url: str, heartbeat_interval: int, grace_period: int) -> optuna.storage
         return optuna.storages.RDBStorage(url, heartbeat_interval=heartbeat_interval, grace_period=grace_period)
 
 
+def _is_journal_head(head: bytes) -> bool:
+    import json
+
+    try:
+        first = json.loads(head.split(b"\n", 1)[0])
+    except ValueError:
+        return False
+    return isinstance(first, dict) and "op_code" in first
+
+
+def _check_own_file(path: Path, kind: str, looks_right: Callable[[bytes], bool]) -> None:
+    """Refuse (``ValueError``) a non-empty existing file that is not ``kind``: Optuna would append to a user's file."""
+    if not path.is_file() or path.stat().st_size == 0:
+        if path.exists() and not path.is_file():
+            raise ValueError(f"storage path {str(path)!r} exists and is not a file")
+        return
+    with open(path, "rb") as fh:
+        head = fh.read(65536)
+    if not looks_right(head):
+        raise ValueError(f"storage file {str(path)!r} exists and is not {kind}; it is left untouched: choose "
+                         "another path")
+
+
 def _journal(path: Path):
+    _check_own_file(path, "an Optuna journal", _is_journal_head)
     path.parent.mkdir(parents=True, exist_ok=True)
     backend = optuna.storages.journal.JournalFileBackend(str(path))
     return optuna.storages.JournalStorage(backend)

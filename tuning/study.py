@@ -196,6 +196,12 @@ def open_study(
     """
     name = _check_name(study_name or default_study_name(settings.algo, settings.config))
     default_path = Path(run_dir) / name / "study.journal"
+    if not create:
+        # opening a journal creates the file: an --export-best of a missing study must leave nothing behind
+        is_path = storage is None or (isinstance(storage, (str, os.PathLike)) and "://" not in os.fspath(storage))
+        journal = default_path if storage is None else Path(os.fspath(storage)) if is_path else None
+        if journal is not None and not journal.exists():
+            raise ValueError(f"no study {name!r}: {describe_storage(storage, default_path)} does not exist")
     resolved = resolve_storage(storage, default_path, heartbeat_interval=heartbeat_interval, grace_period=grace_period)
     kwargs = dict(study_name=name, storage=resolved, pruner=_make_pruner(pruner, settings),
                   sampler=_make_sampler(sampler_seed))

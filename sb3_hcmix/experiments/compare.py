@@ -21,7 +21,7 @@ from typing import Any
 
 from env import AeBSConfig
 from sb3_hcmix.experiments import plots, tables
-from sb3_hcmix.experiments.runs import EvalSettings, ReferenceSettings, write_json_atomic
+from sb3_hcmix.experiments.runs import EvalSettings, ReferenceSettings, claim_output_dir, write_json_atomic
 from sb3_hcmix.experiments.sweeps import (
     Preset,
     QueueReport,
@@ -153,7 +153,7 @@ def run_compare(opts: ExperimentOptions, log: Callable[[str], None] | None = Non
     t0 = time.perf_counter()
     sweep, info = build_compare_sweep(opts)
     out = Path(opts.out) if opts.out else default_out("compare", info["preset"])
-    out.mkdir(parents=True, exist_ok=True)
+    claim_output_dir(out)  # refuses a folder that is not an output of ours, before any work
     log(f"compare: {len(info['algos'])} algorithms x {info['seeds']} seed(s) x {info['timesteps']} env steps on "
         f"{tables.describe_config(info['config'])}; output in {out}")
     report, results = execute_sweep(sweep, opts, out, log)

@@ -26,7 +26,7 @@ from sb3_hcmix.experiments.compare import (
     plan_sweep,
     report_outcome,
 )
-from sb3_hcmix.experiments.runs import setting_slug, write_json_atomic
+from sb3_hcmix.experiments.runs import claim_output_dir, setting_slug, write_json_atomic
 from sb3_hcmix.experiments.sweeps import FIGURES, Sweep
 
 
@@ -70,7 +70,7 @@ def run_reproduce(figures: Sequence[str], opts: ExperimentOptions, metric_kind: 
     figures = parse_figures(figures)
     sweep, info = build_reproduce_sweep(figures, opts)
     out = Path(opts.out) if opts.out else default_out("reproduce", info["preset"])
-    out.mkdir(parents=True, exist_ok=True)
+    claim_output_dir(out)  # refuses a folder that is not an output of ours, before any work
     n_settings = len(sweep.references)
     log(f"reproduce {' '.join(figures)}: {n_settings} settings x {len(info['algos'])} algorithms x {info['seeds']} "
         f"seed(s) x {info['timesteps']} env steps = {len(sweep.train)} runs; output in {out}")

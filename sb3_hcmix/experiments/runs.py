@@ -54,6 +54,14 @@ from env import AeBSConfig
 
 #: Marker file that defines "this run is finished".
 DONE_FILE = "done.json"
+#: Written first into every run directory: a directory is only ever replaced if it holds this (or is empty).
+RUN_MARKER = ".sb3-hcmix-run"
+#: Written first into the output directory of a sweep (``compare``, ``reproduce``): files are only written into
+#: an existing directory that holds it, is empty, or holds nothing but what a sweep writes.
+OUTPUT_MARKER = ".sb3-hcmix-output"
+#: Every name a run directory of ours holds (``evaluate`` adds evaluation.json and, outside a sweep, references/).
+_RUN_ENTRIES = frozenset({RUN_MARKER, "spec.json", "config.json", "hyperparams.json", "model.zip", "model.tmp.zip",
+                          "metrics.json", DONE_FILE, "evaluation.json", "references"})
 #: Reset seed of the first evaluation episode (kept far from the training seeds 0, 1, 2, ...).
 DEFAULT_EVAL_SEED = 100_000
 #: Version of the on-disk layout; bump it if the content of metrics.json changes incompatibly.
@@ -162,6 +170,77 @@ def cleanup_stale_tmp(directory: str | os.PathLike[str]) -> int:
                 entry.unlink()
         removed += 1
     return removed
+
+
+# ============================================================================================== ownership
+def _is_our_tmp(name: str) -> bool:
+    return _TMP_RE.match(name) is not None
+
+
+def _foreign_run_entries(path: Path) -> list[str]:
+    return sorted(e.name for e in path.iterdir() if e.name not in _RUN_ENTRIES and not _is_our_tmp(e.name))
+
+
+def check_replaceable_run(path: str | os.PathLike[str]) -> None:
+    """Refuse (``FileExistsError``) to replace ``path`` unless it is absent, empty, or a run directory of ours.
+
+    Ours: it holds :data:`RUN_MARKER` (or, written by an older version, a ``spec.json`` of kind ``train``) and
+    nothing but the files a run writes. A user's folder given as ``--out`` by mistake is thus never deleted.
+    """
+    path = Path(os.path.abspath(path))
+    here = Path.cwd().resolve()
+    if path == here or path in here.parents:
+        raise FileExistsError(f"run directory {str(path)!r} is the current directory or one of its parents; "
+                              "choose a new directory, e.g. runs/<name>")
+    if not os.path.lexists(path):
+        return
+    if path.is_symlink() or not path.is_dir():
+        raise FileExistsError(f"run directory {str(path)!r} exists and is not a directory; it is left untouched, "
+                              "choose another output path")
+    entries = [e.name for e in path.iterdir()]
+    if not entries:
+        return
+    ours = (path / RUN_MARKER).is_file()
+    if not ours:
+        with contextlib.suppress(OSError, ValueError):
+            spec = read_json(path / "spec.json")
+            ours = isinstance(spec, dict) and spec.get("kind") == "train"
+    foreign = _foreign_run_entries(path)
+    if not ours or foreign:
+        what = f"holds files that are not part of a run ({', '.join(foreign[:5])}{', ...' if len(foreign) > 5 else ''})" \
+            if foreign else "is not a run directory of sb3-hcmix"
+        raise FileExistsError(f"{str(path)!r} {what}; it is left untouched: choose another output directory "
+                              "(or move those files away)")
+
+
+_OUTPUT_ENTRY_RE = re.compile(r"^(runs|references|queue\.journal|run_info\.json|compare\.(csv|json)|"
+                              r"learning_curves\.png|deployment_ee\.png|deployment_maps\.png|"
+                              r"fig\d+(_deployment|_episode)?\.(png|csv|json))$")
+
+
+def claim_output_dir(path: str | os.PathLike[str]) -> Path:
+    """Create (or adopt) the output directory of a sweep; write :data:`OUTPUT_MARKER` first; return it.
+
+    An existing directory is used only if it holds the marker, is empty, or holds nothing but what a sweep writes
+    (outputs of an older version); anything else raises ``FileExistsError`` and is left untouched, so a sweep never
+    overwrites a user's ``compare.csv`` or ``runs/`` folder.
+    """
+    path = Path(path)
+    if os.path.lexists(path):
+        if not path.is_dir():
+            raise FileExistsError(f"output directory {str(path)!r} exists and is not a directory; choose another --out")
+        if not (path / OUTPUT_MARKER).is_file():
+            foreign = sorted(e.name for e in path.iterdir()
+                             if not _OUTPUT_ENTRY_RE.match(e.name) and not _is_our_tmp(e.name))
+            if foreign:
+                raise FileExistsError(
+                    f"output directory {str(path)!r} is not an sb3-hcmix output (it holds "
+                    f"{', '.join(foreign[:5])}{', ...' if len(foreign) > 5 else ''}); it is left untouched: choose "
+                    "another --out")
+    path.mkdir(parents=True, exist_ok=True)
+    if not (path / OUTPUT_MARKER).is_file():
+        write_json_atomic(path / OUTPUT_MARKER, {"written_by": "sb3-hcmix", "created_unix": time.time()})
+    return path
 
 
 # ============================================================================================== specs
@@ -455,11 +534,12 @@ def execute_train(
     from sb3_hcmix.evaluation import evaluate_deployment_policy
     from sb3_hcmix.utils import set_torch_threads
 
-    final = Path(run_dir)
+    final = Path(os.path.abspath(run_dir))  # "." has no name to build a sibling temp directory from
     if is_done(final) and not force:
         metrics = load_result(final)
         metrics["skipped"] = True
         return metrics
+    check_replaceable_run(final)  # before training: a folder that is not ours is refused, not lost
     final.parent.mkdir(parents=True, exist_ok=True)
     cleanup_stale_tmp(final.parent)
     set_torch_threads(None)  # 1 unless SB3_HCMIX_TORCH_THREADS says otherwise (10x faster on 2 cores)
@@ -472,6 +552,7 @@ def execute_train(
     tmp.mkdir(parents=True)
     bar = None
     try:
+        write_json_atomic(tmp / RUN_MARKER, {"written_by": "sb3-hcmix", "key": spec.key})
         write_json_atomic(tmp / "spec.json", spec.to_dict())
         write_json_atomic(tmp / "config.json", spec.config)
         write_json_atomic(tmp / "hyperparams.json", {"source": spec.hyperparams_source, "hyperparams": spec.hyperparams,
@@ -547,12 +628,14 @@ def _publish(tmp: Path, final: Path, replace_done: bool = False) -> None:
 
     If another worker finished the same run meanwhile (a finished ``final`` appeared), its result is kept and ours
     dropped: both are complete, and keeping the first avoids ever deleting a finished run -- unless
-    ``replace_done`` (``train --force``) asks for the new one.
+    ``replace_done`` (``train --force``) asks for the new one. Only a run directory of ours is ever replaced
+    (:func:`check_replaceable_run`).
     """
     for _ in range(3):
         if is_done(final) and not replace_done:
             return
-        if final.exists():
+        if os.path.lexists(final):
+            check_replaceable_run(final)
             # unfinished leftover: move it aside first (rename is atomic; rmtree of the aside copy is not)
             aside = final.with_name(f".{final.name}.stale-{_hostname()}-{os.getpid()}-{uuid.uuid4().hex[:6]}")
             with contextlib.suppress(FileNotFoundError):
