@@ -25,6 +25,11 @@ PC_MODES = ("per_ue", "active_beams", "per_bs")
 _MAX_ABS_DB = 100.0
 #: Resource share of Eq. (7): "corrected" = min(1, N_b / N_m) (default); "literal" = the printed, inverted version.
 ETA_MODES = ("corrected", "literal")
+#: What an agent observes: "paper" = ENV_SPEC §6 exactly (positions only); "local" = what an AeBS senses itself
+#: (UE counts around it, its own load and rate share, its neighbours as relative offsets; docs/DESIGN.md).
+OBS_MODES = ("paper", "local")
+#: Side of the global state's UE histogram (a UE_HISTOGRAM_BINS x UE_HISTOGRAM_BINS grid over the area).
+UE_HISTOGRAM_BINS = 10
 
 
 @dataclass(frozen=True)
@@ -84,12 +89,18 @@ class AeBSConfig:
     boundary_penalty: float = 0.0
     # --- observation extension (off by default, ENV_SPEC §6)
     obs_visibility_bits: bool = False
+    # --- observation mode [D]: "paper" (ENV_SPEC §6) or "local" (sensed UE counts, load, neighbour offsets)
+    obs_mode: str = "paper"
+    sensing_range_m: float = 1000.0  #: "local": UEs within this horizontal distance are counted (inclusive)
+    sensing_sectors: int = 8  #: "local": angular sectors of the UE counts
+    sensing_rings: int = 3  #: "local": rings of the UE counts, outer radii sensing_range_m * (k / rings)^2
 
     def __post_init__(self) -> None:
         self._check_choice("scenario", SCENARIOS)
         self._check_choice("pc_mode", PC_MODES)
         self._check_choice("eta_mode", ETA_MODES)
-        for name in ("n_aebs", "n_ues", "n_beams", "max_steps"):
+        self._check_choice("obs_mode", OBS_MODES)
+        for name in ("n_aebs", "n_ues", "n_beams", "max_steps", "sensing_sectors", "sensing_rings"):
             self._check_int(name, minimum=1)
         self._check_int("ue_seed", minimum=0)
         for name in ("resample_ues", "idle_aebs_transmit", "obs_visibility_bits"):
@@ -99,6 +110,7 @@ class AeBSConfig:
             "tx_power_mean_w", "tx_power_min_w", "altitude_m", "area_m", "max_step_m", "obs_range_m", "dt_s",
             "carrier_freq_hz", "bandwidth_hz", "speed_of_light_mps", "blade_profile_power_w", "induced_power_w",
             "tip_speed_mps", "mean_induced_speed_mps", "air_density_kg_m3", "rotor_solidity", "rotor_disc_area_m2",
+            "sensing_range_m",
         )
         for name in positive:
             self._check_float(name, minimum=0.0, strict=True)
@@ -124,6 +136,16 @@ class AeBSConfig:
         if self.ue_height_m >= self.altitude_m:
             raise ValueError(
                 f"ue_height_m must be below altitude_m={self.altitude_m}, got {self.ue_height_m!r}"
+            )
+        if self.sensing_sectors > 64 or self.sensing_rings > 16:
+            raise ValueError(
+                f"sensing_sectors must be <= 64 and sensing_rings <= 16, got {self.sensing_sectors} and "
+                f"{self.sensing_rings}"
+            )
+        if self.obs_mode == "local" and self.obs_visibility_bits:
+            raise ValueError(
+                "obs_visibility_bits applies to obs_mode='paper' only (obs_mode='local' always carries a presence "
+                "bit per neighbour slot)"
             )
         if self.min_separation_m >= self.area_m:
             raise ValueError(f"min_separation_m must be below area_m={self.area_m}, got {self.min_separation_m!r}")
@@ -174,13 +196,31 @@ class AeBSConfig:
 
     @property
     def agent_obs_dim(self) -> int:
-        """Length of one agent's observation (ENV_SPEC §6): 2M, plus M - 1 visibility bits if enabled."""
+        """Length of one agent's observation.
+
+        "paper" (ENV_SPEC §6): 2M, plus M - 1 visibility bits if enabled. "local": own position (2), UE counts
+        (sectors x rings), own N_m and rate share (2), and M - 1 neighbour slots of (dx, dy, present) (3 each).
+        """
+        if self.obs_mode == "local":
+            return 2 + self.sensing_sectors * self.sensing_rings + 2 + 3 * (self.n_aebs - 1)
         return 2 * self.n_aebs + (self.n_aebs - 1 if self.obs_visibility_bits else 0)
 
     @property
     def state_dim(self) -> int:
-        """Length of the global state: positions (2M), P_m / P_mean (M), N_m / N_UE (M), UE histogram if resampled."""
-        return 4 * self.n_aebs + (100 if self.resample_ues else 0)
+        """Length of the global state: positions (2M), P_m / P_mean (M), N_m / N_UE (M), then the UE histogram
+        (UE_HISTOGRAM_BINS^2) in the "local" mode or with resampled UEs."""
+        with_histogram = self.resample_ues or self.obs_mode == "local"
+        return 4 * self.n_aebs + (UE_HISTOGRAM_BINS**2 if with_histogram else 0)
+
+    @property
+    def sensing_ring_edges_m(self) -> tuple[float, ...]:
+        """Outer radius of each sensing ring ("local" mode), innermost first; the last is ``sensing_range_m``.
+
+        Rings narrow toward the AeBS (radii grow as (k / rings)^2) so the counts resolve the UEs close enough to
+        be served best more finely than the far ones that only say "go that way".
+        """
+        r = self.sensing_rings
+        return tuple(self.sensing_range_m * (k / r) ** 2 for k in range(1, r + 1))
 
     def replace(self, **changes: Any) -> AeBSConfig:
         """A copy with ``changes`` applied (and validated)."""

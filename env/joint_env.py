@@ -42,10 +42,11 @@ class MultiAeBSJointEnv(gym.Env):
         self.joint_layout = JointLayout(
             n_agents=cfg.n_aebs, agent_obs_dim=cfg.agent_obs_dim, agent_action_dim=2, state_dim=cfg.state_dim
         )
-        n_obs = cfg.n_aebs * cfg.agent_obs_dim
-        # Agent observations are in [0, 1]; P_m / P_mean in the state is unbounded above.
-        high = np.concatenate([np.ones(n_obs), np.full(cfg.state_dim, np.inf)]).astype(np.float32)
-        self.observation_space = spaces.Box(np.zeros_like(high), high, dtype=np.float32)
+        agent_low, agent_high = self.sim.agent_observation_bounds()
+        # P_m / P_mean in the state is unbounded above.
+        low = np.concatenate([np.tile(agent_low, cfg.n_aebs), np.zeros(cfg.state_dim)]).astype(np.float32)
+        high = np.concatenate([np.tile(agent_high, cfg.n_aebs), np.full(cfg.state_dim, np.inf)]).astype(np.float32)
+        self.observation_space = spaces.Box(low, high, dtype=np.float32)
         self.action_space = spaces.Box(-1.0, 1.0, shape=(self.joint_layout.action_dim,), dtype=np.float32)
         self._renderer: DeploymentRenderer | None = None
 

@@ -45,7 +45,7 @@ class MultiAeBSParallelEnv(ParallelEnv):
         cfg = self.config
         self.possible_agents = [f"aebs_{i}" for i in range(cfg.n_aebs)]
         self.agents: list[str] = []
-        obs_space = spaces.Box(0.0, 1.0, shape=(cfg.agent_obs_dim,), dtype=np.float32)
+        obs_space = spaces.Box(*self.sim.agent_observation_bounds(), dtype=np.float32)
         act_space = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
         self.observation_spaces = {a: obs_space for a in self.possible_agents}
         self.action_spaces = {a: act_space for a in self.possible_agents}

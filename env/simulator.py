@@ -12,10 +12,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from env import physics
-from env.config import AeBSConfig
+from env.config import UE_HISTOGRAM_BINS, AeBSConfig
 from env.sampling import pairwise_distance_m, sample_separated_positions, sample_tx_power, sample_ues
-
-_UE_HISTOGRAM_BINS = 10
 
 
 @dataclass(frozen=True)
@@ -54,6 +52,12 @@ class AeBSSimulator:
         # Diagonal entries of "distance < d_min" (0 < d_min unless d_min == 0), subtracted from the close count.
         self._diag_close = m if config.min_separation_m > 0.0 else 0
         self._hover_power_w = float(physics.propulsion_power(0.0, config))
+        self._local = config.obs_mode == "local"
+        if self._local:
+            # "local" observation: neighbours sorted by distance; self is pushed last by an infinite diagonal
+            self._self_inf = np.where(self._diag, np.inf, 0.0)
+            self._ring_edges_m = np.array(config.sensing_ring_edges_m)
+            self._ues_per_share = config.n_ues / m  # counts are relative to an equal share of the UEs
         self.ue_xy = sample_ues(config, np.random.default_rng(config.ue_seed))
         self._ue_histogram = self._histogram(self.ue_xy)
         self.aebs_xy = np.zeros((m, 2))
@@ -132,11 +136,63 @@ class AeBSSimulator:
     def _agent_observations(self, pos: np.ndarray) -> np.ndarray:
         """(M, obs_dim) float64 observations from the flattened positions / area ``pos`` (2M,)."""
         cfg = self.config
+        if self._local:
+            return self._local_observations(pos)
         visible = (self._dist_m <= cfg.obs_range_m).ravel()  # (M * M,): entry i * M + j = "i sees j"
         obs = np.where(visible[self._obs_vis_idx], pos[self._obs_pos_idx], 0.0)
         if cfg.obs_visibility_bits:
             obs = np.concatenate([obs, visible[self._bits_idx]], axis=1)
         return obs
+
+    def _local_observations(self, pos: np.ndarray) -> np.ndarray:
+        """The "local" mode (docs/DESIGN.md), per agent i, all from what AeBS i can sense or knows of itself:
+
+        own (x, y) / area; UE counts in sectors x rings within ``sensing_range_m`` (inclusive) divided by N_UE / M;
+        own N_m / (N_UE / M); own served rate / (capacity / M); then the M - 1 other AeBSs sorted by distance
+        (ties by index) as (dx, dy) / obs_range_m and a presence bit, zeros where farther than ``obs_range_m``.
+        """
+        cfg = self.config
+        m = cfg.n_aebs
+        n_sectors, n_rings = cfg.sensing_sectors, cfg.sensing_rings
+        rel = self.ue_xy[None, :, :] - self.aebs_xy[:, None, :]  # (M, U, 2)
+        dist = np.sqrt(np.einsum("mud,mud->mu", rel, rel))
+        # sector of each UE: [k * 2pi/S, (k+1) * 2pi/S) counter-clockwise from +x; a UE right under the AeBS
+        # (atan2(0, 0) = 0) falls in sector 0 and ring 0
+        angle = np.arctan2(rel[..., 1], rel[..., 0]) % (2.0 * np.pi)
+        sector = np.minimum((angle * (n_sectors / (2.0 * np.pi))).astype(np.intp), n_sectors - 1)
+        ring = np.searchsorted(self._ring_edges_m, dist, side="left")  # ring k holds (edge_{k-1}, edge_k]
+        sensed = ring < n_rings  # dist <= sensing_range_m
+        cell = (np.arange(m)[:, None] * n_rings + ring) * n_sectors + sector
+        counts = np.bincount(cell[sensed], minlength=m * n_rings * n_sectors).reshape(m, n_rings * n_sectors)
+        metrics = self.metrics
+        assert metrics is not None, "call reset() first"
+        load = metrics.ues_per_aebs / self._ues_per_share
+        capacity = float(metrics.capacity_bps)
+        rate = np.bincount(metrics.association, weights=metrics.ue_rate_bps, minlength=m)
+        rate_share = rate * (m / capacity) if capacity > 0.0 else np.zeros(m)
+        # neighbours nearest first; the stable sort keeps index order among equal distances
+        order = np.argsort(self._dist_m + self._self_inf, axis=1, kind="stable")[:, : m - 1]  # (M, M - 1)
+        rows = np.arange(m)[:, None]
+        near_m = self._dist_m[rows, order]
+        present = near_m <= cfg.obs_range_m
+        offsets = (self.aebs_xy[order] - self.aebs_xy[:, None, :]) * (present[..., None] / cfg.obs_range_m)
+        neighbours = np.concatenate([offsets, present[..., None]], axis=-1).reshape(m, 3 * (m - 1))
+        return np.concatenate(
+            [pos.reshape(m, 2), counts / self._ues_per_share, load[:, None], rate_share[:, None], neighbours], axis=1
+        )
+
+    def agent_observation_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """(low, high) float32 bounds of one agent's observation, for the front ends' observation spaces."""
+        cfg = self.config
+        dim = cfg.agent_obs_dim
+        if not self._local:
+            return np.zeros(dim, dtype=np.float32), np.ones(dim, dtype=np.float32)
+        m = cfg.n_aebs
+        n_cells = cfg.sensing_sectors * cfg.sensing_rings
+        # a count, the load and the rate share are each at most all UEs (all capacity) against an equal share: M
+        low = np.concatenate([np.zeros(2 + n_cells + 2), np.tile([-1.0, -1.0, 0.0], m - 1)])
+        high = np.concatenate([np.ones(2), np.full(n_cells + 2, float(m)), np.ones(3 * (m - 1))])
+        return low.astype(np.float32), high.astype(np.float32)
 
     def state(self) -> np.ndarray:
         """Global state (state_dim,) float32: positions / area, P_m / P_mean, N_m / N_UE (+ UE histogram)."""
@@ -155,7 +211,7 @@ class AeBSSimulator:
             self.tx_power_w / cfg.tx_power_mean_w,
             self.metrics.ues_per_aebs / cfg.n_ues,
         ]
-        if cfg.resample_ues:
+        if cfg.resample_ues or self._local:
             parts.append(self._ue_histogram)
         return parts
 
@@ -180,7 +236,7 @@ class AeBSSimulator:
         }
 
     def _histogram(self, ue_xy: np.ndarray) -> np.ndarray:
-        edges = np.linspace(0.0, self.config.area_m, _UE_HISTOGRAM_BINS + 1)
+        edges = np.linspace(0.0, self.config.area_m, UE_HISTOGRAM_BINS + 1)
         hist, _, _ = np.histogram2d(ue_xy[:, 0], ue_xy[:, 1], bins=(edges, edges))
         return (hist / self.config.n_ues).ravel()
 

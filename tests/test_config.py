@@ -61,6 +61,10 @@ INVALID: dict[str, tuple[list, list]] = {
     "collision_penalty": NON_NEGATIVE,
     "boundary_penalty": NON_NEGATIVE,
     "obs_visibility_bits": BOOL,
+    "obs_mode": (["global", "Paper", ""], [None, 1, ["local"]]),
+    "sensing_range_m": POSITIVE,
+    "sensing_sectors": ([0, -1, 65], [1.5, "8", None, True]),
+    "sensing_rings": ([0, -2, 17], [2.0, "3", None, False]),
 }
 CASES = [(f, v, ValueError) for f, (bad, _) in INVALID.items() for v in bad] + [
     (f, v, TypeError) for f, (_, bad) in INVALID.items() for v in bad

@@ -1,0 +1,194 @@
+"""Why a value-decomposition learner does or does not learn: deployment quality and the critic's internals over training.
+
+    python examples/learning_diagnostics.py --algo hcmix --seeds 0 1 2 3 4 --timesteps 20000 --out diag/hcmix.jsonl
+    python examples/learning_diagnostics.py --algo qmix --set gamma=0.95 --env-set obs_mode=paper --out diag/q.jsonl
+    python examples/learning_diagnostics.py --summarize diag/*.jsonl
+
+Every ``--eval-every`` steps each run records, on one replay minibatch: the scale of Q_tot and of its TD target, the
+per-agent values Q_i, the mixer's slopes dQ_tot/dQ_i (what scales each actor's gradient) and the fraction of agents
+whose slope is ~0, the critic's and actor's gradient norms, the policy's mean |a| and saturated fraction; and the
+deployment EE of the deterministic policy on fixed evaluation episodes with its normalized score
+(EE - random) / (k-means - random). One JSON line per (run, checkpoint); ``--summarize`` prints the table of
+docs/ALGORITHMS.md (mean and 95% t-interval over seeds at the last checkpoint, and the best checkpoint).
+
+``--set`` takes HCMIXDDPG keyword arguments (``policy_kwargs.<key>=...`` for the policy's), ``--env-set`` AeBSConfig
+fields; values are parsed as JSON where they can be. Runs go to a process pool of ``--workers`` (one torch thread each).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import multiprocessing as mp
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch as th
+from stable_baselines3.common.callbacks import BaseCallback
+
+from env import AeBSConfig, MultiAeBSJointEnv
+from sb3_hcmix import HCMIXDDPG
+from sb3_hcmix.algorithms import MIXER_OF
+from sb3_hcmix.evaluation import evaluate_deployment_policy, mean_confidence_interval, reference_scores
+from sb3_hcmix.utils import set_torch_threads
+
+EVAL_SEED = 10_000  #: first reset seed of the evaluation episodes (disjoint from training resets)
+
+
+def parse_assignments(items: list[str]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for item in items:
+        key, sep, raw = item.partition("=")
+        if not sep or not key:
+            raise SystemExit(f"error: expected key=value, got {item!r}")
+        try:
+            value = json.loads(raw)
+        except json.JSONDecodeError:
+            value = raw
+        out[key] = value
+    return out
+
+
+def critic_diagnostics(model: HCMIXDDPG, batch_size: int = 256) -> dict[str, float]:
+    """Q scale, mixer slopes, gradient norms and action statistics on one replay minibatch (no parameter update)."""
+    data = model.replay_buffer.sample(batch_size)
+    critic, actor = model.critic, model.actor
+    with th.no_grad():
+        next_q = model.critic_target.q_tot(data.next_observations, model.actor_target(data.next_observations))
+        target = data.rewards + (1 - data.dones) * model.gamma * next_q
+    agent_obs, state = critic.split(data.observations)
+    agent_qs = critic.agent_q_values(agent_obs, data.actions).detach().requires_grad_(True)
+    q_tot = critic.mixer(agent_qs, state, agent_obs)
+    (slopes,) = th.autograd.grad(q_tot.sum(), agent_qs)
+    critic.optimizer.zero_grad()
+    loss = th.nn.functional.mse_loss(critic.q_tot(data.observations, data.actions), target)
+    loss.backward()
+    critic_grad = th.sqrt(sum((p.grad.detach() ** 2).sum() for p in critic.parameters() if p.grad is not None))
+    critic.optimizer.zero_grad()
+    actor.optimizer.zero_grad()
+    pre_tanh = actor.forward_preactivation(data.observations)
+    policy_actions = th.tanh(pre_tanh)
+    (-critic.q_tot(data.observations, policy_actions.flatten(1)).mean()).backward(inputs=list(actor.parameters()))
+    actor_grad = th.sqrt(sum((p.grad.detach() ** 2).sum() for p in actor.parameters() if p.grad is not None))
+    actor.optimizer.zero_grad()
+    a = policy_actions.detach().abs()
+    return {
+        "q_tot_mean": float(q_tot.detach().mean()),
+        "target_mean": float(target.mean()),
+        "td_loss": float(loss),
+        "agent_q_mean": float(agent_qs.mean()),
+        "agent_q_std": float(agent_qs.std()),
+        "slope_mean": float(slopes.mean()),
+        "slope_min": float(slopes.min()),
+        "slope_max": float(slopes.max()),
+        "dead_slope_frac": float((slopes.abs() < 1e-4).float().mean()),
+        "critic_grad_norm": float(critic_grad),
+        "actor_grad_norm": float(actor_grad),
+        "action_abs_mean": float(a.mean()),
+        "action_saturated_frac": float((a > 0.95).float().mean()),
+    }
+
+
+class _Diagnostics(BaseCallback):
+    def __init__(self, every: int, config: AeBSConfig, refs: Any, n_eval: int, record: dict, sink: list) -> None:
+        super().__init__()
+        self.every, self.config, self.refs, self.n_eval, self.record, self.sink = every, config, refs, n_eval, record, sink
+        self.t0 = time.perf_counter()
+
+    def _on_step(self) -> bool:
+        if self.num_timesteps % self.every == 0 and self.num_timesteps > self.model.learning_starts:
+            self.sink.append(checkpoint(self.model, self.config, self.refs, self.n_eval, self.record, self.t0))
+        return True
+
+
+def checkpoint(model: HCMIXDDPG, config: AeBSConfig, refs: Any, n_eval: int, record: dict, t0: float) -> dict:
+    wall_s = time.perf_counter() - t0
+    result = evaluate_deployment_policy(model, config, n_episodes=n_eval, seed=EVAL_SEED)
+    ee = result.deployment_ee_mbit_per_j
+    score = (ee - refs.random_ee_mbit_per_j) / (refs.kmeans_ee_mbit_per_j - refs.random_ee_mbit_per_j)
+    row = dict(record, step=int(model.num_timesteps), wall_s=wall_s, deployment_ee=float(ee.mean()),
+               episode_ee=float(result.episode_ee_mbit_per_j.mean()), normalized_score=float(score.mean()),
+               kmeans_ee=float(refs.kmeans_ee_mbit_per_j.mean()), random_ee=float(refs.random_ee_mbit_per_j.mean()))
+    row.update(critic_diagnostics(model))
+    return row
+
+
+def run_one(job: dict) -> list[dict]:
+    set_torch_threads(1)
+    config = AeBSConfig(**job["env_set"])
+    hyper = dict(job["set"])
+    policy_kwargs = {k.split(".", 1)[1]: hyper.pop(k) for k in list(hyper) if k.startswith("policy_kwargs.")}
+    env = MultiAeBSJointEnv(config)
+    model = HCMIXDDPG("MlpPolicy", env, mixer=MIXER_OF[job["algo"]], seed=job["seed"], policy_kwargs=policy_kwargs,
+                      **hyper)
+    refs = reference_scores(config, seed=EVAL_SEED, n_episodes=job["n_eval"], optimizer_budget=None)
+    rows: list[dict] = []
+    record = {"label": job["label"], "algo": job["algo"], "seed": job["seed"], "set": job["set"],
+              "env_set": job["env_set"]}
+    model.learn(job["timesteps"], callback=_Diagnostics(job["every"], config, refs, job["n_eval"], record, rows))
+    return rows
+
+
+def summarize(paths: list[Path]) -> None:
+    rows = [json.loads(line) for p in paths for line in p.read_text().splitlines() if line.strip()]
+    by_label: dict[str, list[dict]] = {}
+    for r in rows:
+        by_label.setdefault(r["label"], []).append(r)
+    keys = ("q_tot_mean", "target_mean", "slope_mean", "dead_slope_frac", "critic_grad_norm", "actor_grad_norm",
+            "action_abs_mean")
+    print("| run | seeds | step | normalized score (last) | deployment EE (last) | best checkpoint score | "
+          + " | ".join(keys) + " |")
+    print("|" + "---|" * (6 + len(keys)))
+    for label, group in by_label.items():
+        seeds = sorted({r["seed"] for r in group})
+        last = [max((r for r in group if r["seed"] == s), key=lambda r: r["step"]) for s in seeds]
+        best = [max(r["normalized_score"] for r in group if r["seed"] == s) for s in seeds]
+        score = mean_confidence_interval([r["normalized_score"] for r in last])
+        ee = mean_confidence_interval([r["deployment_ee"] for r in last])
+        best_ci = mean_confidence_interval(best)
+        cells = [f"{np.mean([r[k] for r in last]):.3g}" for k in keys]
+        print(f"| {label} | {len(seeds)} | {last[0]['step']} | {score} | {ee} | {best_ci} | " + " | ".join(cells) + " |")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--algo", choices=sorted(MIXER_OF), default="hcmix")
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
+    parser.add_argument("--timesteps", type=int, default=20_000)
+    parser.add_argument("--eval-every", type=int, default=2_000)
+    parser.add_argument("--eval-episodes", type=int, default=5)
+    parser.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="HCMIXDDPG keyword arguments")
+    parser.add_argument("--env-set", nargs="*", default=["obs_mode=local"], metavar="KEY=VALUE",
+                        help="AeBSConfig fields (default: obs_mode=local)")
+    parser.add_argument("--label", default=None, help="name of this setting in the summary (default: from the options)")
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--out", type=Path, help="JSON-lines file to append the checkpoints to")
+    parser.add_argument("--summarize", type=Path, nargs="*", help="print the summary table of these files and exit")
+    args = parser.parse_args()
+    if args.summarize:
+        summarize(args.summarize)
+        return
+    hyper, env_set = parse_assignments(args.set), parse_assignments(args.env_set)
+    label = args.label or " ".join([args.algo, *args.set, *args.env_set])
+    jobs = [dict(algo=args.algo, seed=s, timesteps=args.timesteps, every=args.eval_every, n_eval=args.eval_episodes,
+                 set=hyper, env_set=env_set, label=label) for s in args.seeds]
+    out = args.out
+    if out is not None:
+        out.parent.mkdir(parents=True, exist_ok=True)
+    with mp.get_context("spawn").Pool(args.workers) as pool:
+        for rows in pool.imap_unordered(run_one, jobs):
+            last = rows[-1] if rows else {}
+            print(f"{label} seed {last.get('seed')}: score {last.get('normalized_score', float('nan')):.2f} "
+                  f"EE {last.get('deployment_ee', float('nan')):.2f} ({last.get('wall_s', 0):.0f} s)", flush=True)
+            if out is not None:
+                with out.open("a") as fh:
+                    fh.writelines(json.dumps(r) + "\n" for r in rows)
+    if out is not None:
+        summarize([out])
+
+
+if __name__ == "__main__":
+    sys.exit(main())

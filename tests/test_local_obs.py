@@ -1,0 +1,182 @@
+"""The "local" observation mode: every feature against a direct computation on hand-placed layouts."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+from pettingzoo.test import parallel_api_test
+from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+from env import AeBSConfig, MultiAeBSJointEnv, MultiAeBSParallelEnv
+from env.physics import evaluate_deployment
+
+# 2 AeBSs, rings of outer radii 100 * (k / 2)^2 = 25 and 100 m, 4 sectors of 90 degrees
+LOCAL = AeBSConfig(n_aebs=2, n_ues=8, obs_mode="local", sensing_range_m=100.0, sensing_sectors=4, sensing_rings=2,
+                   obs_range_m=300.0, area_m=2000.0)
+
+
+def observe(config: AeBSConfig, aebs_xy, ue_xy) -> np.ndarray:
+    """(M, obs_dim) observations of hand-placed AeBSs and UEs (metrics re-evaluated for the new layout)."""
+    env = MultiAeBSParallelEnv(config)
+    env.reset(seed=0)
+    sim = env.sim
+    sim.ue_xy = np.asarray(ue_xy, dtype=np.float64)
+    sim.aebs_xy = np.asarray(aebs_xy, dtype=np.float64)
+    from env.sampling import pairwise_distance_m
+
+    sim._dist_m = pairwise_distance_m(sim.aebs_xy)
+    sim.metrics = evaluate_deployment(sim.aebs_xy, sim.ue_xy, sim.tx_power_w, config)
+    return sim.observations().astype(np.float64)
+
+
+def split(config: AeBSConfig, obs_row: np.ndarray) -> dict[str, np.ndarray]:
+    cells = config.sensing_sectors * config.sensing_rings
+    return {
+        "pos": obs_row[:2],
+        "counts": obs_row[2 : 2 + cells].reshape(config.sensing_rings, config.sensing_sectors),
+        "load": obs_row[2 + cells],
+        "rate_share": obs_row[3 + cells],
+        "neighbours": obs_row[4 + cells :].reshape(config.n_aebs - 1, 3),
+    }
+
+
+def test_dimensions_and_ring_edges():
+    assert LOCAL.sensing_ring_edges_m == (25.0, 100.0)
+    assert LOCAL.agent_obs_dim == 2 + 8 + 2 + 3
+    assert LOCAL.state_dim == 4 * 2 + 100  # the UE histogram is part of the state in the local mode
+    paper = LOCAL.replace(obs_mode="paper")
+    assert paper.agent_obs_dim == 4 and paper.state_dim == 8
+
+
+def test_sector_and_ring_boundaries_and_inclusive_sensing_radius():
+    a = np.array([1000.0, 1000.0])
+    # one equal share of UEs is 8 / 2 = 4, so one UE counts 0.25
+    ues = a + np.array(
+        [
+            [0.0, 0.0],  # right under the AeBS: sector 0, ring 0
+            [25.0, 0.0],  # exactly on the inner ring edge: ring 0 (rings are (r_{k-1}, r_k])
+            [0.0, 26.0],  # 90 deg exactly: sector 1, ring 1
+            [-50.0, 0.0],  # 180 deg: sector 2, ring 1
+            [0.0, -100.0],  # 270 deg, exactly at the sensing radius (inclusive): sector 3, ring 1
+            [0.0, -100.001],  # just beyond the sensing radius: not counted
+            [10.0, -1e-9],  # just below the +x axis: sector 3, ring 0
+            [1500.0, 0.0],  # far away
+        ]
+    )
+    obs = observe(LOCAL, [a, [300.0, 300.0]], ues)
+    counts = split(LOCAL, obs[0])["counts"] * 4.0
+    expected = np.zeros((2, 4))
+    expected[0, 0] = 2  # under the AeBS and on the inner edge
+    expected[0, 3] = 1
+    expected[1, 1] = expected[1, 2] = expected[1, 3] = 1
+    np.testing.assert_allclose(counts, expected, atol=1e-12)
+
+
+def test_empty_rings_are_zero_and_counts_match_a_direct_computation():
+    rng = np.random.default_rng(3)
+    config = AeBSConfig(n_aebs=4, n_ues=60, obs_mode="local", sensing_range_m=500.0)
+    aebs = np.array([[400.0, 400.0], [1600.0, 400.0], [1000.0, 1500.0], [40.0, 1900.0]])
+    ues = rng.uniform(0, 2000, size=(60, 2))
+    obs = observe(config, aebs, ues)
+    edges = np.array(config.sensing_ring_edges_m)
+    for i in range(4):
+        direct = np.zeros((config.sensing_rings, config.sensing_sectors))
+        for u in ues:
+            d = u - aebs[i]
+            r = math.hypot(*d)
+            if r > config.sensing_range_m:
+                continue
+            ring = int(np.argmax(r <= edges))
+            sector = int((math.atan2(d[1], d[0]) % (2 * math.pi)) // (2 * math.pi / config.sensing_sectors))
+            direct[ring, sector] += 1
+        got = split(config, obs[i])["counts"] * (60 / 4)
+        np.testing.assert_allclose(got, direct, atol=1e-9)
+    # nobody near the corner AeBS's empty side: its counts sum to the UEs within range
+    within = (np.hypot(*(ues - aebs[3]).T) <= 500.0).sum()
+    assert split(config, obs[3])["counts"].sum() * 15 == pytest.approx(within)
+
+
+def test_load_and_rate_share_are_the_aebs_own():
+    rng = np.random.default_rng(5)
+    config = AeBSConfig(n_aebs=3, n_ues=30, obs_mode="local")
+    aebs = np.array([[500.0, 500.0], [1500.0, 500.0], [1000.0, 1500.0]])
+    ues = rng.uniform(0, 2000, size=(30, 2))
+    obs = observe(config, aebs, ues)
+    env = MultiAeBSParallelEnv(config)
+    env.reset(seed=0)
+    metrics = evaluate_deployment(aebs, ues, env.tx_power_w, config)
+    for i in range(3):
+        parts = split(config, obs[i])
+        assert parts["load"] == pytest.approx(metrics.ues_per_aebs[i] / (30 / 3), rel=1e-6)
+        rate = metrics.ue_rate_bps[metrics.association == i].sum()
+        assert parts["rate_share"] == pytest.approx(3 * rate / metrics.capacity_bps, rel=1e-5)
+        np.testing.assert_allclose(parts["pos"], aebs[i] / 2000.0, rtol=1e-6)
+
+
+def test_neighbours_are_relative_offsets_nearest_first_within_range():
+    config = AeBSConfig(n_aebs=4, n_ues=10, obs_mode="local", obs_range_m=200.0)
+    aebs = np.array([[1000.0, 1000.0], [1000.0, 1150.0], [1100.0, 1000.0], [1200.0, 1000.0]])
+    obs = observe(config, aebs, np.full((10, 2), 100.0))
+    nb = split(config, obs[0])["neighbours"]
+    # agent 0: agent 2 at 100 m, agent 1 at 150 m, agent 3 at exactly 200 m (inclusive)
+    np.testing.assert_allclose(nb, [[0.5, 0.0, 1.0], [0.0, 0.75, 1.0], [1.0, 0.0, 1.0]], atol=1e-6)
+    nb3 = split(config, obs[3])["neighbours"]
+    # agent 3: agent 2 at 100 m, agent 0 at 200 m; agent 1 at sqrt(200^2 + 150^2) = 250 m is out of range
+    np.testing.assert_allclose(nb3, [[-0.5, 0.0, 1.0], [-1.0, 0.0, 1.0], [0.0, 0.0, 0.0]], atol=1e-6)
+
+
+def test_observations_lie_in_the_declared_spaces_and_checkers_pass():
+    config = AeBSConfig(n_aebs=4, n_ues=40, obs_mode="local")
+    par = MultiAeBSParallelEnv(config)
+    parallel_api_test(par, num_cycles=60)
+    check_env(MultiAeBSJointEnv(config), skip_render_check=True)
+    sb3_check_env(MultiAeBSJointEnv(config), warn=False)
+    env = MultiAeBSJointEnv(config)
+    obs, _ = env.reset(seed=1)
+    rng = np.random.default_rng(0)
+    for _ in range(60):
+        assert env.observation_space.contains(obs)
+        obs, _, _, truncated, _ = env.step(rng.uniform(-1, 1, size=8))
+        if truncated:
+            obs, _ = env.reset()
+    # all UEs on one AeBS: its count, load and rate share reach their bound M
+    crowded = observe(config, [[1000, 1000], [100, 100], [1900, 100], [100, 1900]], np.full((40, 2), 1000.0))
+    assert par.observation_space("aebs_0").contains(crowded[0].astype(np.float32))
+    assert split(config, crowded[0])["load"] == pytest.approx(4.0)
+
+
+def test_joint_and_parallel_local_observations_agree():
+    config = AeBSConfig(n_aebs=3, n_ues=20, obs_mode="local")
+    joint, par = MultiAeBSJointEnv(config), MultiAeBSParallelEnv(config)
+    jo, _ = joint.reset(seed=4)
+    po, _ = par.reset(seed=4)
+    agents_obs, state = joint.joint_layout.split_obs(jo)
+    np.testing.assert_array_equal(agents_obs, np.stack([po[a] for a in par.agents]))
+    np.testing.assert_array_equal(state, par.state())
+
+
+@pytest.mark.parametrize(
+    ("field", "value", "error"),
+    [
+        ("obs_mode", "global", ValueError),
+        ("obs_mode", 1, TypeError),
+        ("sensing_range_m", 0.0, ValueError),
+        ("sensing_range_m", -5.0, ValueError),
+        ("sensing_range_m", float("nan"), ValueError),
+        ("sensing_range_m", "far", TypeError),
+        ("sensing_sectors", 0, ValueError),
+        ("sensing_sectors", 65, ValueError),
+        ("sensing_rings", 2.5, TypeError),
+    ],
+)
+def test_bad_local_fields_name_the_field(field, value, error):
+    with pytest.raises(error, match=field):
+        AeBSConfig(**{"obs_mode": "local", field: value})
+
+
+def test_visibility_bits_belong_to_the_paper_mode():
+    with pytest.raises(ValueError, match="obs_visibility_bits"):
+        AeBSConfig(obs_mode="local", obs_visibility_bits=True)
