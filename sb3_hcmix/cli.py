@@ -487,7 +487,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     from sb3_hcmix.utils import set_torch_threads
 
     set_torch_threads(None)  # one torch thread unless SB3_HCMIX_TORCH_THREADS says otherwise
-    from sb3_hcmix.experiments.sweeps import sigterm_as_interrupt
+    from sb3_hcmix.experiments.sweeps import exit_status, sigterm_as_interrupt
 
     parser = build_parser()
     args = parser.parse_args(list(argv) if argv is not None else None)
@@ -495,9 +495,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     previous = sigterm_as_interrupt()  # `kill` cleans up like Ctrl-C: no half-written run under its final name
     try:
         return COMMANDS[args.command](args, sub)
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as exc:
         print(f"\n{PROG}: interrupted; finished runs are kept, rerun the same command to resume", file=sys.stderr)
-        return 130
+        return exit_status(exc)
     finally:
         if previous is not None:
             import signal

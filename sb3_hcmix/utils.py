@@ -46,3 +46,36 @@ def set_torch_threads(n: int | None = 1) -> int:
     if n > 0 and th.get_num_threads() != n:
         th.set_num_threads(n)
     return th.get_num_threads()
+
+
+def exit_with_parent(parent_pid: int, *, grace_s: float = 0.0, poll_s: float = 1.0) -> None:
+    """Make this (worker) process end once ``parent_pid`` is gone, from a daemon thread.
+
+    A parent killed with ``kill -9`` runs no cleanup; its workers would be re-parented, finish their queue and wait
+    forever, and a rerun would then do every run twice. With ``grace_s > 0`` the worker is first sent SIGINT, so
+    that its own interrupt handling removes its temp files, and exits at the latest ``grace_s`` seconds later.
+    """
+    import signal
+    import threading
+    import time
+
+    def parent_gone() -> bool:
+        if os.getppid() != parent_pid:  # re-parented: the parent died
+            return True
+        try:
+            os.kill(parent_pid, 0)
+        except ProcessLookupError:
+            return True
+        except PermissionError:
+            return False
+        return False
+
+    def run() -> None:
+        while not parent_gone():
+            time.sleep(poll_s)
+        if grace_s > 0:
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(grace_s)
+        os._exit(3)
+
+    threading.Thread(target=run, daemon=True, name="exit-with-parent").start()

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -104,7 +105,8 @@ def test_train_evaluate_compare_end_to_end(tmp_path: Path, fast_hp: str, capsys:
     assert main(["evaluate", str(run), "--episodes", "2", "--random-layouts", "20", "--optimizer-budget", "1",
                  "--optimizer-time-limit", "2"]) == 0
     out = capsys.readouterr().out
-    for needle in ("Deployment EE", "Episode EE", "Capacity", "Energy", "k-means", "Optimized", "Normalised score"):
+    for needle in ("Deployment EE", "Episode EE", "Capacity", "Energy", "k-means", "Optimized", "Normalised score",
+                   "Energy-aware flight to k-means: episode EE"):
         assert needle in out, needle
     ev = read_json(run / "evaluation.json")
     assert ev["summary"]["metrics"]["kmeans_ee_mbit_per_j"]["mean"] > 0
@@ -128,7 +130,10 @@ def test_train_evaluate_compare_end_to_end(tmp_path: Path, fast_hp: str, capsys:
         assert (out_dir / name).is_file() and (out_dir / name).stat().st_size > 0, name
     doc = read_json(out_dir / "compare.json")
     assert {r["algo"] for r in doc["rows"]} == {"vdn", "iddpg"}
-    assert {r["reference"] for r in doc["references"]} == {"random", "kmeans", "optimized"}
+    assert {r["reference"] for r in doc["references"]} == {"random", "kmeans", "optimized", "heuristic_kmeans",
+                                                           "heuristic_optimized"}
+    # the heuristic flights carry an episode EE (flight included), the reference the learners' episode EE needs
+    assert all(r["episode_ee_mean"] > 0 for r in doc["references"] if r["reference"] == "heuristic_kmeans")
     header = (out_dir / "compare.csv").read_text().splitlines()[0]
     for col in ("deployment_ee_mean", "deployment_ee_ci95", "episode_ee_mean", "capacity_mean", "energy_mean",
                 "fraction_of_optimized_mean", "normalized_score_mean", "train_wall_s_mean"):
@@ -248,3 +253,73 @@ def test_compare_refuses_an_output_folder_that_is_not_ours(tmp_path: Path, capsy
         assert "--out" in err and "draft.tex" in err
     assert sorted(p.name for p in folder.iterdir()) == ["compare.csv", "draft.tex"]
     assert (folder / "compare.csv").read_text() == "my own table"
+
+
+# ============================================================================================== interrupts
+def _session_pids(sid: int) -> list[int]:
+    """Live (non-zombie) processes of session ``sid`` (the command and everything it started)."""
+    out = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            fields = (entry / "stat").read_text().rsplit(")", 1)[1].split()
+        except (OSError, IndexError):
+            continue
+        if fields[0] != "Z" and int(fields[3]) == sid:  # state, ppid, pgrp, session
+            out.append(int(entry.name))
+    return out
+
+
+def _start_compare_with_two_workers(tmp_path: Path, fast_hp: str) -> tuple[subprocess.Popen, Path]:
+    import os
+
+    out = tmp_path / "cmp"
+    cmd = [sys.executable, "-m", "sb3_hcmix.cli", "compare", "--algos", "vdn", "--seeds", "3", "--timesteps", "3000",
+           "--hyperparams", fast_hp, "--eval-episodes", "1", "--no-optimizer", "--workers", "2", "--out", str(out),
+           "--no-progress", *TINY]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+                            env={**os.environ, "SB3_HCMIX_TORCH_THREADS": "1"})
+    deadline = time.time() + 120
+    while len(list(out.glob("runs/*/*/.seed*.tmp-*"))) < 2:  # both workers are training
+        assert proc.poll() is None, proc.communicate()
+        assert time.time() < deadline, "the workers did not start training in time"
+        time.sleep(0.1)
+    return proc, out
+
+
+def _wait_session_empty(sid: int, timeout_s: float) -> list[int]:
+    deadline = time.time() + timeout_s
+    while (left := _session_pids(sid)) and time.time() < deadline:
+        time.sleep(0.2)
+    return left
+
+
+@pytest.mark.parametrize("signum", [15, 2], ids=["SIGTERM", "SIGINT"])
+def test_compare_with_two_workers_interrupted_exits_cleanly(tmp_path: Path, fast_hp: str, signum: int) -> None:
+    """A signal to the command alone: exit 128 + signum within seconds, no traceback, no process left, no partial
+    run under a final name and no temp directory left behind."""
+    import os
+
+    proc, out = _start_compare_with_two_workers(tmp_path, fast_hp)
+    t0 = time.time()
+    os.kill(proc.pid, signum)
+    _stdout, err = proc.communicate(timeout=60)
+    assert proc.returncode == 128 + signum, err
+    assert time.time() - t0 < 30
+    assert "Traceback" not in err and "Error" not in err, err
+    assert "interrupted" in err
+    assert _wait_session_empty(proc.pid, 15) == []
+    for run in out.glob("runs/*/*/seed*"):
+        assert is_done(run), run
+    assert list(out.glob("runs/*/*/.seed*.tmp-*")) == []
+
+
+def test_compare_workers_die_with_a_killed_parent(tmp_path: Path, fast_hp: str) -> None:
+    import os
+    import signal
+
+    proc, _out = _start_compare_with_two_workers(tmp_path, fast_hp)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.communicate(timeout=30)
+    assert _wait_session_empty(proc.pid, 20) == [], "pool workers outlived their killed parent"

@@ -188,9 +188,11 @@ def run_tune(args: argparse.Namespace) -> int:
     except RuntimeError as exc:
         print(f"sb3-hcmix tune: failed: {exc}", file=sys.stderr)
         return 1
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as exc:
         print("sb3-hcmix tune: interrupted; run the same command again to resume the study", file=sys.stderr)
-        return 130
+        from sb3_hcmix.experiments.sweeps import exit_status
+
+        return exit_status(exc)  # 130 for Ctrl-C, 143 for SIGTERM
     return 0
 
 

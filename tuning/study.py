@@ -38,7 +38,7 @@ import optuna
 from optuna.trial import FrozenTrial, TrialState
 
 from env import AeBSConfig
-from sb3_hcmix.utils import set_torch_threads
+from sb3_hcmix.utils import exit_with_parent, set_torch_threads
 from tuning.objective import Objective, TrialDiverged, TuneSettings
 from tuning.storage import describe_storage, resolve_storage
 
@@ -295,14 +295,7 @@ class _SlotObjective:
 
 def _watch_parent(parent_pid: int) -> None:
     """Exit this worker process when the process that spawned it dies (a killed ``tune`` command)."""
-
-    def run() -> None:
-        while True:
-            time.sleep(1.0)
-            if os.getppid() != parent_pid or not _pid_alive(parent_pid):
-                os._exit(3)
-
-    threading.Thread(target=run, daemon=True, name="tuning-parent-watch").start()
+    exit_with_parent(parent_pid)
 
 
 def run_worker(

@@ -282,6 +282,23 @@ class QueueReport:
 #: Set in a pool worker once it was interrupted: it then refuses the jobs still queued for it, instead of
 #: starting a new run for each of them (the pool's worker loop catches the KeyboardInterrupt and goes on).
 _INTERRUPTED = False
+#: Whether a pool worker is inside a job (an interrupt then cleans the job up; an idle worker just exits).
+_IN_JOB = False
+
+
+class Interrupted(KeyboardInterrupt):
+    """SIGTERM (or another signal) raised as KeyboardInterrupt; the command exits with ``128 + signum``."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(f"signal {signum}")
+        self.signum = signum
+
+
+def exit_status(exc: KeyboardInterrupt) -> int:
+    """The shell's exit status of an interrupt: 130 for Ctrl-C (SIGINT), 143 for SIGTERM."""
+    import signal
+
+    return 128 + int(getattr(exc, "signum", signal.SIGINT))
 
 
 def sigterm_as_interrupt() -> Any:
@@ -295,7 +312,7 @@ def sigterm_as_interrupt() -> Any:
         return None
 
     def handler(signum: int, frame: Any) -> None:
-        raise KeyboardInterrupt(f"signal {signum}")
+        raise Interrupted(signum)
 
     try:
         return signal.signal(signal.SIGTERM, handler)
@@ -303,12 +320,40 @@ def sigterm_as_interrupt() -> Any:
         return None
 
 
+def _worker_signal(signum: int, frame: Any) -> None:
+    """SIGINT / SIGTERM in a pool worker: interrupt the running job once (its cleanup must not be interrupted
+    again: Ctrl-C on a terminal reaches the worker directly *and* through the parent); an idle worker has nothing to
+    clean up and exits quietly (a KeyboardInterrupt in the pool's queue read would print a traceback)."""
+    global _INTERRUPTED
+    if _INTERRUPTED:
+        return
+    if not _IN_JOB:
+        os._exit(128 + signum)
+    _INTERRUPTED = True
+    raise KeyboardInterrupt(f"signal {signum}")
+
+
 def _worker_init() -> None:
-    """Process-pool initializer: one torch thread per worker (2 threads made each op ~10x slower on 2 cores)."""
-    from sb3_hcmix.utils import set_torch_threads
+    """Process-pool initializer: one torch thread per worker (2 threads made each op ~10x slower on 2 cores);
+    interrupts handled by :func:`_worker_signal`; the worker ends with its parent, even after ``kill -9``."""
+    import signal
+
+    from sb3_hcmix.utils import exit_with_parent, set_torch_threads
 
     set_torch_threads(None)
-    sigterm_as_interrupt()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, _worker_signal)
+    exit_with_parent(os.getppid(), grace_s=10.0)
+
+
+@contextlib.contextmanager
+def _in_job():
+    global _IN_JOB
+    _IN_JOB = True
+    try:
+        yield
+    finally:
+        _IN_JOB = False
 
 
 def _run_job_dict(job_dict: dict[str, Any], root: str) -> dict[str, Any]:
@@ -319,7 +364,8 @@ def _run_job_dict(job_dict: dict[str, Any], root: str) -> dict[str, Any]:
     job = job_from_dict(job_dict)
     t0 = time.perf_counter()
     try:
-        result = execute_job(job, root)
+        with _in_job():
+            result = execute_job(job, root)
     except KeyboardInterrupt:
         _INTERRUPTED = True
         raise
@@ -435,8 +481,10 @@ def _interrupt_pool(pool: ProcessPoolExecutor) -> None:
     """
     import signal
 
+    # read before shutdown(), which sets the (private, but stable since Python 3.8) _processes to None
+    procs = list((getattr(pool, "_processes", None) or {}).values())
     pool.shutdown(wait=False, cancel_futures=True)
-    for proc in list(getattr(pool, "_processes", {}).values()):  # private, but stable since Python 3.8
+    for proc in procs:
         with contextlib.suppress(Exception):
             if proc.is_alive():
                 os.kill(proc.pid, signal.SIGINT)
@@ -692,7 +740,15 @@ def storage_worker(job_dicts: Sequence[dict[str, Any]], root: str, storage: str 
 
     Module-level so that it can be the target of a spawned process. Returns counts (ran, failures).
     """
-    _worker_init()
+    from sb3_hcmix.utils import set_torch_threads
+
+    set_torch_threads(None)  # in a pool, _worker_init did the rest; in this process, the CLI's handlers stay
+    with _in_job():  # the whole loop: an interrupt marks the claimed trial failed on the way out
+        return _storage_worker_loop(job_dicts, root, storage, study_name, stale_after_s, poll_s, progress)
+
+
+def _storage_worker_loop(job_dicts: Sequence[dict[str, Any]], root: str, storage: str | None, study_name: str,
+                         stale_after_s: float, poll_s: float, progress: bool | None) -> dict[str, Any]:
     jobs = [job_from_dict(d) for d in job_dicts]
     by_key = {j.key: j for j in jobs}
     root_path = Path(root)
