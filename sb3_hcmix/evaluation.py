@@ -27,7 +27,10 @@ episode (same config, same seeds), the mean EE of random layouts, the k-means EE
 (:mod:`env.references`; cached, the optimizer is slow). The transmit powers are drawn per episode, so the
 references are computed per episode too and compared episode by episode; :func:`score_deployment` then gives each
 episode's deployment EE as a fraction of the optimized EE and the normalised score
-(EE - EE_random) / (EE_kmeans - EE_random).
+(EE - EE_random) / (EE_kmeans - EE_random). Beside the layouts, :func:`reference_scores` flies the energy-aware
+heuristic (:func:`energy_aware_policy`: sites assigned by minimum total distance, straight flight at the speed of least
+propulsion energy per metre) to the k-means and to the optimized sites through :func:`evaluate_deployment_policy`,
+so that the learners' episode EE (flight included) has a reference too.
 
 Models trained behind ``VecNormalize`` are queried on raw observations: wrap them in a callable that normalises.
 
@@ -377,6 +380,27 @@ def fly_to_layout_policy(target_xy: Any) -> Callable[[np.ndarray, Any], np.ndarr
     return policy
 
 
+def energy_aware_policy(sites_xy: Any, speed_mps: float | None = None) -> Callable[[np.ndarray, Any], np.ndarray]:
+    """A callable policy for the energy-aware heuristic reference (:class:`env.references.EnergyAwareController`).
+
+    At every episode start (env step 0) it assigns the AeBSs to ``sites_xy`` (M, 2) m by minimum total distance
+    from the env's initial positions, then flies each straight to its site at ``speed_mps`` (default: the speed of
+    least propulsion energy per metre, :func:`env.references.min_energy_speed_mps`) and hovers there. Works with
+    both envs (it reads ``env.aebs_xy`` and the step counter); an AeBS still en route at ``max_steps`` ends there.
+    """
+    state: dict[str, refs.EnergyAwareController] = {}
+
+    def policy(observation: np.ndarray, env: Any) -> np.ndarray:
+        controller = state.get("controller")
+        if controller is None or controller.config != env.config:
+            controller = state["controller"] = refs.EnergyAwareController(sites_xy, env.config, speed_mps)
+        if env.sim.t == 0 or controller.targets_xy is None:  # a new episode: assign from its initial layout
+            controller.reset(env.aebs_xy)
+        return controller.actions(env.aebs_xy)
+
+    return policy
+
+
 # ============================================================================================== references
 @dataclass(frozen=True)
 class ReferenceScores:
@@ -393,11 +417,21 @@ class ReferenceScores:
     optimizer_budget: int | None
     optimizer_time_limit_s: float | None
     optimizer_timed_out: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))  #: (n,)
+    #: (n,) energy-aware heuristic flying to the k-means sites (:func:`energy_aware_policy`): mean per-step EE of
+    #: the episode, flight power included (as ``EvaluationResult.episode_ee_mbit_per_j``) ...
+    heuristic_kmeans_episode_ee_mbit_per_j: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    #: (n,) ... and the hover EE of where it ended (as ``EvaluationResult.deployment_ee_mbit_per_j``)
+    heuristic_kmeans_deployment_ee_mbit_per_j: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    #: (n,) the same heuristic flying to the optimized sites; NaN when the optimizer was skipped
+    heuristic_optimized_episode_ee_mbit_per_j: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    heuristic_optimized_deployment_ee_mbit_per_j: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
     def summary(self, confidence: float = 0.95) -> dict[str, MetricSummary]:
         return {
             name: mean_confidence_interval(getattr(self, name), confidence)
-            for name in ("random_ee_mbit_per_j", "kmeans_ee_mbit_per_j", "optimized_ee_mbit_per_j")
+            for name in ("random_ee_mbit_per_j", "kmeans_ee_mbit_per_j", "optimized_ee_mbit_per_j",
+                         "heuristic_kmeans_episode_ee_mbit_per_j", "heuristic_kmeans_deployment_ee_mbit_per_j",
+                         "heuristic_optimized_episode_ee_mbit_per_j", "heuristic_optimized_deployment_ee_mbit_per_j")
         }
 
 
@@ -419,12 +453,15 @@ def _episode_references(
     n_random_layouts: int,
     optimizer_budget: int | None,
     optimizer_time_limit_s: float | None,
-) -> tuple[float, float, float, np.ndarray, np.ndarray, bool]:
-    """(random EE, k-means EE, optimized EE in bit/J, k-means layout, optimized layout, timed out) of one episode.
+) -> tuple[float, float, float, np.ndarray, np.ndarray, bool, float, float, float, float]:
+    """(random EE, k-means EE, optimized EE in bit/J, k-means layout, optimized layout, timed out, then the
+    heuristic's episode EE and deployment EE in Mbit/J to the k-means sites, then to the optimized sites) of one
+    episode.
 
     Cached per argument tuple (``AeBSConfig`` is frozen, hence hashable): the optimizer costs seconds per episode.
     The three references draw from independent streams, so changing the optimizer budget leaves the random and
-    k-means numbers unchanged.
+    k-means numbers unchanged. The heuristic is deterministic (no stream): it flies the episode itself, through
+    :func:`evaluate_deployment_policy` with the episode's seed, as the learners are scored.
     """
     ue_xy, tx_power_w = _episode_state(config, episode_seed)
     rng_random, rng_kmeans, rng_opt = (
@@ -440,9 +477,17 @@ def _episode_references(
             ue_xy, tx_power_w, config, rng_opt, budget=optimizer_budget, time_limit_s=optimizer_time_limit_s
         )
         opt_xy, opt_ee, timed_out = res.layout, float(res.energy_efficiency), bool(res.timed_out)
+    heuristic_kmeans = _heuristic_episode(config, episode_seed, kmeans_xy)
+    heuristic_opt = (math.nan, math.nan) if optimizer_budget is None else _heuristic_episode(config, episode_seed, opt_xy)
     for arr in (kmeans_xy, opt_xy):
         arr.setflags(write=False)  # cached: callers must not mutate
-    return float(random_ee), kmeans_ee, opt_ee, kmeans_xy, opt_xy, timed_out
+    return (float(random_ee), kmeans_ee, opt_ee, kmeans_xy, opt_xy, timed_out) + heuristic_kmeans + heuristic_opt
+
+
+def _heuristic_episode(config: AeBSConfig, episode_seed: int, sites_xy: np.ndarray) -> tuple[float, float]:
+    """(episode EE, deployment EE) in Mbit/J of :func:`energy_aware_policy` to ``sites_xy`` in one episode."""
+    result = evaluate_deployment_policy(energy_aware_policy(sites_xy), config, n_episodes=1, seed=episode_seed)
+    return float(result.episode_ee_mbit_per_j[0]), float(result.deployment_ee_mbit_per_j[0])
 
 
 def reference_scores(
@@ -471,7 +516,8 @@ def reference_scores(
             optimized EE depend on machine speed; ``optimizer_timed_out`` says when it did.
 
     Returns:
-        :class:`ReferenceScores` (EE in Mbit/J).
+        :class:`ReferenceScores` (EE in Mbit/J), with the episode and deployment EE of the energy-aware heuristic
+        flying each episode to its k-means and optimized sites (NaN for the optimized ones when skipped).
     """
     if not isinstance(config, AeBSConfig):
         raise TypeError(f"config must be an AeBSConfig, got {type(config).__name__}")
@@ -498,6 +544,10 @@ def reference_scores(
         optimizer_budget=budget,
         optimizer_time_limit_s=limit,
         optimizer_timed_out=np.array([r[5] for r in rows], dtype=bool),
+        heuristic_kmeans_episode_ee_mbit_per_j=np.array([r[6] for r in rows]),
+        heuristic_kmeans_deployment_ee_mbit_per_j=np.array([r[7] for r in rows]),
+        heuristic_optimized_episode_ee_mbit_per_j=np.array([r[8] for r in rows]),
+        heuristic_optimized_deployment_ee_mbit_per_j=np.array([r[9] for r in rows]),
     )
 
 

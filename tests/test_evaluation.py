@@ -13,11 +13,13 @@ from stable_baselines3 import DDPG
 
 from env import AeBSConfig, MultiAeBSJointEnv, MultiAeBSParallelEnv
 from env.physics import evaluate_deployment
+from env.references import assign_sites, min_energy_speed_mps
 from sb3_hcmix.evaluation import (
     METRIC_NAMES,
     EvaluationResult,
     _episode_references,
     detect_interface,
+    energy_aware_policy,
     evaluate_deployment_policy,
     fly_to_layout_policy,
     hover_policy,
@@ -219,3 +221,83 @@ def test_scores_need_matching_episodes():
     other: EvaluationResult = evaluate_deployment_policy(hover_policy, CFG.replace(n_ues=21), n_episodes=2)
     with pytest.raises(ValueError, match="config"):
         score_deployment(other, refs)
+
+
+# ============================================================================================== energy-aware heuristic
+#: Small enough that every flight at the min-energy speed (~18 m/s) arrives: diagonal 424 m, 24 steps < 40.
+HEURISTIC_CFG = CFG.replace(area_m=300.0, max_steps=40)
+
+
+def test_energy_aware_policy_flies_at_the_min_energy_speed_then_hovers_on_the_sites():
+    sites = np.array([[50.0, 50.0], [250.0, 60.0], [150.0, 260.0]])
+    policy = energy_aware_policy(sites)
+    v_step_m = min_energy_speed_mps(HEURISTIC_CFG) * HEURISTIC_CFG.dt_s
+    env = MultiAeBSJointEnv(HEURISTIC_CFG)
+    for seed in (0, 1):  # the same policy object re-assigns at the second reset
+        obs, _ = env.reset(seed=seed)
+        targets = sites[assign_sites(env.aebs_xy, sites)]
+        done = False
+        while not done:
+            before = env.aebs_xy.copy()
+            left_m = np.linalg.norm(targets - before, axis=1)
+            obs, _, term, trunc, info = env.step(policy(obs, env))
+            done = term or trunc
+            assert info["collisions"] == 0
+            speed_mps = np.linalg.norm(env.aebs_xy - before, axis=1) / HEURISTIC_CFG.dt_s
+            np.testing.assert_allclose(speed_mps * HEURISTIC_CFG.dt_s, np.minimum(v_step_m, left_m), atol=1e-9)
+        np.testing.assert_allclose(env.aebs_xy, targets, atol=1e-6)
+        assert info["mean_speed_mps"] == 0.0  # hovering at the end
+    result = evaluate_deployment_policy(energy_aware_policy(sites), HEURISTIC_CFG, n_episodes=2)
+    for k in range(2):
+        np.testing.assert_allclose(result.final_layouts[k],
+                                   sites[assign_sites(result.initial_layouts[k], sites)], atol=1e-6)
+    # hovering on the sites at the end: the deployment EE is the sites' hover EE
+    expected = [hover_ee_mbit_per_j(result.final_layouts[k], result.ue_xy[k], result.tx_power_w[k], HEURISTIC_CFG)
+                for k in range(2)]
+    np.testing.assert_allclose(result.deployment_ee_mbit_per_j, expected, rtol=1e-12)
+
+
+def test_reference_scores_report_the_heuristic_flights_on_the_same_episodes():
+    refs = reference_scores(HEURISTIC_CFG, seed=3, n_episodes=2, **CHEAP_REFS)
+    for sites_name, layouts in (("kmeans", refs.kmeans_layouts), ("optimized", refs.optimized_layouts)):
+        episode = getattr(refs, f"heuristic_{sites_name}_episode_ee_mbit_per_j")
+        deployment = getattr(refs, f"heuristic_{sites_name}_deployment_ee_mbit_per_j")
+        for k, seed in enumerate((3, 4)):
+            run = evaluate_deployment_policy(energy_aware_policy(layouts[k]), HEURISTIC_CFG, n_episodes=1, seed=seed)
+            assert episode[k] == run.episode_ee_mbit_per_j[0]
+            assert deployment[k] == run.deployment_ee_mbit_per_j[0]
+            # every flight arrives in this small area: the deployment EE is that of the sites as assigned (each
+            # AeBS keeps its own transmit power, so a permutation of the layout need not score the layout's EE)
+            assigned = layouts[k][assign_sites(run.initial_layouts[0], layouts[k])]
+            expected = hover_ee_mbit_per_j(assigned, run.ue_xy[0], run.tx_power_w[0], HEURISTIC_CFG)
+            assert deployment[k] == pytest.approx(expected, rel=1e-9)
+    assert np.all(refs.heuristic_kmeans_episode_ee_mbit_per_j < refs.heuristic_kmeans_deployment_ee_mbit_per_j)
+    assert "heuristic_kmeans_episode_ee_mbit_per_j" in refs.summary()
+    skipped = reference_scores(HEURISTIC_CFG, seed=3, n_episodes=2, n_random_layouts=50, optimizer_budget=None)
+    assert np.isnan(skipped.heuristic_optimized_episode_ee_mbit_per_j).all()
+    assert np.isnan(skipped.heuristic_optimized_deployment_ee_mbit_per_j).all()
+    np.testing.assert_array_equal(skipped.heuristic_kmeans_episode_ee_mbit_per_j,
+                                  refs.heuristic_kmeans_episode_ee_mbit_per_j)
+
+
+def test_heuristic_episode_ee_on_the_default_config():
+    """Measured on the default config, the 10 evaluation episodes of the CLI (reset seeds 100000-100009):
+    min-energy flight to the assigned k-means sites 2.91 Mbit/J, fly_to_layout_policy at full speed in index order
+    2.46, full speed to the assigned sites 3.11 (docs/DESIGN.md). The assignment is what beats index order; the
+    min-energy speed does not maximise the episode EE (the capacity en route matters more than the flight power)."""
+    config = AeBSConfig()
+    seed = 100_000
+    refs = reference_scores(config, seed=seed, n_episodes=10, n_random_layouts=20, optimizer_budget=None)
+    heuristic = refs.heuristic_kmeans_episode_ee_mbit_per_j
+    index_order, assigned_full_speed = [], []
+    env = MultiAeBSJointEnv(config)
+    for k in range(10):
+        sites = refs.kmeans_layouts[k]
+        run = evaluate_deployment_policy(fly_to_layout_policy(sites), config, n_episodes=1, seed=seed + k)
+        index_order.append(run.episode_ee_mbit_per_j[0])
+        env.reset(seed=seed + k)
+        targets = sites[assign_sites(env.aebs_xy, sites)]
+        run = evaluate_deployment_policy(fly_to_layout_policy(targets), config, n_episodes=1, seed=seed + k)
+        assigned_full_speed.append(run.episode_ee_mbit_per_j[0])
+    assert np.mean(heuristic) > np.mean(index_order)
+    assert np.mean(assigned_full_speed) > np.mean(heuristic)

@@ -290,7 +290,8 @@ def test_two_commands_share_one_sweep_without_shared_filesystem(tmp_path: Path) 
     for i in (0, 1):
         doc = read_json(tmp_path / f"machine{i}" / "compare.json")
         assert sorted((r["algo"], r["n_seeds"]) for r in doc["rows"]) == [("ddpg", 2), ("vdn", 2)]
-        assert {r["reference"] for r in doc["references"]} == {"random", "kmeans", "optimized"}
+        assert {r["reference"] for r in doc["references"]} == {"random", "kmeans", "optimized", "heuristic_kmeans",
+                                                               "heuristic_optimized"}
 
 
 def test_completed_results_feed_collect_results(tmp_path: Path) -> None:

@@ -2,18 +2,25 @@
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pytest
 
 from env.config import AeBSConfig
-from env.physics import evaluate_deployment
+from env.physics import evaluate_deployment, propulsion_power
 from env.references import (
+    EnergyAwareController,
     OptimizationResult,
     _MoveEvaluator,
+    assign_sites,
     kmeans_layout,
+    max_speed_mps,
     mean_random_ee,
+    min_energy_speed_mps,
     optimize_layout,
     optimized_layout,
+    propulsion_energy_per_m,
     random_layout,
     random_layouts,
     sample_tx_power,
@@ -276,3 +283,110 @@ def test_default_budget_reaches_the_spec_ratio_over_random() -> None:
         assert res.cpu_time_s <= 60.0 and not res.timed_out
         ratios.append(res.energy_efficiency / mean_random_ee(ue, tx, DEFAULT, [seed, 2], n_layouts=500))
     assert np.mean(ratios) >= 3.8, ratios
+
+
+# ---------------------------------------------------------------------------------------------- energy-aware heuristic
+@pytest.mark.parametrize(
+    "config",
+    [DEFAULT, DEFAULT.replace(dt_s=2.0), DEFAULT.replace(mean_induced_speed_mps=8.0, fuselage_drag_ratio=1.2)],
+    ids=["default", "dt2", "other-rotor"],
+)
+def test_min_energy_speed_is_the_argmin_of_energy_per_metre(config: AeBSConfig) -> None:
+    v_max = max_speed_mps(config)
+    assert v_max == config.max_step_m / config.dt_s
+    grid = np.linspace(1e-3, v_max, 1_000_001)  # spacing 1e-4 v_max
+    energy = propulsion_power(grid, config) / grid
+    v_star = min_energy_speed_mps(config)
+    assert 0.0 < v_star < v_max
+    assert abs(v_star - grid[np.argmin(energy)]) <= 2 * (grid[1] - grid[0])
+    # the refined minimum is at least as low as the best grid point (to rounding)
+    assert float(propulsion_energy_per_m(v_star, config)) <= energy.min() * (1 + 1e-12)
+    np.testing.assert_allclose(propulsion_energy_per_m(grid[:5], config), energy[:5], rtol=0.0)
+
+
+def test_min_energy_speed_of_the_default_config_and_the_speed_cap() -> None:
+    # Measured with the dense-grid check above: P(V)/V is least at ~18.05 m/s (10.33 J/m; hover is 122.8 W).
+    assert min_energy_speed_mps(DEFAULT) == pytest.approx(18.046, abs=1e-3)
+    # A cap below the unconstrained minimum: P(V)/V still falls at the cap, so the cap is the answer.
+    slow = DEFAULT.replace(max_step_m=10.0)
+    assert min_energy_speed_mps(slow) == max_speed_mps(slow) == 10.0
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_assign_sites_is_the_minimum_total_distance_assignment(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    start, sites = rng.uniform(0.0, 2000.0, (2, 4, 2))
+    dist = np.linalg.norm(start[:, None] - sites[None], axis=-1)
+    brute = min(itertools.permutations(range(4)), key=lambda p: dist[np.arange(4), list(p)].sum())
+    got = assign_sites(start, sites)
+    assert sorted(got.tolist()) == [0, 1, 2, 3]
+    assert got.tolist() == list(brute)  # continuous random points: the optimum is unique
+    assert dist[np.arange(4), got].sum() == pytest.approx(dist[np.arange(4), list(brute)].sum(), rel=1e-12)
+
+
+def test_controller_flies_straight_at_the_min_energy_speed_then_hovers() -> None:
+    config = AeBSConfig(n_aebs=4, n_ues=10)
+    rng = np.random.default_rng(7)
+    start = rng.uniform(0.0, 2000.0, (4, 2))
+    sites = rng.uniform(0.0, 2000.0, (4, 2))
+    sites[0] = start[2] + [5.0, 0.0]  # one AeBS arrives within the first step: that step is capped at 5 m
+    ctrl = EnergyAwareController(sites, config)
+    targets = ctrl.reset(start)
+    np.testing.assert_array_equal(targets, sites[assign_sites(start, sites)])
+    v_step_m = min_energy_speed_mps(config) * config.dt_s
+    pos = start.copy()
+    arrived_at = np.full(4, -1)
+    for t in range(200):
+        left_m = np.linalg.norm(targets - pos, axis=1)
+        action = ctrl.actions(pos)
+        assert np.all(np.abs(action) <= 1.0)
+        move = action * config.max_step_m  # what the env makes of the action (no clip, no collision here)
+        np.testing.assert_allclose(move, ctrl.displacement_m(pos), rtol=1e-12, atol=1e-12)
+        step_m = np.linalg.norm(move, axis=1)
+        np.testing.assert_allclose(step_m, np.minimum(v_step_m, left_m), rtol=1e-9, atol=1e-9)
+        flying = left_m > 1e-6
+        # straight line: every move points at the target
+        cos = np.einsum("ij,ij->i", move[flying], (targets - pos)[flying]) / (step_m[flying] * left_m[flying])
+        np.testing.assert_allclose(cos, 1.0, atol=1e-12)
+        pos = pos + move
+        newly = (np.linalg.norm(targets - pos, axis=1) <= 1e-6) & (arrived_at < 0)
+        arrived_at[newly] = t
+        if np.all(arrived_at >= 0) and t > arrived_at.max() + 3:
+            break
+    np.testing.assert_allclose(pos, targets, atol=1e-6)
+    expected_steps = np.ceil(np.linalg.norm(targets - start, axis=1) / v_step_m - 1e-9) - 1
+    np.testing.assert_array_equal(arrived_at, expected_steps)
+    np.testing.assert_array_equal(ctrl.actions(pos), 0.0)  # hovering
+    # an explicit speed is used as given
+    fast = EnergyAwareController(sites, config, speed_mps=100.0)
+    fast.reset(start)
+    np.testing.assert_allclose(np.linalg.norm(fast.displacement_m(start), axis=1),
+                               np.minimum(100.0, np.linalg.norm(targets - start, axis=1)), rtol=1e-12)
+
+
+def test_heuristic_bad_inputs_raise_naming_the_parameter() -> None:
+    config = AeBSConfig(n_aebs=3, n_ues=10)
+    sites = np.array([[100.0, 100.0], [500.0, 500.0], [900.0, 100.0]])
+    for bad in (sites[:2], sites[:, :1], np.where(sites == 500.0, np.nan, sites)):
+        with pytest.raises(ValueError, match="sites_xy"):
+            EnergyAwareController(bad, config)
+        with pytest.raises(ValueError, match="sites_xy"):
+            assign_sites(sites, bad)
+    for speed in (0.0, -1.0, 100.5, float("nan"), float("inf"), "18", True):
+        with pytest.raises(ValueError, match="speed_mps"):
+            EnergyAwareController(sites, config, speed_mps=speed)  # type: ignore[arg-type]
+    with pytest.raises(TypeError, match="config"):
+        EnergyAwareController(sites, {"n_aebs": 3})  # type: ignore[arg-type]
+    with pytest.raises(TypeError, match="config"):
+        min_energy_speed_mps(None)  # type: ignore[arg-type]
+    ctrl = EnergyAwareController(sites, config)
+    with pytest.raises(RuntimeError, match="reset"):
+        ctrl.actions(sites)
+    with pytest.raises(ValueError, match="aebs_xy"):
+        ctrl.reset(sites[:2])
+    ctrl.reset(sites)
+    with pytest.raises(ValueError, match="aebs_xy"):
+        ctrl.actions(np.zeros((3, 3)))
+    for speed in (0.0, -2.0, np.nan):
+        with pytest.raises(ValueError, match="speed_mps"):
+            propulsion_energy_per_m(speed, config)

@@ -38,6 +38,13 @@ _ROWS = (
     ("final_power_w", "Energy, final step", "J/step", "{:,.0f}"),
     ("collisions", "Collisions per episode", "", "{:.1f}"),
 )
+#: The energy-aware heuristic references (``sb3_hcmix.evaluation.energy_aware_policy``): key, label.
+_HEURISTIC_ROWS = (
+    ("heuristic_kmeans_episode_ee_mbit_per_j", "Energy-aware flight to k-means: episode EE (reference)"),
+    ("heuristic_kmeans_deployment_ee_mbit_per_j", "Energy-aware flight to k-means: deployment EE (reference)"),
+    ("heuristic_optimized_episode_ee_mbit_per_j", "Energy-aware flight to optimized: episode EE (reference)"),
+    ("heuristic_optimized_deployment_ee_mbit_per_j", "Energy-aware flight to optimized: deployment EE (reference)"),
+)
 
 
 def _root_of(run_dir: Path, spec: TrainSpec) -> Path:
@@ -92,7 +99,9 @@ def evaluate_run_dir(
         s = mean_confidence_interval(getattr(result, key))
         summary["metrics"][key] = {"mean": s.mean, "ci95": s.half_width}
     for key, values in (("random_ee_mbit_per_j", rnd), ("kmeans_ee_mbit_per_j", km), ("optimized_ee_mbit_per_j", opt),
-                        ("fraction_of_optimized", frac), ("normalized_score", norm)):
+                        ("fraction_of_optimized", frac), ("normalized_score", norm),
+                        # absent from a reference file written before the heuristic existed: NaN ("-")
+                        *((key, arr(key) if key in refs else np.full(n, np.nan)) for key, _ in _HEURISTIC_ROWS)):
         if np.all(np.isfinite(values)):
             s = mean_confidence_interval(values)
             summary["metrics"][key] = {"mean": s.mean, "ci95": s.half_width}
@@ -123,6 +132,7 @@ def print_evaluation(doc: dict[str, Any], file: Any = None) -> None:
         ["Random layout EE (reference)", cell("random_ee_mbit_per_j", "{:.3f}"), "Mbit/J"],
         ["k-means layout EE (reference)", cell("kmeans_ee_mbit_per_j", "{:.3f}"), "Mbit/J"],
         ["Optimized layout EE (reference)", cell("optimized_ee_mbit_per_j", "{:.3f}"), "Mbit/J"],
+        *([label, cell(key, "{:.3f}"), "Mbit/J"] for key, label in _HEURISTIC_ROWS),
         ["Fraction of optimized", cell("fraction_of_optimized", "{:.1%}"), ""],
         ["Normalised score (0 random, 1 k-means)", cell("normalized_score", "{:.2f}"), ""],
     ]

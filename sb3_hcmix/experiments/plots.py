@@ -60,7 +60,10 @@ def _finite(x: Any) -> bool:
 
 
 def _ref_values(ref_rows: Sequence[Mapping[str, Any]]) -> dict[str, float]:
-    return {r["reference"]: r["deployment_ee_mean"] for r in ref_rows if _finite(r["deployment_ee_mean"])}
+    # The three layouts only: the heuristic flights are reported in the tables, and two more lines would crowd
+    # the curves.
+    return {r["reference"]: r["deployment_ee_mean"] for r in ref_rows
+            if r["reference"] in REF_STYLE and _finite(r["deployment_ee_mean"])}
 
 
 def plot_learning_curves(rows: Sequence[Mapping[str, Any]], ref_rows: Sequence[Mapping[str, Any]],

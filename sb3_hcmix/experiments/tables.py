@@ -48,6 +48,11 @@ _EVAL_KEYS = {
     "final_capacity": "final_capacity_mbps",
     "final_energy": "final_power_w",
 }
+#: The energy-aware heuristic references (``sb3_hcmix.evaluation.energy_aware_policy``): reference name -> prefix of
+#: its ``*_episode_ee_mbit_per_j`` / ``*_deployment_ee_mbit_per_j`` fields in a reference file.
+HEURISTIC_REFERENCES = {"heuristic_kmeans": "heuristic_kmeans", "heuristic_optimized": "heuristic_optimized"}
+#: How the console names a reference (default: its name).
+REFERENCE_LABELS = {"heuristic_kmeans": "heuristic→kmeans", "heuristic_optimized": "heuristic→optimized"}
 
 
 def _arr(values: Any) -> np.ndarray:
@@ -96,7 +101,9 @@ def aggregate(
     Returns:
         (algorithm rows, reference rows). Each algorithm row has ``setting``, ``config`` (dict), ``algo``, ``name``,
         ``n_seeds``, ``seeds``, ``ci_over`` and ``<metric>_mean`` / ``<metric>_ci95`` for every metric of
-        :data:`METRICS`; reference rows have ``reference`` (random / kmeans / optimized) and ``deployment_ee_*``.
+        :data:`METRICS`; reference rows have ``reference`` (random / kmeans / optimized) and ``deployment_ee_*``,
+        then, where the reference file has them, the heuristic flights of :data:`HEURISTIC_REFERENCES` with
+        ``deployment_ee_*`` and ``episode_ee_*`` (flight included, like the learners' episode EE).
     """
     groups: dict[tuple[str, str], list[TrainSpec]] = {}
     configs: dict[str, dict[str, Any]] = {}
@@ -152,6 +159,17 @@ def aggregate(
                              "config_desc": describe_config(ref_spec.config), "reference": ref_name,
                              "deployment_ee_mean": mean, "deployment_ee_ci95": half,
                              "n_episodes": len(refs[key])})
+        for ref_name, prefix in HEURISTIC_REFERENCES.items():
+            dep_key, ep_key = f"{prefix}_deployment_ee_mbit_per_j", f"{prefix}_episode_ee_mbit_per_j"
+            if dep_key not in refs or ep_key not in refs:
+                continue  # a reference file from before the heuristic existed: delete it to recompute
+            mean, half = _ci(_arr(refs[dep_key]))
+            ep_mean, ep_half = _ci(_arr(refs[ep_key]))
+            ref_rows.append({"setting": setting, "config": ref_spec.config,
+                             "config_desc": describe_config(ref_spec.config), "reference": ref_name,
+                             "deployment_ee_mean": mean, "deployment_ee_ci95": half,
+                             "episode_ee_mean": ep_mean, "episode_ee_ci95": ep_half,
+                             "n_episodes": len(refs[dep_key])})
     return rows, ref_rows
 
 
@@ -230,8 +248,10 @@ def print_table(rows: Sequence[Mapping[str, Any]], ref_rows: Sequence[Mapping[st
                 cells.append(fmt(r[f"{name}_mean"], r[f"{name}_ci95"], pattern))
         body.append(cells)
     for r in ref_rows:
-        cells = [f"reference: {r['reference']}", "-", fmt(r["deployment_ee_mean"], r["deployment_ee_ci95"], "{:.3f}")]
-        cells += ["-"] * (len(headers) - len(cells))
+        cells = [f"reference: {REFERENCE_LABELS.get(r['reference'], r['reference'])}", "-"]
+        for name, _, pattern in METRICS:  # the columns a reference row has (deployment EE; episode EE for flights)
+            if name in CONSOLE_COLUMNS:
+                cells.append(fmt(r[f"{name}_mean"], r.get(f"{name}_ci95"), pattern) if f"{name}_mean" in r else "-")
         body.append(cells)
     note = ("mean ± 95% CI over seeds" if all(r["ci_over"] == "seeds" for r in rows)
             else "mean ± 95% CI (over episodes where only one seed)")
@@ -241,7 +261,7 @@ def print_table(rows: Sequence[Mapping[str, Any]], ref_rows: Sequence[Mapping[st
 
         table = Table(title=title, caption=note, show_lines=False)
         for i, h in enumerate(headers):
-            table.add_column(h, justify="left" if i == 0 else "right")
+            table.add_column(h, justify="left" if i == 0 else "right", no_wrap=i == 0)
         for cells in body:
             table.add_row(*cells)
         # a pipe or log file gets a fixed wide layout instead of rich's 80 columns, which would wrap every cell
