@@ -211,6 +211,9 @@ def add_experiment_options(parser: argparse.ArgumentParser, command: str) -> Non
                         "directories are written under --out of the machine that ran them (use a shared "
                         "filesystem to collect the models; metrics also go into the storage, so every machine's "
                         "table is complete)")
+    w.add_argument("--storage-env", default=None, metavar="VAR",
+                   help="read the password of the --storage URL from environment variable VAR (a password in the "
+                        "URL is visible to every user in `ps`); PostgreSQL's drivers also read PGPASSWORD")
     w.add_argument("--study-name", default=None, help="study name in --storage (default: derived from the sweep)")
     w.add_argument("--stale-after", dest="stale_after_s", type=positive_float, default=600.0, metavar="SECONDS",
                    help="--storage: a running run without heartbeat for this long counts as dead and is redone")
@@ -426,11 +429,19 @@ def _experiment_options(args: argparse.Namespace, parser: argparse.ArgumentParse
                 resolve_hyperparams(algo, args.hyperparams)
             except (ValueError, FileNotFoundError) as exc:
                 parser.error(f"argument --hyperparams: {exc}")
-    if args.storage is not None:
-        _check_storage(args.storage, parser)
+    storage = args.storage
+    if args.storage_env is not None:
+        from tuning.storage import with_password_from_env
+
+        try:
+            storage = with_password_from_env(storage, args.storage_env)
+        except ValueError as exc:
+            parser.error(f"argument --storage-env: {exc}")
+    if storage is not None:
+        _check_storage(storage, parser)
     return ExperimentOptions(preset=args.preset, algos=algos, seeds=args.seeds, timesteps=args.timesteps,
                              config=overrides, hyperparams=args.hyperparams, eval_episodes=args.eval_episodes,
-                             optimizer=args.optimizer, workers=args.workers, storage=args.storage,
+                             optimizer=args.optimizer, workers=args.workers, storage=storage,
                              study_name=args.study_name, out=args.out, progress=args.progress,
                              stale_after_s=args.stale_after_s)
 

@@ -323,3 +323,11 @@ def test_compare_workers_die_with_a_killed_parent(tmp_path: Path, fast_hp: str) 
     os.kill(proc.pid, signal.SIGKILL)
     proc.communicate(timeout=30)
     assert _wait_session_empty(proc.pid, 20) == [], "pool workers outlived their killed parent"
+
+
+def test_compare_storage_env_names_the_missing_variable(monkeypatch: pytest.MonkeyPatch,
+                                                        capsys: pytest.CaptureFixture[str]) -> None:
+    monkeypatch.delenv("SB3_TEST_NO_SUCH_VAR", raising=False)
+    assert _exit_code(["compare", "--storage", "postgresql://u@h/db", "--storage-env", "SB3_TEST_NO_SUCH_VAR"]) == 2
+    err = capsys.readouterr().err
+    assert "--storage-env" in err and "SB3_TEST_NO_SUCH_VAR" in err and "Traceback" not in err

@@ -365,3 +365,37 @@ def test_storage_file_that_is_not_ours_is_refused_untouched(tmp_path, name):
     with pytest.raises(ValueError, match="left untouched"):
         resolve_storage(str(path), tmp_path / "unused.journal")
     assert path.read_text() == "my thesis\n"
+
+
+@pytest.mark.parametrize(("url", "secret"), [
+    ("postgresql://h/db?user=u&password=X9secret", "X9secret"),
+    ("postgresql://u:S3/cr3t@h/db", "cr3t"),
+    ("postgresql://u:p@ss@h/db", "ss@"),
+    ("postgresql://u:pw9secret@h/db?sslpassword=Y9secret", "9secret"),
+])
+def test_redact_hides_every_password_form(url, secret):
+    shown = redact(url)
+    assert secret not in shown and "***" in shown and shown.startswith("postgresql://")
+    assert "@h/db" in shown or "//h/db" in shown  # the rest stays readable
+
+
+def test_storage_errors_never_quote_the_password():
+    # port 1 on loopback: refused at once; the driver's message must not carry the password out
+    with pytest.raises(ValueError) as exc:
+        resolve_storage("postgresql://u:S3/cr3t@127.0.0.1:1/db?connect_timeout=2", "unused.journal")
+    assert "cr3t" not in str(exc.value) and "cannot open storage" in str(exc.value)
+    assert exc.value.__cause__ is None and exc.value.__suppress_context__
+
+
+def test_password_from_the_environment(monkeypatch, capsys):
+    from tuning.storage import parse_url, with_password_from_env
+
+    monkeypatch.setenv("SB3_TEST_DB_PASSWORD", "a/b@c")
+    url = with_password_from_env("postgresql://u@h/db", "SB3_TEST_DB_PASSWORD")
+    assert parse_url(url).password == "a/b@c" and "a/b@c" not in redact(url)
+    with pytest.raises(ValueError, match="already holds a password"):
+        with_password_from_env("postgresql://u:x@h/db", "SB3_TEST_DB_PASSWORD")
+    monkeypatch.delenv("SB3_TEST_DB_PASSWORD")
+    assert tune_main(["--algo", "vdn", "--trials", "1", "--storage", "postgresql://u@h/db",
+                      "--storage-env", "SB3_TEST_DB_PASSWORD"]) == 2
+    assert "SB3_TEST_DB_PASSWORD is not set" in capsys.readouterr().err

@@ -77,6 +77,9 @@ def add_tune_arguments(parser: argparse.ArgumentParser) -> None:
     _add(g, "--storage", default=None, metavar="URL_OR_PATH",
          help="Optuna storage: a database URL (postgresql://, mysql://, sqlite:///) shared by several machines, or "
               "a .journal/.log (journal) or .db (SQLite) file; default: <run-dir>/<study>/study.journal")
+    _add(g, "--storage-env", default=None, metavar="VAR",
+         help="read the password of the --storage URL from environment variable VAR (not visible in `ps`); "
+              "PostgreSQL's drivers also read PGPASSWORD")
     _add(g, "--study", default=None, metavar="NAME", help="study name (default <algo>-default / <algo>-<config hash>)")
     _add(g, "--run-dir", default=DEFAULT_RUN_DIR, help="root of the default storage (default %(default)s)")
     _add(g, "--space", default=None, choices=sorted(SEARCH_SPACES), help="search space (default: the algo's own)")
@@ -163,7 +166,10 @@ def run_tune(args: argparse.Namespace) -> int:
         fixed = parse_assignments(args.fixed)
         if args.trials is None and not args.export_best:
             raise ValueError("--trials N is required (or --export-best to export an existing study)")
-        common = dict(storage=args.storage, study_name=args.study, run_dir=args.run_dir, pruner=args.pruner,
+        from tuning.storage import with_password_from_env
+
+        storage = with_password_from_env(args.storage, getattr(args, "storage_env", None))
+        common = dict(storage=storage, study_name=args.study, run_dir=args.run_dir, pruner=args.pruner,
                       sampler_seed=args.sampler_seed, heartbeat_interval=args.heartbeat_interval,
                       grace_period=args.grace_period)
         budget = dict(space=args.space, timesteps=args.timesteps, eval_freq=args.eval_freq,

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import importlib.util
 import os
 import re
@@ -54,7 +55,8 @@ def resolve_storage(
         try:
             return _rdb(url, heartbeat_interval, grace_period)
         except Exception as exc:  # sqlalchemy's OperationalError, ArgumentError, ...
-            raise ValueError(f"cannot open storage {redact(text)}: {type(exc).__name__}: {_first_line(exc)}") from exc
+            detail = scrub(f"{type(exc).__name__}: {_first_line(exc)}", text)
+            raise ValueError(f"cannot open storage {redact(text)}: {detail}") from None  # the cause may quote it
     path = Path(text)
     if path.suffix in (".db", ".sqlite", ".sqlite3"):
         _check_own_file(path, "an SQLite database", lambda head: head.startswith(b"SQLite format 3\x00"))
@@ -76,9 +78,95 @@ def describe_storage(storage: str | os.PathLike[str] | None, default_path: str |
     return redact(text) if "://" in text else f"file {text}"
 
 
+#: Query parameters of a database URL that hold secrets (``?password=``, libpq's ``sslpassword``, tokens).
+_SECRET_QUERY_RE = re.compile(r"pass|pwd|secret|token|key", re.IGNORECASE)
+
+
+def parse_url(text: str):
+    """A database URL as SQLAlchemy's ``URL``; a raw ``@`` or ``/`` in the password is taken as part of it.
+
+    The credentials end at the *last* ``@`` before the query (SQLAlchemy splits at the first one, so
+    ``u:p@ss@host`` would give the password ``p`` and the host ``ss@host``); they are percent-encoded before parsing.
+
+    Raises:
+        ValueError: if ``text`` cannot be parsed as a URL.
+    """
+    from urllib.parse import quote, unquote
+
+    from sqlalchemy.engine import make_url
+
+    head, sep, rest = text.partition("://")
+    if not sep:
+        raise ValueError("not a URL (no ://)")
+    location, qsep, query = rest.partition("?")
+    if "@" in location:
+        userinfo, host = location.rsplit("@", 1)
+        user, colon, password = userinfo.partition(":")
+        userinfo = quote(unquote(user), safe="") + (":" + quote(unquote(password), safe="") if colon else "")
+        location = f"{userinfo}@{host}"
+    try:
+        return make_url(f"{head}://{location}{qsep}{query}")
+    except Exception as exc:  # sqlalchemy's ArgumentError quotes the whole URL: never pass it on
+        raise ValueError(f"cannot parse the URL ({type(exc).__name__})") from None
+
+
 def redact(url: str) -> str:
-    """``scheme://user:secret@host`` -> ``scheme://user:***@host``."""
-    return re.sub(r"(://[^/:@]*:)[^@/]*@", r"\1***@", url)
+    """A storage argument fit for messages, logs and files: the password and secret query parameters -> ``***``.
+
+    ``postgresql://u:S3/cr3t@h/db?sslpassword=x`` -> ``postgresql://u:***@h/db?sslpassword=***``. A path is returned
+    unchanged; a URL that cannot be parsed keeps only its scheme.
+    """
+    text = os.fspath(url)
+    if "://" not in text:
+        return text
+    try:
+        parsed = parse_url(text)
+    except ValueError:
+        return text.split("://", 1)[0] + "://***"
+    query = {k: ("***" if _SECRET_QUERY_RE.search(k) else v) for k, v in parsed.query.items()}
+    return parsed.set(query=query).render_as_string(hide_password=True).replace("%2A%2A%2A", "***")
+
+
+def scrub(message: str, url: str) -> str:
+    """``message`` with ``url`` and every secret in it (raw or percent-encoded) replaced by their redacted form."""
+    from urllib.parse import quote
+
+    out = message.replace(url, redact(url))
+    secrets: list[str] = []
+    with contextlib.suppress(ValueError):
+        parsed = parse_url(url)
+        secrets += [parsed.password] if parsed.password else []
+        for k, v in parsed.query.items():
+            if _SECRET_QUERY_RE.search(k):
+                secrets += [v] if isinstance(v, str) else list(v)
+    for secret in sorted({s for s in secrets if s}, key=len, reverse=True):
+        out = out.replace(secret, "***").replace(quote(secret, safe=""), "***")
+    return out
+
+
+def with_password_from_env(storage: str | None, variable: str | None) -> str | None:
+    """``--storage URL --storage-env VAR``: the URL with the password read from environment variable ``VAR``.
+
+    A password on the command line is visible to every user of the machine (``ps``); from the environment it is
+    not. ``variable=None`` returns ``storage`` unchanged (PostgreSQL's drivers also read ``PGPASSWORD`` themselves).
+
+    Raises:
+        ValueError: if ``VAR`` is unset or empty, ``storage`` is not a database URL, or already holds a password.
+    """
+    if variable is None:
+        return storage
+    if not variable or not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*", variable):
+        raise ValueError(f"--storage-env must name an environment variable, got {variable!r}")
+    if storage is None or "://" not in os.fspath(storage):
+        raise ValueError(f"--storage-env {variable} needs a database URL in --storage, got {storage!r}")
+    password = os.environ.get(variable)
+    if not password:
+        raise ValueError(f"--storage-env: environment variable {variable} is not set (or empty)")
+    parsed = parse_url(os.fspath(storage))
+    if parsed.password:
+        raise ValueError(f"--storage {redact(storage)} already holds a password; give it either in the URL or "
+                         f"through --storage-env {variable}, not both")
+    return parsed.set(password=password).render_as_string(hide_password=False)
 
 
 def _first_line(exc: BaseException) -> str:
@@ -86,6 +174,9 @@ def _first_line(exc: BaseException) -> str:
 
 
 def _with_driver(url: str) -> str:
+    if "@" in url.split("://", 1)[1].partition("?")[0]:
+        # credentials: re-encoded, so that a raw "@" or "/" in the password reaches the driver intact
+        url = parse_url(url).render_as_string(hide_password=False)
     head, rest = url.split("://", 1)
     scheme, _, driver = head.partition("+")
     scheme = scheme.lower()
