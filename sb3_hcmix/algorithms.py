@@ -167,6 +167,81 @@ def build_model(
     return algo_class("MlpPolicy", env, action_noise=_noise(noise_std, action_dim), **common, **kwargs)
 
 
+#: Arguments that build_model or the experiment sets itself: a hyperparameter set naming one would collide.
+_RESERVED_KEYS = {
+    "seed": "the run's seed", "device": "the run's device", "tensorboard_log": "build_model's tensorboard_log argument",
+    "verbose": "build_model's verbose argument", "env": "the run's environment", "policy": "the algorithm",
+    "n_envs": "build_model's n_envs argument", "_init_setup_model": "SB3 internals",
+    "action_noise": "noise_std", "action_noise_sigma": "noise_std",
+}
+#: Values SB3 would accept at construction and fail on (or misuse) only later: (kind, lower, upper, lower open).
+_RANGES: dict[str, tuple[type, float | None, float | None, bool]] = {
+    "learning_rate": (float, 0.0, None, True),
+    "tau": (float, 0.0, 1.0, True),
+    "gamma": (float, 0.0, 1.0, False),
+    "batch_size": (int, 1, None, False),
+    "buffer_size": (int, 1, None, False),
+    "learning_starts": (int, 0, None, False),
+    "noise_std": (float, 0.0, None, False),
+    "epsilon": (float, 0.0, 1.0, False),
+}
+
+
+def _check_range(key: str, value: Any) -> None:
+    kind, low, high, open_low = _RANGES[key]
+    ok = not isinstance(value, bool) and isinstance(value, (int, float, np.integer, np.floating)) \
+        and np.isfinite(value) and (kind is float or float(value).is_integer())
+    if ok and low is not None:
+        ok = value > low if open_low else value >= low
+    if ok and high is not None:
+        ok = value <= high
+    if not ok:
+        what = "an integer" if kind is int else "a finite number"
+        bounds = [f"{'>' if open_low else '>='} {low:g}" if low is not None else "", f"<= {high:g}" if high else ""]
+        raise ValueError(f"hyperparameter {key}={value!r}: must be {what} {' and '.join(b for b in bounds if b)}")
+
+
+def check_hyperparams(algo: str, config: AeBSConfig, hyperparams: Mapping[str, Any], timesteps: int = 1) -> None:
+    """Build the model once, so that a bad hyperparameter set fails before a run, sweep or study starts.
+
+    Raises:
+        ValueError: one line naming the offending key and value (found by building the default set with each
+            non-default key alone when the whole set does not build) and what went wrong.
+    """
+    check_algo(algo)
+    if not isinstance(hyperparams, Mapping):
+        raise TypeError(f"hyperparameters must be a mapping (JSON object), got {type(hyperparams).__name__}")
+    for key, value in hyperparams.items():
+        if key in _RESERVED_KEYS:
+            raise ValueError(f"hyperparameter {key}={value!r}: not a hyperparameter (set by {_RESERVED_KEYS[key]})")
+        if key in _RANGES:
+            _check_range(key, value)
+
+    def build(hp: Mapping[str, Any]) -> None:
+        _total, sb3_hp = sb3_budget(algo, config, timesteps, hp)
+        build_model(algo, config, sb3_hp, seed=0, device="cpu")
+
+    try:
+        build(hyperparams)
+        return
+    except Exception as exc:  # SB3 raises TypeError, ValueError, AssertionError, ... naming no key
+        error = exc
+    default = preset_hyperparams(algo)
+    for key, value in hyperparams.items():
+        if key in default and default[key] == value:
+            continue
+        try:
+            build({**default, key: value})
+        except Exception as exc:
+            raise ValueError(f"hyperparameter {key}={value!r}: {_one_line(exc)}") from None
+    raise ValueError(f"hyperparameters of {algo} do not build a model: {_one_line(error)}") from None
+
+
+def _one_line(exc: BaseException) -> str:
+    text = (str(exc).strip().splitlines() or [""])[0]
+    return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
+
+
 def load_model(algo: str, path: str, device: str = "auto") -> BaseAlgorithm:
     """Load a model saved by ``model.save(path)`` for ``algo`` (without an env; predict works)."""
     check_algo(algo)

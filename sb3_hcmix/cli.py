@@ -343,9 +343,12 @@ def cmd_train(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
 
     overrides = config_overrides(args, parser)
     validate_config(overrides, parser)
+    from sb3_hcmix.algorithms import check_hyperparams
+
     try:
         hp = resolve_hyperparams(args.algo, args.hyperparams)
-    except (ValueError, FileNotFoundError) as exc:
+        check_hyperparams(args.algo, AeBSConfig.from_dict(overrides), hp)  # before anything is written
+    except (ValueError, TypeError, FileNotFoundError) as exc:
         parser.error(f"argument --hyperparams: {exc}")
     curve_every = args.curve_every if args.curve_every is not None else max(1, args.timesteps // 10)
     ev = EvalSettings(n_episodes=args.eval_episodes,
@@ -423,12 +426,15 @@ def _experiment_options(args: argparse.Namespace, parser: argparse.ArgumentParse
     validate_config(overrides, parser, base=get_preset(args.preset).config)
     algos = list(dict.fromkeys(args.algos)) if args.algos else None
     if args.hyperparams is not None:
+        from sb3_hcmix.algorithms import check_hyperparams
+
         used = algos or (get_preset(args.preset).compare_algos if args.command == "compare" else PAPER_ALGOS)
+        config = AeBSConfig.from_dict({**get_preset(args.preset).config, **overrides})
         for algo in used:
-            try:
-                resolve_hyperparams(algo, args.hyperparams)
-            except (ValueError, FileNotFoundError) as exc:
-                parser.error(f"argument --hyperparams: {exc}")
+            try:  # one model built per algorithm: a bad set fails here, not in every run of the sweep
+                check_hyperparams(algo, config, resolve_hyperparams(algo, args.hyperparams))
+            except (ValueError, TypeError, FileNotFoundError) as exc:
+                parser.error(f"argument --hyperparams ({algo}): {exc}")
     storage = args.storage
     if args.storage_env is not None:
         from tuning.storage import with_password_from_env

@@ -331,3 +331,27 @@ def test_compare_storage_env_names_the_missing_variable(monkeypatch: pytest.Monk
     assert _exit_code(["compare", "--storage", "postgresql://u@h/db", "--storage-env", "SB3_TEST_NO_SUCH_VAR"]) == 2
     err = capsys.readouterr().err
     assert "--storage-env" in err and "SB3_TEST_NO_SUCH_VAR" in err and "Traceback" not in err
+
+
+# ============================================================================================== hyperparameters up front
+@pytest.mark.parametrize(("content", "needle"), [
+    ({"bogus_param": 1}, "bogus_param=1"),
+    ({"learning_rate": "abc"}, "learning_rate='abc'"),
+    ({"learning_rate": -1}, "learning_rate=-1"),
+    ({"tensorboard_log": "logs"}, "tensorboard_log='logs'"),
+    ({"batch_size": -1}, "batch_size=-1"),
+])
+def test_bad_hyperparameter_content_is_one_line_naming_key_and_value(tmp_path: Path, content: dict, needle: str,
+                                                                     capsys: pytest.CaptureFixture[str]) -> None:
+    hp = tmp_path / "bad.json"
+    hp.write_text(json.dumps(content))
+    run = tmp_path / "run"
+    assert _exit_code(["train", "--algo", "vdn", "--timesteps", "20", "--out", str(run), "--hyperparams", str(hp),
+                       "--no-progress", *TINY]) == 2
+    err = capsys.readouterr().err
+    assert needle in err and "--hyperparams" in err and "Traceback" not in err
+    assert err.count("error:") == 1 and not run.exists()
+    out = tmp_path / "cmp"
+    assert _exit_code(["compare", "--algos", "vdn,iddpg", "--seeds", "1", "--timesteps", "20", "--hyperparams", str(hp),
+                       "--out", str(out), "--no-progress", *TINY]) == 2
+    assert needle in capsys.readouterr().err and not out.exists()

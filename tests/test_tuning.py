@@ -399,3 +399,31 @@ def test_password_from_the_environment(monkeypatch, capsys):
     assert tune_main(["--algo", "vdn", "--trials", "1", "--storage", "postgresql://u@h/db",
                       "--storage-env", "SB3_TEST_DB_PASSWORD"]) == 2
     assert "SB3_TEST_DB_PASSWORD is not set" in capsys.readouterr().err
+
+
+def test_bad_pinned_hyperparameter_fails_before_the_study_stores_settings(tmp_path, capsys):
+    args = ["--algo", "vdn", "--trials", "1", "--run-dir", str(tmp_path), "--study", "fix", "--timesteps", "100",
+            "--eval-freq", "0", "--eval-episodes", "1", "--pruner", "none", "--n-aebs", "3", "--n-ues", "20",
+            "--max-steps", "10", *_set_args(FAST)]
+    assert tune_main([*args, "--set", "bogus=1"]) == 2
+    err = capsys.readouterr().err
+    assert "bogus=1" in err and "Traceback" not in err
+    assert not (tmp_path / "fix").exists()
+    assert tune_main(args) == 0, capsys.readouterr().err  # the corrected command is not "different settings"
+
+
+def test_study_without_finished_trials_takes_the_new_settings(tmp_path):
+    first = TuneSettings(algo="vdn", config=TINY, timesteps=100)
+    study = open_study(first, run_dir=tmp_path, study_name="t")
+    study.tell(study.ask(), state=TrialState.FAIL)  # e.g. a first trial that failed on a bad value
+    second = TuneSettings(algo="vdn", config=TINY, timesteps=200)
+    assert open_study(second, run_dir=tmp_path, study_name="t").user_attrs["settings"]["timesteps"] == 200
+
+
+@pytest.mark.parametrize("value", ["nan", "inf", "-1"])
+def test_tune_timeout_must_be_finite_and_positive(value, capsys, tmp_path):
+    with pytest.raises(SystemExit) as info:
+        tune_main(["--algo", "vdn", "--trials", "1", "--run-dir", str(tmp_path), "--timeout", value])
+    assert info.value.code == 2 and "--timeout" in capsys.readouterr().err
+    with pytest.raises(ValueError, match="timeout"):
+        run_study("vdn", TINY, n_trials=1, run_dir=tmp_path, timeout=float(value))

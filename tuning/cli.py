@@ -17,6 +17,7 @@ import argparse
 import dataclasses
 import json
 import logging
+import math
 import os
 import sys
 from collections.abc import Callable
@@ -56,6 +57,17 @@ _positive_int = _int_at_least(1)
 _non_negative_int = _int_at_least(0)
 
 
+def _positive_seconds(text: str) -> float:
+    """An argparse ``type`` parsing a finite number > 0 (``nan`` or ``inf`` would never expire)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number of seconds, got {text!r}") from None
+    if not math.isfinite(value) or value <= 0:
+        raise argparse.ArgumentTypeError(f"must be a finite number of seconds > 0, got {text!r}")
+    return value
+
+
 def _add(parser: argparse.ArgumentParser, *flags: str, **kwargs: Any) -> None:
     """``add_argument`` unless the parser already has the option (the main CLI may share config options)."""
     if any(flag in parser._option_string_actions for flag in flags):
@@ -87,7 +99,7 @@ def add_tune_arguments(parser: argparse.ArgumentParser) -> None:
          help="pin a hyperparameter for every trial (JSON value), e.g. --set learning_rate=1e-3; repeatable")
     _add(g, "--pruner", default="median", choices=list(PRUNERS), help="pruning of the periodic evaluations")
     _add(g, "--sampler-seed", type=int, default=None, help="seed of the TPE sampler (mixed with each worker's pid)")
-    _add(g, "--timeout", type=float, default=None, metavar="SECONDS",
+    _add(g, "--timeout", type=_positive_seconds, default=None, metavar="SECONDS",
          help="start no trial after this many seconds (running trials finish; rerun the command to go on)")
     _add(g, "--list-spaces", action="store_true", help="print the search spaces and exit")
 

@@ -14,6 +14,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+import warnings
 from collections.abc import Mapping
 from typing import Any
 
@@ -95,6 +96,21 @@ class TuneSettings:
         data = dict(data)
         data["config"] = AeBSConfig.from_dict(data["config"])
         return cls(**data)
+
+
+def check_trial_hyperparams(settings: TuneSettings) -> None:
+    """Build one model from a sampled set with the pinned values, before a study starts or stores its settings.
+
+    Raises:
+        ValueError: naming the key and value that do not build (e.g. ``--set bogus=1``).
+    """
+    from sb3_hcmix.algorithms import check_hyperparams
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+        probe = optuna.create_study(sampler=optuna.samplers.RandomSampler(seed=0))  # in memory, thrown away
+    hp = settings.search_space.sample(probe.ask(), settings.fixed)
+    check_hyperparams(settings.algo, settings.config, hp, timesteps=settings.timesteps)
 
 
 # ============================================================================================== evaluation

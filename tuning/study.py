@@ -24,6 +24,7 @@ import datetime as _dt
 import hashlib
 import json
 import logging
+import math
 import multiprocessing as mp
 import os
 import socket
@@ -39,7 +40,7 @@ from optuna.trial import FrozenTrial, TrialState
 
 from env import AeBSConfig
 from sb3_hcmix.utils import exit_with_parent, set_torch_threads
-from tuning.objective import Objective, TrialDiverged, TuneSettings
+from tuning.objective import Objective, TrialDiverged, TuneSettings, check_trial_hyperparams
 from tuning.storage import describe_storage, resolve_storage
 
 log = logging.getLogger("tuning")
@@ -214,6 +215,12 @@ def open_study(
             raise ValueError(f"no study {name!r} in {describe_storage(storage, default_path)}") from exc
     stored = study.user_attrs.get("settings")
     wanted = json.loads(json.dumps(settings.to_dict()))
+    live = [t for t in study.get_trials(deepcopy=False) if is_finished(t) or t.state == TrialState.RUNNING]
+    if stored is not None and stored != wanted and create and not live:
+        # nothing finished or running under the stored settings (e.g. the first trial failed on a bad --set):
+        # the corrected command takes the study over instead of being refused as "different settings"
+        log.warning("study %r has no finished trial: its settings are replaced by the requested ones", name)
+        stored = None
     if stored is None:
         study.set_user_attr("settings", wanted)
         study.set_user_attr("created", _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"))
@@ -407,14 +414,16 @@ def run_study(
         raise ValueError(f"grace_period ({grace_period}) must exceed heartbeat_interval ({heartbeat_interval})")
     if pruner not in PRUNERS:
         raise ValueError(f"pruner must be one of {list(PRUNERS)}, got {pruner!r}")
-    if timeout is not None and (isinstance(timeout, bool) or not isinstance(timeout, (int, float)) or timeout <= 0):
-        raise ValueError(f"timeout must be a positive number of seconds or None, got {timeout!r}")
+    if timeout is not None and (isinstance(timeout, bool) or not isinstance(timeout, (int, float))
+                                or not math.isfinite(timeout) or timeout <= 0):  # nan would never expire
+        raise ValueError(f"timeout must be a finite positive number of seconds or None, got {timeout!r}")
     deadline = None if timeout is None else time.time() + float(timeout)
     settings = TuneSettings(
         algo=algo, config=AeBSConfig() if config is None else config, space=space, timesteps=timesteps,
         eval_freq=eval_freq, eval_episodes=eval_episodes, n_seeds=n_seeds, seed=seed, fixed=dict(fixed or {}),
         n_envs=n_envs,
     )
+    check_trial_hyperparams(settings)  # a set that cannot build fails here, before the study stores anything
     study = open_study(settings, storage, study_name, run_dir, pruner, sampler_seed,
                        heartbeat_interval=heartbeat_interval, grace_period=grace_period)
     worker_kwargs = dict(
