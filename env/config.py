@@ -30,6 +30,21 @@ ETA_MODES = ("corrected", "literal")
 OBS_MODES = ("paper", "local")
 #: Side of the global state's UE histogram (a UE_HISTOGRAM_BINS x UE_HISTOGRAM_BINS grid over the area).
 UE_HISTOGRAM_BINS = 10
+#: [low, high] of numeric fields (None: no bound beyond the sign check). Beyond them the model leaves float64
+#: (altitude 1e308 overflows the distance, a 1e-320 W power is denormal and turns observations into NaN, a 1e308
+#: penalty makes the reward -inf) or memory runs out (10^9 UEs); every realistic deployment lies far inside.
+BOUNDS: dict[str, tuple[float | None, float | None]] = {
+    "n_aebs": (None, 1_000), "n_ues": (None, 100_000), "n_beams": (None, 100_000), "max_steps": (None, 1_000_000),
+    "tx_power_mean_w": (1e-6, 1e6), "tx_power_std_w": (None, 1e6), "tx_power_min_w": (1e-9, 1e6),
+    "altitude_m": (1e-2, 1e5), "area_m": (1.0, 1e7), "max_step_m": (None, 1e7), "obs_range_m": (None, 1e8),
+    "sensing_range_m": (None, 1e8), "dt_s": (1e-3, 1e6), "carrier_freq_hz": (1e6, 1e13), "bandwidth_hz": (1.0, 1e12),
+    "speed_of_light_mps": (1e6, 1e9), "blade_profile_power_w": (None, 1e6), "induced_power_w": (None, 1e6),
+    "tip_speed_mps": (0.1, 1e4), "mean_induced_speed_mps": (1e-2, 1e3), "fuselage_drag_ratio": (None, 1e3),
+    "air_density_kg_m3": (None, 1e3), "rotor_solidity": (None, 10.0), "rotor_disc_area_m2": (None, 1e4),
+    "collision_penalty": (None, 1e6), "boundary_penalty": (None, 1e6),
+}
+#: Bound on n_aebs * n_ues: the (AeBS, UE) arrays of one step stay a few MB.
+MAX_AEBS_X_UES = 1_000_000
 
 
 @dataclass(frozen=True)
@@ -131,6 +146,13 @@ class AeBSConfig:
         ):
             if not low <= getattr(self, name) <= high:
                 raise ValueError(f"{name} must be in [{low}, {high}] dB, got {getattr(self, name)!r}")
+        for name, (low, high) in BOUNDS.items():
+            value = getattr(self, name)
+            if (low is not None and value < low) or (high is not None and value > high):
+                allowed = f"<= {high:g}" if low is None else f"in [{low:g}, {high:g}]"
+                raise ValueError(f"{name} must be {allowed}, got {value!r}")
+        if self.n_aebs * self.n_ues > MAX_AEBS_X_UES:
+            raise ValueError(f"n_aebs * n_ues must be <= {MAX_AEBS_X_UES:,}, got {self.n_aebs} * {self.n_ues}")
         if not 0.0 <= self.pilot_ratio < 1.0:
             raise ValueError(f"pilot_ratio must be in [0, 1), got {self.pilot_ratio!r}")
         if self.ue_height_m >= self.altitude_m:
@@ -176,6 +198,12 @@ class AeBSConfig:
         value = getattr(self, name)
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise TypeError(f"{name} must be a real number, got {value!r} ({type(value).__name__})")
+        if isinstance(value, int):  # a big int would reach numpy as an object array; every float field is a float
+            try:
+                value = float(value)
+            except OverflowError:
+                raise ValueError(f"{name} must be finite, got an integer of {len(str(value))} digits") from None
+            object.__setattr__(self, name, value)
         if not math.isfinite(value):
             raise ValueError(f"{name} must be finite, got {value!r}")
         if minimum is not None and (value <= minimum if strict else value < minimum):

@@ -163,8 +163,17 @@ def config_overrides(args: argparse.Namespace, parser: argparse.ArgumentParser) 
     return data
 
 
-def validate_config(data: dict[str, Any], parser: argparse.ArgumentParser, base: dict[str, Any] | None = None) -> None:
-    """Build the AeBSConfig once so that a bad value is an argparse error naming the option (exit code 2)."""
+def _named_config_fields(args: argparse.Namespace) -> set[str]:
+    """Fields given through their own option (``--n-aebs``), not through ``--env-set``."""
+    return {field for field, *_ in CONFIG_OPTIONS if getattr(args, f"cfg_{field}", None) is not None}
+
+
+def validate_config(data: dict[str, Any], parser: argparse.ArgumentParser, base: dict[str, Any] | None = None,
+                    named_fields: set[str] | None = None) -> None:
+    """Build the AeBSConfig once so that a bad value is an argparse error naming the option (exit code 2).
+
+    ``named_fields``: the fields set by their own option; the others came from ``--env-set`` and are blamed on it.
+    """
     try:
         AeBSConfig.from_dict({**(base or {}), **data})
     except (ValueError, TypeError) as exc:
@@ -172,7 +181,9 @@ def validate_config(data: dict[str, Any], parser: argparse.ArgumentParser, base:
         named = [f for f in data if f in msg]
         if named:
             field = max(named, key=len)  # the most specific field name in the message
-            option = _flag(field) if any(f == field for f, *_ in CONFIG_OPTIONS) else f"--env-set {field}"
+            by_option = field in named_fields if named_fields is not None else \
+                any(f == field for f, *_ in CONFIG_OPTIONS)
+            option = _flag(field) if by_option else f"--env-set {field}"
             parser.error(f"argument {option}: {msg}")
         parser.error(f"invalid environment configuration: {msg}")
 
@@ -342,7 +353,7 @@ def cmd_train(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     from sb3_hcmix.experiments.sweeps import resolve_hyperparams
 
     overrides = config_overrides(args, parser)
-    validate_config(overrides, parser)
+    validate_config(overrides, parser, named_fields=_named_config_fields(args))
     from sb3_hcmix.algorithms import check_hyperparams
 
     try:
@@ -423,7 +434,7 @@ def _experiment_options(args: argparse.Namespace, parser: argparse.ArgumentParse
     from sb3_hcmix.experiments.sweeps import get_preset, resolve_hyperparams
 
     overrides = config_overrides(args, parser)
-    validate_config(overrides, parser, base=get_preset(args.preset).config)
+    validate_config(overrides, parser, base=get_preset(args.preset).config, named_fields=_named_config_fields(args))
     algos = list(dict.fromkeys(args.algos)) if args.algos else None
     if args.hyperparams is not None:
         from sb3_hcmix.algorithms import check_hyperparams

@@ -355,3 +355,11 @@ def test_bad_hyperparameter_content_is_one_line_naming_key_and_value(tmp_path: P
     assert _exit_code(["compare", "--algos", "vdn,iddpg", "--seeds", "1", "--timesteps", "20", "--hyperparams", str(hp),
                        "--out", str(out), "--no-progress", *TINY]) == 2
     assert needle in capsys.readouterr().err and not out.exists()
+
+
+def test_env_set_errors_blame_env_set_not_the_named_option(capsys: pytest.CaptureFixture[str]) -> None:
+    assert _exit_code(["train", "--algo", "vdn", "--out", "x", "--env-set", "n_aebs=1e400"]) == 2
+    line = capsys.readouterr().err.strip().splitlines()[-1]  # the error line (the usage above names every option)
+    assert "--env-set n_aebs" in line and "--n-aebs" not in line
+    assert _exit_code(["train", "--algo", "vdn", "--out", "x", "--n-aebs", "0"]) == 2
+    assert "argument --n-aebs" in capsys.readouterr().err.strip().splitlines()[-1]

@@ -210,3 +210,104 @@ def test_hypothesis_invalid_values_raise_naming_the_field(case):
 def test_hypothesis_valid_values_round_trip(n_aebs, n_ues, tx, std, scenario, seed):
     cfg = AeBSConfig(n_aebs=n_aebs, n_ues=n_ues, tx_power_mean_w=tx, tx_power_std_w=std, scenario=scenario, ue_seed=seed)
     assert AeBSConfig.from_dict(json.loads(json.dumps(cfg.to_dict()))) == cfg
+
+
+# ============================================================================================== bounds (issue 12)
+from env.config import BOUNDS, MAX_AEBS_X_UES, OBS_MODES  # noqa: E402
+
+_DEFAULTS = AeBSConfig()
+_FLOAT_BOUNDED = sorted(n for n in BOUNDS if isinstance(getattr(_DEFAULTS, n), float))
+#: Small sizes so that a sampled config steps in milliseconds; the size bounds have their own test.
+_SMALL = {"n_aebs": 3, "n_ues": 20, "max_steps": 4}
+
+
+def test_issue_12_overflowing_values_are_refused_naming_the_field():
+    for field, value in (("altitude_m", 1e308), ("tx_power_mean_w", 1e-320), ("boundary_penalty", 1e308),
+                         ("area_m", 10**30), ("n_ues", 10**9), ("area_m", 10**400)):
+        with pytest.raises(ValueError, match=field):
+            AeBSConfig(**{field: value})
+
+
+def test_ints_in_float_fields_become_floats():
+    cfg = AeBSConfig(area_m=3000, tx_power_mean_w=20)
+    assert type(cfg.area_m) is float and type(cfg.tx_power_mean_w) is float
+    assert cfg == AeBSConfig(area_m=3000.0, tx_power_mean_w=20.0)
+
+
+def test_size_bounds():
+    with pytest.raises(ValueError, match="n_aebs \\* n_ues"):
+        AeBSConfig(n_aebs=1_000, n_ues=MAX_AEBS_X_UES // 1_000 + 1)
+    for field in ("n_aebs", "n_ues", "n_beams", "max_steps"):
+        high = BOUNDS[field][1]
+        AeBSConfig(**{field: high, **({"n_ues": 100} if field == "n_aebs" else {})})
+        with pytest.raises(ValueError, match=field):
+            AeBSConfig(**{field: high + 1})
+
+
+def _beyond(field: str) -> st.SearchStrategy:
+    low, high = BOUNDS[field]
+    above = st.floats(high, 1.7e308, exclude_min=True) | st.sampled_from([high * (1 + 1e-9), 1e308])
+    if low is None:
+        return above
+    return above | st.floats(0.0, low, exclude_min=True, exclude_max=True) | st.just(low * (1 - 1e-9))
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.sampled_from(_FLOAT_BOUNDED).flatmap(lambda f: st.tuples(st.just(f), _beyond(f))))
+def test_hypothesis_values_beyond_the_bounds_are_refused(case):
+    field, value = case
+    with pytest.raises(ValueError, match=field):
+        AeBSConfig(**{**_SMALL, field: value})
+
+
+def _within(field: str) -> st.SearchStrategy:
+    low, high = BOUNDS[field]
+    default = getattr(_DEFAULTS, field)
+    edge = [high] + ([low] if low is not None else [0.0] if default == 0.0 else [])
+    return st.sampled_from(edge) | st.just(default)
+
+
+def _assert_steps_finite(cfg: AeBSConfig) -> None:
+    """Reset and steps at full speed: finite observations, rewards and info, no overflow or invalid warnings."""
+    import warnings
+
+    import numpy as np
+
+    from env import MultiAeBSJointEnv
+
+    env = MultiAeBSJointEnv(cfg)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        obs, info = env.reset(seed=0)
+        assert np.all(np.isfinite(obs))
+        for k in range(4):
+            action = np.full(env.action_space.shape, 1.0 if k % 2 else -1.0, dtype=np.float32)
+            obs, reward, _term, _trunc, info = env.step(action)
+            assert np.all(np.isfinite(obs)) and math.isfinite(reward), (k, obs, reward)
+            for key, value in info.items():
+                if isinstance(value, (float, np.floating)):
+                    assert math.isfinite(value), (key, value)
+
+
+_EDGES = [(f, v) for f in _FLOAT_BOUNDED for v in BOUNDS[f] if v is not None]
+
+
+@pytest.mark.parametrize(("field", "value"), _EDGES, ids=[f"{f}={v:g}" for f, v in _EDGES])
+def test_each_field_at_its_bound_keeps_every_step_finite(field, value):
+    # the lowest altitude / area need the UEs on the ground and AeBSs that fit
+    overrides = {"altitude_m": {"ue_height_m": 0.0}, "area_m": {"min_separation_m": 0.1}}.get(field, {})
+    _assert_steps_finite(AeBSConfig(**{**_SMALL, **overrides, field: value}))
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.dictionaries(st.sampled_from(_FLOAT_BOUNDED), st.none(), min_size=2, max_size=8).flatmap(
+    lambda d: st.fixed_dictionaries({f: _within(f) for f in d})), st.sampled_from(OBS_MODES))
+def test_hypothesis_values_at_the_bounds_keep_every_step_finite(overrides, obs_mode):
+    """Several fields at their bounds at once (the extremes combine: longest path, largest power, fastest flight)."""
+    from hypothesis import assume
+
+    try:
+        cfg = AeBSConfig(**{**_SMALL, **overrides, "obs_mode": obs_mode})
+    except ValueError:
+        assume(False)  # a cross-field rule (ue_height_m < altitude_m, packing density, ...)
+    _assert_steps_finite(cfg)
