@@ -22,7 +22,8 @@ class MultiAeBSJointEnv(gym.Env):
     :class:`~env.MultiAeBSParallelEnv` followed by the global state; :attr:`joint_layout` says how to split it.
     Action: ``[a_0x, a_0y, a_1x, …]`` in [-1, 1]^(2M); finite values outside are clipped, NaN/inf raise ``ValueError``.
     Reward: the shared team reward. ``info`` carries the same keys as the parallel env's per-agent infos.
-    Episodes are truncated after ``max_steps`` and never terminate.
+    Episodes are truncated after ``max_steps`` and never terminate; stepping a finished episode raises
+    ``RuntimeError`` (call ``reset()``).
 
     Args:
         config: scenario parameters (default: :class:`AeBSConfig` defaults).
@@ -80,6 +81,8 @@ class MultiAeBSJointEnv(gym.Env):
     def step(self, action: Any):
         if self.sim.metrics is None:
             raise RuntimeError("step() called before reset()")
+        if self.sim.truncated:  # as the parallel env: a finished episode is not silently extended
+            raise RuntimeError("step() called on a finished episode: call reset() first")
         outcome = self.sim.step(validate_actions(action, self.config.n_aebs, name="action"))
         if self.render_mode == "human":
             self.render()

@@ -116,10 +116,10 @@ class MultiAeBSParallelEnv(ParallelEnv):
         return observations, rewards, terminations, truncations, infos
 
     def _joint_action(self, actions: dict[str, Any]) -> np.ndarray:
-        """(M, 2) float64 from one action of 2 numbers per agent (any shape of size 2), in agent order."""
+        """(M, 2) array from one action of 2 numbers per agent (any shape of size 2), in agent order."""
         n = len(self.agents)
         try:  # one call for the usual case: every action an array of shape (2,)
-            joint = np.array([actions[a] for a in self.agents], dtype=np.float64)
+            joint = np.array([actions[a] for a in self.agents])  # no dtype: validate_actions refuses complex
         except (TypeError, ValueError):
             joint = None
         if joint is not None and joint.shape == (n, 2):
@@ -127,7 +127,7 @@ class MultiAeBSParallelEnv(ParallelEnv):
         bad = {a: np.shape(actions[a]) for a in self.agents if np.size(actions[a]) != 2}
         if bad:
             raise ValueError(f"each action must have shape (2,), got {bad}")
-        return np.stack([np.asarray(actions[a], dtype=np.float64).reshape(2) for a in self.agents])
+        return np.stack([np.asarray(actions[a]).reshape(2) for a in self.agents])
 
     def render(self):
         if self.render_mode is None:

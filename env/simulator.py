@@ -247,8 +247,13 @@ def validate_actions(actions: object, n_aebs: int, name: str = "actions") -> np.
     Finite values outside [-1, 1] are clipped to the action space, as SB3 does for its own Box actions.
     """
     try:
-        arr = np.asarray(actions, dtype=np.float64)
+        raw = actions if isinstance(actions, np.ndarray) else np.asarray(actions)
+        if raw.dtype.kind == "c":  # the float cast would drop the imaginary part with only a warning
+            raise ValueError(f"{name} must be real numbers, got complex values ({raw.dtype})")
+        arr = np.asarray(raw, dtype=np.float64)
     except (TypeError, ValueError) as exc:
+        if "complex" in str(exc):
+            raise ValueError(f"{name} must be real numbers, got complex values") from None
         raise ValueError(f"{name} must be numeric, got {type(actions).__name__}") from exc
     if arr.shape == (2 * n_aebs,):
         arr = arr.reshape(n_aebs, 2)

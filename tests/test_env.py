@@ -654,3 +654,37 @@ def test_sb3_ddpg_trains_on_the_joint_env():
     action, _ = model.predict(obs, deterministic=True)
     assert action.shape == (4,) and np.all(np.abs(action) <= 1.0)
     assert np.isfinite(env.step(action)[1])
+
+
+# ============================================================================================== issue 12
+def test_complex_actions_are_refused_by_both_envs():
+    import warnings
+
+    cfg = AeBSConfig(n_aebs=2, n_ues=5, max_steps=3)
+    joint = MultiAeBSJointEnv(cfg)
+    joint.reset(seed=0)
+    parallel = MultiAeBSParallelEnv(cfg)
+    parallel.reset(seed=0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no ComplexWarning on the way either
+        for action in (np.array([0.1 + 1j, 0, 0, 0]), [0.5j, 0.0, 0.0, 0.0]):
+            with pytest.raises(ValueError, match="real numbers"):
+                joint.step(action)
+        with pytest.raises(ValueError, match="real numbers"):
+            parallel.step({a: np.array([1j, 0]) for a in parallel.agents})
+
+
+def test_joint_env_refuses_to_step_a_finished_episode_like_the_parallel_env():
+    cfg = AeBSConfig(n_aebs=2, n_ues=5, max_steps=2)
+    joint, parallel = MultiAeBSJointEnv(cfg), MultiAeBSParallelEnv(cfg)
+    joint.reset(seed=0)
+    parallel.reset(seed=0)
+    for _ in range(cfg.max_steps):
+        truncated = joint.step(np.zeros(4))[3]
+        parallel.step({a: np.zeros(2) for a in parallel.agents})
+    assert truncated
+    for env, action in ((joint, np.zeros(4)), (parallel, {a: np.zeros(2) for a in parallel.possible_agents})):
+        with pytest.raises(RuntimeError, match="finished episode"):
+            env.step(action)
+    joint.reset(seed=1)
+    joint.step(np.zeros(4))  # a reset starts a new episode
