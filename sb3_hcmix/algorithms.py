@@ -246,10 +246,18 @@ def load_model(algo: str, path: str, device: str = "auto") -> BaseAlgorithm:
     """Load a model saved by ``model.save(path)`` for ``algo`` (without an env; predict works)."""
     check_algo(algo)
     if algo in MIXER_OF:
-        from sb3_hcmix.hcmix import HCMIXDDPG
+        from sb3_hcmix.hcmix import HCMIXDDPG, QMIXDDPG, VDNDDPG
 
-        return HCMIXDDPG.load(path, device=device)
+        # the class of the algorithm's mixer: a file of another mixer is refused, not run under the wrong name
+        return {"hcmix": HCMIXDDPG, "qmix": QMIXDDPG, "vdn": VDNDDPG}[algo].load(path, device=device)
+    from sb3_hcmix.utils import read_model_file
+
     cls = {"iddpg": DDPG, "ddpg": DDPG, "td3": TD3, "sac": SAC}[algo]
+    data, _saved = read_model_file(path)  # one-line errors for a missing or damaged file
+    expected = cls.policy_aliases["MlpPolicy"]
+    if not (isinstance(data["policy_class"], type) and issubclass(data["policy_class"], expected)):
+        raise TypeError(f"{path} holds a {getattr(data['policy_class'], '__name__', '?')} model, not a "
+                        f"{DISPLAY_NAMES[algo]} one ({expected.__name__})")
     return cls.load(path, device=device)
 
 

@@ -420,7 +420,7 @@ def cmd_evaluate(args: argparse.Namespace, parser: argparse.ArgumentParser) -> i
                                n_random_layouts=args.random_layouts,
                                optimizer_budget=args.optimizer_budget if args.optimizer else None,
                                optimizer_time_limit_s=args.optimizer_time_limit)
-    except FileNotFoundError as exc:
+    except (FileNotFoundError, ValueError, TypeError) as exc:  # no run, or a damaged / foreign model.zip
         parser.error(f"argument DIR: {exc}")
     if args.json:
         print(json.dumps(doc["summary"], indent=1))

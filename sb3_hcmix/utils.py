@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
+from typing import Any
 
 import torch as th
 
@@ -79,3 +81,46 @@ def exit_with_parent(parent_pid: int, *, grace_s: float = 0.0, poll_s: float = 1
         os._exit(3)
 
     threading.Thread(target=run, daemon=True, name="exit-with-parent").start()
+
+
+def _file_name(path: Any) -> str | None:
+    return os.fspath(path) if isinstance(path, (str, os.PathLike)) else None
+
+
+@contextlib.contextmanager
+def file_errors_in_one_line(path: Any, what: str, suffix: str):
+    """Turn what SB3 raises for a missing or damaged file into one line naming it.
+
+    SB3 appends ``suffix`` to a name it cannot find (a missing ``model.zip`` is reported as ``model.zip.zip``) and
+    passes on raw ``KeyError`` / ``JSONDecodeError`` / pickle errors, or torch's ``weights_only`` error, whose advice
+    (load with ``weights_only=False``) would execute whatever the file holds.
+
+    Raises:
+        FileNotFoundError: if neither ``path`` nor ``path + suffix`` exists.
+        ValueError: for any error while reading (the original is not chained: it may be long and misleading).
+    """
+    name = _file_name(path)
+    if name is not None and not os.path.exists(name) and not os.path.exists(name + suffix):
+        raise FileNotFoundError(f"{what} {name!r} does not exist")
+    try:
+        yield
+    except FileNotFoundError:
+        raise
+    except Exception as exc:  # zipfile, json, pickle, torch: each has its own exception types
+        first = (str(exc).strip().splitlines() or [""])[0][:200]
+        raise ValueError(f"{what} {name or path!r} is damaged or not a {what} ({type(exc).__name__}: {first})") from None
+
+
+def read_model_file(path: Any, custom_objects: dict[str, Any] | None = None) -> tuple[dict[str, Any], set[str]]:
+    """The ``data`` dict and the names of the saved torch objects of an SB3 model file, read once to check it.
+
+    Model files are unpickled with cloudpickle: a crafted file executes code, so load only files from a trusted
+    source (README). Raises as :func:`file_errors_in_one_line`.
+    """
+    from stable_baselines3.common.save_util import load_from_zip_file
+
+    with file_errors_in_one_line(path, "model file", ".zip"):
+        data, params, _variables = load_from_zip_file(path, device="cpu", custom_objects=custom_objects)
+    if not isinstance(data, dict) or "policy_class" not in data:
+        raise ValueError(f"model file {_file_name(path) or path!r} is damaged: it holds no SB3 model description")
+    return data, set(params or {})

@@ -363,3 +363,19 @@ def test_env_set_errors_blame_env_set_not_the_named_option(capsys: pytest.Captur
     assert "--env-set n_aebs" in line and "--n-aebs" not in line
     assert _exit_code(["train", "--algo", "vdn", "--out", "x", "--n-aebs", "0"]) == 2
     assert "argument --n-aebs" in capsys.readouterr().err.strip().splitlines()[-1]
+
+
+def test_evaluate_a_run_with_a_damaged_or_missing_model_is_one_line(tmp_path: Path, fast_hp: str,
+                                                                    capsys: pytest.CaptureFixture[str]) -> None:
+    run = tmp_path / "run"
+    assert main(["train", "--algo", "vdn", "--timesteps", "20", "--out", str(run), "--hyperparams", fast_hp,
+                 "--eval-episodes", "1", "--no-progress", *TINY]) == 0
+    capsys.readouterr()
+    (run / "model.zip").write_bytes(b"PK\x03\x04 not really a zip")
+    assert _exit_code(["evaluate", str(run), "--episodes", "1", "--no-optimizer"]) == 2
+    err = capsys.readouterr().err
+    assert "model.zip" in err and "damaged" in err and "Traceback" not in err
+    (run / "model.zip").unlink()
+    assert _exit_code(["evaluate", str(run), "--episodes", "1", "--no-optimizer"]) == 2
+    err = capsys.readouterr().err
+    assert "does not exist" in err and "model.zip.zip" not in err

@@ -646,3 +646,79 @@ def test_foreach_polyak_update_is_bitwise_sb3_polyak_update() -> None:
     _polyak_update_foreach(params, targets, 0.005)
     for got, want in zip(targets, expected):
         assert th.equal(got, want)
+
+
+# ============================================================================================== issue 12: loading
+@pytest.fixture(scope="module")
+def saved_hcmix(tmp_path_factory):
+    """An (untrained) HCMIX-DDPG file and its replay buffer."""
+    from sb3_hcmix.hcmix import HCMIXDDPG
+
+    folder = tmp_path_factory.mktemp("saved")
+    model = HCMIXDDPG("MlpPolicy", MultiAeBSJointEnv(AeBSConfig(n_aebs=2, n_ues=5, max_steps=5)), buffer_size=50,
+                      device="cpu")
+    model.save(folder / "model.zip")
+    model.save_replay_buffer(folder / "buffer.pkl")
+    return folder
+
+
+def _rewrite_zip(src, dst, change):
+    import zipfile
+
+    with zipfile.ZipFile(src) as zin, zipfile.ZipFile(dst, "w") as zout:
+        for item in zin.infolist():
+            data = change(item.filename, zin.read(item.filename))
+            if data is not None:
+                zout.writestr(item, data)
+
+
+def test_load_with_the_class_of_another_mixer_refuses(saved_hcmix):
+    from sb3_hcmix.algorithms import load_model
+    from sb3_hcmix.hcmix import HCMIXDDPG, QMIXDDPG, VDNDDPG
+
+    path = saved_hcmix / "model.zip"
+    assert HCMIXDDPG.load(path, device="cpu").policy_kwargs["mixer"] == "hgcn"
+    for cls in (VDNDDPG, QMIXDDPG):
+        with pytest.raises(TypeError, match="'hgcn' mixer: load it with HCMIXDDPG.load"):
+            cls.load(path, device="cpu")
+    for algo in ("vdn", "ddpg", "sac"):
+        with pytest.raises(TypeError):
+            load_model(algo, str(path), device="cpu")
+
+
+@pytest.mark.parametrize("damage", ["truncated", "bad_json", "missing_member", "bad_tensor_file", "missing"])
+def test_damaged_model_file_is_one_line_naming_it(saved_hcmix, tmp_path, damage):
+    from sb3_hcmix.hcmix import HCMIXDDPG
+
+    good, bad = saved_hcmix / "model.zip", tmp_path / "model.zip"
+    if damage == "truncated":
+        bad.write_bytes(good.read_bytes()[:400])
+    elif damage == "bad_json":
+        _rewrite_zip(good, bad, lambda n, d: b"{not json" if n == "data" else d)
+    elif damage == "missing_member":
+        _rewrite_zip(good, bad, lambda n, d: None if n.startswith("critic.optimizer") else d)
+    elif damage == "bad_tensor_file":
+        _rewrite_zip(good, bad, lambda n, d: d[:40] + b"x" * 64 if n == "policy.pth" else d)
+    error = FileNotFoundError if damage == "missing" else ValueError
+    with pytest.raises(error) as info:
+        HCMIXDDPG.load(bad, device="cpu")
+    text = str(info.value)
+    assert "model.zip" in text and "model.zip.zip" not in text and "\n" not in text
+    assert "weights_only" not in text  # torch's advice would run whatever the file holds
+    assert info.value.__cause__ is None
+
+
+def test_damaged_replay_buffer_is_one_line_and_keeps_the_buffer(saved_hcmix, tmp_path):
+    from sb3_hcmix.hcmix import HCMIXDDPG
+
+    model = HCMIXDDPG.load(saved_hcmix / "model.zip", device="cpu")
+    model.load_replay_buffer(saved_hcmix / "buffer.pkl")
+    buffer = model.replay_buffer
+    (tmp_path / "buffer.pkl").write_bytes(b"garbage" * 10)
+    (tmp_path / "other.pkl").write_bytes(__import__("pickle").dumps({"not": "a buffer"}))
+    for name in ("buffer.pkl", "other.pkl"):
+        with pytest.raises(ValueError, match=f"replay buffer file .*{name}.* is damaged"):
+            model.load_replay_buffer(tmp_path / name)
+        assert model.replay_buffer is buffer
+    with pytest.raises(FileNotFoundError, match="'[^']*nothing' does not exist"):
+        model.load_replay_buffer(str(tmp_path / "nothing"))

@@ -261,6 +261,47 @@ class HCMIXDDPG(DDPG):
         # the mixer is part of the critic: "policy" holds its weights, "critic.optimizer" its Adam state
         return ["policy", "actor.optimizer", "critic.optimizer"], []
 
+    @classmethod
+    def load(cls, path: Any, env: GymEnv | None = None, device: th.device | str = "auto",
+             custom_objects: dict[str, Any] | None = None, **kwargs: Any):
+        """SB3's ``load``, after checking the file: one-line errors for a missing or damaged file, and a file of
+        another mixer refused (``VDNDDPG.load`` of an HCMIX file would otherwise keep the HGCN mixer).
+
+        The file is unpickled: load only model files from a trusted source.
+        """
+        from sb3_hcmix.utils import read_model_file
+
+        data, saved = read_model_file(path, custom_objects)
+        name = getattr(path, "name", path)
+        if not (isinstance(data["policy_class"], type) and issubclass(data["policy_class"], HCMIXPolicy)):
+            raise TypeError(f"{name!s} holds a {getattr(data['policy_class'], '__name__', '?')} model, not an "
+                            f"HCMIX/QMIX/VDN-DDPG one; load it with its own class")
+        missing = {"policy", "actor.optimizer", "critic.optimizer"} - saved
+        if missing:
+            raise ValueError(f"model file {name!s} is damaged: it lacks {', '.join(sorted(missing))}")
+        mixer = (data.get("policy_kwargs") or {}).get("mixer")
+        if cls is not HCMIXDDPG and mixer != cls.default_mixer:  # HCMIXDDPG itself loads any mixer
+            right = {c.default_mixer: c.__name__ for c in (HCMIXDDPG, QMIXDDPG, VDNDDPG)}.get(mixer, "HCMIXDDPG")
+            raise TypeError(f"{name!s} holds a model with the {mixer!r} mixer: load it with {right}.load"
+                            f"{'' if right == 'HCMIXDDPG' else ' (or HCMIXDDPG.load)'}, not {cls.__name__}.load")
+        if hasattr(path, "seek"):
+            path.seek(0)
+        # not wrapped: what fails from here on is the file against env/device (SB3's own messages say which)
+        return super().load(path, env=env, device=device, custom_objects=custom_objects, **kwargs)
+
+    def load_replay_buffer(self, path: Any, truncate_last_traj: bool = True) -> None:
+        """SB3's ``load_replay_buffer`` with one-line errors for a missing or damaged file (SB3 passes on raw
+        pickle errors); the file is unpickled: load only buffers from a trusted source."""
+        from sb3_hcmix.utils import file_errors_in_one_line
+
+        previous = self.replay_buffer
+        try:
+            with file_errors_in_one_line(path, "replay buffer file", ".pkl"):
+                super().load_replay_buffer(path, truncate_last_traj)  # asserts that it got a ReplayBuffer
+        except ValueError:
+            self.replay_buffer = previous  # a file of something else must not replace the buffer in use
+            raise
+
     # ------------------------------------------------------------------ training
     def train(self, gradient_steps: int, batch_size: int = 100) -> None:
         """Critic/mixer TD step, then the actor step through the mixer, then Polyak updates.
