@@ -437,16 +437,27 @@ class _MoveEvaluator:
 
 # ============================================================================================== local search
 class _Deadline:
-    """Wall-clock deadline that remembers whether it ever stopped the search."""
+    """When the search stops: a deterministic cap on the layouts scored (``capped``), and a wall-clock safety net
+    that remembers whether it ever stopped the search (``hit``: the result then depends on machine load)."""
 
-    def __init__(self, at_s: float) -> None:
+    def __init__(self, at_s: float, max_evaluations: float = math.inf) -> None:
         self.at_s = at_s
         self.hit = False
+        self.max_evaluations = max_evaluations
+        self.capped = False
+        self._ev: _MoveEvaluator | None = None
+        self._done = 0
+
+    def track(self, ev: _MoveEvaluator, done_before: int) -> None:
+        """Count ``ev``'s evaluations on top of ``done_before`` (earlier starts) against the cap."""
+        self._ev, self._done = ev, done_before
 
     def expired(self) -> bool:
-        if time.perf_counter() > self.at_s:
+        if self._ev is not None and self._done + self._ev.n_evaluations >= self.max_evaluations:
+            self.capped = True
+        if not self.capped and time.perf_counter() > self.at_s:
             self.hit = True
-        return self.hit
+        return self.hit or self.capped
 
 
 def _feasible(candidates_xy: np.ndarray, ks: np.ndarray, aebs_xy: np.ndarray, min_sep_m: float) -> np.ndarray:
@@ -560,12 +571,13 @@ class OptimizationResult:
     wall_time_s: float  #: wall-clock time of the whole search, s
     cpu_time_s: float  #: CPU time of this process during the search, s (robust to a busy machine)
     n_starts: int  #: starts completed (== budget unless the time limit hit)
-    timed_out: bool  #: True if time_limit_s stopped the search early
+    timed_out: bool  #: True if the wall-clock safety net time_limit_s stopped the search (result depends on load)
     start_kinds: tuple[str, ...] = field(default_factory=tuple)  #: "kmeans" | "random" | "ue_subset" | "kick"
     start_initial_ee: tuple[float, ...] = field(default_factory=tuple)  #: EE (bit/J) of each start's initial layout
     start_ee: tuple[float, ...] = field(default_factory=tuple)  #: EE (bit/J) after each start's local search
     history: tuple[tuple[float, int, float], ...] = field(default_factory=tuple)
     """(elapsed s, evaluations so far, best EE so far in bit/J) after each start."""
+    evaluations_capped: bool = False  #: True if max_evaluations stopped the search (deterministic)
 
 
 def _start_layout(
@@ -602,13 +614,19 @@ def _start_kind(i: int) -> str:
     return "kick"
 
 
+#: Default wall-clock safety net of one optimizer run, s: far above what the budgets used here take (the paper
+#: preset's 8 starts ~10 s at M = 10), so that it binds only on a machine that is stalled, and says so.
+OPTIMIZER_TIME_LIMIT_S = 600.0
+
+
 def optimize_layout(
     ue_xy: np.ndarray,
     tx_power_w: np.ndarray,
     config: AeBSConfig,
     rng: RngLike,
     budget: int = 128,
-    time_limit_s: float | None = 60.0,
+    time_limit_s: float | None = OPTIMIZER_TIME_LIMIT_S,
+    max_evaluations: int | None = None,
 ) -> OptimizationResult:
     """Multi-start local search for the hover-EE-maximising layout: the upper-bound reference of ENV_SPEC §5.
 
@@ -630,8 +648,12 @@ def optimize_layout(
             (~3.85x random on the §5 urban setting, < 1 s); the default 128 (8 starts + 120 kicks) reaches
             ~4.1x random in ~7 s of CPU on one core (see benchmarks/bench_references.py); doubling it
             gains < 1 %.
-        time_limit_s: wall-clock cap in s (finite > 0), or None for none. Checked between moves, so the
-            search stops within one batched move of it and returns the best layout so far (``timed_out``).
+        time_limit_s: wall-clock safety net in s (finite > 0), or None for none. The budget is work, not time
+            (``budget`` starts, ``max_evaluations``), so the result is the same for the same ``rng`` on any
+            machine; only if this net binds does it depend on machine load (``timed_out`` then says so). Checked
+            between moves: the search stops within one batched move of it with the best layout so far.
+        max_evaluations: deterministic cap on the candidate layouts scored, all starts together (int >= 1), or
+            None for none; checked where the time limit is (``evaluations_capped``).
 
     Returns:
         :class:`OptimizationResult`.
@@ -652,11 +674,16 @@ def optimize_layout(
         or time_limit_s <= 0
     ):
         raise ValueError(f"time_limit_s must be a finite number > 0 (seconds) or None, got {time_limit_s!r}")
+    if max_evaluations is not None and (
+        isinstance(max_evaluations, bool) or not isinstance(max_evaluations, (int, np.integer)) or max_evaluations < 1
+    ):
+        raise ValueError(f"max_evaluations must be an int >= 1 or None, got {max_evaluations!r}")
     gen = _as_rng(rng)
 
     t0 = time.perf_counter()
     cpu0 = time.process_time()
-    deadline = _Deadline(t0 + time_limit_s if time_limit_s is not None else math.inf)
+    deadline = _Deadline(t0 + time_limit_s if time_limit_s is not None else math.inf,
+                         math.inf if max_evaluations is None else int(max_evaluations))
     sites_xy = _candidate_sites(ue, cfg)
     # Received-power rows of every AeBS (its own P_m) at every site, computed once: (M, S, U).
     site_rows_w = received_power_w(
@@ -675,6 +702,7 @@ def optimize_layout(
             break
         kind = _start_kind(i)
         ev = _MoveEvaluator(ue, tx, cfg, _start_layout(kind, ue, cfg, gen, best_xy))
+        deadline.track(ev, n_evals + 1)
         initial_ees.append(ev.ee)
         _local_search(ev, sites_xy, site_rows_w, cfg, gen, deadline)
         n_evals += ev.n_evaluations + 1  # + the start layout itself
@@ -699,6 +727,7 @@ def optimize_layout(
         start_initial_ee=tuple(initial_ees),
         start_ee=tuple(final_ees),
         history=tuple(history),
+        evaluations_capped=deadline.capped,
     )
 
 
@@ -708,7 +737,7 @@ def optimized_layout(
     config: AeBSConfig,
     rng: RngLike,
     budget: int = 128,
-    time_limit_s: float | None = 60.0,
+    time_limit_s: float | None = OPTIMIZER_TIME_LIMIT_S,
 ) -> np.ndarray:
     """The layout (M, 2) of :func:`optimize_layout` (same arguments); use that function for EE and cost."""
     return optimize_layout(ue_xy, tx_power_w, config, rng, budget=budget, time_limit_s=time_limit_s).layout

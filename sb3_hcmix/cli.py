@@ -27,6 +27,7 @@ from typing import Any
 
 from env import SCENARIOS, AeBSConfig
 from env.config import ETA_MODES, PC_MODES
+from env.references import OPTIMIZER_TIME_LIMIT_S
 from sb3_hcmix.algorithms import ALGOS, CENTRALIZED_ALGOS, DISPLAY_NAMES, PAPER_ALGOS
 
 PROG = "sb3-hcmix"
@@ -279,8 +280,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="random layouts averaged for the random reference (default 500)")
     p.add_argument("--optimizer-budget", type=positive_int, default=8, metavar="STARTS",
                    help="starts of the layout optimizer (default 8, ENV_SPEC §5)")
-    p.add_argument("--optimizer-time-limit", type=positive_float, default=60.0, metavar="SECONDS",
-                   help="time cap of one optimizer run (default 60)")
+    p.add_argument("--optimizer-time-limit", type=positive_float, default=OPTIMIZER_TIME_LIMIT_S, metavar="SECONDS",
+                   help="wall-clock safety net of one optimizer run; the optimizer's budget is its starts, so the "
+                        f"result depends only on the seed unless this binds (reported) (default {OPTIMIZER_TIME_LIMIT_S:g})")
     p.add_argument("--no-optimizer", dest="optimizer", action="store_false", help="skip the optimized reference")
     p.add_argument("--json", action="store_true", help="print the result as JSON instead of a table")
 

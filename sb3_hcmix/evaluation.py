@@ -497,7 +497,7 @@ def reference_scores(
     *,
     n_random_layouts: int = 500,
     optimizer_budget: int | None = 8,
-    optimizer_time_limit_s: float | None = 60.0,
+    optimizer_time_limit_s: float | None = refs.OPTIMIZER_TIME_LIMIT_S,
 ) -> ReferenceScores:
     """Random / k-means / optimized reference EEs for the evaluation episodes ``seed .. seed + n_episodes - 1``.
 
@@ -512,8 +512,9 @@ def reference_scores(
         n_random_layouts: random layouts averaged for the random reference (ENV_SPEC §5: 500).
         optimizer_budget: starts of :func:`env.references.optimize_layout` (spec: 8, ~10 s per episode at M = 10);
             ``None`` skips the optimizer (optimized EE = NaN).
-        optimizer_time_limit_s: wall-clock cap of one optimizer run (None: none). A cap that binds makes the
-            optimized EE depend on machine speed; ``optimizer_timed_out`` says when it did.
+        optimizer_time_limit_s: wall-clock safety net of one optimizer run (None: none). The optimizer's budget is
+            work (starts), so its result depends only on the seed; a net that binds makes the optimized EE depend
+            on machine load, and ``optimizer_timed_out`` says when it did.
 
     Returns:
         :class:`ReferenceScores` (EE in Mbit/J), with the episode and deployment EE of the energy-aware heuristic

@@ -390,3 +390,53 @@ def test_heuristic_bad_inputs_raise_naming_the_parameter() -> None:
     for speed in (0.0, -2.0, np.nan):
         with pytest.raises(ValueError, match="speed_mps"):
             propulsion_energy_per_m(speed, config)
+
+
+# ============================================================================================== issue 12: determinism
+def _loaded_clock(monkeypatch, step_s: float) -> None:
+    """A machine under load: every clock reading of the optimizer is ``step_s`` later than the previous one."""
+    import env.references as references
+
+    ticks = itertools.count()
+    monkeypatch.setattr(references.time, "perf_counter", lambda: next(ticks) * step_s)
+
+
+def _scenario():
+    cfg = AeBSConfig(n_aebs=4, n_ues=30)
+    rng = np.random.default_rng(7)
+    return rng.uniform(0, cfg.area_m, (cfg.n_ues, 2)), np.full(cfg.n_aebs, cfg.tx_power_mean_w), cfg
+
+
+@pytest.mark.parametrize("preset", ["quick", "paper"])
+def test_optimized_reference_of_the_presets_does_not_depend_on_machine_load(monkeypatch, preset):
+    from sb3_hcmix.experiments.sweeps import PRESETS
+
+    ue, tx, cfg = _scenario()
+    settings = PRESETS[preset].references
+    budget = min(settings.optimizer_budget, 2)  # the paper's 8 starts behave alike; 2 keep the test short
+    quiet = optimize_layout(ue, tx, cfg, np.random.default_rng(0), budget=budget,
+                            time_limit_s=settings.optimizer_time_limit_s)
+    _loaded_clock(monkeypatch, 1.0)  # a stalled machine: every batched move takes a second
+    loaded = optimize_layout(ue, tx, cfg, np.random.default_rng(0), budget=budget,
+                             time_limit_s=settings.optimizer_time_limit_s)
+    assert not quiet.timed_out and not loaded.timed_out
+    assert loaded.energy_efficiency == quiet.energy_efficiency
+    np.testing.assert_array_equal(loaded.layout, quiet.layout)
+
+
+def test_evaluation_budget_is_deterministic_and_the_safety_net_is_reported(monkeypatch):
+    from sb3_hcmix.experiments.runs import optimizer_safety_net_note
+
+    ue, tx, cfg = _scenario()
+    runs = [optimize_layout(ue, tx, cfg, np.random.default_rng(3), budget=50, max_evaluations=400) for _ in range(2)]
+    assert all(r.evaluations_capped and not r.timed_out for r in runs)
+    assert runs[0].energy_efficiency == runs[1].energy_efficiency and runs[0].n_evaluations == runs[1].n_evaluations
+    assert 400 <= runs[0].n_evaluations < 400 + 2000  # stops within one batched move of the cap
+    with pytest.raises(ValueError, match="max_evaluations"):
+        optimize_layout(ue, tx, cfg, 0, max_evaluations=0)
+
+    _loaded_clock(monkeypatch, 100.0)  # the safety net binds: reported, not hidden
+    stopped = optimize_layout(ue, tx, cfg, np.random.default_rng(3), budget=50, time_limit_s=150.0)
+    assert stopped.timed_out and not stopped.evaluations_capped
+    assert optimizer_safety_net_note([{"optimizer_timed_out": [False, True]}]).startswith("warning")
+    assert optimizer_safety_net_note([{"optimizer_timed_out": [False, False]}]) is None

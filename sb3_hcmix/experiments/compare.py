@@ -21,7 +21,13 @@ from typing import Any
 
 from env import AeBSConfig
 from sb3_hcmix.experiments import plots, tables
-from sb3_hcmix.experiments.runs import EvalSettings, ReferenceSettings, claim_output_dir, write_json_atomic
+from sb3_hcmix.experiments.runs import (
+    EvalSettings,
+    ReferenceSettings,
+    claim_output_dir,
+    optimizer_safety_net_note,
+    write_json_atomic,
+)
 from sb3_hcmix.experiments.sweeps import (
     Preset,
     QueueReport,
@@ -157,6 +163,9 @@ def run_compare(opts: ExperimentOptions, log: Callable[[str], None] | None = Non
     log(f"compare: {len(info['algos'])} algorithms x {info['seeds']} seed(s) x {info['timesteps']} env steps on "
         f"{tables.describe_config(info['config'])}; output in {out}")
     report, results = execute_sweep(sweep, opts, out, log)
+    note = optimizer_safety_net_note(results[r.key] for r in sweep.references.values() if r.key in results)
+    if note:
+        log(note)
 
     rows, ref_rows = tables.aggregate(sweep.train, sweep.references, results)
     title = f"compare --preset {info['preset']}: {tables.describe_config(info['config'])}"
@@ -164,7 +173,7 @@ def run_compare(opts: ExperimentOptions, log: Callable[[str], None] | None = Non
     answer = tables.headline(rows, ref_rows)
     print(answer)
     wall = time.perf_counter() - t0
-    extra = {"headline": answer, "settings": info, "wall_s": wall,
+    extra = {"headline": answer, "settings": info, "wall_s": wall, "optimizer_safety_net": note,
              "failures": [{"key": k, "error": e} for k, e in report.failures]}
     paths = tables.write_results(out, "compare", rows, ref_rows, extra)
     paths += make_compare_plots(sweep, results, rows, ref_rows, out)

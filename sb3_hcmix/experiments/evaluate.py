@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from env.references import OPTIMIZER_TIME_LIMIT_S
 from sb3_hcmix.algorithms import DISPLAY_NAMES, load_model
 from sb3_hcmix.evaluation import evaluate_deployment_policy, mean_confidence_interval
 from sb3_hcmix.experiments.runs import (
@@ -24,6 +25,7 @@ from sb3_hcmix.experiments.runs import (
     _evaluation_payload,
     execute_reference,
     is_done,
+    optimizer_safety_net_note,
     read_json,
     write_json_atomic,
 )
@@ -63,7 +65,7 @@ def evaluate_run_dir(
     eval_seed: int | None = None,
     n_random_layouts: int = 500,
     optimizer_budget: int | None = 8,
-    optimizer_time_limit_s: float | None = 60.0,
+    optimizer_time_limit_s: float | None = OPTIMIZER_TIME_LIMIT_S,
 ) -> dict[str, Any]:
     """Evaluate the model of a finished run directory with its references; write and return ``evaluation.json``.
 
@@ -107,6 +109,7 @@ def evaluate_run_dir(
             summary["metrics"][key] = {"mean": s.mean, "ci95": s.half_width}
         else:
             summary["metrics"][key] = {"mean": math.nan, "ci95": math.nan}
+    summary["optimizer_safety_net"] = optimizer_safety_net_note([refs])
     doc = {"summary": summary, "evaluation": _evaluation_payload(result), "references_file": str(ref_path),
            "fraction_of_optimized": frac, "normalized_score": norm}
     write_json_atomic(run_dir / "evaluation.json", doc)
@@ -140,3 +143,5 @@ def print_evaluation(doc: dict[str, Any], file: Any = None) -> None:
              f"{s['eval_seed']}")
     print(plain_table(["Metric", "Mean ± 95% CI", "Unit"], body, title, "references on the same UE layouts and "
                       "transmit powers"), file=file)
+    if summary.get("optimizer_safety_net"):
+        print(summary["optimizer_safety_net"], file=file)

@@ -26,7 +26,7 @@ from sb3_hcmix.experiments.compare import (
     plan_sweep,
     report_outcome,
 )
-from sb3_hcmix.experiments.runs import claim_output_dir, setting_slug, write_json_atomic
+from sb3_hcmix.experiments.runs import claim_output_dir, optimizer_safety_net_note, setting_slug, write_json_atomic
 from sb3_hcmix.experiments.sweeps import FIGURES, Sweep
 
 
@@ -75,6 +75,9 @@ def run_reproduce(figures: Sequence[str], opts: ExperimentOptions, metric_kind: 
     log(f"reproduce {' '.join(figures)}: {n_settings} settings x {len(info['algos'])} algorithms x {info['seeds']} "
         f"seed(s) x {info['timesteps']} env steps = {len(sweep.train)} runs; output in {out}")
     report, results = execute_sweep(sweep, opts, out, log)
+    note = optimizer_safety_net_note(results[r.key] for r in sweep.references.values() if r.key in results)
+    if note:
+        log(note)
     rows, ref_rows = tables.aggregate(sweep.train, sweep.references, results)
     by_setting: dict[str, list[dict[str, Any]]] = {}
     for r in rows:
@@ -102,7 +105,7 @@ def run_reproduce(figures: Sequence[str], opts: ExperimentOptions, metric_kind: 
     wall = time.perf_counter() - t0
     write_json_atomic(out / "run_info.json", {"command": "reproduce", "settings": {k: v for k, v in info.items()
                                                                                   if k != "points"},
-                                              "wall_s": wall, "ran": report.ran, "skipped": report.skipped,
+                                              "wall_s": wall, "optimizer_safety_net": note, "ran": report.ran, "skipped": report.skipped,
                                               "total": report.total,
                                               "failures": [{"key": k, "error": e} for k, e in report.failures]})
     return report_outcome(paths, wall, report)

@@ -43,7 +43,7 @@ import shutil
 import socket
 import time
 import uuid
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -51,6 +51,7 @@ from typing import Any
 import numpy as np
 
 from env import AeBSConfig
+from env.references import OPTIMIZER_TIME_LIMIT_S
 
 #: Marker file that defines "this run is finished".
 DONE_FILE = "done.json"
@@ -274,12 +275,14 @@ class ReferenceSettings:
     Attributes:
         n_random_layouts: random layouts averaged per episode (ENV_SPEC §5: 500).
         optimizer_budget: starts of the optimizer (spec: 8); ``None`` skips it (fraction of optimized = NaN).
-        optimizer_time_limit_s: wall-clock cap of one optimizer run (``None``: none).
+        optimizer_time_limit_s: wall-clock safety net of one optimizer run (``None``: none); the budget is the
+            number of starts, so the optimized EE depends only on the seed unless this net binds (the reference
+            file's ``optimizer_timed_out`` then says so, and the commands print it).
     """
 
     n_random_layouts: int = 500
     optimizer_budget: int | None = 8
-    optimizer_time_limit_s: float | None = 60.0
+    optimizer_time_limit_s: float | None = OPTIMIZER_TIME_LIMIT_S
 
     def __post_init__(self) -> None:
         if isinstance(self.n_random_layouts, bool) or not isinstance(self.n_random_layouts, int) or self.n_random_layouts < 1:
@@ -685,6 +688,20 @@ def execute_reference(spec: ReferenceSpec, path: str | os.PathLike[str], *,
     data.update(key=spec.key, setting=spec.setting, spec=spec.to_dict(), wall_s=time.perf_counter() - t0)
     write_json_atomic(path, data)
     return data
+
+
+def optimizer_safety_net_note(reference_results: Iterable[Mapping[str, Any]]) -> str | None:
+    """A warning if the optimizer's wall-clock safety net stopped it in any episode of these reference results
+    (its EE then depends on machine load, not only on the seed); ``None`` if it never did."""
+    hit = total = 0
+    for data in reference_results:
+        flags = data.get("optimizer_timed_out") or []
+        hit += sum(bool(f) for f in flags)
+        total += len(flags)
+    if not hit:
+        return None
+    return (f"warning: the optimizer's wall-clock safety net stopped it in {hit} of {total} episode(s): those "
+            "optimized EEs depend on machine load; rerun on a quieter machine or with a longer time limit")
 
 
 def references_payload(refs: Any) -> dict[str, Any]:

@@ -103,7 +103,7 @@ PRESETS: dict[str, Preset] = {
         reproduce_seeds=1,
         reproduce_timesteps=3_000,
         eval=EvalSettings(n_episodes=10, curve_every=500, curve_episodes=5),
-        references=ReferenceSettings(n_random_layouts=200, optimizer_budget=1, optimizer_time_limit_s=3.0),
+        references=ReferenceSettings(n_random_layouts=200, optimizer_budget=1),
     ),
     "paper": Preset(
         name="paper",
@@ -115,7 +115,7 @@ PRESETS: dict[str, Preset] = {
         reproduce_seeds=5,
         reproduce_timesteps=30_000,
         eval=EvalSettings(n_episodes=10, curve_every=2_000, curve_episodes=5),
-        references=ReferenceSettings(n_random_layouts=500, optimizer_budget=8, optimizer_time_limit_s=60.0),
+        references=ReferenceSettings(n_random_layouts=500, optimizer_budget=8),
     ),
 }
 
@@ -857,6 +857,6 @@ def describe_preset(preset: Preset) -> str:
     return (
         f"{preset.name} = {cfg.n_aebs} AeBSs, {cfg.n_ues} UEs, {cfg.scenario}; compare {preset.timesteps} steps x "
         f"{preset.seeds} seeds, reproduce {preset.reproduce_timesteps} steps x {preset.reproduce_seeds} seed(s); "
-        f"{ev.n_episodes} eval episodes; optimizer {rf.optimizer_budget} start(s) <= {rf.optimizer_time_limit_s:g} s "
+        f"{ev.n_episodes} eval episodes; optimizer {rf.optimizer_budget} start(s) "
         f"({preset.description})"
     )
