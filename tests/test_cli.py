@@ -330,7 +330,7 @@ def test_compare_storage_env_names_the_missing_variable(monkeypatch: pytest.Monk
     monkeypatch.delenv("SB3_TEST_NO_SUCH_VAR", raising=False)
     assert _exit_code(["compare", "--storage", "postgresql://u@h/db", "--storage-env", "SB3_TEST_NO_SUCH_VAR"]) == 2
     err = capsys.readouterr().err
-    assert "--storage-env" in err and "SB3_TEST_NO_SUCH_VAR" in err and "Traceback" not in err
+    assert "--storage-env" in err and "SB3_TEST_NO_SUCH_VAR is not set" in err and "Traceback" not in err
 
 
 # ============================================================================================== hyperparameters up front
@@ -379,3 +379,9 @@ def test_evaluate_a_run_with_a_damaged_or_missing_model_is_one_line(tmp_path: Pa
     assert _exit_code(["evaluate", str(run), "--episodes", "1", "--no-optimizer"]) == 2
     err = capsys.readouterr().err
     assert "does not exist" in err and "model.zip.zip" not in err
+
+
+def test_readme_warns_that_model_files_are_code_and_documents_password_sources() -> None:
+    text = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    assert "`model.zip` files are code" in text and "trusted source" in text
+    assert "PGPASSWORD" in text and "--storage-env" in text
