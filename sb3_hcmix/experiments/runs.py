@@ -8,6 +8,9 @@ A *train run* (algorithm, setting, seed) lives in ``<root>/<key>/`` with
 - ``model.zip``: the trained SB3 model (``sb3_hcmix.algorithms.load_model`` reloads it);
 - ``metrics.json``: the learning curve, the final evaluation (ENV_SPEC §9, per episode) and the wall times;
 - ``done.json``: written last. **A run is finished iff its directory holds a valid done.json.**
+- ``.sb3-hcmix-run``: written first. **Only a directory that holds it (or is empty) is ever replaced**; anything
+  else found at a run's path (a user's folder given as ``--out``) is refused and left untouched
+  (:func:`check_replaceable_run`). Sweep output directories get ``.sb3-hcmix-output`` (:func:`claim_output_dir`).
 
 Atomicity: a run is built in a hidden sibling ``.<name>.tmp-<host>-<pid>`` and moved into place with one
 ``os.replace`` only once ``done.json`` is in it, so the final directory either does not exist, or is complete.
