@@ -270,7 +270,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("evaluate", help="evaluate a trained run directory against the references",
                        description="Deployment EE, episode EE, capacity and energy (ENV_SPEC §9) of the model in DIR "
                                    "on deterministic episodes, with the random / k-means / optimized layouts on the "
-                                   "same UE layouts and transmit powers. Writes DIR/evaluation.json.")
+                                   "same UE layouts and transmit powers. Writes DIR/evaluation.json. DIR/model.zip "
+                                   "is unpickled (it can run code): evaluate only runs from a trusted source.")
     p.add_argument("run_dir", metavar="DIR", help="a run directory written by train / compare / reproduce")
     p.add_argument("--episodes", type=positive_int, default=None, metavar="N",
                    help="evaluation episodes (default: the run's)")
