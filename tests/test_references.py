@@ -401,7 +401,7 @@ def _loaded_clock(monkeypatch, step_s: float) -> None:
     monkeypatch.setattr(references.time, "perf_counter", lambda: next(ticks) * step_s)
 
 
-def _scenario():
+def _small_scenario():
     cfg = AeBSConfig(n_aebs=4, n_ues=30)
     rng = np.random.default_rng(7)
     return rng.uniform(0, cfg.area_m, (cfg.n_ues, 2)), np.full(cfg.n_aebs, cfg.tx_power_mean_w), cfg
@@ -411,7 +411,7 @@ def _scenario():
 def test_optimized_reference_of_the_presets_does_not_depend_on_machine_load(monkeypatch, preset):
     from sb3_hcmix.experiments.sweeps import PRESETS
 
-    ue, tx, cfg = _scenario()
+    ue, tx, cfg = _small_scenario()
     settings = PRESETS[preset].references
     budget = min(settings.optimizer_budget, 2)  # the paper's 8 starts behave alike; 2 keep the test short
     quiet = optimize_layout(ue, tx, cfg, np.random.default_rng(0), budget=budget,
@@ -427,7 +427,7 @@ def test_optimized_reference_of_the_presets_does_not_depend_on_machine_load(monk
 def test_evaluation_budget_is_deterministic_and_the_safety_net_is_reported(monkeypatch):
     from sb3_hcmix.experiments.runs import optimizer_safety_net_note
 
-    ue, tx, cfg = _scenario()
+    ue, tx, cfg = _small_scenario()
     runs = [optimize_layout(ue, tx, cfg, np.random.default_rng(3), budget=50, max_evaluations=400) for _ in range(2)]
     assert all(r.evaluations_capped and not r.timed_out for r in runs)
     assert runs[0].energy_efficiency == runs[1].energy_efficiency and runs[0].n_evaluations == runs[1].n_evaluations
