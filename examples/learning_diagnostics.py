@@ -63,6 +63,16 @@ def critic_diagnostics(model: HCMIXDDPG, batch_size: int = 256) -> dict[str, flo
     agent_qs = critic.agent_q_values(agent_obs, data.actions).detach().requires_grad_(True)
     q_tot = critic.mixer(agent_qs, state, agent_obs)
     (slopes,) = th.autograd.grad(q_tot.sum(), agent_qs)
+    extra: dict[str, float] = {}
+    if hasattr(critic.mixer, "propagation_matrix"):
+        # HGCN: is a dead slope the hypergraph's (agent j reaches no Q'_i: column of M ~ 0) or the QMIX part's?
+        with th.no_grad():
+            col = critic.mixer.propagation_matrix(agent_obs).sum(dim=1)  # (B, n): sum_i M_ij
+        refined = critic.mixer.refine(agent_qs.detach(), agent_obs).detach().requires_grad_(True)
+        (qmix_slopes,) = th.autograd.grad(critic.mixer.qmix(refined, state).sum(), refined)
+        extra = {"hgcn_dead_column_frac": float((col.abs() < 1e-4).float().mean()),
+                 "hgcn_column_sum_mean": float(col.mean()),
+                 "qmix_dead_slope_frac": float((qmix_slopes.abs() < 1e-4).float().mean())}
     critic.optimizer.zero_grad()
     loss = th.nn.functional.mse_loss(critic.q_tot(data.observations, data.actions), target)
     loss.backward()
@@ -89,6 +99,7 @@ def critic_diagnostics(model: HCMIXDDPG, batch_size: int = 256) -> dict[str, flo
         "actor_grad_norm": float(actor_grad),
         "action_abs_mean": float(a.mean()),
         "action_saturated_frac": float((a > 0.95).float().mean()),
+        **extra,
     }
 
 

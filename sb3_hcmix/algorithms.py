@@ -41,19 +41,6 @@ DISPLAY_NAMES = {
     "sac": "SAC (joint)",
 }
 
-_COMMON_DEFAULT: dict[str, Any] = {
-    "learning_rate": 1e-3,
-    "buffer_size": 100_000,
-    "learning_starts": 1_000,
-    "batch_size": 256,
-    "tau": 0.005,
-    "gamma": 0.95,
-    "train_freq": 1,
-    "gradient_steps": 1,
-    "net_arch": [64, 64],
-}
-
-
 def _registry_format(kwargs: dict[str, Any]) -> dict[str, Any]:
     """HCMIXDDPG keyword arguments -> a hyperparameter set of this module (JSON-serialisable)."""
     out = copy.deepcopy(kwargs)
@@ -63,6 +50,15 @@ def _registry_format(kwargs: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
+#: One source of defaults: the mixing learners' "default" is HCMIXDDPG's constructor defaults
+#: (:data:`sb3_hcmix.presets.PRESETS`), and every other algorithm takes the same values of the arguments it shares.
+_MIXING_DEFAULT: dict[str, Any] = _registry_format(get_hcmix_preset("default"))
+_COMMON_DEFAULT: dict[str, Any] = {
+    k: _MIXING_DEFAULT[k]
+    for k in ("learning_rate", "buffer_size", "learning_starts", "batch_size", "tau", "gamma", "train_freq",
+              "gradient_steps", "net_arch")
+}
+
 #: Paper Table 2 (hidden [64, 64] ReLU, Adam lr 0.01 / 0.01, tau 0.5, eps 0.1, replay 10,000, batch 256), from the
 #: single source :data:`sb3_hcmix.presets.PRESETS`; the other algorithms take the same values except the
 #: mixing learners' epsilon and warm-up (they keep SB3's own warm-up).
@@ -71,12 +67,12 @@ _PAPER: dict[str, Any] = {k: v for k, v in _PAPER_MIXING.items() if k not in ("e
 
 _PRESETS: dict[str, dict[str, dict[str, Any]]] = {
     "default": {
-        "hcmix": {**_COMMON_DEFAULT, "noise_std": 0.1},
-        "qmix": {**_COMMON_DEFAULT, "noise_std": 0.1},
-        "vdn": {**_COMMON_DEFAULT, "noise_std": 0.1},
-        "iddpg": {**_COMMON_DEFAULT, "noise_std": 0.1},
-        "ddpg": {**_COMMON_DEFAULT, "noise_std": 0.1},
-        "td3": {**_COMMON_DEFAULT, "noise_std": 0.1},
+        "hcmix": dict(_MIXING_DEFAULT),
+        "qmix": dict(_MIXING_DEFAULT),
+        "vdn": dict(_MIXING_DEFAULT),
+        "iddpg": {**_COMMON_DEFAULT, "noise_std": _MIXING_DEFAULT["noise_std"]},
+        "ddpg": {**_COMMON_DEFAULT, "noise_std": _MIXING_DEFAULT["noise_std"]},
+        "td3": {**_COMMON_DEFAULT, "noise_std": _MIXING_DEFAULT["noise_std"]},
         "sac": {**_COMMON_DEFAULT},
     },
     "paper": {

@@ -19,6 +19,8 @@ from torch.nn import functional as F
 
 #: Names accepted by :func:`make_mixer` (and by the ``mixer`` argument of the algorithms).
 MIXER_NAMES: tuple[str, ...] = ("hgcn", "qmix", "vdn")
+#: Non-negative activations of the HGCN incidence H = act(Linear(o_i)): ReLU (paper eq. 15) or softplus.
+INCIDENCE_ACTIVATIONS: dict[str, type[nn.Module]] = {"relu": nn.ReLU, "softplus": nn.Softplus}
 
 
 def check_mixer_name(name: str, parameter: str = "mixer") -> str:
@@ -136,7 +138,8 @@ def _safe_pow(x: th.Tensor, exponent: float) -> th.Tensor:
 class HGCNMixer(nn.Module):
     """HCMIX mixer: two hypergraph convolutions of the agent values (paper eqs. 14-17), then QMIX on the state.
 
-    - Incidence (eq. 15): H_1 = ReLU(Linear(o_i)) for each agent's own observation, H of shape (n, n_edges), H >= 0.
+    - Incidence (eq. 15): H_1 = softplus(Linear(o_i)) for each agent's own observation, H of shape (n, n_edges),
+      H > 0 (``incidence="relu"``: the printed ReLU, whose rows die in training, see ``incidence``).
     - Optional self-loops (eq. 16's block-diagonal H_a term, as the authors' HGCN-MIX code implements it): n extra
       hyperedges mean(H_1) * I appended to H, with the mean one detached scalar over the batch.
     - One layer: x' = D^-1/2 H W B^-1 H^T D^-1/2 x with W = diag(|w|) (w learnable, initialised to ones),
@@ -146,7 +149,7 @@ class HGCNMixer(nn.Module):
       Q_i, so eq. 14's projection P is absorbed into |w| (a non-negative scalar per layer would be redundant).
     - The refined Q' then goes through :class:`QMixer` on the global state.
 
-    Every factor is non-negative (ReLU H, |w|, abs in QMIX), so Q_tot is monotone in every Q_i.
+    Every factor is non-negative (softplus or ReLU H, |w|, abs in QMIX), so Q_tot is monotone in every Q_i.
 
     :param n_agents: Number of agents n.
     :param state_dim: Length of the global state s.
@@ -155,6 +158,9 @@ class HGCNMixer(nn.Module):
     :param self_loops: Append the n self-loop hyperedges of eq. 16.
     :param embed_dim: Width of the QMIX mixing layer.
     :param hypernet_embed: Hidden width of the QMIX hypernetworks.
+    :param incidence: Activation of the incidence, ``"softplus"`` (default) or ``"relu"`` (eq. 15 as printed). A ReLU
+        incidence row that reaches 0 cuts its agent out of both convolutions for good (its Q_i, and so its actor, get
+        no gradient again); in training every row did (docs/ALGORITHMS.md). Softplus keeps H > 0.
     """
 
     def __init__(
@@ -166,6 +172,7 @@ class HGCNMixer(nn.Module):
         self_loops: bool = False,
         embed_dim: int = 32,
         hypernet_embed: int = 64,
+        incidence: str = "softplus",
     ) -> None:
         super().__init__()
         for name, value in (("agent_obs_dim", agent_obs_dim), ("n_edges", n_edges)):
@@ -173,6 +180,10 @@ class HGCNMixer(nn.Module):
                 raise ValueError(f"{name} must be a positive int, got {value!r}")
         if not isinstance(self_loops, bool):
             raise TypeError(f"self_loops must be a bool, got {self_loops!r}")
+        if not isinstance(incidence, str) or incidence not in INCIDENCE_ACTIVATIONS:
+            raise ValueError(f"incidence must be one of {sorted(INCIDENCE_ACTIVATIONS)}, got {incidence!r}")
+        self.incidence_activation = INCIDENCE_ACTIVATIONS[incidence]()
+        self.incidence_name = incidence
         self.n_agents = n_agents
         self.n_edges = n_edges
         self.self_loops = self_loops
@@ -186,7 +197,7 @@ class HGCNMixer(nn.Module):
 
     def hypergraph(self, agent_obs: th.Tensor) -> th.Tensor:
         """(B, n, obs_dim) observations -> (B, n, n_edges [+ n]) non-negative incidence matrix."""
-        h = F.relu(self.incidence(agent_obs))
+        h = self.incidence_activation(self.incidence(agent_obs))
         if self.self_loops:
             mean = h.detach().mean()
             h = th.cat([h, (mean * self._eye).expand(h.shape[0], -1, -1)], dim=-1)
@@ -256,6 +267,7 @@ def make_mixer(
     hypernet_embed: int = 64,
     n_edges: int = 32,
     self_loops: bool = False,
+    incidence: str = "softplus",
 ) -> nn.Module:
     """Build a mixer by name.
 
@@ -267,6 +279,7 @@ def make_mixer(
     :param hypernet_embed: QMIX hypernetwork hidden width (qmix, hgcn).
     :param n_edges: Number of learned hyperedges (hgcn).
     :param self_loops: Add eq. 16's self-loop hyperedges (hgcn).
+    :param incidence: Activation of the hypergraph incidence, ``"relu"`` or ``"softplus"`` (hgcn).
     :return: The mixer module.
     :raises ValueError: On an unknown ``name``.
     """
@@ -283,4 +296,5 @@ def make_mixer(
         self_loops=self_loops,
         embed_dim=embed_dim,
         hypernet_embed=hypernet_embed,
+        incidence=incidence,
     )

@@ -3,8 +3,12 @@
 - ``"paper"``: Table 2 of He et al. (2023): per-agent networks [64, 64] ReLU, Adam 0.01 for actor and critic,
   soft-update rate 0.5, epsilon-greedy 0.1, replay memory 10,000, batch 256. The paper gives no discount, noise or
   warm-up; those are this package's defaults.
-- ``"default"``: what trains more reliably on the multi-AeBS env: Adam 1e-3, tau 0.005, buffer 100k, Gaussian noise
-  0.1, 1,000 warm-up steps.
+- ``"default"``: exactly the constructor defaults of :class:`sb3_hcmix.HCMIXDDPG` (a test keeps them equal): Adam
+  1e-3, FACMAC's target rate tau 0.001 and gradient-norm clipping 0.5, gamma 0.99, buffer 100k, batch 256, Gaussian
+  noise 0.1, 1,000 warm-up steps, a gradient step per env step. :func:`sb3_hcmix.algorithms.build_model` uses the
+  same values for every algorithm (docs/ALGORITHMS.md says why these).
+
+The paper's preset leaves what Table 2 does not name (gradient clipping among them) at these defaults.
 
 Usage::
 
@@ -32,13 +36,16 @@ PRESETS: dict[str, dict[str, Any]] = {
     },
     "default": {
         "learning_rate": 1e-3,
-        "tau": 0.005,
+        "tau": 0.001,
         "epsilon": 0.0,
         "buffer_size": 100_000,
         "batch_size": 256,
         "gamma": 0.99,
         "learning_starts": 1_000,
+        "train_freq": 1,
+        "gradient_steps": 1,
         "action_noise_sigma": 0.1,
+        "max_grad_norm": 0.5,
         "policy_kwargs": {"net_arch": [64, 64], "activation_fn": nn.ReLU},
     },
 }

@@ -545,6 +545,68 @@ def test_presets_are_accepted(name: str) -> None:
     assert model.policy.actor.net_arch == [64, 64]
 
 
+def test_default_preset_is_the_constructor_defaults_and_the_registry_agrees() -> None:
+    """One source of defaults: HCMIXDDPG("MlpPolicy", env) and build_model(<mixing algo>) train the same learner."""
+    import inspect
+
+    from sb3_hcmix.algorithms import build_model, preset_hyperparams
+
+    signature = inspect.signature(HCMIXDDPG.__init__).parameters
+    default = get_preset("default")
+    for key, value in default.items():
+        if key != "policy_kwargs":
+            assert signature[key].default == value, key
+    assert default["policy_kwargs"]["net_arch"] == [64, 64]  # HCMIXPolicy's default net_arch
+    plain = HCMIXDDPG("MlpPolicy", make_env())
+    built = build_model("hcmix", TINY)
+    for attr in ("learning_rate", "tau", "gamma", "batch_size", "buffer_size", "learning_starts", "max_grad_norm",
+                 "epsilon", "action_noise_sigma", "gradient_steps", "reward_centering"):
+        assert getattr(built, attr) == getattr(plain, attr), attr
+    assert built.train_freq == plain.train_freq
+    assert built.policy.actor.net_arch == plain.policy.actor.net_arch
+    for algo in ("iddpg", "ddpg", "td3", "sac"):  # the baselines share the values of every common argument
+        for key, value in preset_hyperparams(algo).items():
+            if key in preset_hyperparams("hcmix"):
+                assert preset_hyperparams("hcmix")[key] == value, (algo, key)
+
+
+def test_gradient_norm_clipping_bounds_every_update() -> None:
+    model = fast_model(max_grad_norm=1e-3)
+    model.learn(80)
+    norms: dict[str, list[float]] = {"critic": [], "actor": []}
+    for name, net in (("critic", model.critic), ("actor", model.actor)):
+        step = net.optimizer.step
+
+        def recording_step(*args, _net=net, _name=name, _step=step, **kwargs):
+            grads = [p.grad for p in _net.parameters() if p.grad is not None]
+            norms[_name].append(float(th.sqrt(sum((g**2).sum() for g in grads))))
+            return _step(*args, **kwargs)
+
+        net.optimizer.step = recording_step
+    model.train(gradient_steps=5, batch_size=16)
+    assert len(norms["critic"]) == len(norms["actor"]) == 5
+    assert max(norms["critic"] + norms["actor"]) <= 1e-3 * (1 + 1e-4)
+
+
+def test_reward_centering_tracks_the_mean_reward_and_leaves_the_rewards_alone() -> None:
+    model = fast_model(reward_centering=0.5)
+    model.learn(120)
+    assert model.reward_offset is not None
+    buffer_mean = float(model.replay_buffer.rewards[: model.replay_buffer.size()].mean())
+    assert abs(model.reward_offset - buffer_mean) < 0.5 * abs(buffer_mean) + 0.5
+    assert fast_model().reward_offset is None  # off by default: no offset
+
+
+@pytest.mark.parametrize(("kwargs", "name"), [
+    ({"max_grad_norm": 0.0}, "max_grad_norm"), ({"max_grad_norm": float("nan")}, "max_grad_norm"),
+    ({"max_grad_norm": True}, "max_grad_norm"), ({"reward_centering": -0.1}, "reward_centering"),
+    ({"reward_centering": 2.0}, "reward_centering"), ({"reward_centering": True}, "reward_centering"),
+])
+def test_bad_stabilizer_settings_name_the_parameter(kwargs: dict, name: str) -> None:
+    with pytest.raises(ValueError, match=name):
+        fast_model(**kwargs)
+
+
 def test_paper_preset_is_table_2() -> None:
     paper = get_preset("paper")
     assert paper["learning_rate"] == 0.01 and paper["tau"] == 0.5 and paper["epsilon"] == 0.1

@@ -82,8 +82,8 @@ def test_shapes(name: str, n_agents: int) -> None:
         assert th.isfinite(out).all()
 
 
-def _degenerate_hgcn(mode: str, self_loops: bool = False) -> HGCNMixer:
-    mixer = _mixer("hgcn", 4, self_loops=self_loops)
+def _degenerate_hgcn(mode: str, self_loops: bool = False, incidence: str = "relu") -> HGCNMixer:
+    mixer = _mixer("hgcn", 4, self_loops=self_loops, incidence=incidence)
     assert isinstance(mixer, HGCNMixer)
     with th.no_grad():
         if mode == "all_zero":  # every incidence row is zero: no vertex is in any hyperedge
@@ -123,6 +123,26 @@ def test_hgcn_finite_on_degenerate_hypergraphs(mode: str, self_loops: bool) -> N
         th.testing.assert_close(mixer.refine(qs.detach(), obs), th.zeros_like(qs))
     if mode == "one_isolated_agent" and not self_loops:
         assert (qs.grad[:, 0] == 0).all()
+
+
+@pytest.mark.parametrize("mode", ["negative", "one_isolated_agent"])
+def test_softplus_incidence_never_cuts_an_agent_out(mode: str) -> None:
+    """Where a ReLU incidence has an all-zero row (the agent gets no gradient), softplus keeps every slope > 0."""
+    qs, state, obs = _inputs(8, 4)
+    obs = obs.clone()
+    obs[:, 0, 0] = 0.0
+    relu_grad = _grad_wrt_qs(_degenerate_hgcn(mode, incidence="relu"), qs, state, obs)
+    softplus_grad = _grad_wrt_qs(_degenerate_hgcn(mode, incidence="softplus"), qs, state, obs)
+    assert (relu_grad[:, 0] == 0).all()
+    assert (softplus_grad > 0).all()
+    assert th.isfinite(softplus_grad).all()
+
+
+def test_hgcn_incidence_is_validated_and_softplus_by_default() -> None:
+    mixer = _mixer("hgcn", 3)
+    assert isinstance(mixer, HGCNMixer) and mixer.incidence_name == "softplus"
+    with pytest.raises(ValueError, match="incidence"):
+        _mixer("hgcn", 3, incidence="tanh")
 
 
 def test_hgcn_matches_dense_formula() -> None:

@@ -56,7 +56,7 @@ class HCMIXDDPG(DDPG):
     :param buffer_size: Size of the replay buffer.
     :param learning_starts: Number of uniform random warm-up steps before learning starts.
     :param batch_size: Minibatch size of each gradient update.
-    :param tau: Polyak coefficient of the targets (actors, critics, mixer).
+    :param tau: Polyak coefficient of the targets (actors, critics, mixer); FACMAC's 0.001.
     :param gamma: Discount factor.
     :param train_freq: Update the model every ``train_freq`` steps (or ``(n, "episode")``).
     :param gradient_steps: Gradient steps after each rollout (``-1``: as many as env steps collected).
@@ -68,6 +68,13 @@ class HCMIXDDPG(DDPG):
         ``epsilon`` and independently per agent and env, by a uniform random action in [-1, 1].
     :param mixer: ``"hgcn"`` (HCMIX), ``"qmix"`` or ``"vdn"``; stored in ``policy_kwargs["mixer"]``.
     :param actor_reg_coef: Weight of FACMAC's mean squared pre-tanh action penalty in the actor loss.
+    :param max_grad_norm: Clip the gradient norm of the critic (with the mixer) and of the actors to this value before
+        each step (FACMAC's 0.5); ``None`` disables clipping. With ``tau=0.001`` it is what keeps the QMIX/HGCN
+        mixing weights bounded and the critic from diverging (docs/ALGORITHMS.md).
+    :param reward_centering: Step size of a running mean of the rewards that is subtracted from them in the TD target
+        (Naik et al. 2024, "Reward centering"); ``0`` disables it. Subtracting a constant is policy-invariant here
+        (time limits bootstrap), but it removes the large common part r_mean / (1 - gamma) of every value, which the
+        state-conditioned mixers would otherwise carry with large, unstable mixing weights (docs/ALGORITHMS.md).
     :param replay_buffer_class: Replay buffer class (default :class:`ReplayBuffer`).
     :param replay_buffer_kwargs: Keyword arguments of the replay buffer on creation.
     :param optimize_memory_usage: SB3's memory-efficient replay buffer (incompatible with timeout handling).
@@ -97,7 +104,7 @@ class HCMIXDDPG(DDPG):
         buffer_size: int = 100_000,
         learning_starts: int = 1_000,
         batch_size: int = 256,
-        tau: float = 0.005,
+        tau: float = 0.001,
         gamma: float = 0.99,
         train_freq: int | tuple[int, str] = 1,
         gradient_steps: int = 1,
@@ -106,6 +113,8 @@ class HCMIXDDPG(DDPG):
         epsilon: float = 0.0,
         mixer: str | None = None,
         actor_reg_coef: float = 1e-3,
+        max_grad_norm: float | None = 0.5,
+        reward_centering: float = 0.0,
         replay_buffer_class: type[ReplayBuffer] | None = None,
         replay_buffer_kwargs: dict[str, Any] | None = None,
         optimize_memory_usage: bool = False,
@@ -127,6 +136,15 @@ class HCMIXDDPG(DDPG):
             raise ValueError(f"epsilon must be in [0, 1], got {epsilon!r}")
         if action_noise_sigma < 0:
             raise ValueError(f"action_noise_sigma must be >= 0, got {action_noise_sigma!r}")
+        if max_grad_norm is not None and not (
+            isinstance(max_grad_norm, (int, float)) and not isinstance(max_grad_norm, bool) and max_grad_norm > 0
+            and np.isfinite(max_grad_norm)
+        ):
+            raise ValueError(f"max_grad_norm must be a finite number > 0 or None, got {max_grad_norm!r}")
+        if isinstance(reward_centering, bool) or not isinstance(reward_centering, (int, float)) or not (
+            0.0 <= reward_centering <= 1.0
+        ):
+            raise ValueError(f"reward_centering must be a step size in [0, 1] (0: off), got {reward_centering!r}")
         policy_kwargs = dict(policy_kwargs or {})  # never mutate the caller's dict
         if mixer is not None and "mixer" in policy_kwargs and policy_kwargs["mixer"] != mixer:
             raise ValueError(f"mixer={mixer!r} conflicts with policy_kwargs['mixer']={policy_kwargs['mixer']!r}")
@@ -160,6 +178,10 @@ class HCMIXDDPG(DDPG):
         self._stats_window_size = stats_window_size
         self.epsilon = float(epsilon)
         self.actor_reg_coef = float(actor_reg_coef)
+        self.max_grad_norm = None if max_grad_norm is None else float(max_grad_norm)
+        self.reward_centering = float(reward_centering)
+        #: running mean of the rewards subtracted in the TD target (None until the first gradient step)
+        self.reward_offset: float | None = None
         self.action_noise_sigma = float(action_noise_sigma)
         if not (isinstance(self.policy_class, type) and issubclass(self.policy_class, HCMIXPolicy)):
             raise TypeError(f"{type(self).__name__} needs an HCMIXPolicy (or 'MlpPolicy'), got {self.policy_class!r}")
@@ -317,18 +339,28 @@ class HCMIXDDPG(DDPG):
             self._n_updates += 1
             replay_data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
             discounts = replay_data.discounts if replay_data.discounts is not None else self.gamma
+            rewards = replay_data.rewards
+            if self.reward_centering > 0:
+                batch_mean = float(rewards.mean())
+                if self.reward_offset is None:
+                    self.reward_offset = batch_mean
+                else:
+                    self.reward_offset += self.reward_centering * (batch_mean - self.reward_offset)
+                rewards = rewards - self.reward_offset
 
             with th.no_grad():
                 # DDPG: no target policy smoothing. ``dones`` is 0 at time-limit truncations (timeout handling).
                 next_actions = self.actor_target(replay_data.next_observations)
                 next_q = self.critic_target.q_tot(replay_data.next_observations, next_actions)
-                target_q = replay_data.rewards + (1 - replay_data.dones) * discounts * next_q
+                target_q = rewards + (1 - replay_data.dones) * discounts * next_q
 
             current_q = self.critic.q_tot(replay_data.observations, replay_data.actions)
             critic_loss = F.mse_loss(current_q, target_q)
             critic_losses.append(critic_loss.item())
             self.critic.optimizer.zero_grad()
             critic_loss.backward()
+            if self.max_grad_norm is not None:
+                th.nn.utils.clip_grad_norm_(self._critic_params, self.max_grad_norm, foreach=True)
             self.critic.optimizer.step()
 
             # FACMAC: every agent's action from the current actors, the gradient reaches each actor through the mixer
@@ -342,6 +374,8 @@ class HCMIXDDPG(DDPG):
             self.actor.optimizer.zero_grad()
             # only the actor's gradients: skips the critic weight gradients this loss would otherwise accumulate
             actor_loss.backward(inputs=self._actor_params)
+            if self.max_grad_norm is not None:
+                th.nn.utils.clip_grad_norm_(self._actor_params, self.max_grad_norm, foreach=True)
             self.actor.optimizer.step()
 
             _polyak_update_foreach(self._polyak_params, self._polyak_target_params, self.tau)
@@ -353,6 +387,8 @@ class HCMIXDDPG(DDPG):
         if len(actor_losses) > 0:
             self.logger.record("train/actor_loss", np.mean(actor_losses))
         self.logger.record("train/critic_loss", np.mean(critic_losses))
+        if self.reward_offset is not None:
+            self.logger.record("train/reward_offset", self.reward_offset)
 
     def _sample_action(
         self,

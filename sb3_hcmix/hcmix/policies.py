@@ -298,6 +298,8 @@ class HCMIXPolicy(BasePolicy):
     :param hypernet_embed: QMIX hypernetwork hidden width (qmix and hgcn).
     :param hgcn_n_edges: Number of learned hyperedges (hgcn).
     :param hgcn_self_loops: Add the self-loop hyperedges of eq. 16 (hgcn).
+    :param hgcn_incidence: Activation of the hypergraph incidence, ``"softplus"`` or ``"relu"`` (eq. 15 as printed;
+        its rows die in training, see :class:`sb3_hcmix.mixers.HGCNMixer`) (hgcn).
     :param normalize_images: Unused (SB3 signature compatibility).
     :param optimizer_class: The optimizer, ``th.optim.Adam`` by default.
     :param optimizer_kwargs: Extra keyword arguments of the optimizer (not the learning rate); default for Adam:
@@ -327,6 +329,7 @@ class HCMIXPolicy(BasePolicy):
         hypernet_embed: int = 64,
         hgcn_n_edges: int = 32,
         hgcn_self_loops: bool = False,
+        hgcn_incidence: str = "softplus",
         normalize_images: bool = True,
         optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
         optimizer_kwargs: dict[str, Any] | None = None,
@@ -397,9 +400,10 @@ class HCMIXPolicy(BasePolicy):
         self.critic_agent_id = critic_agent_id
         self.mixer_kwargs = dict(embed_dim=mixer_embed_dim, hypernet_embed=hypernet_embed)
         if mixer == "hgcn":
-            self.mixer_kwargs.update(n_edges=hgcn_n_edges, self_loops=hgcn_self_loops)
+            self.mixer_kwargs.update(n_edges=hgcn_n_edges, self_loops=hgcn_self_loops, incidence=hgcn_incidence)
         self._hgcn_n_edges = hgcn_n_edges
         self._hgcn_self_loops = hgcn_self_loops
+        self._hgcn_incidence = hgcn_incidence
         self.n_critics = n_critics
         self.share_features_extractor = share_features_extractor
         self.actor_kwargs = dict(
@@ -472,6 +476,7 @@ class HCMIXPolicy(BasePolicy):
                 hypernet_embed=self.mixer_kwargs["hypernet_embed"],
                 hgcn_n_edges=self._hgcn_n_edges,
                 hgcn_self_loops=self._hgcn_self_loops,
+                hgcn_incidence=self._hgcn_incidence,
                 lr_schedule=self._dummy_schedule,  # not needed to load the policy alone
                 optimizer_class=self.optimizer_class,
                 optimizer_kwargs=self.optimizer_kwargs,
