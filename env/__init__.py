@@ -6,7 +6,6 @@ simulation as one Gymnasium env; ``gymnasium.make("MultiAeBS-v0", n_aebs=..., ..
 
 from env.config import PC_MODES, SCENARIOS, AeBSConfig
 from env.joint_env import MultiAeBSJointEnv
-from env.layout import JointLayout
 from env.parallel_env import MultiAeBSParallelEnv
 from env.registration import ENV_ID, register_envs
 
@@ -21,7 +20,6 @@ def parallel_env(config: AeBSConfig | None = None, render_mode: str | None = Non
 __all__ = [
     "AeBSConfig",
     "ENV_ID",
-    "JointLayout",
     "MultiAeBSJointEnv",
     "MultiAeBSParallelEnv",
     "PC_MODES",

@@ -9,7 +9,6 @@ import numpy as np
 from gymnasium import spaces
 
 from env.config import AeBSConfig
-from env.layout import JointLayout
 from env.parallel_env import RENDER_MODES, check_render_mode
 from env.rendering import DeploymentRenderer
 from env.simulator import AeBSSimulator, validate_actions
@@ -19,7 +18,8 @@ class MultiAeBSJointEnv(gym.Env):
     """All M AeBSs as one Gymnasium agent.
 
     Observation: ``[o_0, …, o_{M-1}, s]`` flattened (float32), the per-agent observations of
-    :class:`~env.MultiAeBSParallelEnv` followed by the global state; :attr:`joint_layout` says how to split it.
+    :class:`~env.MultiAeBSParallelEnv` followed by the global state; :attr:`joint_layout` says how to split it
+    (a plain dict of the four sizes, the contract of ``sb3_hcmix.JointLayout``: this package never imports the plugin).
     Action: ``[a_0x, a_0y, a_1x, …]`` in [-1, 1]^(2M); finite values outside are clipped, NaN/inf raise ``ValueError``.
     Reward: the shared team reward. ``info`` carries the same keys as the parallel env's per-agent infos.
     Episodes are truncated after ``max_steps`` and never terminate; stepping a finished episode raises
@@ -40,16 +40,22 @@ class MultiAeBSJointEnv(gym.Env):
         self.render_mode = check_render_mode(render_mode)
         self.sim = AeBSSimulator(self.config)
         cfg = self.config
-        self.joint_layout = JointLayout(
-            n_agents=cfg.n_aebs, agent_obs_dim=cfg.agent_obs_dim, agent_action_dim=2, state_dim=cfg.state_dim
-        )
         agent_low, agent_high = self.sim.agent_observation_bounds()
         # P_m / P_mean in the state is unbounded above.
         low = np.concatenate([np.tile(agent_low, cfg.n_aebs), np.zeros(cfg.state_dim)]).astype(np.float32)
         high = np.concatenate([np.tile(agent_high, cfg.n_aebs), np.full(cfg.state_dim, np.inf)]).astype(np.float32)
         self.observation_space = spaces.Box(low, high, dtype=np.float32)
-        self.action_space = spaces.Box(-1.0, 1.0, shape=(self.joint_layout.action_dim,), dtype=np.float32)
+        self.action_space = spaces.Box(-1.0, 1.0, shape=(2 * cfg.n_aebs,), dtype=np.float32)
         self._renderer: DeploymentRenderer | None = None
+
+    @property
+    def joint_layout(self) -> dict[str, int]:
+        """How the joint observation and action split (a fresh dict each time: ``n_agents``, ``agent_obs_dim``,
+        ``agent_action_dim``, ``state_dim``), read by the factored learners of ``sb3_hcmix``
+        (``sb3_hcmix.JointLayout.from_dict(env.joint_layout)`` gives the splitting helpers)."""
+        cfg = self.config
+        return {"n_agents": cfg.n_aebs, "agent_obs_dim": cfg.agent_obs_dim, "agent_action_dim": 2,
+                "state_dim": cfg.state_dim}
 
     @property
     def aebs_xy(self) -> np.ndarray:

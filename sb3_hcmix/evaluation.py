@@ -56,6 +56,23 @@ from env.physics import evaluate_deployment
 
 Interface = Literal["auto", "joint", "per_agent"]
 
+#: Per-step info keys of the AeBS env logged during training as ``rollout/<key>`` (their episode means).
+AEBS_EPISODE_MEAN_INFO_KEYS: tuple[str, ...] = ("capacity_mbps", "power_w", "ee_mbit_per_j")
+#: AeBS info keys logged with their value at the episode's last step, as ``rollout/final_<key>`` (the deployment).
+AEBS_FINAL_INFO_KEYS: tuple[str, ...] = ("ee_mbit_per_j", "hover_ee_mbit_per_j")
+
+
+def aebs_info_logger(stats_window_size: int = 100):
+    """The training callback of the AeBS experiments: :class:`sb3_hcmix.callbacks.EpisodeInfoLogger` with
+    :data:`AEBS_EPISODE_MEAN_INFO_KEYS` and :data:`AEBS_FINAL_INFO_KEYS` (any SB3 algorithm, any AeBS env).
+
+    :param stats_window_size: Number of last episodes averaged in each logged value.
+    :return: The callback, e.g. ``model.learn(n, callback=aebs_info_logger())``.
+    """
+    from sb3_hcmix.callbacks import EpisodeInfoLogger
+
+    return EpisodeInfoLogger(AEBS_EPISODE_MEAN_INFO_KEYS, AEBS_FINAL_INFO_KEYS, stats_window_size=stats_window_size)
+
 #: Per-episode metrics of :class:`EvaluationResult`, in reporting order.
 METRIC_NAMES: tuple[str, ...] = (
     "deployment_ee_mbit_per_j",

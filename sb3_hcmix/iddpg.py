@@ -24,7 +24,7 @@ from stable_baselines3 import DDPG
 from stable_baselines3.common.noise import NormalActionNoise, VectorizedActionNoise
 
 from env import AeBSConfig, MultiAeBSParallelEnv
-from sb3_hcmix.utils import set_torch_threads
+from sb3_hcmix.utils import warn_torch_threads_deprecated
 from sb3_hcmix.vec_env import SuperSuitVecEnv
 
 #: Paper Table 2: actor and critic with hidden layers [64, 64] (ReLU, SB3's default activation).
@@ -72,7 +72,7 @@ def make_iddpg(
     seed: int | None = None,
     *,
     action_noise_sigma: float | None = DEFAULT_ACTION_NOISE_SIGMA,
-    torch_threads: int | None = 1,
+    torch_threads: int | None = None,
     policy: str | type = "MlpPolicy",
     **ddpg_kwargs: Any,
 ) -> DDPG:
@@ -90,15 +90,16 @@ def make_iddpg(
         seed: seeds SB3 (python, numpy, torch, action space) and the env copies (``seed + c``); same seed, same run.
         action_noise_sigma: exploration noise std on the [-1, 1] action scale; ``None`` or 0 for none. Ignored
             when ``action_noise`` is passed explicitly.
-        torch_threads: torch intra-op threads to set (1 by default: ~10x faster than 2 on 2-core machines);
-            ``None`` reads ``SB3_HCMIX_TORCH_THREADS``, ``<= 0`` leaves torch's setting alone.
+        torch_threads: deprecated and ignored (a ``DeprecationWarning`` when given): building a model leaves
+            torch's global thread count alone; call ``torch.set_num_threads(1)`` yourself (~10x faster than 2 on
+            2-core machines for these small networks; the ``sb3-hcmix`` command line does it).
         policy: SB3 policy (default ``"MlpPolicy"``).
         **ddpg_kwargs: further keyword arguments of :class:`stable_baselines3.DDPG`.
 
     Returns:
         The untrained model; call ``model.learn(total_timesteps)`` (timesteps count agent slots, see module doc).
     """
-    set_torch_threads(torch_threads)
+    warn_torch_threads_deprecated(torch_threads)
     cfg = AeBSConfig() if config is None else config
     venv = make_iddpg_env(cfg, n_envs=n_envs, seed=seed)
     if "action_noise" not in ddpg_kwargs and action_noise_sigma:

@@ -14,6 +14,7 @@ from hypothesis import strategies as st
 from env import ENV_ID, SCENARIOS, AeBSConfig, MultiAeBSJointEnv, MultiAeBSParallelEnv, parallel_env
 from env.physics import evaluate_deployment, propulsion_power
 from env.sampling import pairwise_distance_m, sample_ues
+from sb3_hcmix.layout import JointLayout
 
 SMALL = AeBSConfig(n_aebs=3, n_ues=20)
 INFO_KEYS = {"capacity_mbps", "power_w", "energy_j", "ee_mbit_per_j", "collisions"}
@@ -125,7 +126,10 @@ def test_spaces_and_agents():
     assert parallel_env(SMALL).possible_agents == env.possible_agents
     joint = MultiAeBSJointEnv(SMALL)
     assert joint.action_space.shape == (6,) and joint.observation_space.shape == (30,)
-    assert joint.joint_layout.obs_dim == 30 and joint.joint_layout.action_dim == 6
+    # a plain dict (env never imports the plugin), the sizes of sb3_hcmix.JointLayout
+    assert joint.joint_layout == {"n_agents": 3, "agent_obs_dim": 6, "agent_action_dim": 2, "state_dim": 12}
+    assert JointLayout.from_dict(joint.joint_layout).obs_dim == 30
+    assert JointLayout.from_dict(joint.joint_layout).action_dim == 6
 
 
 def test_default_config_and_type_check():
@@ -444,7 +448,7 @@ def test_joint_observation_is_agent_obs_then_state():
     pobs, _ = par.reset(seed=11)
     rng = np.random.default_rng(2)
     for _ in range(5):
-        agent_obs, state = joint.joint_layout.split_obs(jobs)
+        agent_obs, state = JointLayout.from_dict(joint.joint_layout).split_obs(jobs)
         assert agent_obs.shape == (3, cfg.agent_obs_dim) and state.shape == (cfg.state_dim,)
         np.testing.assert_array_equal(agent_obs, np.stack([pobs[a] for a in par.possible_agents]))
         np.testing.assert_array_equal(state, joint.state())

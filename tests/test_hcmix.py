@@ -21,9 +21,9 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 
 from env import AeBSConfig, MultiAeBSJointEnv
 from env import references as refs
-from env.layout import JointLayout
 from env.physics import evaluate_deployment
-from sb3_hcmix import HCMIXDDPG, QMIXDDPG, VDNDDPG, get_preset, set_torch_threads
+from sb3_hcmix import HCMIXDDPG, QMIXDDPG, VDNDDPG, JointLayout, get_preset, set_torch_threads
+from sb3_hcmix.evaluation import aebs_info_logger
 from sb3_hcmix.hcmix import HCMIXPolicy
 from sb3_hcmix.hcmix.export import agent_actor, export_actor
 from sb3_hcmix.mixers import HGCNMixer, QMixer, VDNMixer
@@ -112,8 +112,8 @@ class WrongLayoutEnv(NoLayoutEnv):
 def test_layout_comes_from_env_and_is_stored_in_policy_kwargs() -> None:
     env = make_env()
     model = fast_model(env=env)
-    assert model.joint_layout == env.joint_layout
-    assert model.policy_kwargs["joint_layout"] == env.joint_layout.to_dict()
+    assert model.joint_layout == JointLayout.from_dict(env.joint_layout)
+    assert model.policy_kwargs["joint_layout"] == env.joint_layout
     assert model.policy_kwargs["mixer"] == "hgcn"
     assert isinstance(model.policy, HCMIXPolicy)
     # the mixer is inside the critic: trained by the critic optimizer, covered by the critic target
@@ -236,7 +236,7 @@ def test_trains_with_separate_weights_and_self_loops(mixer: str) -> None:
 def test_train_logs_sb3_keys_and_env_metrics(tmp_path) -> None:
     model = fast_model(learning_starts=20)
     model.set_logger(configure(str(tmp_path), ["csv"]))
-    model.learn(120, log_interval=1)
+    model.learn(120, log_interval=1, callback=aebs_info_logger())
     import csv
 
     with open(tmp_path / "progress.csv") as fh:
@@ -257,7 +257,7 @@ def test_train_logs_sb3_keys_and_env_metrics(tmp_path) -> None:
 
 def test_tensorboard_log_writes_rollout_ee(tmp_path) -> None:
     model = fast_model(tensorboard_log=str(tmp_path))
-    model.learn(100, log_interval=1)
+    model.learn(100, log_interval=1, callback=aebs_info_logger())
     files = glob.glob(str(tmp_path / "HCMIXDDPG_1" / "events.out.tfevents.*"))
     assert files, os.listdir(tmp_path)
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
@@ -508,7 +508,7 @@ def test_unknown_mixer_is_a_clear_error() -> None:
 
 
 def test_env_without_joint_layout_is_a_clear_error() -> None:
-    with pytest.raises(TypeError, match="needs a multi-AeBS joint env exposing `joint_layout`"):
+    with pytest.raises(TypeError, match="needs a joint multi-agent env exposing `joint_layout`.*ParallelJointEnv"):
         HCMIXDDPG("MlpPolicy", NoLayoutEnv())
     with pytest.raises(TypeError, match="joint_layout"):
         HCMIXDDPG("MlpPolicy", gym.make("Pendulum-v1"))
@@ -630,9 +630,10 @@ def test_torch_threads(monkeypatch) -> None:
     monkeypatch.delenv(TORCH_THREADS_ENV_VAR)
     try:
         assert set_torch_threads(2) == 2
-        fast_model()  # the algorithm defaults to one thread
-        assert th.get_num_threads() == 1
-        fast_model(torch_threads=2)
+        fast_model()  # building a model leaves torch's global thread count alone (as SB3 does)
+        assert th.get_num_threads() == 2
+        with pytest.warns(DeprecationWarning, match="torch_threads=1 is deprecated and ignored"):
+            fast_model(torch_threads=1)
         assert th.get_num_threads() == 2
         assert set_torch_threads(0) == 2  # <= 0 leaves it alone
     finally:

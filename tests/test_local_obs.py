@@ -12,6 +12,7 @@ from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 from env import AeBSConfig, MultiAeBSJointEnv, MultiAeBSParallelEnv
 from env.physics import evaluate_deployment
+from sb3_hcmix.layout import JointLayout
 
 # 2 AeBSs, rings of outer radii 100 * (k / 2)^2 = 25 and 100 m, 4 sectors of 90 degrees
 LOCAL = AeBSConfig(n_aebs=2, n_ues=8, obs_mode="local", sensing_range_m=100.0, sensing_sectors=4, sensing_rings=2,
@@ -153,7 +154,7 @@ def test_joint_and_parallel_local_observations_agree():
     joint, par = MultiAeBSJointEnv(config), MultiAeBSParallelEnv(config)
     jo, _ = joint.reset(seed=4)
     po, _ = par.reset(seed=4)
-    agents_obs, state = joint.joint_layout.split_obs(jo)
+    agents_obs, state = JointLayout.from_dict(joint.joint_layout).split_obs(jo)
     np.testing.assert_array_equal(agents_obs, np.stack([po[a] for a in par.agents]))
     np.testing.assert_array_equal(state, par.state())
 

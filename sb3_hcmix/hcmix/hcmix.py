@@ -1,7 +1,7 @@
 """HCMIX-DDPG (and QMIX-DDPG, VDN-DDPG): value-factorised multi-agent DDPG on SB3's DDPG.
 
 The joint env packs every agent's observation and the global state into one flat observation and takes the joint
-action (see :class:`env.layout.JointLayout`); this algorithm keeps SB3's rollout, replay buffer, logging, callbacks
+action (see :class:`sb3_hcmix.layout.JointLayout`); this algorithm keeps SB3's rollout, replay buffer, logging, callbacks
 and save/load machinery and replaces the networks (:mod:`sb3_hcmix.hcmix.policies`) and the loss (:meth:`train`):
 
 - critic: one-step TD on the mixed team value Q_tot(s, a) = f(Q_1(o_1, a_1), ..., Q_n(o_n, a_n); s, o) with the team
@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import io
 import pathlib
-from collections import deque
 from typing import Any, ClassVar, TypeVar
 
 import numpy as np
@@ -27,30 +26,27 @@ from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.noise import ActionNoise, NormalActionNoise
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
-from stable_baselines3.common.utils import polyak_update, safe_mean
+from stable_baselines3.common.utils import polyak_update
 from torch.nn import functional as F
 
-from env.layout import JointLayout
 from sb3_hcmix.hcmix.policies import HCMIXPolicy, MlpPolicy
+from sb3_hcmix.layout import JointLayout, as_joint_layout
 from sb3_hcmix.mixers import check_mixer_name
-from sb3_hcmix.utils import set_torch_threads
+from sb3_hcmix.utils import warn_torch_threads_deprecated
 
 SelfHCMIXDDPG = TypeVar("SelfHCMIXDDPG", bound="HCMIXDDPG")
-
-#: Per-step info keys of the multi-AeBS env averaged over each finished episode and logged as ``rollout/<key>``.
-EPISODE_MEAN_INFO_KEYS: tuple[str, ...] = ("capacity_mbps", "power_w", "ee_mbit_per_j")
-#: Info keys logged with their value at the episode's last step (the deployment quality), as ``rollout/final_<key>``.
-FINAL_INFO_KEYS: tuple[str, ...] = ("ee_mbit_per_j", "hover_ee_mbit_per_j")
 
 
 class HCMIXDDPG(DDPG):
     """Hypergraph-convolution-mix DDPG (He et al. 2023), a FACMAC-style value-factorised multi-agent DDPG.
 
-    The number of agents and the observation layout come from the env's ``joint_layout`` attribute
-    (an :class:`env.layout.JointLayout`); nothing else needs to be passed.
+    The number of agents and the observation layout come from the env's ``joint_layout`` attribute (a
+    :class:`sb3_hcmix.JointLayout` or a mapping of its four sizes), or from ``policy_kwargs["joint_layout"]`` for an
+    env without one; nothing else needs to be passed. A PettingZoo ``ParallelEnv`` becomes such an env with
+    :class:`sb3_hcmix.wrappers.ParallelJointEnv`.
 
     :param policy: The policy model to use (``"MlpPolicy"`` or an :class:`HCMIXPolicy` subclass).
-    :param env: The joint multi-agent environment (a ``gymnasium.Env`` or ``VecEnv`` exposing ``joint_layout``),
+    :param env: The joint multi-agent environment (a ``gymnasium.Env`` or ``VecEnv``, with its ``joint_layout``),
         or ``None`` when loading a trained model.
     :param learning_rate: Adam learning rate of actors and critic/mixer (a float or a schedule of the progress).
     :param buffer_size: Size of the replay buffer.
@@ -79,8 +75,10 @@ class HCMIXDDPG(DDPG):
     :param replay_buffer_kwargs: Keyword arguments of the replay buffer on creation.
     :param optimize_memory_usage: SB3's memory-efficient replay buffer (incompatible with timeout handling).
     :param n_steps: n-step returns (SB3's ``NStepReplayBuffer``) when > 1.
-    :param torch_threads: Torch intra-op threads: ``None`` reads ``SB3_HCMIX_TORCH_THREADS`` and defaults to 1;
-        ``<= 0`` leaves torch's setting alone.
+    :param torch_threads: Deprecated and ignored (a ``DeprecationWarning`` when given): building a model leaves
+        torch's global state alone, as SB3 does. Call ``torch.set_num_threads(1)`` (or
+        :func:`sb3_hcmix.set_torch_threads`) yourself: one thread is far faster for these small networks on few
+        cores; the ``sb3-hcmix`` command line does it.
     :param stats_window_size: Episodes averaged by the rollout logs.
     :param tensorboard_log: The log location for tensorboard (if None, no logging).
     :param policy_kwargs: Keyword arguments of the policy (see :class:`HCMIXPolicy`: ``net_arch``,
@@ -128,8 +126,7 @@ class HCMIXDDPG(DDPG):
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
     ) -> None:
-        self.torch_threads = torch_threads
-        set_torch_threads(torch_threads)
+        warn_torch_threads_deprecated(torch_threads)
         # SB3 would only assert; say what is wrong before it does
         _check_action_space(env)
         if not 0.0 <= float(epsilon) <= 1.0:
@@ -185,9 +182,6 @@ class HCMIXDDPG(DDPG):
         self.action_noise_sigma = float(action_noise_sigma)
         if not (isinstance(self.policy_class, type) and issubclass(self.policy_class, HCMIXPolicy)):
             raise TypeError(f"{type(self).__name__} needs an HCMIXPolicy (or 'MlpPolicy'), got {self.policy_class!r}")
-        self._info_buffers: dict[str, deque] | None = None
-        self._info_sums: dict[str, np.ndarray] | None = None
-        self._info_counts: np.ndarray | None = None
         self._epsilon_rng: np.random.Generator | None = None
 
         if _init_setup_model:
@@ -196,11 +190,11 @@ class HCMIXDDPG(DDPG):
     # ------------------------------------------------------------------ setup
     @property
     def joint_layout(self) -> JointLayout:
-        """The :class:`env.layout.JointLayout` the policy was built for."""
+        """The :class:`sb3_hcmix.JointLayout` the policy was built for."""
         return self.policy.joint_layout
 
     def _env_layout(self) -> JointLayout | None:
-        """The layout announced by the env (None without an env)."""
+        """The layout announced by the env (None without an env or when the env has none)."""
         if self.env is None:
             return None
         try:
@@ -208,28 +202,26 @@ class HCMIXDDPG(DDPG):
         except AttributeError:
             layout = None
         if layout is None:
-            raise TypeError(
-                f"{type(self).__name__} needs a multi-AeBS joint env exposing `joint_layout` (an env.layout.JointLayout: "
-                "n_agents, agent_obs_dim, agent_action_dim, state_dim), e.g. env.MultiAeBSJointEnv; "
-                f"got {_env_name(self.env)} without it"
-            )
-        if isinstance(layout, dict):
-            layout = JointLayout.from_dict(layout)
-        if not isinstance(layout, JointLayout):
-            raise TypeError(f"env.joint_layout must be an env.layout.JointLayout, got {type(layout).__name__}")
-        return layout
+            return None
+        return as_joint_layout(layout, "env.joint_layout")
 
     def _setup_model(self) -> None:
         layout = self._env_layout()
         stored = self.policy_kwargs.get("joint_layout")
+        stored = None if stored is None else as_joint_layout(stored, "policy_kwargs['joint_layout']")
         if layout is not None:
-            if stored is not None and JointLayout.from_dict(dict(stored)) != layout:
-                raise ValueError(f"the env's joint_layout {layout} differs from the model's {stored}")
+            if stored is not None and stored != layout:
+                raise ValueError(f"the env's joint_layout {layout} differs from policy_kwargs['joint_layout'] {stored}")
             self.policy_kwargs["joint_layout"] = layout.to_dict()
-        elif stored is None:
+        elif stored is not None:
+            self.policy_kwargs["joint_layout"] = stored.to_dict()
+        else:
+            where = f"got {_env_name(self.env)} without it" if self.env is not None else "built without an env"
             raise TypeError(
-                f"{type(self).__name__} needs a multi-AeBS joint env exposing `joint_layout`, "
-                "or policy_kwargs['joint_layout'] when built without an env"
+                f"{type(self).__name__} needs a joint multi-agent env exposing `joint_layout` (a sb3_hcmix.JointLayout "
+                "or a mapping of n_agents, agent_obs_dim, agent_action_dim, state_dim), e.g. "
+                "sb3_hcmix.wrappers.ParallelJointEnv(a PettingZoo ParallelEnv) or env.MultiAeBSJointEnv, or "
+                f"policy_kwargs['joint_layout']; {where}"
             )
         if self.replay_buffer_class is None and not self.optimize_memory_usage:
             # bootstrap at time-limit truncations (the 50-step episode limit is not a terminal state)
@@ -274,9 +266,6 @@ class HCMIXDDPG(DDPG):
             "_critic_target_params",
             "_polyak_params",
             "_polyak_target_params",
-            "_info_buffers",
-            "_info_sums",
-            "_info_counts",
         ]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
@@ -418,62 +407,6 @@ class HCMIXDDPG(DDPG):
                 action = self.policy.unscale_action(buffer_action)
         return action, buffer_action
 
-    # ------------------------------------------------------------------ logging of the env's metrics
-    def _setup_learn(
-        self,
-        total_timesteps: int,
-        callback: MaybeCallback = None,
-        reset_num_timesteps: bool = True,
-        tb_log_name: str = "run",
-        progress_bar: bool = False,
-    ) -> tuple[int, Any]:
-        result = super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
-        if self._info_buffers is None or reset_num_timesteps:
-            keys = [*EPISODE_MEAN_INFO_KEYS, *(f"final_{k}" for k in FINAL_INFO_KEYS)]
-            self._info_buffers = {key: deque(maxlen=self._stats_window_size) for key in keys}
-        # an episode in progress when learn() was called again restarts its sums (the env was reset or not: either
-        # way, the partial sums belong to a different learn() call)
-        self._info_sums = None
-        self._info_counts = None
-        return result
-
-    def _update_info_buffer(self, infos: list[dict[str, Any]], dones: np.ndarray | None = None) -> None:
-        super()._update_info_buffer(infos, dones)
-        if self._info_buffers is None:
-            return
-        n = len(infos)
-        if self._info_sums is None or self._info_counts is None or len(self._info_counts) != n:
-            self._info_sums = {key: np.zeros(n) for key in EPISODE_MEAN_INFO_KEYS}
-            self._info_counts = np.zeros(n, dtype=np.int64)
-        if dones is None:
-            dones = np.zeros(n, dtype=bool)
-        for idx, info in enumerate(infos):
-            counted = False
-            for key in EPISODE_MEAN_INFO_KEYS:
-                if key in info:
-                    self._info_sums[key][idx] += float(info[key])
-                    counted = True
-            if counted:
-                self._info_counts[idx] += 1
-            if dones[idx]:
-                if self._info_counts[idx] > 0:
-                    for key in EPISODE_MEAN_INFO_KEYS:
-                        self._info_buffers[key].append(self._info_sums[key][idx] / self._info_counts[idx])
-                for key in FINAL_INFO_KEYS:
-                    if key in info:
-                        self._info_buffers[f"final_{key}"].append(float(info[key]))
-                for key in EPISODE_MEAN_INFO_KEYS:
-                    self._info_sums[key][idx] = 0.0
-                self._info_counts[idx] = 0
-
-    def dump_logs(self) -> None:
-        """SB3's logs plus ``rollout/<info key>``: the env's metrics averaged over the last finished episodes."""
-        if self._info_buffers is not None:
-            for key, buffer in self._info_buffers.items():
-                if len(buffer) > 0:
-                    self.logger.record(f"rollout/{key}", safe_mean(list(buffer)))
-        super().dump_logs()
-
     def learn(
         self: SelfHCMIXDDPG,
         total_timesteps: int,
@@ -539,6 +472,11 @@ def _check_action_space(env: Any) -> None:
     if env is None or isinstance(env, str):
         return
     space = getattr(env, "action_space", None)
+    if callable(space) and not isinstance(space, spaces.Space):  # PettingZoo: action_space(agent) is a method
+        raise TypeError(
+            f"HCMIXDDPG needs one joint Gymnasium env, got the multi-agent env {type(env).__name__} (its action_space "
+            "is a method of the agent): wrap a PettingZoo ParallelEnv in sb3_hcmix.wrappers.ParallelJointEnv"
+        )
     if space is not None and not isinstance(space, spaces.Box):
         raise TypeError(f"HCMIXDDPG needs a continuous Box action space (the joint action in [-1, 1]), got {space}")
 

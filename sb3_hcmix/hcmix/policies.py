@@ -10,6 +10,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from typing import Any
 
 import torch as th
@@ -18,7 +19,7 @@ from stable_baselines3.common.policies import BaseModel, BasePolicy
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 
-from env.layout import JointLayout
+from sb3_hcmix.layout import JointLayout, as_joint_layout
 from sb3_hcmix.mixers import check_mixer_name, make_mixer
 
 
@@ -285,8 +286,9 @@ class HCMIXPolicy(BasePolicy):
     :param observation_space: Joint observation space ``Box((layout.obs_dim,))``.
     :param action_space: Joint action space ``Box((layout.action_dim,))``.
     :param lr_schedule: Learning rate schedule (could be constant).
-    :param joint_layout: The env's :class:`env.layout.JointLayout` as a dict (``layout.to_dict()``); the algorithm
-        fills it in from the env, so ``load`` without an env can rebuild the policy.
+    :param joint_layout: The env's :class:`sb3_hcmix.JointLayout`, or a mapping of its four sizes (stored as
+        ``layout.to_dict()``); the algorithm fills it in from the env, so ``load`` without an env can rebuild the
+        policy.
     :param net_arch: Hidden widths of each agent's networks: a list for both, or ``dict(pi=[...], qf=[...])``.
         Default ``[64, 64]`` (the paper's Table 2).
     :param activation_fn: Activation function.
@@ -318,7 +320,7 @@ class HCMIXPolicy(BasePolicy):
         observation_space: spaces.Space,
         action_space: spaces.Space,
         lr_schedule: Schedule,
-        joint_layout: dict[str, int] | JointLayout | None = None,
+        joint_layout: Mapping[str, int] | JointLayout | None = None,
         net_arch: list[int] | dict[str, list[int]] | None = None,
         activation_fn: type[nn.Module] = nn.ReLU,
         mixer: str = "hgcn",
@@ -349,10 +351,10 @@ class HCMIXPolicy(BasePolicy):
         )
         if joint_layout is None:
             raise ValueError(
-                "HCMIXPolicy needs joint_layout (the env's JointLayout or its to_dict()); "
+                "HCMIXPolicy needs joint_layout (a sb3_hcmix.JointLayout or a mapping of its four sizes); "
                 "HCMIXDDPG fills it in from an env exposing `joint_layout`"
             )
-        layout = joint_layout if isinstance(joint_layout, JointLayout) else JointLayout.from_dict(dict(joint_layout))
+        layout = as_joint_layout(joint_layout)
         if not isinstance(action_space, spaces.Box):
             raise TypeError(f"HCMIXPolicy needs a Box action space, got {action_space}")
         if not isinstance(observation_space, spaces.Box) or len(observation_space.shape) != 1:
