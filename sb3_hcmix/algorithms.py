@@ -238,6 +238,30 @@ def _one_line(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
 
 
+def merge_hyperparams(base: Mapping[str, Any], overrides: Mapping[str, Any] | None) -> dict[str, Any]:
+    """``base`` with ``overrides`` on top (a copy); ``policy_kwargs`` dicts are merged key by key, not replaced.
+
+    The one merge of a hyperparameter set with pinned / command-line values (``--params``, ``tune --set``).
+    """
+    out = copy.deepcopy(dict(base))
+    for key, value in dict(overrides or {}).items():
+        if key == "policy_kwargs" and isinstance(value, Mapping) and isinstance(out.get(key), Mapping):
+            out[key] = {**out[key], **copy.deepcopy(dict(value))}
+        else:
+            out[key] = copy.deepcopy(value)
+    return out
+
+
+def no_learning_warning(algo: str, timesteps: int, hyperparams: Mapping[str, Any]) -> str | None:
+    """A warning when ``timesteps`` (environment steps) <= ``learning_starts``: no gradient step would run."""
+    check_algo(algo)
+    starts = hyperparams.get("learning_starts", 100)  # 100: SB3's default for every off-policy algorithm here
+    if isinstance(starts, (int, float)) and not isinstance(starts, bool) and timesteps <= starts:
+        return (f"warning: timesteps {timesteps} <= learning_starts {starts:g}: no gradient step will run and the "
+                f"model stays untrained (train longer, or lower it, e.g. --params learning_starts={max(1, timesteps // 5)})")
+    return None
+
+
 def load_model(algo: str, path: str, device: str = "auto") -> BaseAlgorithm:
     """Load a model saved by ``model.save(path)`` for ``algo`` (without an env; predict works)."""
     check_algo(algo)

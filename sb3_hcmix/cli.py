@@ -126,6 +126,64 @@ def algo_list(text: str) -> list[str]:
     return out
 
 
+def torch_device(text: str) -> str:
+    """A torch device string (``cpu``, ``cuda``, ``cuda:1``, ``mps``, ``auto``), checked by torch."""
+    if text == "auto":
+        return text
+    import torch
+
+    try:
+        torch.device(text)
+    except (RuntimeError, ValueError):
+        raise argparse.ArgumentTypeError(f"must be auto or a torch device such as cpu, cuda, cuda:0, got {text!r}") \
+            from None
+    return text
+
+
+PARAMS_HELP = ("hyperparameters on top of --hyperparams, rl-baselines3-zoo style: KEY=VALUE (or KEY:VALUE) items, "
+               "values in JSON, e.g. --params learning_rate=3e-4 batch_size=128 net_arch=[128,128]")
+
+
+def add_params_option(parser: Any) -> None:
+    """``--params KEY=VALUE ...``: hyperparameter overrides (train, compare, reproduce; tune: pinned values)."""
+    parser.add_argument("--params", dest="params", nargs="+", action="extend", default=[], metavar="KEY=VALUE",
+                        help=PARAMS_HELP)
+
+
+def parse_params(args: argparse.Namespace, parser: argparse.ArgumentParser) -> dict[str, Any]:
+    """The ``--params`` items as a dict (a malformed item is an argparse error naming it)."""
+    from tuning.spaces import parse_assignments
+
+    try:
+        return parse_assignments(getattr(args, "params", None))
+    except ValueError as exc:
+        parser.error(f"argument --params: {exc}")
+
+
+def resolve_and_check_hyperparams(algo: str, config: AeBSConfig, source: str, params: dict[str, Any],
+                                  parser: argparse.ArgumentParser, timesteps: int | None = None) -> dict[str, Any]:
+    """``--hyperparams`` with ``--params`` on top, built once (a bad set is one argparse error naming its option);
+    prints a warning to stderr when ``timesteps`` leave no gradient step."""
+    from sb3_hcmix.algorithms import check_hyperparams, merge_hyperparams, no_learning_warning
+    from sb3_hcmix.experiments.sweeps import resolve_hyperparams
+
+    try:
+        base = resolve_hyperparams(algo, source)
+    except (ValueError, TypeError, FileNotFoundError) as exc:
+        parser.error(f"argument --hyperparams: {exc}")
+    hp = merge_hyperparams(base, params)
+    try:
+        check_hyperparams(algo, config, hp)  # before anything is written
+    except (ValueError, TypeError) as exc:
+        blame = "--params" if any(f"hyperparameter {k}=" in str(exc) for k in params) else "--hyperparams"
+        parser.error(f"argument {blame} ({algo}): {exc}")
+    if timesteps is not None:
+        note = no_learning_warning(algo, timesteps, hp)
+        if note:
+            print(f"{PROG}: {DISPLAY_NAMES[algo]}: {note}", file=sys.stderr)
+    return hp
+
+
 # ============================================================================================== option groups
 def add_config_options(parser: argparse.ArgumentParser) -> None:
     """One option per useful AeBSConfig field (validated by AeBSConfig itself), plus ``--env-set``."""
@@ -204,9 +262,10 @@ def add_experiment_options(parser: argparse.ArgumentParser, command: str) -> Non
                    help="training seeds per algorithm and setting (default: the preset's)")
     g.add_argument("--timesteps", type=positive_int, default=None, metavar="N",
                    help="environment steps per run (default: the preset's)")
-    g.add_argument("--hyperparams", default=None, metavar="default|paper|tuned|FILE.json",
-                   help="hyperparameter set: built-in default, the paper's Table 2, the tuned presets, or a JSON file "
-                        "(one dict for every algorithm, or {algo: dict})")
+    g.add_argument("--hyperparams", default=None, metavar="default|paper|tuned|FILE",
+                   help="hyperparameter set: built-in default, the paper's Table 2, the tuned presets, or a JSON / "
+                        "YAML file (one dict for every algorithm, or {algo: dict})")
+    add_params_option(g)
     g.add_argument("--eval-episodes", type=positive_int, default=None, metavar="N",
                    help="deterministic evaluation episodes per run (default 10, ENV_SPEC §9)")
     g.add_argument("--no-optimizer", dest="optimizer", action="store_false",
@@ -253,8 +312,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--timesteps", type=positive_int, default=5000, metavar="N", help="environment steps (default 5000)")
     p.add_argument("--seed", type=non_negative_int, default=0, help="training seed (default 0)")
     p.add_argument("--out", required=True, metavar="DIR", help="run directory to create")
-    p.add_argument("--hyperparams", default="default", metavar="default|paper|tuned|FILE.json",
-                   help="hyperparameter set (default: default)")
+    p.add_argument("--hyperparams", default="default", metavar="default|paper|tuned|FILE",
+                   help="hyperparameter set: built-in default, the paper's Table 2, the tuned preset, or a JSON / "
+                        "YAML file, e.g. an --export-best preset (default: default)")
+    add_params_option(p)
+    p.add_argument("--device", type=torch_device, default="cpu",
+                   help="torch device (default cpu: far faster than a GPU for these small networks; auto, cuda, ...)")
+    p.add_argument("--tensorboard-log", default=None, metavar="DIR",
+                   help="write SB3's TensorBoard logs under DIR (run <algo>-seed<S>_<n>)")
+    p.add_argument("--verbose", type=int, choices=(0, 1, 2), default=0, help="SB3's verbosity (default 0)")
+    p.add_argument("--checkpoint-every", type=non_negative_int, default=0, metavar="N",
+                   help="save the model and its replay buffer every N environment steps into DIR/checkpoints/ "
+                        "(SB3's CheckpointCallback; default 0: none)")
     p.add_argument("--eval-episodes", type=positive_int, default=10, metavar="N",
                    help="deterministic evaluation episodes (default 10)")
     p.add_argument("--eval-seed", type=non_negative_int, default=None, metavar="S",
@@ -353,23 +422,19 @@ def cmd_train(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
         is_done,
         read_json,
     )
-    from sb3_hcmix.experiments.sweeps import resolve_hyperparams
 
     overrides = config_overrides(args, parser)
     validate_config(overrides, parser, named_fields=_named_config_fields(args))
-    from sb3_hcmix.algorithms import check_hyperparams
-
-    try:
-        hp = resolve_hyperparams(args.algo, args.hyperparams)
-        check_hyperparams(args.algo, AeBSConfig.from_dict(overrides), hp)  # before anything is written
-    except (ValueError, TypeError, FileNotFoundError) as exc:
-        parser.error(f"argument --hyperparams: {exc}")
+    params = parse_params(args, parser)
+    hp = resolve_and_check_hyperparams(args.algo, AeBSConfig.from_dict(overrides), args.hyperparams, params, parser,
+                                       timesteps=args.timesteps)
+    source = args.hyperparams + "".join(f" {k}={json.dumps(v)}" for k, v in params.items())
     curve_every = args.curve_every if args.curve_every is not None else max(1, args.timesteps // 10)
     ev = EvalSettings(n_episodes=args.eval_episodes,
                       seed=DEFAULT_EVAL_SEED if args.eval_seed is None else args.eval_seed,
                       curve_every=curve_every, curve_episodes=min(3, args.eval_episodes))
     spec = TrainSpec(algo=args.algo, config=AeBSConfig.from_dict(overrides).to_dict(), hyperparams=hp,
-                     hyperparams_source=args.hyperparams, timesteps=args.timesteps, seed=args.seed, eval=ev)
+                     hyperparams_source=source, timesteps=args.timesteps, seed=args.seed, eval=ev)
     out = Path(args.out)
     if not is_done(out) or args.force:
         try:
@@ -386,7 +451,9 @@ def cmd_train(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
             parser.error(f"argument --out: {out} holds a finished run with different settings; "
                          "choose another --out or pass --force to replace it")
         print(f"{out}: already finished (same settings); nothing to do (--force retrains)", file=sys.stderr)
-    metrics = execute_train(spec, out, progress=args.progress, force=args.force)
+    metrics = execute_train(spec, out, progress=args.progress, force=args.force, device=args.device,
+                            tensorboard_log=args.tensorboard_log, verbose=args.verbose,
+                            checkpoint_every=args.checkpoint_every)
     print_run_summary(metrics, out)
     return 0
 
@@ -434,21 +501,19 @@ def cmd_evaluate(args: argparse.Namespace, parser: argparse.ArgumentParser) -> i
 
 def _experiment_options(args: argparse.Namespace, parser: argparse.ArgumentParser) -> Any:
     from sb3_hcmix.experiments.compare import ExperimentOptions
-    from sb3_hcmix.experiments.sweeps import get_preset, resolve_hyperparams
+    from sb3_hcmix.experiments.sweeps import get_preset
 
     overrides = config_overrides(args, parser)
     validate_config(overrides, parser, base=get_preset(args.preset).config, named_fields=_named_config_fields(args))
     algos = list(dict.fromkeys(args.algos)) if args.algos else None
-    if args.hyperparams is not None:
-        from sb3_hcmix.algorithms import check_hyperparams
-
-        used = algos or (get_preset(args.preset).compare_algos if args.command == "compare" else PAPER_ALGOS)
-        config = AeBSConfig.from_dict({**get_preset(args.preset).config, **overrides})
-        for algo in used:
-            try:  # one model built per algorithm: a bad set fails here, not in every run of the sweep
-                check_hyperparams(algo, config, resolve_hyperparams(algo, args.hyperparams))
-            except (ValueError, TypeError, FileNotFoundError) as exc:
-                parser.error(f"argument --hyperparams ({algo}): {exc}")
+    params = parse_params(args, parser)
+    if args.hyperparams is not None or params:
+        preset = get_preset(args.preset)
+        used = algos or (preset.compare_algos if args.command == "compare" else PAPER_ALGOS)
+        config = AeBSConfig.from_dict({**preset.config, **overrides})
+        for algo in used:  # one model built per algorithm: a bad set fails here, not in every run of the sweep
+            resolve_and_check_hyperparams(algo, config, args.hyperparams or preset.hyperparams, params, parser,
+                                          timesteps=args.timesteps)
     storage = args.storage
     if args.storage_env is not None:
         from tuning.storage import with_password_from_env
@@ -460,7 +525,7 @@ def _experiment_options(args: argparse.Namespace, parser: argparse.ArgumentParse
     if storage is not None:
         _check_storage(storage, parser)
     return ExperimentOptions(preset=args.preset, algos=algos, seeds=args.seeds, timesteps=args.timesteps,
-                             config=overrides, hyperparams=args.hyperparams, eval_episodes=args.eval_episodes,
+                             config=overrides, hyperparams=args.hyperparams, params=params, eval_episodes=args.eval_episodes,
                              optimizer=args.optimizer, workers=args.workers, storage=storage,
                              study_name=args.study_name, out=args.out, progress=args.progress,
                              stale_after_s=args.stale_after_s)

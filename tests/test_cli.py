@@ -385,3 +385,88 @@ def test_readme_warns_that_model_files_are_code_and_documents_password_sources()
     text = (Path(__file__).resolve().parents[1] / "README.md").read_text()
     assert "`model.zip` files are code" in text and "trusted source" in text
     assert "PGPASSWORD" in text and "--storage-env" in text
+
+
+# ============================================================================================== issue 13: train options
+def test_train_params_reach_the_saved_model_over_a_yaml_preset(tmp_path: Path,
+                                                               capsys: pytest.CaptureFixture[str]) -> None:
+    """--params KEY=VALUE (and the zoo's KEY:VALUE) override a YAML hyperparameter file; read back from model.zip."""
+    from sb3_hcmix.algorithms import load_model
+
+    hp = tmp_path / "hp.yml"
+    hp.write_text("learning_starts: 100\nbatch_size: 32\ngamma: 0.9\n")
+    run = tmp_path / "run"
+    assert main(["train", "--algo", "vdn", "--timesteps", "150", "--out", str(run), "--hyperparams", str(hp),
+                 "--params", "gamma=0.95", "learning_rate:3e-4", "net_arch=[16,16]", "--eval-episodes", "1",
+                 "--no-progress", *TINY]) == 0
+    model = load_model("vdn", str(run / "model.zip"), device="cpu")
+    assert model.gamma == 0.95 and model.batch_size == 32 and model.learning_starts == 100  # params over the file
+    assert model.learning_rate == 3e-4 and model.policy_kwargs["net_arch"] == [16, 16]
+    assert "gamma=0.95" in read_json(run / "spec.json")["hyperparams_source"]
+    assert "warning" not in capsys.readouterr().err  # 150 steps > learning_starts 100
+
+
+@pytest.mark.parametrize(("params", "needle"), [
+    (["bogus=1"], "bogus=1"),
+    (["gamma=7"], "gamma=7"),
+    (["batch_size=big"], "batch_size='big'"),
+    (["gamma"], "'gamma'"),
+])
+def test_bad_params_are_one_line_naming_params(tmp_path: Path, params: list[str], needle: str,
+                                              capsys: pytest.CaptureFixture[str]) -> None:
+    run = tmp_path / "run"
+    for command in (["train", "--algo", "vdn", "--out", str(run)],
+                    ["compare", "--algos", "vdn", "--seeds", "1", "--out", str(tmp_path / "cmp")]):
+        assert _exit_code([*command, "--timesteps", "20", "--params", *params, "--no-progress", *TINY]) == 2
+        err = capsys.readouterr().err
+        line = err.strip().splitlines()[-1]
+        assert "argument --params" in line and needle in line and "Traceback" not in err, line
+        assert err.count("error:") == 1
+    assert not run.exists() and not (tmp_path / "cmp").exists()
+
+
+def test_train_below_learning_starts_warns_with_both_numbers(tmp_path: Path,
+                                                            capsys: pytest.CaptureFixture[str]) -> None:
+    run = tmp_path / "run"
+    assert main(["train", "--algo", "vdn", "--timesteps", "30", "--out", str(run), "--eval-episodes", "1",
+                 "--no-progress", *TINY]) == 0  # default preset: learning_starts 1000
+    err = capsys.readouterr().err
+    assert "timesteps 30 <= learning_starts 1000" in err and "no gradient step" in err
+
+
+def test_train_checkpoints_tensorboard_device_verbose(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """--checkpoint-every saves models and replay buffers inside the run; --tensorboard-log writes event files."""
+    run, logs = tmp_path / "run", tmp_path / "tb"
+    assert main(["train", "--algo", "vdn", "--timesteps", "120", "--out", str(run), "--params", "learning_starts=50",
+                 "batch_size=16", "--checkpoint-every", "50", "--tensorboard-log", str(logs), "--device", "cpu",
+                 "--verbose", "1", "--eval-episodes", "1", "--no-progress", *TINY]) == 0
+    assert is_done(run)
+    names = sorted(p.name for p in (run / "checkpoints").iterdir())
+    assert names == ["model_100_steps.zip", "model_50_steps.zip", "model_replay_buffer_100_steps.pkl",
+                     "model_replay_buffer_50_steps.pkl"]
+    assert list(logs.glob("vdn-seed0_*/events.out.tfevents.*"))
+    assert "Using cpu device" in capsys.readouterr().out  # --verbose 1 and --device reach SB3
+    assert _exit_code(["train", "--algo", "vdn", "--out", str(run), "--device", "gpu0"]) == 2
+    assert "argument --device" in capsys.readouterr().err
+
+
+def test_interrupted_run_keeps_its_checkpoints_and_the_rerun_replaces_them(tmp_path: Path,
+                                                                         monkeypatch: pytest.MonkeyPatch,
+                                                                         capsys: pytest.CaptureFixture[str]) -> None:
+    import sb3_hcmix.experiments.runs as runs
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    argv = ["train", "--algo", "vdn", "--timesteps", "60", "--out", str(tmp_path / "run"), "--params",
+            "learning_starts=20", "batch_size=8", "--checkpoint-every", "30", "--eval-episodes", "1", "--no-progress",
+            *TINY]
+    with monkeypatch.context() as m:
+        m.setattr(runs, "_evaluation_payload", interrupted)
+        assert main(argv) == 130
+    run = tmp_path / "run"
+    assert not is_done(run) and (run / "checkpoints" / "model_60_steps.zip").is_file()
+    assert not (run / "model.zip").exists()
+    assert main(argv) == 0  # unfinished: redone, and the finished run replaces it
+    assert is_done(run) and (run / "checkpoints" / "model_30_steps.zip").is_file()
+    capsys.readouterr()

@@ -95,8 +95,9 @@ def add_tune_arguments(parser: argparse.ArgumentParser) -> None:
     _add(g, "--study", default=None, metavar="NAME", help="study name (default <algo>-default / <algo>-<config hash>)")
     _add(g, "--run-dir", default=DEFAULT_RUN_DIR, help="root of the default storage (default %(default)s)")
     _add(g, "--space", default=None, choices=sorted(SEARCH_SPACES), help="search space (default: the algo's own)")
-    _add(g, "--set", dest="fixed", action="append", default=[], metavar="KEY=VALUE",
-         help="pin a hyperparameter for every trial (JSON value), e.g. --set learning_rate=1e-3; repeatable")
+    _add(g, "--params", "--set", dest="fixed", nargs="+", action="extend", default=[], metavar="KEY=VALUE",
+         help="pin hyperparameters for every trial (JSON values; KEY:VALUE too), e.g. --params learning_starts=500 "
+              "batch_size=128; --set is an alias; repeatable")
     _add(g, "--pruner", default="median", choices=list(PRUNERS), help="pruning of the periodic evaluations")
     _add(g, "--sampler-seed", type=int, default=None, help="seed of the TPE sampler (mixed with each worker's pid)")
     _add(g, "--timeout", type=_positive_seconds, default=None, metavar="SECONDS",

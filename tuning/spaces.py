@@ -201,13 +201,9 @@ class SearchSpace:
         fixed = self.check_fixed(fixed)
         values = {p.name: (fixed[p.name] if p.name in fixed else p.suggest(trial)) for p in self.params}
         hp = self.build(values)
-        extra = {k: v for k, v in fixed.items() if k not in self.param_names}
-        for key, value in extra.items():
-            if key == "policy_kwargs" and isinstance(value, dict):
-                hp["policy_kwargs"] = {**hp.get("policy_kwargs", {}), **value}
-            else:
-                hp[key] = value
-        return hp
+        from sb3_hcmix.algorithms import merge_hyperparams
+
+        return merge_hyperparams(hp, {k: v for k, v in fixed.items() if k not in self.param_names})
 
     def describe(self) -> str:
         return f"{self.name} (for {', '.join(self.algos)}): " + "; ".join(p.describe() for p in self.params)
@@ -245,14 +241,17 @@ def get_space(algo: str, space: str | None = None) -> SearchSpace:
 
 
 def parse_assignments(items: Sequence[str] | None) -> dict[str, Any]:
-    """``["learning_rate=1e-3", "net_arch=[64,64]"]`` -> a dict; values are JSON (bare words stay strings)."""
+    """``["learning_rate=1e-3", "net_arch=[64,64]"]`` -> a dict; values are JSON (bare words stay strings).
+
+    ``KEY:VALUE`` (rl-baselines3-zoo's ``-params`` syntax) is accepted for items without ``=``.
+    """
     import json
 
     out: dict[str, Any] = {}
     for item in items or ():
-        if "=" not in item:
-            raise ValueError(f"expected KEY=VALUE, got {item!r}")
-        key, raw = item.split("=", 1)
+        if "=" not in item and ":" not in item:
+            raise ValueError(f"expected KEY=VALUE (or rl-baselines3-zoo's KEY:VALUE), got {item!r}")
+        key, raw = item.split("=" if "=" in item else ":", 1)
         key = key.strip()
         if not key:
             raise ValueError(f"expected KEY=VALUE with a non-empty KEY, got {item!r}")

@@ -12,6 +12,7 @@ Outputs under ``out`` (default ``results/compare-<preset>``):
 from __future__ import annotations
 
 import dataclasses
+import json
 import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -20,6 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from env import AeBSConfig
+from sb3_hcmix.algorithms import merge_hyperparams
 from sb3_hcmix.experiments import plots, tables
 from sb3_hcmix.experiments.runs import (
     EvalSettings,
@@ -50,7 +52,8 @@ class ExperimentOptions:
         seeds: number of training seeds.
         timesteps: environment steps per run.
         config: AeBSConfig overrides on top of the preset's config.
-        hyperparams: ``default`` / ``paper`` / ``tuned`` / a JSON file.
+        hyperparams: ``default`` / ``paper`` / ``tuned`` / a JSON or YAML file.
+        params: hyperparameters set on top of ``hyperparams`` for every algorithm (``--params KEY=VALUE``).
         eval_episodes: evaluation episodes per run.
         optimizer: whether to compute the optimized-layout reference (slow).
         workers: worker processes on this machine.
@@ -67,6 +70,7 @@ class ExperimentOptions:
     timesteps: int | None = None
     config: Mapping[str, Any] = field(default_factory=dict)
     hyperparams: str | None = None
+    params: Mapping[str, Any] = field(default_factory=dict)
     eval_episodes: int | None = None
     optimizer: bool = True
     workers: int = 1
@@ -113,14 +117,16 @@ def plan_sweep(opts: ExperimentOptions, default_algos: Sequence[str], seeds_fiel
     preset = get_preset(opts.preset)
     algos = tuple(opts.algos) if opts.algos else tuple(default_algos)
     source = opts.hyperparams or preset.hyperparams
+    params = dict(opts.params or {})
     ev, refs = resolved_settings(opts, preset)
     return SweepPlan(
         preset=preset,
         algos=algos,
         n_seeds=opts.seeds if opts.seeds is not None else getattr(preset, seeds_field),
         timesteps=opts.timesteps if opts.timesteps is not None else getattr(preset, timesteps_field),
-        source=source,
-        hyperparams={a: resolve_hyperparams(a, source) for a in algos},
+        # the source names the overrides too (run_info.json, tables); the hash of the runs covers the values
+        source=source + "".join(f" {k}={json.dumps(v)}" for k, v in params.items()),
+        hyperparams={a: merge_hyperparams(resolve_hyperparams(a, source), params) for a in algos},
         eval=ev,
         references=refs,
         config=base_config(opts, preset),

@@ -65,7 +65,9 @@ RUN_MARKER = ".sb3-hcmix-run"
 OUTPUT_MARKER = ".sb3-hcmix-output"
 #: Every name a run directory of ours holds (``evaluate`` adds evaluation.json and, outside a sweep, references/).
 _RUN_ENTRIES = frozenset({RUN_MARKER, "spec.json", "config.json", "hyperparams.json", "model.zip", "model.tmp.zip",
-                          "metrics.json", DONE_FILE, "evaluation.json", "references"})
+                          "metrics.json", DONE_FILE, "evaluation.json", "references", "checkpoints"})
+#: Subdirectory of a run with the ``train --checkpoint-every`` models and replay buffers.
+CHECKPOINT_DIR = "checkpoints"
 #: Reset seed of the first evaluation episode (kept far from the training seeds 0, 1, 2, ...).
 DEFAULT_EVAL_SEED = 100_000
 #: Version of the on-disk layout; bump it if the content of metrics.json changes incompatibly.
@@ -524,6 +526,10 @@ def execute_train(
     progress: bool | None = False,
     on_progress: Callable[[int], None] | None = None,
     force: bool = False,
+    device: str = "cpu",
+    tensorboard_log: str | None = None,
+    verbose: int = 0,
+    checkpoint_every: int = 0,
 ) -> dict[str, Any]:
     """Train, evaluate and save one run into ``run_dir`` atomically; return its metrics.
 
@@ -535,6 +541,14 @@ def execute_train(
         progress: show a tqdm bar over the environment steps (None: only on a terminal).
         on_progress: called with the number of new environment steps as training advances (for outer bars).
         force: retrain even if ``run_dir`` is finished; the old run is replaced only once the new one is complete.
+        device: torch device of the model (``"cpu"``, ``"cuda"``, ``"auto"``).
+        tensorboard_log: SB3's TensorBoard log directory (``None``: none).
+        verbose: SB3's verbosity (0, 1, 2).
+        checkpoint_every: every this many environment steps, SB3's ``CheckpointCallback`` saves the model and its
+            replay buffer into ``<run_dir>/checkpoints/`` (0: none). They are built in the temp directory with the
+            run and published with it; after an interrupt they are kept in ``run_dir`` (an unfinished run, redone
+            and replaced by the next command), unless something is at ``run_dir`` already (a finished run is never
+            replaced by an unfinished one).
     """
     from sb3_hcmix.algorithms import build_model, sb3_budget, steps_per_env_step
     from sb3_hcmix.evaluation import evaluate_deployment_policy
@@ -577,10 +591,18 @@ def execute_train(
                 on_progress(n)
 
         t_start, cpu_start = time.perf_counter(), time.process_time()
-        model = build_model(spec.algo, cfg, sb3_hp, seed=spec.seed, device="cpu")
+        model = build_model(spec.algo, cfg, sb3_hp, seed=spec.seed, device=device, tensorboard_log=tensorboard_log,
+                            verbose=verbose)
         callback = _make_curve_callback(cfg, spec.eval, steps_per_env_step(spec.algo, cfg), spec.timesteps, advance)
+        callbacks: list[Any] = [callback]
+        if checkpoint_every > 0:
+            from stable_baselines3.common.callbacks import CheckpointCallback
+
+            # one callback call per environment step (n_envs = 1; IDDPG steps all its agent slots at once)
+            callbacks.append(CheckpointCallback(save_freq=int(checkpoint_every), save_path=str(tmp / CHECKPOINT_DIR),
+                                                name_prefix="model", save_replay_buffer=True, verbose=verbose))
         t_learn, cpu_learn = time.perf_counter(), time.process_time()
-        model.learn(total_timesteps, callback=callback)
+        model.learn(total_timesteps, callback=callbacks, tb_log_name=f"{spec.algo}-seed{spec.seed}")
         learn_wall_s = time.perf_counter() - t_learn
         # CPU time as well: on a loaded machine it still says what the run costs on an idle core (1 torch thread)
         learn_cpu_s = time.process_time() - cpu_learn
@@ -622,11 +644,30 @@ def execute_train(
                                             "pid": os.getpid()})
         _publish(tmp, final, replace_done=force)
         return metrics
+    except BaseException:
+        _keep_checkpoints(tmp, final)
+        raise
     finally:
         if bar is not None:
             bar.close()
         if tmp.exists():
             shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _keep_checkpoints(tmp: Path, final: Path) -> None:
+    """After a failed or interrupted run: publish its checkpoints as an unfinished run (marker, spec, checkpoints).
+
+    Only where nothing is at ``final`` yet (a finished run, or anything else, is never replaced by an unfinished
+    one); the next command redoes the run, and its directory replaces this one.
+    """
+    ckpt = tmp / CHECKPOINT_DIR
+    if not ckpt.is_dir() or not any(ckpt.iterdir()) or os.path.lexists(final):
+        return
+    with contextlib.suppress(OSError):
+        for entry in tmp.iterdir():
+            if entry.name not in (RUN_MARKER, "spec.json", "config.json", "hyperparams.json", CHECKPOINT_DIR):
+                shutil.rmtree(entry) if entry.is_dir() else entry.unlink()
+        os.rename(tmp, final)  # fails (and the temp directory is removed) if something appeared at final meanwhile
 
 
 def _publish(tmp: Path, final: Path, replace_done: bool = False) -> None:

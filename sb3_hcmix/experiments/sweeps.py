@@ -182,7 +182,7 @@ FIGURES: dict[str, Figure] = {
 
 # ============================================================================================== hyperparameters
 def resolve_hyperparams(algo: str, source: str) -> dict[str, Any]:
-    """The hyperparameter set of ``algo`` from ``source``: ``default``, ``paper``, ``tuned`` or a JSON file.
+    """The hyperparameter set of ``algo`` from ``source``: ``default``, ``paper``, ``tuned`` or a JSON / YAML file.
 
     A file is either a preset written by ``sb3-hcmix tune --export-best`` / a bare hyperparameter dict (applied to
     every algorithm, over the ``default`` preset), or ``{"<algo>": {...}, ...}`` (per algorithm; algorithms the file
@@ -196,7 +196,7 @@ def resolve_hyperparams(algo: str, source: str) -> dict[str, Any]:
         return preset_hyperparams(algo, source)
     path = Path(source)
     if not path.is_file():
-        raise FileNotFoundError(f"--hyperparams must be default, paper, tuned or an existing JSON file; "
+        raise FileNotFoundError(f"--hyperparams must be default, paper, tuned or an existing JSON or YAML file; "
                                 f"{source!r} is none of these")
     from tuning.presets import read_preset_file  # one parser for every hyperparameter file
 

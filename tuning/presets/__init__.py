@@ -25,8 +25,28 @@ def available_tuned_presets() -> list[str]:
     return sorted(p.stem for p in PRESET_DIR.glob("*.json"))
 
 
+#: Suffixes read as YAML (rl-baselines3-zoo's hyperparameter files); anything else is JSON.
+YAML_SUFFIXES = (".yml", ".yaml")
+
+
+def _read_yaml(path: Path) -> Any:
+    """A YAML file's content (``yaml.safe_load``: plain data only, no Python objects or ``dict(...)`` strings)."""
+    try:
+        import yaml
+    except ImportError:  # PyYAML comes with Optuna; a minimal install may still lack it
+        raise ValueError(f"hyperparameter file {str(path)!r} is YAML, which needs PyYAML: pip install pyyaml "
+                         "(or give the same content as a .json file)") from None
+    try:
+        return yaml.safe_load(path.read_text())
+    except yaml.YAMLError as exc:
+        first = (str(exc).strip().splitlines() or [""])[0]
+        raise ValueError(f"hyperparameter file {str(path)!r} is not valid YAML: {first}") from None
+
+
 def read_preset_file(path: str | os.PathLike[str]) -> dict[str, Any]:
     """The whole preset document of ``path`` (a bare hyperparameter dict is wrapped as ``{"hyperparams": ...}``).
+
+    ``.json`` files are JSON, ``.yml`` / ``.yaml`` files YAML (the same structure, as rl-baselines3-zoo writes them).
 
     Raises:
         FileNotFoundError: if ``path`` does not exist.
@@ -35,10 +55,13 @@ def read_preset_file(path: str | os.PathLike[str]) -> dict[str, Any]:
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"hyperparameter file {str(path)!r} does not exist")
-    try:
-        data = json.loads(path.read_text())
-    except json.JSONDecodeError as exc:
-        raise ValueError(f"hyperparameter file {str(path)!r} is not valid JSON: {exc}") from exc
+    if path.suffix.lower() in YAML_SUFFIXES:
+        data = _read_yaml(path)
+    else:
+        try:
+            data = json.loads(path.read_text())
+        except json.JSONDecodeError as exc:
+            raise ValueError(f"hyperparameter file {str(path)!r} is not valid JSON: {exc}") from exc
     if not isinstance(data, dict):
         raise ValueError(f"hyperparameter file {str(path)!r} must hold a JSON object, got {type(data).__name__}")
     if "hyperparams" not in data:
