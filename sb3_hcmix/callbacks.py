@@ -29,8 +29,10 @@ class EpisodeInfoLogger(BaseCallback):
     """Log per-episode statistics of ``info`` keys to the algorithm's logger.
 
     Works with any SB3 algorithm and any number of envs; an info without a key is skipped for that key (an
-    episode where a key never appeared adds nothing to its mean). Values are recorded whenever an episode ends, so
-    they appear in the next ``dump_logs`` (every ``log_interval`` episodes for off-policy algorithms).
+    episode where a key never appeared adds nothing to its mean). The values are recorded at each step where an
+    episode ends, so they appear in the ``dump_logs`` that follows (every ``log_interval`` episodes for off-policy
+    algorithms; when several envs end an episode at the same step, SB3 dumps once per env and only the first of
+    those rows holds them).
 
     :param mean_keys: Keys averaged over the steps of each finished episode, logged as ``<prefix><key>``.
     :param final_keys: Keys taken at each episode's last step, logged as ``<prefix>final_<key>``.
