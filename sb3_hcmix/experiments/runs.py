@@ -551,7 +551,7 @@ def execute_train(
             replaced by an unfinished one).
     """
     from sb3_hcmix.algorithms import build_model, sb3_budget, steps_per_env_step
-    from sb3_hcmix.evaluation import evaluate_deployment_policy
+    from sb3_hcmix.evaluation import aebs_info_logger, evaluate_deployment_policy
     from sb3_hcmix.utils import set_torch_threads
 
     final = Path(os.path.abspath(run_dir))  # "." has no name to build a sibling temp directory from
@@ -594,7 +594,7 @@ def execute_train(
         model = build_model(spec.algo, cfg, sb3_hp, seed=spec.seed, device=device, tensorboard_log=tensorboard_log,
                             verbose=verbose)
         callback = _make_curve_callback(cfg, spec.eval, steps_per_env_step(spec.algo, cfg), spec.timesteps, advance)
-        callbacks: list[Any] = [callback]
+        callbacks: list[Any] = [callback, aebs_info_logger()]  # + the env's metrics in the logs
         if checkpoint_every > 0:
             from stable_baselines3.common.callbacks import CheckpointCallback
 
