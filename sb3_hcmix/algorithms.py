@@ -105,6 +105,25 @@ def preset_hyperparams(algo: str, preset: str = "default") -> dict[str, Any]:
     raise ValueError(f"preset must be one of {sorted(_PRESETS) + ['tuned']}, got {preset!r}")
 
 
+def constructor_kwargs(algo: str, hyperparams: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """The keyword arguments of the algorithm's class for a hyperparameter set (module docstring; ``None``: the
+    "default" preset): ``net_arch`` goes into ``policy_kwargs``; for HCMIX/QMIX/VDN-DDPG ``noise_std`` becomes
+    ``action_noise_sigma`` (0 when absent, as in :func:`build_model`) and ``mixer`` is set, so that
+    ``HCMIXDDPG("MlpPolicy", env, **constructor_kwargs("qmix", hp))`` is the model :func:`build_model` builds.
+    DDPG / TD3 / IDDPG keep ``noise_std`` (SB3 takes an ``ActionNoise`` object, which :func:`build_model` makes).
+    """
+    check_algo(algo)
+    kwargs = preset_hyperparams(algo) if hyperparams is None else copy.deepcopy(dict(hyperparams))
+    policy_kwargs = dict(kwargs.pop("policy_kwargs", None) or {})
+    if "net_arch" in kwargs:
+        policy_kwargs["net_arch"] = list(kwargs.pop("net_arch"))
+    kwargs["policy_kwargs"] = policy_kwargs
+    if algo in MIXER_OF:
+        kwargs.setdefault("mixer", MIXER_OF[algo])
+        kwargs["action_noise_sigma"] = float(kwargs.pop("noise_std", 0.0))
+    return kwargs
+
+
 def build_model(
     algo: str,
     config: AeBSConfig,
@@ -133,11 +152,9 @@ def build_model(
         raise TypeError(f"config must be an AeBSConfig, got {type(config).__name__}")
     if isinstance(n_envs, bool) or not isinstance(n_envs, int) or n_envs < 1:
         raise ValueError(f"n_envs must be a positive int, got {n_envs!r}")
-    kwargs = preset_hyperparams(algo) if hyperparams is None else copy.deepcopy(hyperparams)
-    policy_kwargs = dict(kwargs.pop("policy_kwargs", None) or {})
-    if "net_arch" in kwargs:
-        policy_kwargs["net_arch"] = list(kwargs.pop("net_arch"))
-    noise_std = float(kwargs.pop("noise_std", 0.0))
+    kwargs = constructor_kwargs(algo, hyperparams)
+    policy_kwargs = kwargs.pop("policy_kwargs", {})
+    noise_std = float(kwargs.pop("action_noise_sigma" if algo in MIXER_OF else "noise_std", 0.0))
     common = dict(seed=seed, device=device, tensorboard_log=tensorboard_log, verbose=verbose, policy_kwargs=policy_kwargs)
 
     if algo == "iddpg":
@@ -152,7 +169,6 @@ def build_model(
     if algo in MIXER_OF:
         from sb3_hcmix.hcmix import HCMIXDDPG
 
-        kwargs.setdefault("mixer", MIXER_OF[algo])
         _noise(noise_std, action_dim)  # validates
         return HCMIXDDPG("MlpPolicy", env, action_noise_sigma=noise_std, **common, **kwargs)
     if algo == "sac":

@@ -427,3 +427,129 @@ def test_tune_timeout_must_be_finite_and_positive(value, capsys, tmp_path):
     assert info.value.code == 2 and "--timeout" in capsys.readouterr().err
     with pytest.raises(ValueError, match="timeout"):
         run_study("vdn", TINY, n_trials=1, run_dir=tmp_path, timeout=float(value))
+
+
+# ============================================================================================== issue 13
+#: A trial of a fraction of a second: no gradient step (learning_starts > timesteps), one seed, one episode.
+QUICK = ["--algo", "vdn", "--timesteps", "40", "--eval-freq", "20", "--eval-episodes", "1", "--seeds", "1",
+         "--n-aebs", "3", "--n-ues", "20", "--max-steps", "10", "--no-progress"]
+
+
+def test_same_sampler_seed_one_worker_proposes_the_same_trials(tmp_path, capsys):
+    def params(run_dir, seed):
+        assert tune_main([*QUICK, "--n-trials", "3", "--run-dir", str(run_dir), "--sampler-seed", str(seed)]) == 0
+        study = optuna.load_study(study_name=capsys_study(capsys), storage=resolve_storage(
+            None, next(Path(run_dir).glob("*/study.journal"))))
+        return [t.params for t in sorted(study.get_trials(), key=lambda t: t.number)]
+
+    first, again, other = params(tmp_path / "a", 0), params(tmp_path / "b", 0), params(tmp_path / "c", 1)
+    assert len(first) == 3 and first == again  # same seed, one worker: the same trials, in the same order
+    assert first[0] != other[0]
+
+
+def capsys_study(capsys) -> str:
+    """The study name from the JSON summary ``tune`` prints."""
+    out = capsys.readouterr().out
+    return json.loads(out[out.index("{"): out.rindex("}") + 1])["study"]
+
+
+def test_n_trials_adds_trials_max_trials_caps_the_total_trials_is_deprecated(tmp_path, capsys):
+    base = [*QUICK, "--run-dir", str(tmp_path), "--study", "n"]
+    assert tune_main([*base, "--n-trials", "2"]) == 0
+    capsys.readouterr()
+    assert tune_main([*base, "--n-trials", "2"]) == 0  # two more: 4
+    assert capsys_study(capsys) == "n"
+    study = optuna.load_study(study_name="n", storage=resolve_storage(None, tmp_path / "n" / "study.journal"))
+    assert len(finished_trials(study)) == 4
+    assert tune_main([*base, "--n-trials", "5", "--max-trials", "5"]) == 0  # the total wins: one more
+    assert tune_main([*base, "--trials", "5"]) == 0  # the old name of --max-trials: nothing left to do
+    captured = capsys.readouterr()
+    assert "--trials is deprecated" in captured.err and "--max-trials" in captured.err
+    study = optuna.load_study(study_name="n", storage=resolve_storage(None, tmp_path / "n" / "study.journal"))
+    assert len(finished_trials(study)) == 5
+    assert tune_main([*QUICK, "--run-dir", str(tmp_path)]) == 2
+    assert "--max-trials N or --n-trials N is required" in capsys.readouterr().err
+
+
+def test_readable_study_attributes_and_constructor_keywords(tmp_path):
+    from sb3_hcmix.hcmix import VDNDDPG
+    from tuning.export import best_constructor_kwargs
+    from tuning.study import default_study_name
+
+    study = run_study("vdn", TINY, n_trials=2, run_dir=tmp_path, pruner="none", timesteps=100, eval_freq=0,
+                      eval_episodes=1, n_seeds=1, fixed=FAST)
+    assert study.study_name == default_study_name("vdn", TINY) == "vdn-n_aebs3-n_ues20-max_steps10-" \
+        + study.study_name.rsplit("-", 1)[1]
+    assert study.metric_names == ["deployment_ee_mbit_per_j"]
+    attrs = study.user_attrs
+    assert attrs["algo"] == "vdn" and attrs["timesteps"] == 100 and attrs["space"] == "vdn"
+    assert attrs["config_changes"] == {"n_aebs": 3, "n_ues": 20, "max_steps": 10}
+    assert attrs["fixed"]["utd_ratio"] == 0.25 and "settings" in attrs  # the object resumption compares
+    kwargs = best_constructor_kwargs(study)
+    assert kwargs == study.best_trial.user_attrs["constructor_kwargs"]
+    from env import MultiAeBSJointEnv
+
+    model = VDNDDPG("MlpPolicy", MultiAeBSJointEnv(TINY), **kwargs)
+    assert model.policy_kwargs["net_arch"] == [64, 64] and model.gradient_steps == 1 and model.train_freq.frequency == 4
+    assert model.learning_rate == study.best_params["learning_rate"]
+
+
+def test_a_study_of_the_old_default_name_is_still_found(tmp_path):
+    from tuning.study import legacy_study_name
+
+    settings = TuneSettings(algo="vdn", config=TINY, timesteps=100)
+    old = legacy_study_name("vdn", TINY)
+    assert old.count("-") == 1  # vdn-<hash>
+    study = open_study(settings, run_dir=tmp_path, study_name=old)
+    study.tell(study.ask(), 1.0)
+    assert open_study(settings, run_dir=tmp_path).study_name == old
+    assert open_study(settings, run_dir=tmp_path, create=False).study_name == old
+
+
+def test_samplers_and_pruners(tmp_path, capsys):
+    from tuning.study import _make_pruner, _make_sampler
+
+    settings = TuneSettings(algo="vdn", config=TINY, timesteps=100, eval_freq=20, n_seeds=2)
+    assert isinstance(_make_sampler("random", 0), optuna.samplers.RandomSampler)
+    assert isinstance(_make_sampler("auto", 0), optuna.samplers.TPESampler)
+    assert _make_sampler("tpe", 0, n_startup_trials=7)._n_startup_trials == 7
+    assert isinstance(_make_pruner("halving", settings), optuna.pruners.SuccessiveHalvingPruner)
+    hyperband = _make_pruner("hyperband", settings)
+    assert isinstance(hyperband, optuna.pruners.HyperbandPruner) and hyperband._max_resource == 10
+    assert _make_pruner("median", settings, n_startup_trials=3)._n_startup_trials == 3
+    assert tune_main([*QUICK, "--n-trials", "2", "--run-dir", str(tmp_path), "--sampler", "random", "--pruner",
+                      "hyperband", "--study", "r"]) == 0
+    study = optuna.load_study(study_name="r", storage=resolve_storage(None, tmp_path / "r" / "study.journal"))
+    assert len(finished_trials(study)) == 2
+    try:
+        import cmaes  # noqa: F401
+    except ImportError:
+        assert tune_main([*QUICK, "--n-trials", "1", "--run-dir", str(tmp_path), "--sampler", "cmaes"]) == 2
+        err = capsys.readouterr().err
+        assert "needs the cmaes package" in err and "Traceback" not in err
+        assert not any(p.name.startswith("vdn-") for p in tmp_path.iterdir())
+    with pytest.raises(SystemExit):
+        tune_main([*QUICK, "--n-trials", "1", "--run-dir", str(tmp_path), "--pruner", "nope"])
+    assert "invalid choice: 'nope'" in capsys.readouterr().err
+
+
+def test_report_writes_csv_and_plots_and_never_overwrites_foreign_files(tmp_path, capsys):
+    import csv
+
+    base = [*QUICK, "--run-dir", str(tmp_path), "--study", "rep"]
+    assert tune_main([*base, "--n-trials", "3", "--report"]) == 0
+    out = capsys.readouterr().out
+    report = tmp_path / "rep" / "report"
+    for name in ("trials.csv", "optimization_history.png", "param_importances.png", "parallel_coordinate.png"):
+        assert (report / name).is_file() and (report / name).stat().st_size > 0, name
+    assert "best trial" in out
+    rows = list(csv.DictReader((report / "trials.csv").open()))
+    assert len(rows) == 3 and {"number", "value", "state", "params_learning_rate", "user_attrs_seed_values"} <= set(rows[0])
+    assert {r["state"] for r in rows} <= {"COMPLETE", "PRUNED"}
+    # alone, for an existing study, into a directory of the user's: refused, the user's file untouched
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "notes.txt").write_text("keep")
+    assert tune_main([*base, "--report", "--report-dir", str(mine)]) == 2
+    assert "left untouched" in capsys.readouterr().err and (mine / "notes.txt").read_text() == "keep"
+    assert sorted(p.name for p in mine.iterdir()) == ["notes.txt"]

@@ -17,6 +17,7 @@ __all__ = [
     "TrialDiverged",
     "TuneSettings",
     "available_tuned_presets",
+    "best_constructor_kwargs",
     "best_preset",
     "export_best",
     "fail_stale_trials",
@@ -27,6 +28,7 @@ __all__ = [
     "resolve_storage",
     "run_study",
     "study_summary",
+    "write_report",
 ]
 
 
@@ -40,7 +42,7 @@ def __getattr__(name: str):
         from tuning import objective
 
         return getattr(objective, name)
-    if name in ("best_preset", "export_best"):
+    if name in ("best_constructor_kwargs", "best_preset", "export_best"):
         from tuning import export
 
         return getattr(export, name)
@@ -48,6 +50,10 @@ def __getattr__(name: str):
         from tuning import study
 
         return getattr(study, name)
+    if name == "write_report":
+        from tuning.report import write_report
+
+        return write_report
     if name == "resolve_storage":
         from tuning.storage import resolve_storage
 

@@ -3,10 +3,10 @@
 Examples::
 
     # 16 finished trials of HCMIX-DDPG on the default configuration, 2 worker processes, journal file under runs/tune
-    python -m tuning --algo hcmix --trials 16 --workers 2
+    python -m tuning --algo hcmix --max-trials 16 --workers 2
     # the same command again after an interruption finishes the remaining trials
     # several machines: the same command with one database URL
-    python -m tuning --algo hcmix --trials 64 --storage postgresql://user:pw@db-host/optuna
+    python -m tuning --algo hcmix --max-trials 64 --storage postgresql://user:pw@db-host/optuna
     # write the best hyperparameters as a preset (train/compare/reproduce: --hyperparams tuned or a file)
     python -m tuning --algo hcmix --export-best --out tuning/presets/hcmix.json
 """
@@ -78,13 +78,18 @@ def _add(parser: argparse.ArgumentParser, *flags: str, **kwargs: Any) -> None:
 def add_tune_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the options of ``tune`` to ``parser`` (config options already present are left alone)."""
     from tuning.spaces import SEARCH_SPACES
-    from tuning.study import DEFAULT_RUN_DIR, PRUNERS
+    from tuning.study import DEFAULT_RUN_DIR, PRUNERS, SAMPLERS
 
     g = parser.add_argument_group("study")
     _add(g, "--algo", choices=list(ALGOS), default=None, help="algorithm to tune (required)")
-    _add(g, "--trials", type=_positive_int, default=None, metavar="N",
-         help="the study's total target of finished trials (rerunning the command resumes and runs only the rest); "
-              "optional with --export-best")
+    _add(g, "--max-trials", type=_positive_int, default=None, metavar="N",
+         help="the study's total target of finished trials, all workers and machines together (rl-baselines3-zoo's "
+              "--max-total-trials; rerunning the command resumes and runs only the rest)")
+    _add(g, "--n-trials", type=_positive_int, default=None, metavar="N",
+         help="run N new trials in this call (rl-baselines3-zoo's --n-trials); with --max-trials, stop at "
+              "whichever comes first")
+    _add(g, "--trials", dest="trials_deprecated", type=_positive_int, default=None, metavar="N",
+         help="deprecated alias of --max-trials")
     _add(g, "--workers", type=_positive_int, default=1, metavar="W", help="worker processes on this machine")
     _add(g, "--storage", default=None, metavar="URL_OR_PATH",
          help="Optuna storage: a database URL (postgresql://, mysql://, sqlite:///) shared by several machines, or "
@@ -92,14 +97,25 @@ def add_tune_arguments(parser: argparse.ArgumentParser) -> None:
     _add(g, "--storage-env", default=None, metavar="VAR",
          help="read the password of the --storage URL from environment variable VAR (not visible in `ps`); "
               "PostgreSQL's drivers also read PGPASSWORD")
-    _add(g, "--study", default=None, metavar="NAME", help="study name (default <algo>-default / <algo>-<config hash>)")
+    _add(g, "--study", default=None, metavar="NAME",
+         help="study name (default <algo>-default, or <algo>-<changed config fields>-<config hash>)")
     _add(g, "--run-dir", default=DEFAULT_RUN_DIR, help="root of the default storage (default %(default)s)")
     _add(g, "--space", default=None, choices=sorted(SEARCH_SPACES), help="search space (default: the algo's own)")
     _add(g, "--params", "--set", dest="fixed", nargs="+", action="extend", default=[], metavar="KEY=VALUE",
          help="pin hyperparameters for every trial (JSON values; KEY:VALUE too), e.g. --params learning_starts=500 "
               "batch_size=128; --set is an alias; repeatable")
-    _add(g, "--pruner", default="median", choices=list(PRUNERS), help="pruning of the periodic evaluations")
-    _add(g, "--sampler-seed", type=int, default=None, help="seed of the TPE sampler (mixed with each worker's pid)")
+    _add(g, "--sampler", default="tpe", choices=list(SAMPLERS),
+         help="tpe (default; multivariate, constant liar), random, cmaes (needs the cmaes package; categorical "
+              "parameters are sampled at random), auto (= tpe)")
+    _add(g, "--pruner", default="median", choices=list(PRUNERS),
+         help="pruning of the periodic evaluations: median (default), halving (successive halving), hyperband, none")
+    _add(g, "--n-startup-trials", type=_non_negative_int, default=5, metavar="N",
+         help="random trials before the sampler models the results and median pruning starts (default 5)")
+    _add(g, "--sampler-seed", type=_non_negative_int, default=None, metavar="S",
+         help="seed of the sampler: one worker on a new study proposes the same trials for the same seed; each "
+              "worker of --workers W gets its own stream (not reproducible trial by trial)")
+    _add(g, "--progress", action=argparse.BooleanOptionalAction, default=None,
+         help="a progress bar of finished trials and the best value (default: on a terminal only)")
     _add(g, "--timeout", type=_positive_seconds, default=None, metavar="SECONDS",
          help="start no trial after this many seconds (running trials finish; rerun the command to go on)")
     _add(g, "--list-spaces", action="store_true", help="print the search spaces and exit")
@@ -119,6 +135,10 @@ def add_tune_arguments(parser: argparse.ArgumentParser) -> None:
     e = parser.add_argument_group("export")
     _add(e, "--export-best", action="store_true", help="write the best trial's hyperparameters as a preset file")
     _add(e, "--out", default=None, help="preset file of --export-best (default <run-dir>/<study>/best.json)")
+    _add(e, "--report", action="store_true",
+         help="after the trials (or alone, for an existing study): write trials.csv, the optimization history, the "
+              "parameter importances and a parallel-coordinate plot, and print the best trial")
+    _add(e, "--report-dir", default=None, metavar="DIR", help="directory of --report (default <run-dir>/<study>/report)")
 
     c = parser.add_argument_group("environment (AeBSConfig)")
     for field, kind in CONFIG_OPTIONS:
@@ -177,21 +197,30 @@ def run_tune(args: argparse.Namespace) -> int:
             raise ValueError(f"--algo is required (one of {list(ALGOS)})")
         config = config_from_args(args)
         fixed = parse_assignments(args.fixed)
-        if args.trials is None and not args.export_best:
-            raise ValueError("--trials N is required (or --export-best to export an existing study)")
+        max_trials = args.max_trials
+        if args.trials_deprecated is not None:
+            print("sb3-hcmix tune: warning: --trials is deprecated: it is the study's total, use --max-trials "
+                  "(--n-trials N runs N new trials)", file=sys.stderr)
+            if max_trials is None:
+                max_trials = args.trials_deprecated
+        running = max_trials is not None or args.n_trials is not None
+        if not running and not (args.export_best or args.report):
+            raise ValueError("--max-trials N or --n-trials N is required (or --export-best / --report for an existing "
+                             "study)")
         from tuning.storage import with_password_from_env
 
         storage = with_password_from_env(args.storage, getattr(args, "storage_env", None))
         common = dict(storage=storage, study_name=args.study, run_dir=args.run_dir, pruner=args.pruner,
                       sampler_seed=args.sampler_seed, heartbeat_interval=args.heartbeat_interval,
-                      grace_period=args.grace_period)
+                      grace_period=args.grace_period, sampler=args.sampler, n_startup_trials=args.n_startup_trials)
         budget = dict(space=args.space, timesteps=args.timesteps, eval_freq=args.eval_freq,
                       eval_episodes=args.eval_episodes, n_seeds=args.n_seeds, seed=args.seed, fixed=fixed,
                       n_envs=args.n_envs)
         _configure_logging()
-        if args.trials is not None:
-            study = run_study(args.algo, config, n_trials=args.trials, workers=args.workers,
-                              timeout=getattr(args, "timeout", None), **common, **budget)
+        if running:
+            study = run_study(args.algo, config, n_trials=max_trials, n_new_trials=args.n_trials,
+                              workers=args.workers, timeout=getattr(args, "timeout", None),
+                              progress=getattr(args, "progress", None), **common, **budget)
         else:
             settings = TuneSettings(algo=args.algo, config=config, **budget)
             study = open_study(settings, create=False, **common)
@@ -201,6 +230,17 @@ def run_tune(args: argparse.Namespace) -> int:
             out = args.out or Path(args.run_dir) / study.study_name / "best.json"
             path = export_best(study, out)
             print(f"wrote {path}")
+        if args.report:
+            from tuning.report import write_report
+
+            report = write_report(study, args.report_dir or Path(args.run_dir) / study.study_name / "report")
+            for name in report["files"]:
+                print(f"wrote {name}")
+            for name, why in report["skipped"].items():
+                print(f"no {name} plot: {why}")
+            if "best_trial" in summary:
+                print(f"best trial {summary['best_trial']}: {summary['best_value']:.4f} Mbit/J; hyperparameters "
+                      f"(build_model / --hyperparams format): {json.dumps(summary.get('best_hyperparams'), sort_keys=True)}")
     except (ValueError, TypeError, FileNotFoundError, FileExistsError) as exc:
         print(f"sb3-hcmix tune: error: {exc}", file=sys.stderr)
         return 2

@@ -11,6 +11,7 @@ from typing import Any
 import optuna
 from optuna.trial import TrialState
 
+from sb3_hcmix.algorithms import constructor_kwargs
 from tuning.study import finished_trials, settings_of
 
 
@@ -32,6 +33,7 @@ def best_preset(study: optuna.Study) -> dict[str, Any]:
         "algo": settings.algo,
         "config": settings.config.to_dict(),
         "hyperparams": hyperparams,
+        "constructor_kwargs": constructor_kwargs(settings.algo, hyperparams),
         "value": best.value,
         "value_name": "mean deployment EE over the training seeds, Mbit/J",
         "seed_values": best.user_attrs.get("seed_values"),
@@ -42,6 +44,13 @@ def best_preset(study: optuna.Study) -> dict[str, Any]:
         "budget": {k: v for k, v in settings.to_dict().items() if k not in ("algo", "config")},
         "date": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
     }
+
+
+def best_constructor_kwargs(study: optuna.Study) -> dict[str, Any]:
+    """The best COMPLETE trial's hyperparameters as keywords of the algorithm's class, e.g.
+    ``VDNDDPG("MlpPolicy", env, **best_constructor_kwargs(study))`` (``study.best_params`` holds the sampled
+    search-space values, some of which, like ``net_width``, are not constructor keywords)."""
+    return best_preset(study)["constructor_kwargs"]
 
 
 def export_best(study: optuna.Study, out: str | os.PathLike[str]) -> Path:

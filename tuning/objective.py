@@ -25,7 +25,7 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
 
 from env import AeBSConfig
-from sb3_hcmix.algorithms import build_model, check_algo, sb3_budget, steps_per_env_step
+from sb3_hcmix.algorithms import build_model, check_algo, constructor_kwargs, sb3_budget, steps_per_env_step
 from tuning.spaces import get_space
 
 #: Reset seed of the first evaluation episode of every tuning evaluation (kept apart from the training seeds).
@@ -240,7 +240,9 @@ def train_and_evaluate(
 class Objective:
     """``objective(trial)``: sample hyperparameters, train ``n_seeds`` models, return the mean deployment EE.
 
-    Records on the trial: ``hyperparams`` (the build_model set), ``seed_values``, ``evaluations``, ``train_time_s``;
+    Records on the trial: ``hyperparams`` (the build_model set), ``constructor_kwargs`` (the same as keywords of the
+    algorithm's class, :func:`sb3_hcmix.algorithms.constructor_kwargs`), ``seed_values``, ``evaluations``,
+    ``train_time_s``;
     on divergence ``fail_reason`` and ``diverged`` before raising :class:`TrialDiverged`.
     """
 
@@ -251,6 +253,9 @@ class Objective:
         s = self.settings
         hp = s.search_space.sample(trial, s.fixed)
         trial.set_user_attr("hyperparams", _jsonable(hp))
+        # the keywords of the algorithm's class (net_arch in policy_kwargs, noise_std as action_noise_sigma):
+        # HCMIXDDPG / QMIXDDPG / VDNDDPG("MlpPolicy", env, **trial.user_attrs["constructor_kwargs"])
+        trial.set_user_attr("constructor_kwargs", _jsonable(constructor_kwargs(s.algo, hp)))
         start = time.perf_counter()
         values: list[float] = []
         curves: list[list[list[float]]] = []

@@ -47,7 +47,12 @@ log = logging.getLogger("tuning")
 
 #: Default root of the run directories (``<run_dir>/<study>/study.journal`` is the default storage).
 DEFAULT_RUN_DIR = "runs/tune"
-PRUNERS = ("median", "none")
+#: ``median``: MedianPruner; ``halving``: SuccessiveHalvingPruner; ``hyperband``: HyperbandPruner; ``none``.
+PRUNERS = ("median", "halving", "hyperband", "none")
+#: ``tpe`` (multivariate, constant liar), ``random``, ``cmaes`` (needs the ``cmaes`` package), ``auto`` (= tpe).
+SAMPLERS = ("tpe", "random", "cmaes", "auto")
+#: The objective's name (``study.set_metric_names``; optuna-dashboard shows it).
+METRIC_NAME = "deployment_ee_mbit_per_j"
 
 
 class _SurplusTrial(Exception):
@@ -147,12 +152,52 @@ def _active_numbers(study: optuna.Study, grace_period: float) -> list[int]:
 
 
 # ============================================================================================== study
+def _config_digest(config: AeBSConfig) -> str:
+    return hashlib.sha256(json.dumps(config.to_dict(), sort_keys=True).encode()).hexdigest()[:8]
+
+
+def config_summary(config: AeBSConfig, max_len: int = 48) -> str:
+    """The fields that differ from ``AeBSConfig()``, short: ``n_aebs3-n_ues20-max_steps10`` ('' for the default)."""
+    default = AeBSConfig().to_dict()
+    parts = []
+    for field, value in config.to_dict().items():
+        if default.get(field) != value:
+            text = f"{value:g}" if isinstance(value, float) else str(value)
+            parts.append(f"{field}{text}")
+    out = "-".join(parts)
+    out = "".join(c if c.isalnum() or c in "._-" else "_" for c in out)
+    return out if len(out) <= max_len else out[: max_len - 1].rstrip("-_") + "~"
+
+
 def default_study_name(algo: str, config: AeBSConfig) -> str:
-    """``<algo>-default`` for the default config, else ``<algo>-<8 hex of the config>``."""
+    """``<algo>-default`` for the default config, else ``<algo>-<summary of the changed fields>-<8 hex>``.
+
+    The hash (of the whole config) keeps names unique when the summary is cut; studies named the old way
+    (``<algo>-<8 hex>``, earlier versions) are still found: :func:`open_study` uses such a study
+    when it exists and the new name does not.
+    """
     if config == AeBSConfig():
         return f"{algo}-default"
-    digest = hashlib.sha256(json.dumps(config.to_dict(), sort_keys=True).encode()).hexdigest()[:8]
-    return f"{algo}-{digest}"
+    return f"{algo}-{config_summary(config)}-{_config_digest(config)}"
+
+
+def legacy_study_name(algo: str, config: AeBSConfig) -> str:
+    """The default name of earlier versions: ``<algo>-default`` or ``<algo>-<8 hex of the config>``."""
+    return f"{algo}-default" if config == AeBSConfig() else f"{algo}-{_config_digest(config)}"
+
+
+def _study_exists(name: str, storage: Any, run_dir: str | os.PathLike[str]) -> bool:
+    """Whether ``storage`` (``None``: the default journal of ``name``) already holds a study ``name``."""
+    if storage is None:
+        return (Path(run_dir) / name / "study.journal").is_file()
+    is_path = isinstance(storage, (str, os.PathLike)) and "://" not in os.fspath(storage)
+    if is_path and not Path(os.fspath(storage)).exists():
+        return False
+    try:
+        resolved = resolve_storage(storage, Path(run_dir) / name / "study.journal")
+        return any(s.study_name == name for s in resolved.get_all_studies())
+    except Exception:  # noqa: BLE001 - unreachable or foreign storage: open_study reports it properly
+        return False
 
 
 def _check_name(name: str) -> str:
@@ -163,20 +208,60 @@ def _check_name(name: str) -> str:
     return name
 
 
-def _make_pruner(pruner: str, settings: TuneSettings) -> optuna.pruners.BasePruner:
+def _make_pruner(pruner: str, settings: TuneSettings, n_startup_trials: int = 5) -> optuna.pruners.BasePruner:
+    """The pruner of the periodic evaluations (report steps ``0 .. n_seeds * evals_per_seed - 1``)."""
     if pruner == "median":
-        return optuna.pruners.MedianPruner(n_startup_trials=5, n_warmup_steps=1)
+        return optuna.pruners.MedianPruner(n_startup_trials=n_startup_trials, n_warmup_steps=1)
+    if pruner == "halving":
+        return optuna.pruners.SuccessiveHalvingPruner(min_resource=1, reduction_factor=3)
+    if pruner == "hyperband":
+        evals = settings.timesteps // settings.eval_freq if settings.eval_freq else 0
+        return optuna.pruners.HyperbandPruner(min_resource=1, max_resource=max(1, settings.n_seeds * evals),
+                                              reduction_factor=3)
     if pruner == "none":
         return optuna.pruners.NopPruner()
     raise ValueError(f"pruner must be one of {list(PRUNERS)}, got {pruner!r}")
 
 
-def _make_sampler(sampler_seed: int | None) -> optuna.samplers.BaseSampler:
-    # every worker needs its own random stream, or parallel workers would sample the same start-up trials
-    seed = None if sampler_seed is None else (int(sampler_seed) * 1_000_003 + os.getpid()) % (2**32)
+def check_sampler(sampler: str) -> str:
+    """Validate a sampler name (``cmaes`` needs the ``cmaes`` package); return it."""
+    if sampler not in SAMPLERS:
+        raise ValueError(f"sampler must be one of {list(SAMPLERS)}, got {sampler!r}")
+    if sampler == "cmaes":
+        try:
+            import cmaes  # noqa: F401
+        except ImportError:
+            raise ValueError("--sampler cmaes needs the cmaes package (pip install cmaes); or use --sampler tpe") \
+                from None
+    return sampler
+
+
+def worker_seed(sampler_seed: int, worker_index: int = 0, n_existing_trials: int = 0) -> int:
+    """The sampler seed of one worker: a function of the seed, the worker's index and the study's trial count.
+
+    One worker on a new study therefore proposes the same trials for the same ``sampler_seed`` (reproducible);
+    workers of one command get different streams (no duplicate start-up trials), and a resumed study does not
+    replay the random start-up points it already tried.
+    """
+    import numpy as np
+
+    return int(np.random.SeedSequence([int(sampler_seed), int(worker_index), int(n_existing_trials)])
+               .generate_state(1)[0])
+
+
+def _make_sampler(sampler: str = "tpe", sampler_seed: int | None = None, n_startup_trials: int = 5,
+                  worker_index: int = 0, n_existing_trials: int = 0) -> optuna.samplers.BaseSampler:
+    seed = None if sampler_seed is None else worker_seed(sampler_seed, worker_index, n_existing_trials)
     with warnings.catch_warnings():  # multivariate / constant_liar are "experimental" options
         warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
-        return optuna.samplers.TPESampler(seed=seed, n_startup_trials=5, multivariate=True, constant_liar=True)
+        if sampler == "random":
+            return optuna.samplers.RandomSampler(seed=seed)
+        if check_sampler(sampler) == "cmaes":
+            # CMA-ES samples the numeric parameters; categorical ones come from its independent (random) sampler
+            return optuna.samplers.CmaEsSampler(seed=seed, n_startup_trials=n_startup_trials,
+                                                warn_independent_sampling=False)
+        return optuna.samplers.TPESampler(seed=seed, n_startup_trials=n_startup_trials, multivariate=True,
+                                          constant_liar=True)
 
 
 def open_study(
@@ -189,13 +274,28 @@ def open_study(
     create: bool = True,
     heartbeat_interval: int = 30,
     grace_period: int = 120,
+    sampler: str = "tpe",
+    n_startup_trials: int = 5,
+    worker_index: int = 0,
 ) -> optuna.Study:
     """Create or load the study of ``settings``; a loaded study must have been created with the same settings.
+
+    The sampler is seeded by :func:`worker_seed` (``sampler_seed``, ``worker_index``, the trials already in the
+    study). A new study gets its objective's name (``set_metric_names``) and its settings as one user attribute per
+    field (``algo``, ``timesteps``, ``config_changes`` ...) besides the ``settings`` object resumption compares.
 
     Raises:
         ValueError: on a settings mismatch, a bad storage argument, or (``create=False``) a missing study.
     """
-    name = _check_name(study_name or default_study_name(settings.algo, settings.config))
+    name = study_name
+    if name is None:
+        name = default_study_name(settings.algo, settings.config)
+        legacy = legacy_study_name(settings.algo, settings.config)
+        if legacy != name and not _study_exists(name, storage, run_dir) and _study_exists(legacy, storage, run_dir):
+            log.info("using the existing study %r (the name of earlier versions; new studies are named %r)",
+                     legacy, name)
+            name = legacy
+    name = _check_name(name)
     default_path = Path(run_dir) / name / "study.journal"
     if not create:
         # opening a journal creates the file: an --export-best of a missing study must leave nothing behind
@@ -204,8 +304,8 @@ def open_study(
         if journal is not None and not journal.exists():
             raise ValueError(f"no study {name!r}: {describe_storage(storage, default_path)} does not exist")
     resolved = resolve_storage(storage, default_path, heartbeat_interval=heartbeat_interval, grace_period=grace_period)
-    kwargs = dict(study_name=name, storage=resolved, pruner=_make_pruner(pruner, settings),
-                  sampler=_make_sampler(sampler_seed))
+    kwargs = dict(study_name=name, storage=resolved, pruner=_make_pruner(pruner, settings, n_startup_trials),
+                  sampler=_make_sampler(sampler, None, n_startup_trials))
     if create:
         study = optuna.create_study(direction="maximize", load_if_exists=True, **kwargs)
     else:
@@ -224,6 +324,7 @@ def open_study(
     if stored is None:
         study.set_user_attr("settings", wanted)
         study.set_user_attr("created", _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"))
+        _set_readable_attrs(study, wanted)
     elif stored != wanted:
         diff = sorted(k for k in set(stored) | set(wanted) if stored.get(k) != wanted.get(k))
         raise ValueError(
@@ -231,7 +332,28 @@ def open_study(
             f"stored {_pick(stored, diff)}, requested {_pick(wanted, diff)}; "
             "use the original options to resume it, or another --study name"
         )
+    elif create and "algo" not in study.user_attrs:  # a study of an earlier version: add the readable attributes
+        _set_readable_attrs(study, wanted)
+    # the sampler is seeded now that the study's trial count is known (see worker_seed)
+    study.sampler = _make_sampler(sampler, sampler_seed, n_startup_trials, worker_index,
+                                  len(study.get_trials(deepcopy=False)))
     return study
+
+
+def _set_readable_attrs(study: optuna.Study, settings: Mapping[str, Any]) -> None:
+    """The objective's name and every setting as its own user attribute (for optuna-dashboard and
+    ``trials_dataframe``); the config as the fields that differ from the default."""
+    if study.metric_names is None:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+            study.set_metric_names([METRIC_NAME])
+    default = AeBSConfig().to_dict()
+    for key, value in settings.items():
+        if key == "config":
+            study.set_user_attr("config_changes", {f: v for f, v in value.items() if default.get(f) != v} or "default")
+        else:
+            study.set_user_attr(key, value)
+    study.set_user_attr("objective", "mean over the training seeds of the deployment EE (Mbit/J), maximised")
 
 
 def _pick(d: Mapping[str, Any], keys: Iterable[str]) -> dict[str, Any]:
@@ -281,7 +403,7 @@ class _Heartbeat:
 class _SlotObjective:
     """Wrap :class:`Objective`: register the worker on the trial, keep a heartbeat, give up surplus slots."""
 
-    def __init__(self, study: optuna.Study, settings: TuneSettings, n_trials: int, heartbeat_interval: float,
+    def __init__(self, study: optuna.Study, settings: TuneSettings, n_trials: int | None, heartbeat_interval: float,
                  grace_period: float) -> None:
         self.study, self.n_trials = study, n_trials
         self.heartbeat_interval, self.grace_period = heartbeat_interval, grace_period
@@ -292,7 +414,7 @@ class _SlotObjective:
         trial.set_user_attr("pid", os.getpid())
         trial.set_user_attr("heartbeat", time.time())
         active = _active_numbers(self.study, self.grace_period)
-        if trial.number not in active[: self.n_trials]:
+        if self.n_trials is not None and trial.number not in active[: self.n_trials]:
             trial.set_user_attr("surplus", True)
             trial.set_user_attr("fail_reason", f"surplus: the study already has {self.n_trials} trials")
             raise _SurplusTrial(f"trial {trial.number} is beyond the target of {self.n_trials} trials")
@@ -307,7 +429,7 @@ def _watch_parent(parent_pid: int) -> None:
 
 def run_worker(
     settings: TuneSettings,
-    n_trials: int,
+    n_trials: int | None,
     storage: Any = None,
     study_name: str | None = None,
     run_dir: str | os.PathLike[str] = DEFAULT_RUN_DIR,
@@ -318,28 +440,50 @@ def run_worker(
     torch_threads: int | None = 1,
     parent_pid: int | None = None,
     deadline: float | None = None,
+    sampler: str = "tpe",
+    n_startup_trials: int = 5,
+    worker_index: int = 0,
+    n_new_trials: int | None = None,
+    started: Any = None,
+    callbacks: Iterable[Any] = (),
 ) -> int:
     """Run trials of one study in this process until it has ``n_trials`` finished trials; return how many ran here.
 
-    ``deadline`` (unix time): start no trial after it (the running one finishes).
+    ``n_trials=None``: no total target. ``n_new_trials``: stop once this command started that many trials
+    (``started``: a ``multiprocessing.Value`` shared by the command's workers; ``None``: this worker's own count).
+    ``deadline`` (unix time): start no trial after it (the running one finishes). ``callbacks``: Optuna callbacks.
     """
     set_torch_threads(torch_threads)
     if parent_pid is not None:
         _watch_parent(parent_pid)
     study = open_study(settings, storage, study_name, run_dir, pruner, sampler_seed, create=False,
-                       heartbeat_interval=heartbeat_interval, grace_period=grace_period)
+                       heartbeat_interval=heartbeat_interval, grace_period=grace_period, sampler=sampler,
+                       n_startup_trials=n_startup_trials, worker_index=worker_index)
     objective = _SlotObjective(study, settings, n_trials, heartbeat_interval, grace_period)
     ran = 0
     while True:
         fail_stale_trials(study, grace_period)
-        if len(_active_numbers(study, grace_period)) >= n_trials:
+        if n_trials is not None and len(_active_numbers(study, grace_period)) >= n_trials:
             break
         if deadline is not None and time.time() >= deadline:
             log.info("time budget spent: no new trial (the study resumes with the same command)")
             break
-        study.optimize(objective, n_trials=1, catch=(TrialDiverged, _SurplusTrial))
+        if n_new_trials is not None and not _claim_new_trial(started, ran, n_new_trials):
+            break
+        study.optimize(objective, n_trials=1, catch=(TrialDiverged, _SurplusTrial), callbacks=list(callbacks))
         ran += 1
     return ran
+
+
+def _claim_new_trial(started: Any, ran: int, n_new_trials: int) -> bool:
+    """Take one of the command's ``n_new_trials`` slots; False when they are all taken."""
+    if started is None:
+        return ran < n_new_trials
+    with started.get_lock():
+        if started.value >= n_new_trials:
+            return False
+        started.value += 1
+        return True
 
 
 def _worker_entry(kwargs: dict[str, Any]) -> None:
@@ -347,12 +491,54 @@ def _worker_entry(kwargs: dict[str, Any]) -> None:
     run_worker(**kwargs)
 
 
+class StudyProgress:
+    """A tqdm bar of the study's finished trials with the best value so far (``progress=None``: on a terminal only,
+    ``False``: none). One worker feeds it as an Optuna callback; with several, the parent reads the storage."""
+
+    def __init__(self, study: optuna.Study, n_trials: int | None, n_new_trials: int | None,
+                 progress: bool | None) -> None:
+        self.study, self.bar = study, None
+        if progress is False:
+            return
+        from tqdm.auto import tqdm
+
+        done = len(finished_trials(study))
+        total = n_trials if n_new_trials is None else (
+            done + n_new_trials if n_trials is None else min(n_trials, done + n_new_trials))
+        bar = tqdm(total=total, initial=min(done, total), desc=study.study_name, unit="trial", dynamic_ncols=True,
+                   disable=None if progress is None else False)
+        if not bar.disable:
+            self.bar = bar
+            self.refresh()
+
+    def callback(self, study: optuna.Study, trial: FrozenTrial) -> None:
+        self._show(study)
+
+    def refresh(self) -> None:
+        self._show(self.study)
+
+    def _show(self, study: optuna.Study) -> None:
+        if self.bar is None:
+            return
+        trials = study.get_trials(deepcopy=False)
+        self.bar.n = min(sum(map(is_finished, trials)), self.bar.total)
+        values = [t.value for t in trials if t.state == TrialState.COMPLETE and t.value is not None]
+        if values:
+            self.bar.set_postfix_str(f"best {max(values):.4f} Mbit/J", refresh=False)
+        self.bar.refresh()
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
 # ============================================================================================== public API
 def run_study(
     algo: str,
     config: AeBSConfig | None = None,
     *,
-    n_trials: int,
+    n_trials: int | None = None,
+    n_new_trials: int | None = None,
     workers: int = 1,
     storage: Any = None,
     study_name: str | None = None,
@@ -371,6 +557,9 @@ def run_study(
     grace_period: int = 120,
     torch_threads: int | None = 1,
     timeout: float | None = None,
+    sampler: str = "tpe",
+    n_startup_trials: int = 5,
+    progress: bool | None = False,
 ) -> optuna.Study:
     """Tune ``algo`` on ``config``: run trials until the study has ``n_trials`` finished trials.
 
@@ -381,7 +570,8 @@ def run_study(
     Args:
         algo: one of :data:`sb3_hcmix.algorithms.ALGOS`.
         config: the environment (default ``AeBSConfig()``).
-        n_trials: the study's total target of finished trials (>= 1).
+        n_trials: the study's total target of finished trials (>= 1; ``--max-trials``), or ``None``.
+        n_new_trials: trials this call starts at most (``--n-trials``), or ``None``; at least one of the two.
         workers: worker processes on this machine (>= 1).
         storage: ``None`` (a journal file ``<run_dir>/<study>/study.journal``), a journal/SQLite file path, or a
             database URL (``postgresql://…``, ``mysql://…``, ``sqlite:///…``).
@@ -390,12 +580,17 @@ def run_study(
         space: search space name (default: the algorithm's, :data:`tuning.spaces.SEARCH_SPACES`).
         timesteps, eval_freq, eval_episodes, n_seeds, seed, n_envs: the trial budget (:class:`TuneSettings`).
         fixed: hyperparameters pinned for every trial.
-        pruner: ``"median"`` (MedianPruner on the periodic evaluations) or ``"none"``.
-        sampler_seed: seed of the TPE sampler (mixed with each worker's pid).
+        pruner: one of :data:`PRUNERS` (on the periodic evaluations).
+        sampler_seed: seed of the sampler: one worker on a new study proposes the same trials for the same seed
+            (:func:`worker_seed`); several workers get different streams, and which worker runs which trial
+            depends on timing, so a several-worker study is not reproducible trial by trial.
+        sampler: one of :data:`SAMPLERS`.
+        n_startup_trials: random trials before TPE / CMA-ES model the results (and before median pruning).
         heartbeat_interval, grace_period: seconds; a RUNNING trial whose worker has been silent for
             ``grace_period`` is declared interrupted (a dead worker process on this machine is detected at once).
         torch_threads: torch threads per worker (1: ~10x faster than 2 on small machines).
         timeout: seconds; no worker starts a trial after that (running ones finish). The study stays resumable.
+        progress: a bar of finished trials and the best value (``None``: only on a terminal).
 
     Returns:
         The study (loaded in this process).
@@ -403,8 +598,17 @@ def run_study(
     Raises:
         ValueError: for invalid arguments (algorithm, budget, search space, storage, settings of an existing study).
     """
-    if isinstance(n_trials, bool) or not isinstance(n_trials, int) or n_trials < 1:
-        raise ValueError(f"n_trials must be an int >= 1, got {n_trials!r}")
+    if n_trials is None and n_new_trials is None:
+        raise ValueError("n_trials (the study's total) or n_new_trials (trials of this call) is required")
+    for name, value in (("n_trials", n_trials), ("n_new_trials", n_new_trials)):
+        if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < 1):
+            raise ValueError(f"{name} must be an int >= 1, got {value!r}")
+    if isinstance(n_startup_trials, bool) or not isinstance(n_startup_trials, int) or n_startup_trials < 0:
+        raise ValueError(f"n_startup_trials must be an int >= 0, got {n_startup_trials!r}")
+    if sampler_seed is not None and (isinstance(sampler_seed, bool) or not isinstance(sampler_seed, int)
+                                     or sampler_seed < 0):
+        raise ValueError(f"sampler_seed must be an int >= 0 or None, got {sampler_seed!r}")
+    check_sampler(sampler)
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise ValueError(f"workers must be an int >= 1, got {workers!r}")
     for name, value in (("heartbeat_interval", heartbeat_interval), ("grace_period", grace_period)):
@@ -425,19 +629,26 @@ def run_study(
     )
     check_trial_hyperparams(settings)  # a set that cannot build fails here, before the study stores anything
     study = open_study(settings, storage, study_name, run_dir, pruner, sampler_seed,
-                       heartbeat_interval=heartbeat_interval, grace_period=grace_period)
+                       heartbeat_interval=heartbeat_interval, grace_period=grace_period, sampler=sampler,
+                       n_startup_trials=n_startup_trials)
     worker_kwargs = dict(
         settings=settings, n_trials=n_trials, storage=storage, study_name=study.study_name, run_dir=str(run_dir),
         pruner=pruner, sampler_seed=sampler_seed, heartbeat_interval=heartbeat_interval, grace_period=grace_period,
-        torch_threads=torch_threads, deadline=deadline,
+        torch_threads=torch_threads, deadline=deadline, sampler=sampler, n_startup_trials=n_startup_trials,
+        n_new_trials=n_new_trials,
     )
+    bar = StudyProgress(study, n_trials, n_new_trials, progress)
     if workers == 1:
-        run_worker(**worker_kwargs)
+        try:
+            run_worker(**worker_kwargs, callbacks=[bar.callback])
+        finally:
+            bar.close()
     else:
         ctx = mp.get_context("spawn")
+        started = ctx.Value("i", 0)  # trials this command started, shared by its workers (n_new_trials)
         procs = []
-        for _ in range(workers):
-            kwargs = {**worker_kwargs, "parent_pid": os.getpid(),
+        for index in range(workers):
+            kwargs = {**worker_kwargs, "parent_pid": os.getpid(), "worker_index": index, "started": started,
                       "optuna_verbosity": optuna.logging.get_verbosity()}
             proc = ctx.Process(target=_worker_entry, args=(kwargs,), daemon=False)
             proc.start()
@@ -445,8 +656,11 @@ def run_study(
             time.sleep(0.2)  # stagger the first asks a little
         try:
             for proc in procs:
-                proc.join()
+                while proc.is_alive():
+                    proc.join(timeout=2.0)
+                    bar.refresh()
         finally:
+            bar.close()
             for proc in procs:
                 if proc.is_alive():
                     proc.terminate()
@@ -466,5 +680,6 @@ def study_summary(study: optuna.Study) -> dict[str, Any]:
     out: dict[str, Any] = {"study": study.study_name, "states": counts, "finished": sum(map(is_finished, trials))}
     with contextlib.suppress(ValueError):
         best = study.best_trial
-        out.update(best_trial=best.number, best_value=best.value, best_params=best.params)
+        out.update(best_trial=best.number, best_value=best.value, best_params=best.params,
+                   best_hyperparams=best.user_attrs.get("hyperparams"))
     return out
