@@ -355,6 +355,8 @@ def build_parser() -> argparse.ArgumentParser:
                         f"result depends only on the seed unless this binds (reported) (default {OPTIMIZER_TIME_LIMIT_S:g})")
     p.add_argument("--no-optimizer", dest="optimizer", action="store_false", help="skip the optimized reference")
     p.add_argument("--json", action="store_true", help="print the result as JSON instead of a table")
+    p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
+                   help="progress bar of the reference computation (default: on a terminal only)")
 
     # ---------------------------------------------------------------- compare
     p = sub.add_parser("compare", help="train every algorithm on one configuration and print one table",
@@ -489,7 +491,7 @@ def cmd_evaluate(args: argparse.Namespace, parser: argparse.ArgumentParser) -> i
         doc = evaluate_run_dir(run_dir, episodes=args.episodes, eval_seed=args.eval_seed,
                                n_random_layouts=args.random_layouts,
                                optimizer_budget=args.optimizer_budget if args.optimizer else None,
-                               optimizer_time_limit_s=args.optimizer_time_limit)
+                               optimizer_time_limit_s=args.optimizer_time_limit, progress=args.progress)
     except (FileNotFoundError, ValueError, TypeError) as exc:  # no run, or a damaged / foreign model.zip
         parser.error(f"argument DIR: {exc}")
     if args.json:

@@ -470,3 +470,16 @@ def test_interrupted_run_keeps_its_checkpoints_and_the_rerun_replaces_them(tmp_p
     assert main(argv) == 0  # unfinished: redone, and the finished run replaces it
     assert is_done(run) and (run / "checkpoints" / "model_30_steps.zip").is_file()
     capsys.readouterr()
+
+
+def test_evaluate_shows_a_progress_bar_of_the_references(tmp_path: Path, fast_hp: str,
+                                                         capsys: pytest.CaptureFixture[str]) -> None:
+    run = tmp_path / "run"
+    assert main(["train", "--algo", "vdn", "--timesteps", "20", "--out", str(run), "--eval-episodes", "2",
+                 "--no-progress", *TINY]) == 0
+    capsys.readouterr()
+    ref = ["--random-layouts", "5", "--no-optimizer"]
+    assert main(["evaluate", str(run), *ref, "--progress"]) == 0
+    assert "references" in capsys.readouterr().err  # the bar, forced on although pytest is not a terminal
+    assert main(["evaluate", str(run), "--episodes", "1", *ref, "--no-progress"]) == 0
+    assert "references" not in capsys.readouterr().err

@@ -66,8 +66,12 @@ def evaluate_run_dir(
     n_random_layouts: int = 500,
     optimizer_budget: int | None = 8,
     optimizer_time_limit_s: float | None = OPTIMIZER_TIME_LIMIT_S,
+    progress: bool | None = None,
 ) -> dict[str, Any]:
     """Evaluate the model of a finished run directory with its references; write and return ``evaluation.json``.
+
+    ``progress``: a bar over the reference episodes while they are computed (``None``: on a terminal only; a
+    cached reference file is read at once).
 
     Raises:
         FileNotFoundError: if ``run_dir`` is not a finished run directory.
@@ -86,7 +90,7 @@ def evaluate_run_dir(
                                                           optimizer_budget=optimizer_budget,
                                                           optimizer_time_limit_s=optimizer_time_limit_s))
     ref_path = _root_of(run_dir, spec) / ref_spec.key
-    refs = execute_reference(ref_spec, ref_path, progress=None)
+    refs = execute_reference(ref_spec, ref_path, progress=progress)
 
     def arr(key: str) -> np.ndarray:
         return np.array([np.nan if v is None else v for v in refs[key]], dtype=float)
