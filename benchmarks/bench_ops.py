@@ -63,7 +63,7 @@ def main() -> None:
         pieces = (
             median_us(lambda: mixer.refine(qs, obs))  # hypergraph + both convolutions
             + median_us(lambda: mixer.qmix.hyper_weights(state))
-            + median_us(lambda: mixer.qmix.mix(refined, weights))
+            + median_us(lambda: mixer.qmix.mix_with_weights(refined, weights))
         )
         rows.append(("HGCN mixer no-grad forward, pieces one by one (sum)", pieces))
         rows.append(("HGCN mixer no-grad forward, whole", median_us(lambda: mixer(qs, state, obs))))

@@ -8,7 +8,7 @@ in :class:`sb3_hcmix.wrappers.ParallelJointEnv`.
 from sb3_hcmix.callbacks import EpisodeInfoLogger
 from sb3_hcmix.hcmix import HCMIXDDPG, QMIXDDPG, VDNDDPG, HCMIXPolicy, export_actor
 from sb3_hcmix.layout import JointLayout
-from sb3_hcmix.mixers import MIXER_NAMES, HGCNMixer, QMixer, VDNMixer, make_mixer
+from sb3_hcmix.mixers import MIXER_NAMES, MIXERS, HGCNMixer, Mixer, QMixer, VDNMixer, make_mixer
 from sb3_hcmix.presets import PRESETS, get_preset
 from sb3_hcmix.utils import set_torch_threads
 
@@ -23,6 +23,8 @@ __all__ = [
     "JointLayout",
     "export_actor",
     "MIXER_NAMES",
+    "MIXERS",
+    "Mixer",
     "HGCNMixer",
     "QMixer",
     "VDNMixer",

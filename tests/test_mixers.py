@@ -2,10 +2,22 @@
 
 from __future__ import annotations
 
+import math
+
 import pytest
 import torch as th
 
-from sb3_hcmix.mixers import MIXER_NAMES, HGCNMixer, QMixer, VDNMixer, check_mixer_name, make_mixer
+from sb3_hcmix.mixers import (
+    MIXER_NAMES,
+    MIXERS,
+    HGCNMixer,
+    Mixer,
+    QMixer,
+    VDNMixer,
+    build_mixer,
+    check_mixer_name,
+    make_mixer,
+)
 
 OBS_DIM, STATE_DIM = 6, 9
 
@@ -225,3 +237,71 @@ def test_hgcn_propagation_matrix_is_finite_and_non_negative(mode: str) -> None:
     obs[:, 0, 0] = 0.0
     m = mixer.propagation_matrix(obs)
     assert m.shape == (8, 4, 4) and th.isfinite(m).all() and (m >= 0).all()
+
+
+# ---------------------------------------------------------------------------------------------- Mixer base, own mixers
+class PositiveWeightedSum(Mixer):
+    """A user's mixer: Q_tot = sum_i softplus(w_i) Q_i + b (monotone)."""
+
+    def __init__(self, n_agents: int, state_dim: int, agent_obs_dim: int, bias: float = 0.0) -> None:
+        super().__init__(n_agents)
+        self.w = th.nn.Parameter(th.zeros(n_agents))
+        self.bias = bias
+
+    def mix(self, agent_qs, state=None, agent_obs=None):
+        return (th.nn.functional.softplus(self.w) * agent_qs).sum(dim=-1, keepdim=True) + self.bias
+
+
+def test_builtin_mixers_are_mixer_subclasses_by_name() -> None:
+    assert set(MIXERS) == set(MIXER_NAMES) and all(issubclass(c, Mixer) for c in MIXERS.values())
+    assert type(make_mixer("qmix", 3, STATE_DIM, OBS_DIM, embed_dim=8)) is QMixer
+    mixer = build_mixer(PositiveWeightedSum, 3, STATE_DIM, OBS_DIM, {"bias": 1.0})
+    qs, state, obs = _inputs(4, 3)
+    th.testing.assert_close(mixer(qs, state, obs), qs.sum(1, keepdim=True) * math.log(2.0) + 1.0)
+
+
+def test_mixer_base_checks_shapes() -> None:
+    mixer = _mixer("hgcn", 3)
+    qs, state, obs = _inputs(4, 3)
+    with pytest.raises(ValueError, match=r"agent_qs must have shape \(B, 3\), got \(4, 2\)"):
+        mixer(qs[:, :2], state, obs)
+    with pytest.raises(ValueError, match=r"state must have shape \(4, 9\), got \(4, 8\)"):
+        mixer(qs, state[:, :8], obs)
+    with pytest.raises(ValueError, match=r"agent_obs must have shape \(4, 3, 6\), got None"):
+        mixer.frozen_forward(qs, state, None)
+    VDNMixer(3)(qs)  # the sum reads neither state nor observations
+    with pytest.raises(NotImplementedError, match="must implement mix"):
+        Mixer(3)(qs)
+
+
+def test_build_mixer_errors() -> None:
+    with pytest.raises(TypeError, match="mixer_class must be a subclass of sb3_hcmix.mixers.Mixer"):
+        build_mixer(th.nn.Linear, 3, STATE_DIM, OBS_DIM)
+    with pytest.raises(ValueError, match=r"mixer_kwargs must not set \['n_agents'\]"):
+        build_mixer(QMixer, 3, STATE_DIM, OBS_DIM, {"n_agents": 4})
+    with pytest.raises(TypeError, match="PositiveWeightedSum.*mixer_kwargs=\\{'scale': 2\\}"):
+        build_mixer(PositiveWeightedSum, 3, STATE_DIM, OBS_DIM, {"scale": 2})
+
+
+def test_an_own_mixer_class_trains_saves_and_loads(tmp_path) -> None:
+    from env import AeBSConfig, MultiAeBSJointEnv
+    from sb3_hcmix import HCMIXDDPG, VDNDDPG
+
+    env = MultiAeBSJointEnv(AeBSConfig(n_aebs=3, n_ues=20, max_steps=10))
+    model = VDNDDPG("MlpPolicy", env, mixer_class=PositiveWeightedSum, mixer_kwargs={"bias": 0.5}, learning_starts=20,
+                    batch_size=8, seed=0, policy_kwargs=dict(net_arch=[8]))
+    assert type(model.mixer) is PositiveWeightedSum and model.mixer.bias == 0.5
+    assert model.policy_kwargs["mixer"] is None
+    before = model.mixer.w.detach().clone()
+    model.learn(40)
+    assert not th.equal(model.mixer.w.detach(), before)  # trained with the critic
+    model.save(tmp_path / "m.zip")
+    loaded = VDNDDPG.load(tmp_path / "m.zip", device="cpu")  # a custom mixer loads with any of the classes
+    assert type(loaded.mixer) is PositiveWeightedSum and th.equal(loaded.mixer.w, model.mixer.w)
+    with pytest.raises(ValueError, match="pass mixer \\(a name\\) or mixer_class, not both"):
+        HCMIXDDPG("MlpPolicy", env, mixer="qmix", mixer_class=PositiveWeightedSum)
+    with pytest.raises(TypeError, match="mixer_class must be a subclass"):
+        HCMIXDDPG("MlpPolicy", env, mixer_class=dict)
+    # a built-in by name takes mixer_kwargs over the policy's named arguments
+    model = HCMIXDDPG("MlpPolicy", env, mixer_kwargs={"n_edges": 5}, seed=0)
+    assert model.mixer.n_edges == 5 and model.policy_kwargs["mixer"] == "hgcn"

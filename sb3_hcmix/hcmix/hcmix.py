@@ -31,7 +31,7 @@ from torch.nn import functional as F
 
 from sb3_hcmix.hcmix.policies import HCMIXPolicy, MlpPolicy
 from sb3_hcmix.layout import JointLayout, as_joint_layout
-from sb3_hcmix.mixers import check_mixer_name
+from sb3_hcmix.mixers import Mixer, check_mixer_class, check_mixer_name
 from sb3_hcmix.utils import warn_torch_threads_deprecated
 
 SelfHCMIXDDPG = TypeVar("SelfHCMIXDDPG", bound="HCMIXDDPG")
@@ -62,7 +62,13 @@ class HCMIXDDPG(DDPG):
         0 disables it. Ignored when ``action_noise`` is given.
     :param epsilon: The paper's epsilon-greedy: after the warm-up, each agent's action is replaced, with probability
         ``epsilon`` and independently per agent and env, by a uniform random action in [-1, 1].
-    :param mixer: ``"hgcn"`` (HCMIX), ``"qmix"`` or ``"vdn"``; stored in ``policy_kwargs["mixer"]``.
+    :param mixer: A built-in mixer by name, ``"hgcn"`` (HCMIX), ``"qmix"`` or ``"vdn"``; stored in
+        ``policy_kwargs["mixer"]``.
+    :param mixer_class: Your own :class:`sb3_hcmix.mixers.Mixer` subclass instead of a built-in name (then
+        ``mixer`` must be ``None``); stored in ``policy_kwargs["mixer_class"]`` (the class must be importable to
+        ``load`` the model).
+    :param mixer_kwargs: Keyword arguments of the mixer class (for a built-in: over the policy's ``mixer_embed_dim``,
+        ``hypernet_embed``, ``hgcn_*`` arguments); stored in ``policy_kwargs["mixer_kwargs"]``.
     :param actor_reg_coef: Weight of FACMAC's mean squared pre-tanh action penalty in the actor loss.
     :param max_grad_norm: Clip the gradient norm of the critic (with the mixer) and of the actors to this value before
         each step (FACMAC's 0.5); ``None`` disables clipping. With ``tau=0.001`` it is what keeps the QMIX/HGCN
@@ -110,6 +116,8 @@ class HCMIXDDPG(DDPG):
         action_noise_sigma: float = 0.1,
         epsilon: float = 0.0,
         mixer: str | None = None,
+        mixer_class: type[Mixer] | None = None,
+        mixer_kwargs: dict[str, Any] | None = None,
         actor_reg_coef: float = 1e-3,
         max_grad_norm: float | None = 0.5,
         reward_centering: float = 0.0,
@@ -143,11 +151,21 @@ class HCMIXDDPG(DDPG):
         ):
             raise ValueError(f"reward_centering must be a step size in [0, 1] (0: off), got {reward_centering!r}")
         policy_kwargs = dict(policy_kwargs or {})  # never mutate the caller's dict
-        if mixer is not None and "mixer" in policy_kwargs and policy_kwargs["mixer"] != mixer:
-            raise ValueError(f"mixer={mixer!r} conflicts with policy_kwargs['mixer']={policy_kwargs['mixer']!r}")
-        policy_kwargs["mixer"] = check_mixer_name(
-            mixer if mixer is not None else policy_kwargs.get("mixer", self.default_mixer)
-        )
+        for key, value in (("mixer", mixer), ("mixer_class", mixer_class), ("mixer_kwargs", mixer_kwargs)):
+            if value is not None:
+                if policy_kwargs.get(key) is not None and policy_kwargs[key] != value:
+                    raise ValueError(f"{key}={value!r} conflicts with policy_kwargs[{key!r}]={policy_kwargs[key]!r}")
+                policy_kwargs[key] = value
+        if policy_kwargs.get("mixer_class") is not None:
+            check_mixer_class(policy_kwargs["mixer_class"])
+            if policy_kwargs.get("mixer") is not None:
+                raise ValueError(f"pass mixer (a name) or mixer_class, not both: got mixer={policy_kwargs['mixer']!r} "
+                                 f"and mixer_class={policy_kwargs['mixer_class'].__name__}")
+            policy_kwargs["mixer"] = None
+        else:
+            policy_kwargs.pop("mixer_class", None)
+            name = policy_kwargs.get("mixer")
+            policy_kwargs["mixer"] = check_mixer_name(self.default_mixer if name is None else name)
 
         super().__init__(
             policy=policy,
@@ -291,7 +309,8 @@ class HCMIXDDPG(DDPG):
         if missing:
             raise ValueError(f"model file {name!s} is damaged: it lacks {', '.join(sorted(missing))}")
         mixer = (data.get("policy_kwargs") or {}).get("mixer")
-        if cls is not HCMIXDDPG and mixer != cls.default_mixer:  # HCMIXDDPG itself loads any mixer
+        custom = (data.get("policy_kwargs") or {}).get("mixer_class") is not None  # any class loads it
+        if cls is not HCMIXDDPG and not custom and mixer != cls.default_mixer:  # HCMIXDDPG loads any mixer
             right = {c.default_mixer: c.__name__ for c in (HCMIXDDPG, QMIXDDPG, VDNDDPG)}.get(mixer, "HCMIXDDPG")
             raise TypeError(f"{name!s} holds a model with the {mixer!r} mixer: load it with {right}.load"
                             f"{'' if right == 'HCMIXDDPG' else ' (or HCMIXDDPG.load)'}, not {cls.__name__}.load")

@@ -20,7 +20,7 @@ from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 
 from sb3_hcmix.layout import JointLayout, as_joint_layout
-from sb3_hcmix.mixers import check_mixer_name, make_mixer
+from sb3_hcmix.mixers import MIXERS, HGCNMixer, Mixer, build_mixer, check_mixer_class, check_mixer_name
 
 
 class BatchedLinear(nn.Module):
@@ -216,11 +216,13 @@ class FactoredCritic(BaseModel):
     :param action_space: Joint action space.
     :param joint_layout: Block sizes of the joint vectors.
     :param net_arch: Hidden layer widths of each agent's critic.
-    :param mixer: ``"hgcn"``, ``"qmix"`` or ``"vdn"``.
+    :param mixer: A built-in mixer's name (``"hgcn"``, ``"qmix"``, ``"vdn"``) or a :class:`sb3_hcmix.mixers.Mixer`
+        subclass.
     :param activation_fn: Activation function.
     :param share_params: One critic network for all agents (FACMAC) instead of separate weights.
     :param agent_id: Append the agent-id one-hot to the shared critic's input (FACMAC gives it none).
-    :param mixer_kwargs: Keyword arguments of :func:`sb3_hcmix.mixers.make_mixer`.
+    :param mixer_kwargs: Keyword arguments of the mixer class (besides the three sizes, see
+        :func:`sb3_hcmix.mixers.build_mixer`).
     :param normalize_images: Unused (SB3 signature compatibility).
     """
 
@@ -230,7 +232,7 @@ class FactoredCritic(BaseModel):
         action_space: spaces.Box,
         joint_layout: JointLayout,
         net_arch: list[int],
-        mixer: str = "hgcn",
+        mixer: str | type[Mixer] = "hgcn",
         activation_fn: type[nn.Module] = nn.ReLU,
         share_params: bool = True,
         agent_id: bool = False,
@@ -247,7 +249,8 @@ class FactoredCritic(BaseModel):
         n = joint_layout.n_agents
         in_dim = joint_layout.agent_obs_dim + joint_layout.agent_action_dim
         self.q_net = AgentMLP(n, in_dim, 1, list(net_arch), activation_fn, shared=share_params, agent_id=self.agent_id)
-        self.mixer = make_mixer(mixer, n, joint_layout.state_dim, joint_layout.agent_obs_dim, **(mixer_kwargs or {}))
+        mixer_class = MIXERS[check_mixer_name(mixer)] if isinstance(mixer, str) else mixer
+        self.mixer = build_mixer(mixer_class, n, joint_layout.state_dim, joint_layout.agent_obs_dim, mixer_kwargs)
 
     def split(self, obs: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
         """(B, obs_dim) -> agent observations (B, n, agent_obs_dim) and state (B, state_dim)."""
@@ -292,7 +295,14 @@ class HCMIXPolicy(BasePolicy):
     :param net_arch: Hidden widths of each agent's networks: a list for both, or ``dict(pi=[...], qf=[...])``.
         Default ``[64, 64]`` (the paper's Table 2).
     :param activation_fn: Activation function.
-    :param mixer: ``"hgcn"`` (HCMIX), ``"qmix"`` or ``"vdn"``.
+    :param mixer: A built-in mixer by name: ``"hgcn"`` (HCMIX, the default), ``"qmix"`` or ``"vdn"``
+        (:data:`sb3_hcmix.mixers.MIXERS`); ``None`` with ``mixer_class``.
+    :param mixer_class: Any :class:`sb3_hcmix.mixers.Mixer` subclass instead of a built-in name (SB3's
+        ``*_class`` / ``*_kwargs`` style); built as ``mixer_class(n_agents=..., state_dim=..., agent_obs_dim=...,
+        **mixer_kwargs)``. The ``mixer_embed_dim`` / ``hypernet_embed`` / ``hgcn_*`` arguments are for the built-in
+        mixers only.
+    :param mixer_kwargs: Keyword arguments of the mixer class. For a built-in mixer they are applied over the
+        ``mixer_embed_dim`` / ``hypernet_embed`` / ``hgcn_*`` arguments (e.g. ``{"n_edges": 16}``).
     :param share_actor_params: One actor network for all agents (agent-id one-hot appended) instead of separate weights.
     :param share_critic_params: One per-agent critic network for all agents (FACMAC) instead of separate weights.
     :param critic_agent_id: Append the agent-id one-hot to the shared critic's input.
@@ -323,7 +333,9 @@ class HCMIXPolicy(BasePolicy):
         joint_layout: Mapping[str, int] | JointLayout | None = None,
         net_arch: list[int] | dict[str, list[int]] | None = None,
         activation_fn: type[nn.Module] = nn.ReLU,
-        mixer: str = "hgcn",
+        mixer: str | None = None,
+        mixer_class: type[Mixer] | None = None,
+        mixer_kwargs: dict[str, Any] | None = None,
         share_actor_params: bool = True,
         share_critic_params: bool = True,
         critic_agent_id: bool = False,
@@ -369,7 +381,16 @@ class HCMIXPolicy(BasePolicy):
                 f"action space shape {action_space.shape} does not match joint_layout {layout} "
                 f"(expected ({layout.action_dim},))"
             )
-        check_mixer_name(mixer)
+        if mixer_class is not None:
+            check_mixer_class(mixer_class)
+            if mixer is not None and MIXERS.get(mixer) is not mixer_class:
+                raise ValueError(f"pass mixer (a name) or mixer_class, not both: got mixer={mixer!r} and "
+                                 f"mixer_class={mixer_class.__name__}")
+            mixer = None
+        else:
+            mixer = check_mixer_name("hgcn" if mixer is None else mixer)
+        if mixer_kwargs is not None and not isinstance(mixer_kwargs, dict):
+            raise TypeError(f"mixer_kwargs must be a dict or None, got {type(mixer_kwargs).__name__}: {mixer_kwargs!r}")
         if isinstance(n_critics, bool) or n_critics != 1:
             raise ValueError(f"n_critics must be 1 for HCMIX/QMIX/VDN-DDPG (one mixed Q_tot), got {n_critics!r}")
         if share_features_extractor:
@@ -400,9 +421,19 @@ class HCMIXPolicy(BasePolicy):
         self.share_actor_params = share_actor_params
         self.share_critic_params = share_critic_params
         self.critic_agent_id = critic_agent_id
-        self.mixer_kwargs = dict(embed_dim=mixer_embed_dim, hypernet_embed=hypernet_embed)
-        if mixer == "hgcn":
-            self.mixer_kwargs.update(n_edges=hgcn_n_edges, self_loops=hgcn_self_loops, incidence=hgcn_incidence)
+        self.mixer_class = mixer_class
+        self.mixer_kwargs = None if mixer_kwargs is None else dict(mixer_kwargs)
+        self._mixer_embed_dim = mixer_embed_dim
+        self._hypernet_embed = hypernet_embed
+        if mixer_class is None:  # a built-in by name: the named arguments, then mixer_kwargs over them
+            built_mixer_kwargs: dict[str, Any] = dict(embed_dim=mixer_embed_dim, hypernet_embed=hypernet_embed)
+            if MIXERS[mixer] is HGCNMixer:
+                built_mixer_kwargs.update(n_edges=hgcn_n_edges, self_loops=hgcn_self_loops, incidence=hgcn_incidence)
+            elif MIXERS[mixer] is not MIXERS["qmix"]:
+                built_mixer_kwargs = {}
+            built_mixer_kwargs.update(mixer_kwargs or {})
+        else:
+            built_mixer_kwargs = dict(mixer_kwargs or {})
         self._hgcn_n_edges = hgcn_n_edges
         self._hgcn_self_loops = hgcn_self_loops
         self._hgcn_incidence = hgcn_incidence
@@ -422,11 +453,11 @@ class HCMIXPolicy(BasePolicy):
             action_space=action_space,
             joint_layout=layout,
             net_arch=critic_arch,
-            mixer=mixer,
+            mixer=mixer_class if mixer_class is not None else mixer,
             activation_fn=activation_fn,
             share_params=share_critic_params,
             agent_id=critic_agent_id,
-            mixer_kwargs=self.mixer_kwargs,
+            mixer_kwargs=built_mixer_kwargs,
             normalize_images=normalize_images,
         )
         self._build(lr_schedule)
@@ -471,11 +502,13 @@ class HCMIXPolicy(BasePolicy):
                 net_arch=self.net_arch,
                 activation_fn=self.activation_fn,
                 mixer=self.mixer_name,
+                mixer_class=self.mixer_class,
+                mixer_kwargs=self.mixer_kwargs,
                 share_actor_params=self.share_actor_params,
                 share_critic_params=self.share_critic_params,
                 critic_agent_id=self.critic_agent_id,
-                mixer_embed_dim=self.mixer_kwargs["embed_dim"],
-                hypernet_embed=self.mixer_kwargs["hypernet_embed"],
+                mixer_embed_dim=self._mixer_embed_dim,
+                hypernet_embed=self._hypernet_embed,
                 hgcn_n_edges=self._hgcn_n_edges,
                 hgcn_self_loops=self._hgcn_self_loops,
                 hgcn_incidence=self._hgcn_incidence,
