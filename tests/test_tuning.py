@@ -561,3 +561,18 @@ def test_tune_progress_bar_shows_trials_and_the_best_value(tmp_path, capsys):
     assert "2/2" in err and "trial" in err and "best " in err and "Mbit/J" in err
     assert tune_main([*QUICK, "--n-trials", "1", "--run-dir", str(tmp_path)]) == 0  # --no-progress: no bar
     assert "trial/s" not in capsys.readouterr().err and "1/1" not in capsys.readouterr().err
+
+
+def test_tune_warns_when_trials_cannot_learn_and_takes_n_evaluations(tmp_path, capsys):
+    base = [*QUICK, "--run-dir", str(tmp_path), "--n-trials", "1"]
+    assert tune_main([*base, "--study", "w"]) == 0  # 40 steps, the space samples learning_starts up to 1000
+    assert "--timesteps 40 <= learning_starts 1000" in capsys.readouterr().err
+    assert tune_main([*base, "--study", "p", "--params", "learning_starts=20"]) == 0
+    assert "warning" not in capsys.readouterr().err
+    i = base.index("--eval-freq")
+    quick = base[:i] + base[i + 2:]
+    assert tune_main([*quick, "--study", "e", "--n-evaluations", "4"]) == 0
+    study = optuna.load_study(study_name="e", storage=resolve_storage(None, tmp_path / "e" / "study.journal"))
+    assert study.user_attrs["eval_freq"] == 10
+    assert tune_main([*base, "--study", "x", "--n-evaluations", "4"]) == 2
+    assert "--eval-freq and --n-evaluations" in capsys.readouterr().err

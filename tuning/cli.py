@@ -122,8 +122,10 @@ def add_tune_arguments(parser: argparse.ArgumentParser) -> None:
 
     b = parser.add_argument_group("trial budget")
     _add(b, "--timesteps", type=_positive_int, default=3000, help="environment steps of training per seed")
-    _add(b, "--eval-freq", type=_non_negative_int, default=1000,
-         help="environment steps between the evaluations that feed the pruner (0: only at the end)")
+    _add(b, "--eval-freq", type=_non_negative_int, default=None,
+         help="environment steps between the evaluations that feed the pruner (0: only at the end; default 1000)")
+    _add(b, "--n-evaluations", type=_positive_int, default=None, metavar="N",
+         help="instead of --eval-freq: N evaluations per seed (eval-freq = timesteps // N), as rl-baselines3-zoo")
     _add(b, "--eval-episodes", type=_positive_int, default=5, help="episodes per evaluation")
     _add(b, "--seeds", dest="n_seeds", type=_positive_int, default=2, help="training seeds per trial (objective: mean)")
     _add(b, "--seed", type=_non_negative_int, default=0, help="first training seed")
@@ -174,6 +176,24 @@ def config_from_args(args: argparse.Namespace) -> AeBSConfig:
     return AeBSConfig.from_dict(data)
 
 
+def _warn_no_learning(algo: str, space: str | None, timesteps: int, fixed: dict[str, Any]) -> None:
+    """Warn when trials of ``timesteps`` env steps would run no gradient step (learning_starts >= timesteps)."""
+    from sb3_hcmix.algorithms import no_learning_warning
+    from tuning.spaces import get_space
+
+    if "learning_starts" in fixed:
+        note = no_learning_warning(algo, timesteps, fixed)
+    else:
+        param = {p.name: p for p in get_space(algo, space).params}.get("learning_starts")
+        worst = max(param.choices) if param is not None and param.choices else None
+        note = None if worst is None or timesteps > worst else (
+            f"warning: --timesteps {timesteps} <= learning_starts {worst} that the space samples "
+            f"(from {list(param.choices)}): those trials run no gradient step (pin --params learning_starts=N "
+            "below the budget, or raise --timesteps)")
+    if note:
+        print(f"sb3-hcmix tune: {note}", file=sys.stderr)
+
+
 def _configure_logging() -> None:
     import optuna
 
@@ -213,7 +233,14 @@ def run_tune(args: argparse.Namespace) -> int:
         common = dict(storage=storage, study_name=args.study, run_dir=args.run_dir, pruner=args.pruner,
                       sampler_seed=args.sampler_seed, heartbeat_interval=args.heartbeat_interval,
                       grace_period=args.grace_period, sampler=args.sampler, n_startup_trials=args.n_startup_trials)
-        budget = dict(space=args.space, timesteps=args.timesteps, eval_freq=args.eval_freq,
+        eval_freq = args.eval_freq if args.eval_freq is not None else 1000
+        if getattr(args, "n_evaluations", None) is not None:
+            if args.eval_freq is not None:
+                raise ValueError("--eval-freq and --n-evaluations both set the evaluation frequency: give one")
+            eval_freq = max(1, args.timesteps // args.n_evaluations)
+        if running:
+            _warn_no_learning(args.algo, args.space, args.timesteps, fixed)
+        budget = dict(space=args.space, timesteps=args.timesteps, eval_freq=eval_freq,
                       eval_episodes=args.eval_episodes, n_seeds=args.n_seeds, seed=args.seed, fixed=fixed,
                       n_envs=args.n_envs)
         _configure_logging()
@@ -259,4 +286,15 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m tuning", description=__doc__.split("\n\n")[0],
                                      formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__)
     add_tune_arguments(parser)
-    return run_tune(parser.parse_args(argv))
+    args = parser.parse_args(argv)
+    from sb3_hcmix.utils import missing_extra_message, set_torch_threads
+
+    set_torch_threads(None)  # one torch thread unless SB3_HCMIX_TORCH_THREADS says otherwise (the library never sets it)
+    try:
+        return run_tune(args)
+    except ModuleNotFoundError as exc:
+        message = missing_extra_message(exc)
+        if message is None:
+            raise
+        print(f"python -m tuning: {message}", file=sys.stderr)
+        return 2
