@@ -323,7 +323,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--verbose", type=int, choices=(0, 1, 2), default=0, help="SB3's verbosity (default 0)")
     p.add_argument("--checkpoint-every", type=non_negative_int, default=0, metavar="N",
                    help="save the model and its replay buffer every N environment steps into DIR/checkpoints/ "
-                        "(SB3's CheckpointCallback; default 0: none)")
+                        "(SB3's CheckpointCallback; file names count SB3 timesteps: n_aebs per env step for iddpg; "
+                        "default 0: none)")
     p.add_argument("--eval-episodes", type=positive_int, default=10, metavar="N",
                    help="deterministic evaluation episodes (default 10)")
     p.add_argument("--eval-seed", type=non_negative_int, default=None, metavar="S",
