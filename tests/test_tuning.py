@@ -576,3 +576,12 @@ def test_tune_warns_when_trials_cannot_learn_and_takes_n_evaluations(tmp_path, c
     assert study.user_attrs["eval_freq"] == 10
     assert tune_main([*base, "--study", "x", "--n-evaluations", "4"]) == 2
     assert "--eval-freq and --n-evaluations" in capsys.readouterr().err
+
+
+def test_n_new_trials_is_shared_by_the_workers_of_one_call(tmp_path):
+    """--n-trials 3 --workers 2: the two processes run 3 trials together, not 3 each."""
+    study = run_study("vdn", TINY, n_new_trials=3, workers=2, run_dir=tmp_path, study_name="shared", pruner="none",
+                      timesteps=40, eval_freq=0, eval_episodes=1, n_seeds=1, fixed=FAST, sampler_seed=0)
+    trials = study.get_trials()
+    assert len(trials) == 3 and all(t.state == TrialState.COMPLETE for t in trials)
+    assert len({json.dumps(t.params, sort_keys=True) for t in trials}) == 3  # the workers' streams differ
