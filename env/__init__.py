@@ -1,7 +1,9 @@
 """Multi-AeBS energy-efficiency deployment environment (ENV_SPEC.md).
 
 ``MultiAeBSParallelEnv`` is the PettingZoo ParallelEnv (one agent per AeBS); ``MultiAeBSJointEnv`` the same
-simulation as one Gymnasium env; ``gymnasium.make("MultiAeBS-v0", n_aebs=..., ...)`` builds the latter.
+simulation as one Gymnasium env; ``gymnasium.make("env:MultiAeBS-v0", n_aebs=..., ...)`` builds the latter in any
+interpreter (importing this package registers ``MultiAeBS-v0``). This package never imports ``sb3_hcmix``: the joint
+env's ``joint_layout`` is a plain dict of the sizes the plugin's ``JointLayout`` reads.
 """
 
 from env.config import PC_MODES, SCENARIOS, AeBSConfig

@@ -1,4 +1,8 @@
-"""Gymnasium registration (entry point ``gymnasium.envs``), so that ``gymnasium.make("MultiAeBS-v0")`` works."""
+"""Gymnasium registration of ``MultiAeBS-v0``, done by ``import env``.
+
+Gymnasium >= 1.0 loads no plugin entry points, so in a fresh interpreter use ``gymnasium.make("env:MultiAeBS-v0")``
+(Gymnasium imports ``env`` first, which registers the id), or ``import env`` before ``gymnasium.make("MultiAeBS-v0")``.
+"""
 
 from __future__ import annotations
 

@@ -594,6 +594,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     previous = sigterm_as_interrupt()  # `kill` cleans up like Ctrl-C: no half-written run under its final name
     try:
         return COMMANDS[args.command](args, sub)
+    except ModuleNotFoundError as exc:  # an optional extra (matplotlib, rich, tqdm, optuna, ...) is not installed
+        from sb3_hcmix.utils import missing_extra_message
+
+        message = missing_extra_message(exc)
+        if message is None:
+            raise
+        print(f"{PROG} {args.command}: {message}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt as exc:
         print(f"\n{PROG}: interrupted; finished runs are kept, rerun the same command to resume", file=sys.stderr)
         return exit_status(exc)

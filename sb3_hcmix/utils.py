@@ -12,6 +12,32 @@ import torch as th
 TORCH_THREADS_ENV_VAR = "SB3_HCMIX_TORCH_THREADS"
 
 
+#: Optional packages -> the extra of ``sb3-hcmix`` that installs them (the core needs none of them).
+OPTIONAL_EXTRAS: dict[str, str] = {
+    "matplotlib": "experiments",
+    "rich": "experiments",
+    "tqdm": "experiments",
+    "optuna": "tune",
+    "psycopg": "postgres",
+    "mpe2": "mpe",
+}
+
+
+def missing_extra_message(exc: BaseException) -> str | None:
+    """A one-line install hint when ``exc`` is the ModuleNotFoundError of an optional package, else ``None``.
+
+    :param exc: The exception raised by an import.
+    :return: e.g. ``"needs the optional package 'matplotlib': pip install 'sb3-hcmix[experiments]'"``.
+    """
+    if not isinstance(exc, ModuleNotFoundError):
+        return None
+    root = (exc.name or "").split(".")[0]
+    extra = OPTIONAL_EXTRAS.get(root)
+    if extra is None:
+        return None
+    return f"needs the optional package {root!r}, which is not installed: pip install 'sb3-hcmix[{extra}]'"
+
+
 def resolve_torch_threads(n: int | None = None) -> int:
     """The number of torch threads a training entry point should use.
 

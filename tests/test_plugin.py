@@ -148,3 +148,89 @@ def test_plugin_core_never_imports_the_aebs_package(tmp_path) -> None:
     if "NO-MPE2" in result.stdout:
         pytest.skip("mpe2 is not installed (a test extra, Python >= 3.11)")
     assert result.stdout.startswith("OK") and str(REPO) in result.stdout
+
+
+# ---------------------------------------------------------------------------------------------- packaging
+def test_gymnasium_make_with_the_module_prefix_in_a_fresh_interpreter(tmp_path) -> None:
+    """Gymnasium >= 1.0 loads no entry points: "env:MultiAeBS-v0" imports env, which registers the id."""
+    code = """
+        import gymnasium as gym
+        env = gym.make("env:MultiAeBS-v0", n_aebs=3, n_ues=20)
+        obs, _ = env.reset(seed=0)
+        print(type(env.unwrapped).__name__, obs.shape, gym.make("MultiAeBS-v0").unwrapped.config.n_aebs)
+    """
+    result = _run(code, tmp_path)
+    assert result.returncode == 0, result.stderr[-3000:]
+    assert result.stdout.split() == ["MultiAeBSJointEnv", "(30,)", "10"]
+
+
+def test_a_missing_optional_extra_is_a_one_line_install_hint(tmp_path) -> None:
+    """Without matplotlib (the [experiments] extra) `sb3-hcmix compare` says what to install, exit status 2."""
+    code = f"""
+        import importlib.abc, sys
+
+        class NoMatplotlib(importlib.abc.MetaPathFinder):
+            def find_spec(self, name, path=None, target=None):
+                if name.split(".")[0] == "matplotlib":
+                    raise ModuleNotFoundError(f"No module named {{name!r}}", name=name)
+                return None
+
+        sys.meta_path.insert(0, NoMatplotlib())
+        from sb3_hcmix.cli import main
+        sys.exit(main(["compare", "--preset", "quick", "--out", {str(tmp_path / "out")!r}]))
+    """
+    result = _run(code, tmp_path)
+    assert result.returncode == 2, result.stderr[-3000:]
+    assert result.stderr.strip().splitlines()[-1] == (
+        "sb3-hcmix compare: needs the optional package 'matplotlib', which is not installed: "
+        "pip install 'sb3-hcmix[experiments]'"
+    )
+
+
+def test_the_wheel_works_alone(tmp_path) -> None:
+    """A wheel built from the repository, unpacked alone on sys.path beside the dependencies (``python -S``: no
+    ``.pth`` file, so not this checkout's editable install): ``sb3-hcmix --help``, the plugin and the env import from
+    the wheel, which ships the LICENSE, py.typed and the console script."""
+    import importlib.metadata
+    import importlib.util
+    import shutil
+    import site
+    import zipfile
+
+    # built from a copy: setuptools writes build/ and *.egg-info into the source tree
+    source = tmp_path / "source"
+    shutil.copytree(REPO, source, ignore=shutil.ignore_patterns(
+        ".git", "build", "dist", "runs", "results", "*.egg-info", ".venv*", "__pycache__", ".*_cache", ".hypothesis"))
+    cmd = [sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w", str(tmp_path / "dist"), str(source)]
+    setuptools_ok = importlib.util.find_spec("setuptools") is not None and int(
+        importlib.metadata.version("setuptools").split(".")[0]) >= 77
+    if setuptools_ok:
+        cmd.insert(4, "--no-build-isolation")  # fast and offline when the build backend is already here
+    build = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert build.returncode == 0, build.stderr[-3000:]
+    (wheel,) = (tmp_path / "dist").glob("sb3_hcmix-*.whl")
+    with zipfile.ZipFile(wheel) as zf:
+        names = set(zf.namelist())
+        zf.extractall(tmp_path / "wheel")
+        metadata = next(zf.read(n).decode() for n in names if n.endswith(".dist-info/METADATA"))
+        entry_points = next(zf.read(n).decode() for n in names if n.endswith(".dist-info/entry_points.txt"))
+    assert "sb3_hcmix/py.typed" in names and any(n.endswith("licenses/LICENSE") for n in names)
+    assert "License-Expression: MIT" in metadata and "Requires-Dist: stable-baselines3<2.10,>=2.9" in metadata
+    assert not any(line.startswith("Requires-Dist: optuna") and "extra" not in line for line in metadata.splitlines())
+    assert "sb3-hcmix = sb3_hcmix.cli:main" in entry_points and "gymnasium.envs" not in entry_points
+    code = f"""
+        import sys
+        sys.path[:0] = [{str(tmp_path / "wheel")!r}]
+        sys.path.extend({site.getsitepackages()!r})
+        import sb3_hcmix, sb3_hcmix.wrappers, env
+        assert sb3_hcmix.__file__.startswith({str(tmp_path / "wheel")!r}), sb3_hcmix.__file__
+        assert env.__file__.startswith({str(tmp_path / "wheel")!r}), env.__file__
+        from sb3_hcmix import VDNDDPG
+        model = VDNDDPG("MlpPolicy", env.MultiAeBSJointEnv(env.AeBSConfig(n_aebs=3, n_ues=20)), seed=0)
+        from sb3_hcmix.cli import main
+        main(["--help"])
+    """
+    result = subprocess.run([sys.executable, "-S", "-c", textwrap.dedent(code)], cwd=tmp_path, capture_output=True,
+                            text=True, timeout=300)
+    assert result.returncode == 0, result.stderr[-3000:]
+    assert "usage: sb3-hcmix" in result.stdout and "compare" in result.stdout
