@@ -1,4 +1,4 @@
-"""Speed of the multi-AeBS environment on one core, against a plain numpy reading of ENV_SPEC §1.
+"""Speed of the multi-AeBS environment on one core, against a plain numpy reading of docs/MODEL.md §1.
 
 Run on one pinned core (the numbers are per core; numpy does not thread these element-wise ops anyway):
 
@@ -43,7 +43,7 @@ TARGET_BATCH_PER_S = 30_000.0
 
 # ============================================================================================== baseline
 def baseline_evaluate(aebs_xy, ue_xy, tx_power_w, config: AeBSConfig, speed_mps=None) -> DeploymentMetrics:
-    """ENV_SPEC §1, Eqs. (1)–(12), written plainly: one numpy expression per equation, no folding."""
+    """docs/MODEL.md §1, Eqs. (1)–(12), written plainly: one numpy expression per equation, no folding."""
     aebs_xy, ue_xy = np.asarray(aebs_xy, float), np.asarray(ue_xy, float)
     tx = np.asarray(tx_power_w, float)
     alpha, beta, eta_los_db, eta_nlos_db = config.los_params

@@ -1,4 +1,4 @@
-"""Benchmark of the reference layouts (ENV_SPEC §5): random mean, k-means and optimized hover EE per UE seed.
+"""Benchmark of the reference layouts (docs/MODEL.md §5): random mean, k-means and optimized hover EE per UE seed.
 
 Prints a markdown table. By default the process pins itself to CPU 0, so the optimizer's wall time is a
 one-core figure (the requirement is <= 60 s per layout on one core).

@@ -1,4 +1,4 @@
-"""Multi-AeBS energy-efficiency deployment environment (ENV_SPEC.md).
+"""Multi-AeBS energy-efficiency deployment environment (docs/MODEL.md).
 
 ``MultiAeBSParallelEnv`` is the PettingZoo ParallelEnv (one agent per AeBS); ``MultiAeBSJointEnv`` the same
 simulation as one Gymnasium env; ``gymnasium.make("env:MultiAeBS-v0", n_aebs=..., ...)`` builds the latter in any

@@ -1,7 +1,7 @@
-"""Validated, frozen configuration of the multi-AeBS environment (ENV_SPEC.md §2).
+"""Validated, frozen configuration of the multi-AeBS environment (docs/MODEL.md §2).
 
 Every physical quantity is in SI units and carries its unit in its name.
-Tags in the comments: [P] paper, [R] cited reference, [D] our decision (ENV_SPEC §2.4).
+Tags in the comments: [P] paper, [R] cited reference, [D] our decision (docs/MODEL.md §2.4).
 """
 
 from __future__ import annotations
@@ -19,13 +19,13 @@ SCENARIOS: dict[str, tuple[float, float, float, float]] = {
     "highrise_urban": (27.23, 0.08, 2.3, 34.0),
 }
 
-#: How communication power is counted (ENV_SPEC §1.11). "per_ue" is the literal Eq. (10) and the default.
+#: How communication power is counted (docs/MODEL.md §1.11). "per_ue" is the literal Eq. (10) and the default.
 PC_MODES = ("per_ue", "active_beams", "per_bs")
 #: Bound on the magnitude of the dB-valued fields (antenna gains, noise figure; noise density within 3x this).
 _MAX_ABS_DB = 100.0
 #: Resource share of Eq. (7): "corrected" = min(1, N_b / N_m) (default); "literal" = the printed, inverted version.
 ETA_MODES = ("corrected", "literal")
-#: What an agent observes: "paper" = ENV_SPEC §6 exactly (positions only); "local" = what an AeBS senses itself
+#: What an agent observes: "paper" = docs/MODEL.md §6 exactly (positions only); "local" = what an AeBS senses itself
 #: (UE counts around it, its own load and rate share, its neighbours as relative offsets; docs/DESIGN.md).
 OBS_MODES = ("paper", "local")
 #: Side of the global state's UE histogram (a UE_HISTOGRAM_BINS x UE_HISTOGRAM_BINS grid over the area).
@@ -51,7 +51,7 @@ MAX_AEBS_X_UES = 1_000_000
 class AeBSConfig:
     """Every parameter of the simulation; invalid values raise ``ValueError`` naming the field.
 
-    The defaults reproduce ENV_SPEC.md (urban, M = 10, 100 UEs, N_b = 4, P_m ~ N(20 W, (2 W)^2)).
+    The defaults reproduce docs/MODEL.md (urban, M = 10, 100 UEs, N_b = 4, P_m ~ N(20 W, (2 W)^2)).
     """
 
     # --- scenario and sizes [P]/[D]
@@ -92,7 +92,7 @@ class AeBSConfig:
     air_density_kg_m3: float = 1.225
     rotor_solidity: float = 0.0832
     rotor_disc_area_m2: float = 0.2827
-    # --- model variants (ENV_SPEC §1.8, §1.11)
+    # --- model variants (docs/MODEL.md §1.8, §1.11)
     pc_mode: str = "per_ue"
     eta_mode: str = "corrected"
     idle_aebs_transmit: bool = True
@@ -102,7 +102,7 @@ class AeBSConfig:
     # --- reward shaping [D]
     collision_penalty: float = 1.0
     boundary_penalty: float = 0.0
-    # --- observation extension (off by default, ENV_SPEC §6)
+    # --- observation extension (off by default, docs/MODEL.md §6)
     obs_visibility_bits: bool = False
     # --- observation mode [D]: "paper" (ENV_SPEC §6) or "local" (sensed UE counts, load, neighbour offsets)
     obs_mode: str = "paper"
@@ -218,7 +218,7 @@ class AeBSConfig:
 
     @property
     def noise_power_w(self) -> float:
-        """Thermal noise over the band plus the noise figure, in W (ENV_SPEC §1.6)."""
+        """Thermal noise over the band plus the noise figure, in W (docs/MODEL.md §1.6)."""
         noise_dbm = self.noise_density_dbm_per_hz + 10.0 * math.log10(self.bandwidth_hz) + self.noise_figure_db
         return 10.0 ** ((noise_dbm - 30.0) / 10.0)
 
@@ -226,7 +226,7 @@ class AeBSConfig:
     def agent_obs_dim(self) -> int:
         """Length of one agent's observation.
 
-        "paper" (ENV_SPEC §6): 2M, plus M - 1 visibility bits if enabled. "local": own position (2), UE counts
+        "paper" (docs/MODEL.md §6): 2M, plus M - 1 visibility bits if enabled. "local": own position (2), UE counts
         (sectors x rings), own N_m and rate share (2), and M - 1 neighbour slots of (dx, dy, present) (3 each).
         """
         if self.obs_mode == "local":

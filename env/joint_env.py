@@ -1,4 +1,4 @@
-"""Gymnasium front end: the same simulation as one agent with the joint observation and action (ENV_SPEC §8)."""
+"""Gymnasium front end: the same simulation as one agent with the joint observation and action (docs/MODEL.md §8)."""
 
 from __future__ import annotations
 

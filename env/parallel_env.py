@@ -1,4 +1,4 @@
-"""PettingZoo ParallelEnv front end: each AeBS is an agent (ENV_SPEC §6, §8)."""
+"""PettingZoo ParallelEnv front end: each AeBS is an agent (docs/MODEL.md §6, §8)."""
 
 from __future__ import annotations
 
@@ -60,7 +60,7 @@ class MultiAeBSParallelEnv(ParallelEnv):
     def action_space(self, agent: str) -> spaces.Box:
         return self.action_spaces[agent]
 
-    # ------------------------------------------------------------------ state of the simulation (ENV_SPEC §8)
+    # ------------------------------------------------------------------ state of the simulation (docs/MODEL.md §8)
     @property
     def aebs_xy(self) -> np.ndarray:
         return self.sim.aebs_xy

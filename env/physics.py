@@ -1,4 +1,4 @@
-"""The A2G mmWave system model of ENV_SPEC.md §1 (paper Eqs. (1)–(12)) as pure, batched numpy.
+"""The A2G mmWave system model of docs/MODEL.md §1 (paper Eqs. (1)–(12)) as pure, batched numpy.
 
 Every function broadcasts over arbitrary leading batch dimensions, so one call evaluates many
 layouts; nothing loops in Python over UEs, AeBSs or single layouts (a large batch is cut into a few
@@ -292,7 +292,7 @@ def _evaluate_block(
     n_serving = np.maximum(counts, 1)
     if config.eta_mode == "corrected":
         eta_per_aebs = np.minimum(1.0, config.n_beams / n_serving)
-    else:  # printed Eq. (7), kept for comparison (ENV_SPEC §1.8)
+    else:  # printed Eq. (7), kept for comparison (docs/MODEL.md §1.8)
         eta_per_aebs = np.where(config.n_beams <= n_serving, 1.0, config.n_beams / n_serving)
     eta = eta_per_aebs[flat_assoc].reshape(association.shape)
     ue_rate = np.multiply(eta, c.rate_scale_bps, out=eta)

@@ -1,4 +1,4 @@
-"""Reference deployments of ENV_SPEC.md §5 and §9: random, k-means and the optimized upper bound.
+"""Reference deployments of docs/MODEL.md §5 and §9: random, k-means and the optimized upper bound.
 
 Three layouts frame every deployment result:
 
@@ -17,7 +17,7 @@ received-power matrix R (M, U), so all candidate positions of a move are scored 
 (:class:`_MoveEvaluator`), reproducing the association / SINR / resource-share / capacity math of
 :func:`env.physics.evaluate_deployment` exactly (to rounding).
 
-Helpers :func:`sample_ues` and :func:`sample_tx_power` implement the env's sampling rules (ENV_SPEC §2.4) so
+Helpers :func:`sample_ues` and :func:`sample_tx_power` implement the env's sampling rules (docs/MODEL.md §2.4) so
 that references and env agree on the UE layout and the transmit powers of a seed.
 
 Units: m, W, bit/s, bit/J (Mbit/J only in printed output).
@@ -43,7 +43,7 @@ RngLike = np.random.Generator | np.random.SeedSequence | int | Sequence[int] | N
 
 #: A move must improve EE by this relative amount; guards against cycling on rounding noise.
 _REL_IMPROVEMENT = 1e-12
-#: Side of the regular grid of candidate sites of the site-swap move (ENV_SPEC §5: 21 x 21 = 441 points).
+#: Side of the regular grid of candidate sites of the site-swap move (docs/MODEL.md §5: 21 x 21 = 441 points).
 _GRID_SIDE = 21
 #: Pattern-search steps (m): 50 m halved down to >= 3 m (50, 25, 12.5, 6.25, 3.125).
 _PATTERN_STEP_START_M = 50.0
@@ -106,7 +106,7 @@ def _check_positive_int(name: str, value: object) -> int:
 
 # ============================================================================================== sampling (env rules)
 def sample_ues(config: AeBSConfig, rng: RngLike) -> np.ndarray:
-    """UE positions i.i.d. uniform on [0, area_m]^2 (ENV_SPEC §2.4), shape (n_ues, 2) in m.
+    """UE positions i.i.d. uniform on [0, area_m]^2 (docs/MODEL.md §2.4), shape (n_ues, 2) in m.
 
     The env draws them from ``np.random.default_rng(config.ue_seed)``; pass that generator to reproduce them.
     """
@@ -123,7 +123,7 @@ def random_layouts(config: AeBSConfig, rng: RngLike, n: int) -> np.ndarray:
     """``n`` independent random layouts, shape (n, M, 2) in m, drawn as the env draws its initial positions.
 
     Each layout is uniform on [0, area_m]^2 subject to all pairs being >= ``min_separation_m`` apart
-    (ENV_SPEC §2.4 "initial AeBS positions"), by vectorized rejection over all layouts at once
+    (docs/MODEL.md §2.4 "initial AeBS positions"), by vectorized rejection over all layouts at once
     (:func:`env.sampling.sample_separated_positions`).
 
     Raises:
@@ -251,7 +251,7 @@ def kmeans_layout(
     n_init: int = 10,
     max_iter: int = 100,
 ) -> np.ndarray:
-    """AeBSs at the k-means centroids of the UEs (ENV_SPEC §3, §5 "fair / achievable reference"), (M, 2) in m.
+    """AeBSs at the k-means centroids of the UEs (docs/MODEL.md §3, §5 "fair / achievable reference"), (M, 2) in m.
 
     Lloyd iterations from k-means++ seeding, ``n_init`` restarts (vectorized side by side), best inertia kept;
     the centroids are then nudged apart to ``min_separation_m`` and clipped to the area. With fewer UEs than
@@ -541,7 +541,7 @@ def _local_search(
     rng: np.random.Generator,
     deadline: _Deadline,
 ) -> None:
-    """Site-swap, then pattern search, then site-swap (ENV_SPEC §5), repeated while the pair still improves."""
+    """Site-swap, then pattern search, then site-swap (docs/MODEL.md §5), repeated while the pair still improves."""
     _site_swap(ev, sites_xy, site_rows_w, config, rng, deadline)
     for _ in range(_MAX_ROUNDS):
         if deadline.expired():
@@ -588,7 +588,7 @@ def _start_layout(
         return kmeans_layout(ue, config, rng)
     if kind == "random":
         return random_layout(config, rng)
-    if kind == "ue_subset":  # hover above M distinct UEs: the shape of the degenerate optimum (ENV_SPEC §5)
+    if kind == "ue_subset":  # hover above M distinct UEs: the shape of the degenerate optimum (docs/MODEL.md §5)
         idx = rng.choice(ue.shape[0], size=config.n_aebs, replace=ue.shape[0] < config.n_aebs)
         return _separate(ue[idx], config, rng)
     # "kick" (iterated local search): relocate 1-3 AeBSs of the best layout so far, each to a random UE
@@ -628,7 +628,7 @@ def optimize_layout(
     time_limit_s: float | None = OPTIMIZER_TIME_LIMIT_S,
     max_evaluations: int | None = None,
 ) -> OptimizationResult:
-    """Multi-start local search for the hover-EE-maximising layout: the upper-bound reference of ENV_SPEC §5.
+    """Multi-start local search for the hover-EE-maximising layout: the upper-bound reference of docs/MODEL.md §5.
 
     Starts ("budget" of them): start 0 from k-means, starts 1-7 alternately from uniform random layouts and
     from random subsets of M UE positions (the spec's 8 starts), every further start from a *kick* of the best

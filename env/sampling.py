@@ -1,4 +1,4 @@
-"""Random draws of the scenario: UE layout, transmit powers and separated AeBS positions (ENV_SPEC §2.4, §6)."""
+"""Random draws of the scenario: UE layout, transmit powers and separated AeBS positions (docs/MODEL.md §2.4, §6)."""
 
 from __future__ import annotations
 

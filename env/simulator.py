@@ -1,4 +1,4 @@
-"""The Dec-POMDP dynamics of ENV_SPEC §6, shared by the PettingZoo and the Gymnasium front ends.
+"""The Dec-POMDP dynamics of docs/MODEL.md §6, shared by the PettingZoo and the Gymnasium front ends.
 
 One :class:`AeBSSimulator` holds the state of one episode (AeBS positions, transmit powers, UE layout) and
 advances it by one Δt step: move with clipping, resolve collisions (C4), evaluate Eqs. (1)–(12), build the
@@ -28,7 +28,7 @@ class StepOutcome:
 
 
 class AeBSSimulator:
-    """State and transition of the multi-AeBS deployment Dec-POMDP (ENV_SPEC §6).
+    """State and transition of the multi-AeBS deployment Dec-POMDP (docs/MODEL.md §6).
 
     Args:
         config: the scenario; the UE layout is drawn from ``config.ue_seed`` once (unless ``resample_ues``).
@@ -216,7 +216,7 @@ class AeBSSimulator:
         return parts
 
     def info(self, outcome: StepOutcome | None = None) -> dict[str, float]:
-        """The per-step diagnostics of ENV_SPEC §6/§8 (identical for every agent)."""
+        """The per-step diagnostics of docs/MODEL.md §6/§8 (identical for every agent)."""
         m = self.metrics
         assert m is not None, "call reset() first"
         capacity_bps = float(m.capacity_bps)

@@ -37,7 +37,7 @@ def main() -> None:
     model.learn(args.steps)
     print(f"trained HCMIX-DDPG for {args.steps} steps in {time.perf_counter() - t0:.0f} s")
 
-    # ENV_SPEC §9: deterministic actions on 10 fixed episodes; references on the same UEs and transmit powers.
+    # docs/MODEL.md §9: deterministic actions on 10 fixed episodes; references on the same UEs and transmit powers.
     result = evaluate_deployment_policy(model, config, n_episodes=10, seed=100_000)
     refs = reference_scores(config, seed=100_000, n_episodes=10, n_random_layouts=200, optimizer_budget=1)
     scores = score_deployment(result, refs).summary()

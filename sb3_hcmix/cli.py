@@ -6,7 +6,7 @@ Which algorithm deploys AeBSs best, and by how much?
     sb3-hcmix compare --preset paper --workers 8   # the paper's sizes, 5 seeds
     sb3-hcmix reproduce fig4 --preset quick        # one of the paper's figures (fig3 ... fig7, or all)
     sb3-hcmix train --algo hcmix --timesteps 5000 --seed 0 --out runs/hcmix-s0
-    sb3-hcmix evaluate runs/hcmix-s0               # ENV_SPEC §9 metrics + random / k-means / optimized references
+    sb3-hcmix evaluate runs/hcmix-s0               # docs/MODEL.md §9 metrics + random / k-means / optimized references
 
 Every command is resumable: rerunning it skips finished runs and redoes unfinished ones; Ctrl-C leaves no corrupt
 file. --workers W runs independent runs in W processes (one torch thread each); --storage URL shares one sweep
@@ -267,7 +267,7 @@ def add_experiment_options(parser: argparse.ArgumentParser, command: str) -> Non
                         "YAML file (one dict for every algorithm, or {algo: dict})")
     add_params_option(g)
     g.add_argument("--eval-episodes", type=positive_int, default=None, metavar="N",
-                   help="deterministic evaluation episodes per run (default 10, ENV_SPEC §9)")
+                   help="deterministic evaluation episodes per run (default 10, docs/MODEL.md §9)")
     g.add_argument("--no-optimizer", dest="optimizer", action="store_false",
                    help="skip the (slow) optimized-layout reference; 'fraction of optimized' is then blank")
     g.add_argument("--out", default=None, metavar="DIR",
@@ -304,7 +304,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     # ---------------------------------------------------------------- train
     p = sub.add_parser("train", help="train one algorithm on one configuration (one run directory)",
-                       description="Train one algorithm, evaluate it (ENV_SPEC §9) and save model, metrics and "
+                       description="Train one algorithm, evaluate it (docs/MODEL.md §9) and save model, metrics and "
                                    "config into --out atomically. Rerunning with the same options skips a finished "
                                    "run; an unfinished directory is redone.")
     p.add_argument("--algo", required=True, choices=list(ALGOS),
@@ -338,7 +338,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     # ---------------------------------------------------------------- evaluate
     p = sub.add_parser("evaluate", help="evaluate a trained run directory against the references",
-                       description="Deployment EE, episode EE, capacity and energy (ENV_SPEC §9) of the model in DIR "
+                       description="Deployment EE, episode EE, capacity and energy (docs/MODEL.md §9) of the model in DIR "
                                    "on deterministic episodes, with the random / k-means / optimized layouts on the "
                                    "same UE layouts and transmit powers. Writes DIR/evaluation.json. DIR/model.zip "
                                    "is unpickled (it can run code): evaluate only runs from a trusted source.")
@@ -350,7 +350,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--random-layouts", type=positive_int, default=500, metavar="N",
                    help="random layouts averaged for the random reference (default 500)")
     p.add_argument("--optimizer-budget", type=positive_int, default=8, metavar="STARTS",
-                   help="starts of the layout optimizer (default 8, ENV_SPEC §5)")
+                   help="starts of the layout optimizer (default 8, docs/MODEL.md §5)")
     p.add_argument("--optimizer-time-limit", type=positive_float, default=OPTIMIZER_TIME_LIMIT_S, metavar="SECONDS",
                    help="wall-clock safety net of one optimizer run; the optimizer's budget is its starts, so the "
                         f"result depends only on the seed unless this binds (reported) (default {OPTIMIZER_TIME_LIMIT_S:g})")

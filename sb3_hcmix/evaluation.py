@@ -1,4 +1,4 @@
-"""One evaluation protocol for every algorithm and reference (ENV_SPEC.md §9).
+"""One evaluation protocol for every algorithm and reference (docs/MODEL.md §9).
 
 :func:`evaluate_deployment_policy` runs ``n_episodes`` full episodes on a fresh env built from ``config``, episode k
 reset with seed ``seed + k``: the joint env and the parallel env draw the same initial AeBS positions and transmit
@@ -34,7 +34,7 @@ so that the learners' episode EE (flight included) has a reference too.
 
 Models trained behind ``VecNormalize`` are queried on raw observations: wrap them in a callable that normalises.
 
-Statistics: ``mean_confidence_interval`` uses Student's t with n - 1 degrees of freedom. ENV_SPEC asks for means over
+Statistics: ``mean_confidence_interval`` uses Student's t with n - 1 degrees of freedom. docs/MODEL.md asks for means over
 >= 5 training seeds; pool the per-seed means (:func:`mean_confidence_interval` of them) for that level.
 """
 
@@ -136,7 +136,7 @@ def mean_confidence_interval(values: Any, confidence: float = 0.95) -> MetricSum
 class EvaluationResult:
     """Outcome of :func:`evaluate_deployment_policy`: one entry per evaluation episode (seeds ``seeds``).
 
-    EE in Mbit/J, capacity in Mbit/s, power in W (= the paper's "energy consumption" in J per 1-s step, ENV_SPEC
+    EE in Mbit/J, capacity in Mbit/s, power in W (= the paper's "energy consumption" in J per 1-s step, docs/MODEL.md
     §1.12; ``total_energy_j`` is the episode's energy with the env's dt), positions in m. ``final_*`` values are
     those of the last step; ``episode_*`` values are means over the episode's steps.
     """
@@ -310,7 +310,7 @@ def evaluate_deployment_policy(
     deterministic: bool = True,
     interface: Interface = "auto",
 ) -> EvaluationResult:
-    """Run ``n_episodes`` full episodes of ``policy`` and report deployment quality (ENV_SPEC §9).
+    """Run ``n_episodes`` full episodes of ``policy`` and report deployment quality (docs/MODEL.md §9).
 
     Episode k runs on a fresh env built from ``config`` and reset with seed ``seed + k``, so every algorithm (and
     every interface) starts from the same initial positions and transmit powers.
@@ -320,7 +320,7 @@ def evaluate_deployment_policy(
             model on per-agent observations), or a callable ``fn(obs)`` / ``fn(obs, env)`` returning the joint
             action ((M, 2) or (2M,)).
         config: the scenario to evaluate on (must be the one the model was trained for).
-        n_episodes: number of episodes (>= 1; ENV_SPEC asks for >= 10).
+        n_episodes: number of episodes (>= 1; docs/MODEL.md asks for >= 10).
         seed: reset seed of the first episode (>= 0).
         deterministic: passed to ``predict`` (ignored for callables).
         interface: "auto" (models: from the observation space; callables: "joint"), "joint" (joint observation,
@@ -526,7 +526,7 @@ def reference_scores(
         config: the scenario.
         seed: reset seed of the first evaluation episode.
         n_episodes: number of evaluation episodes.
-        n_random_layouts: random layouts averaged for the random reference (ENV_SPEC §5: 500).
+        n_random_layouts: random layouts averaged for the random reference (docs/MODEL.md §5: 500).
         optimizer_budget: starts of :func:`env.references.optimize_layout` (spec: 8, ~10 s per episode at M = 10);
             ``None`` skips the optimizer (optimized EE = NaN).
         optimizer_time_limit_s: wall-clock safety net of one optimizer run (None: none). The optimizer's budget is

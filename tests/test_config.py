@@ -1,4 +1,4 @@
-"""AeBSConfig validation (ENV_SPEC §8): every invalid field raises an error naming the field; dict round trip."""
+"""AeBSConfig validation (docs/MODEL.md §8): every invalid field raises an error naming the field; dict round trip."""
 
 from __future__ import annotations
 

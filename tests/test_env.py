@@ -1,4 +1,4 @@
-"""The Dec-POMDP of ENV_SPEC §6 through its two front ends (PettingZoo ParallelEnv and Gymnasium joint env)."""
+"""The Dec-POMDP of docs/MODEL.md §6 through its two front ends (PettingZoo ParallelEnv and Gymnasium joint env)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""The shared evaluation protocol (ENV_SPEC §9): episodes, statistics, references and scores."""
+"""The shared evaluation protocol (docs/MODEL.md §9): episodes, statistics, references and scores."""
 
 from __future__ import annotations
 

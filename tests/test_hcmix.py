@@ -668,7 +668,7 @@ def deployment_ee(model: HCMIXDDPG, config: AeBSConfig, n_episodes: int = 8, see
     """Mean hover EE (Mbit/J) of the final positions of deterministic episodes, and the mean of random layouts.
 
     Each evaluation episode starts from a fresh random layout (and transmit powers); the random reference is the
-    mean hover EE of 300 random layouts with that episode's UEs and transmit powers (ENV_SPEC section 9).
+    mean hover EE of 300 random layouts with that episode's UEs and transmit powers (docs/MODEL.md section 9).
     """
     env = MultiAeBSJointEnv(config)
     final, random = [], []

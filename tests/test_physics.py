@@ -1,4 +1,4 @@
-"""Physics of ENV_SPEC.md §1 (Eqs. (1)–(12)): the unit values of §7, hand-computed SINR / association /
+"""Physics of docs/MODEL.md §1 (Eqs. (1)–(12)): the unit values of §7, hand-computed SINR / association /
 resource share, batching, the model variants, input validation, the magnitudes of §3 and the trends of §4.
 
 Hand computations in this file follow the spec text literally (log10, atan2 in degrees, 10**(-L/10)) and
@@ -27,7 +27,7 @@ from env.references import kmeans_layout
 from env.sampling import sample_tx_power, sample_ues
 
 CFG = AeBSConfig()
-H = 20.0  # altitude of every AeBS, m (ENV_SPEC §1.1)
+H = 20.0  # altitude of every AeBS, m (docs/MODEL.md §1.1)
 
 
 # ============================================================================================== hand model of §1
@@ -143,7 +143,7 @@ def test_free_space_path_loss_check_values(distance, expected):
     )
 
 
-# r (m): (P_LoS suburban, urban, dense urban, high-rise, L urban dB), ENV_SPEC §1.3
+# r (m): (P_LoS suburban, urban, dense urban, high-rise, L urban dB), docs/MODEL.md §1.3
 LOS_TABLE = {
     0.0: (1.000, 1.000, 0.998, 0.848, 89.01),
     20.0: (1.000, 0.968, 0.756, 0.132, 92.63),
@@ -279,7 +279,7 @@ def test_idle_aebs_silent_removes_their_interference():
 
 
 def test_antenna_gains_multiply_interferers_too():
-    # Gains shift signal and interference alike: only the noise term sees them (ENV_SPEC §1.5).
+    # Gains shift signal and interference alike: only the noise term sees them (docs/MODEL.md §1.5).
     aebs, ue, tx = cluster_layout()
     cfg = CFG.replace(n_aebs=3, n_ues=13)
     boosted = cfg.replace(gain_tx_dbi=10.0, gain_rx_dbi=10.0)
@@ -413,7 +413,7 @@ def test_evaluate_deployment_requires_an_aebs_config(config):
 
 # ============================================================================================== §3 / §7 magnitudes
 def kmeans_hover_metrics(cfg: AeBSConfig, seeds=range(10)):
-    """Mean (C Mbit/s, P_tot W, EE Mbit/J) of k-means hover layouts over UE seeds (ENV_SPEC §3 setup)."""
+    """Mean (C Mbit/s, P_tot W, EE Mbit/J) of k-means hover layouts over UE seeds (docs/MODEL.md §3 setup)."""
     caps, powers, ees = [], [], []
     for seed in seeds:
         rng = np.random.default_rng(seed)  # one stream per seed: UEs, then powers, then the k-means restarts

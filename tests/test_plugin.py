@@ -234,3 +234,23 @@ def test_the_wheel_works_alone(tmp_path) -> None:
                             text=True, timeout=300)
     assert result.returncode == 0, result.stderr[-3000:]
     assert "usage: sb3-hcmix" in result.stdout and "compare" in result.stdout
+
+
+def test_documents_cited_by_the_code_and_docs_are_in_the_repository() -> None:
+    """Every ``docs/NAME.md`` that a source file, the README or a doc cites exists; nothing cites the steering
+    repository's files (``shared/spec``) or the former ENV_SPEC name, which the wheel and a clone do not have."""
+    cited, outside = set(), []
+    paths = [*REPO.glob("*.md"), *REPO.glob("docs/*.md"), *REPO.glob("pyproject.toml")]
+    for package in ("env", "sb3_hcmix", "tuning", "tests", "examples", "benchmarks"):
+        paths.extend((REPO / package).rglob("*.py"))
+    for path in paths:
+        text = path.read_text(encoding="utf-8")
+        for name in ("MODEL", "DESIGN", "ALGORITHMS", "RESULTS", "TUNING", "BENCHMARKS"):
+            if f"docs/{name}.md" in text or (path.parent.name == "docs" and f"{name}.md" in text):
+                cited.add(name)
+        if path.name != "test_plugin.py" and ("ENV_" + "SPEC" in text or "shared/" + "spec" in text):
+            outside.append(str(path.relative_to(REPO)))
+    assert not outside, f"cite files outside the repository: {outside}"
+    assert "MODEL" in cited
+    missing = [name for name in sorted(cited) if not (REPO / "docs" / f"{name}.md").is_file()]
+    assert not missing, missing

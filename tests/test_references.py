@@ -1,4 +1,4 @@
-"""Tests of env/references.py: the random, k-means and optimized reference layouts (ENV_SPEC §3, §5, §8)."""
+"""Tests of env/references.py: the random, k-means and optimized reference layouts (docs/MODEL.md §3, §5, §8)."""
 
 from __future__ import annotations
 
@@ -92,7 +92,7 @@ def test_random_layouts_rejection_is_unbiased_enough() -> None:
 
 
 def test_mean_random_ee_matches_the_spec_magnitude() -> None:
-    # ENV_SPEC §3/§5: random hover EE ~2.05 Mbit/J (urban, M = 10, 100 UEs)
+    # docs/MODEL.md §3/§5: random hover EE ~2.05 Mbit/J (urban, M = 10, 100 UEs)
     # (an rng stream independent of the UEs': the same seed would put the first layouts right on the UEs)
     values = [mean_random_ee(*_scenario(DEFAULT, s), DEFAULT, [s, 2], n_layouts=300) for s in range(3)]
     assert 1.8e6 < np.mean(values) < 2.4e6
@@ -108,7 +108,7 @@ def test_kmeans_layout_beats_random_on_the_default_config() -> None:
         km_ee.append(_hover_ee(layout, ue, tx, DEFAULT))
         rand_ee.append(mean_random_ee(ue, tx, DEFAULT, [seed, 2], n_layouts=200))
         assert km_ee[-1] > 1.4 * rand_ee[-1]
-    # ENV_SPEC §3: k-means ~3.76 Mbit/J averaged over UE seeds (3.85 in the §5 table)
+    # docs/MODEL.md §3: k-means ~3.76 Mbit/J averaged over UE seeds (3.85 in the §5 table)
     assert 3.3e6 < np.mean(km_ee) < 4.3e6
 
 
@@ -274,7 +274,7 @@ def test_bad_inputs_raise_value_error_naming_the_parameter() -> None:
 # ---------------------------------------------------------------------------------------------- §5 requirement
 @pytest.mark.slow
 def test_default_budget_reaches_the_spec_ratio_over_random() -> None:
-    """ENV_SPEC §5 urban: optimizer ~3.90x the mean of 500 random layouts; require >= 3.8x on average, <= 60 s each."""
+    """docs/MODEL.md §5 urban: optimizer ~3.90x the mean of 500 random layouts; require >= 3.8x on average, <= 60 s each."""
     ratios = []
     for seed in range(3):
         ue, tx = _scenario(DEFAULT, seed)

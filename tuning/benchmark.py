@@ -3,7 +3,7 @@
 ``python -m tuning.benchmark --algos hcmix qmix ddpg --presets paper tuned --seeds 5 --timesteps 3000``
 
 Every run trains ``build_model(algo, config, preset, seed=s)`` for ``timesteps`` environment steps and evaluates the
-deployment EE (ENV_SPEC §9: hover EE of the final layout, deterministic actions) on ``eval_episodes`` episodes reset
+deployment EE (docs/MODEL.md §9: hover EE of the final layout, deterministic actions) on ``eval_episodes`` episodes reset
 with seeds ``eval_seed .. eval_seed + eval_episodes - 1``; the per-seed mean is one sample of the 95 % t-interval.
 Training seeds start at 100 and evaluation episodes at 0 by default, apart from the seeds the tuning studies used
 (training 0, 1; evaluation 1,000,000+), so the comparison is on held-out seeds and episodes. The normalised score

@@ -2,7 +2,7 @@
 
 - Budget knobs (:class:`TuneSettings`): environment steps per seed, evaluation frequency and episodes, seeds.
 - Every ``eval_freq`` environment steps :class:`TrialEvalCallback` evaluates the deployment EE (hover EE of the
-  final layout, ENV_SPEC §9) with deterministic actions on ``eval_episodes`` fixed episodes and reports it to the
+  final layout, docs/MODEL.md §9) with deterministic actions on ``eval_episodes`` fixed episodes and reports it to the
   trial (step = ``seed_index * evals_per_seed + k``, so every trial reports the same steps) for median pruning.
 - The objective is the mean over the seeds of the deployment EE after training.
 - Divergence (a non-finite loss in SB3's logger, non-finite network parameters, a non-finite EE) raises

@@ -1,4 +1,4 @@
-"""``sb3-hcmix evaluate DIR``: a trained run against the three references, on the same episodes (ENV_SPEC §9).
+"""``sb3-hcmix evaluate DIR``: a trained run against the three references, on the same episodes (docs/MODEL.md §9).
 
 The references of a (config, evaluation seeds, budget) are cached on disk as a reference file
 (:class:`~sb3_hcmix.experiments.runs.ReferenceSpec`): under the sweep's root when DIR is a run of a

@@ -6,7 +6,7 @@ A *train run* (algorithm, setting, seed) lives in ``<root>/<key>/`` with
   timesteps, seed, evaluation settings); ``config.json`` and ``hyperparams.json`` repeat two parts of it for
   convenience;
 - ``model.zip``: the trained SB3 model (``sb3_hcmix.algorithms.load_model`` reloads it);
-- ``metrics.json``: the learning curve, the final evaluation (ENV_SPEC §9, per episode) and the wall times;
+- ``metrics.json``: the learning curve, the final evaluation (docs/MODEL.md §9, per episode) and the wall times;
 - ``done.json``: written last. **A run is finished iff its directory holds a valid done.json.**
 - ``.sb3-hcmix-run``: written first. **Only a directory that holds it (or is empty) is ever replaced**; anything
   else found at a run's path (a user's folder given as ``--out``) is refused and left untouched
@@ -18,7 +18,7 @@ A crash or Ctrl-C therefore never leaves a corrupt run under its final name; a h
 on the way out (or, after ``kill -9``, by the next command on the same host). A final directory *without*
 ``done.json`` (copied by hand, or left by an older version) is treated as unfinished and redone.
 
-A *reference job* (ENV_SPEC §5/§9: random, k-means and optimized layouts on the evaluation episodes of a setting)
+A *reference job* (docs/MODEL.md §5/§9: random, k-means and optimized layouts on the evaluation episodes of a setting)
 is one JSON file ``<root>/references/<setting>/<hash>.json``, written to a temp file and ``os.replace``-d too; it is
 the on-disk cache of the slow optimizer.
 
@@ -252,7 +252,7 @@ def claim_output_dir(path: str | os.PathLike[str]) -> Path:
 # ============================================================================================== specs
 @dataclass(frozen=True)
 class EvalSettings:
-    """How a trained policy is evaluated (ENV_SPEC §9) and how often during training (the learning curve).
+    """How a trained policy is evaluated (docs/MODEL.md §9) and how often during training (the learning curve).
 
     Attributes:
         n_episodes: final evaluation episodes (deterministic actions; §9 asks for >= 10).
@@ -278,7 +278,7 @@ class ReferenceSettings:
     """Budget of the reference layouts (:func:`sb3_hcmix.evaluation.reference_scores`).
 
     Attributes:
-        n_random_layouts: random layouts averaged per episode (ENV_SPEC §5: 500).
+        n_random_layouts: random layouts averaged per episode (docs/MODEL.md §5: 500).
         optimizer_budget: starts of the optimizer (spec: 8); ``None`` skips it (fraction of optimized = NaN).
         optimizer_time_limit_s: wall-clock safety net of one optimizer run (``None``: none); the budget is the
             number of starts, so the optimized EE depends only on the seed unless this net binds (the reference

@@ -5,7 +5,7 @@ Presets (:data:`PRESETS`):
 - ``quick``: a small budget that shows the ordering the algorithms reach on the paper's default configuration;
   ``compare --preset quick`` is sized to finish within 10 minutes on 2 cores with ``--workers 2``.
 - ``paper``: the paper's sizes (M = 10 AeBSs, 100 UEs, urban; the sweeps of Figs. 3–7), 5 seeds, tens of thousands
-  of environment steps per run, the full reference budget of ENV_SPEC §5.
+  of environment steps per run, the full reference budget of docs/MODEL.md §5.
 
 Figures (:data:`FIGURES`): fig3 number of UEs, fig4 number of AeBSs (8–14), fig5 channel scenario x number of
 AeBSs, fig6 number of beams, fig7 mean transmit power; each with the paper's four algorithms.

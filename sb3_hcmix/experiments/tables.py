@@ -1,6 +1,6 @@
 """Aggregate finished runs into tables: mean and 95 % confidence interval per algorithm (and setting).
 
-Statistics (ENV_SPEC §9): each training seed is evaluated on the same ``n_episodes`` deterministic episodes; a seed's
+Statistics (docs/MODEL.md §9): each training seed is evaluated on the same ``n_episodes`` deterministic episodes; a seed's
 value is the mean over its episodes, and the table reports the mean over seeds with a Student-t 95 % interval
 (n - 1 degrees of freedom). With a single seed the interval is taken over that seed's episodes instead (column
 ``ci_over``), which ignores seed-to-seed variation -- use >= 5 seeds for conclusions.
