@@ -72,7 +72,6 @@ def build(algo: str, config: AeBSConfig, args: argparse.Namespace) -> tuple[Base
             mixer=MIXERS[algo],
             learning_starts=args.warmup,
             action_noise_sigma=0.1,
-            torch_threads=1,
             **common,
         )
         return model, 1

@@ -40,7 +40,7 @@ def profile(mixer: str, config: AeBSConfig, batch_size: int, warmup: int, steps:
     (inductor, static shapes) first; the compile time is reported as ``compile_s``.
     """
     model = HCMIXDDPG("MlpPolicy", MultiAeBSJointEnv(config), mixer=mixer, batch_size=batch_size,
-                      learning_starts=warmup, seed=0, device="cpu", torch_threads=1,
+                      learning_starts=warmup, seed=0, device="cpu",
                       policy_kwargs=dict(net_arch=[64, 64]))
     model.learn(warmup + 10)
     compile_s = 0.0

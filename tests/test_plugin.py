@@ -157,11 +157,12 @@ def test_gymnasium_make_with_the_module_prefix_in_a_fresh_interpreter(tmp_path) 
         import gymnasium as gym
         env = gym.make("env:MultiAeBS-v0", n_aebs=3, n_ues=20)
         obs, _ = env.reset(seed=0)
-        print(type(env.unwrapped).__name__, obs.shape, gym.make("MultiAeBS-v0").unwrapped.config.n_aebs)
+        print(type(env.unwrapped).__name__, env.unwrapped.config.n_aebs, obs.shape == env.observation_space.shape,
+              gym.make("MultiAeBS-v0").unwrapped.config.n_aebs)
     """
     result = _run(code, tmp_path)
     assert result.returncode == 0, result.stderr[-3000:]
-    assert result.stdout.split() == ["MultiAeBSJointEnv", "(30,)", "10"]
+    assert result.stdout.split() == ["MultiAeBSJointEnv", "3", "True", "10"]
 
 
 def test_a_missing_optional_extra_is_a_one_line_install_hint(tmp_path) -> None:
