@@ -13,6 +13,8 @@ Semantics (see ``docs/TUNING.md``):
 - A worker starts a trial only while finished + running trials are below the target, and a trial that finds itself
   beyond the target (two workers started at the same instant) gives its slot up (FAIL, ``user_attrs["surplus"]``,
   not counted), so the number of finished trials ends exactly at the target.
+- ``n_new_trials`` (``--n-trials``) instead or as well: this call starts at most that many trials (its workers
+  share one counter).
 - ``workers=W`` runs W processes (spawn context, one torch thread each) on the same storage; several machines join
   by running the same command with the same ``--storage`` URL and ``--study`` name.
 """
