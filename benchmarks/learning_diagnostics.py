@@ -1,8 +1,8 @@
 """Why a value-decomposition learner does or does not learn: deployment quality and the critic's internals over training.
 
-    python examples/learning_diagnostics.py --algo hcmix --seeds 0 1 2 3 4 --timesteps 20000 --out diag/hcmix.jsonl
-    python examples/learning_diagnostics.py --algo qmix --set gamma=0.95 --env-set obs_mode=paper --out diag/q.jsonl
-    python examples/learning_diagnostics.py --summarize diag/*.jsonl
+    python benchmarks/learning_diagnostics.py --algo hcmix --seeds 0 1 2 3 4 --timesteps 20000 --out diag/hcmix.jsonl
+    python benchmarks/learning_diagnostics.py --algo qmix --set gamma=0.95 --env-set obs_mode=paper --out diag/q.jsonl
+    python benchmarks/learning_diagnostics.py --summarize diag/*.jsonl
 
 Every ``--eval-every`` steps each run records, on one replay minibatch: the scale of Q_tot and of its TD target, the
 per-agent values Q_i, the mixer's slopes dQ_tot/dQ_i (what scales each actor's gradient) and the fraction of agents
@@ -143,25 +143,58 @@ def run_one(job: dict) -> list[dict]:
     return rows
 
 
-def summarize(paths: list[Path]) -> None:
+def _ci(values: list[float], pattern: str = "{:.2f}") -> str:
+    if not values:
+        return "-"
+    s = mean_confidence_interval(values)
+    half = s.half_width
+    return f"{pattern.format(s.mean)} ± {pattern.format(half)}"
+
+
+def time_to_quality(group: list[dict], threshold: float) -> tuple[list[float], list[float], int]:
+    """Env steps and wall seconds at which each seed's normalized score first reached ``threshold``."""
+    steps, walls, seeds = [], [], sorted({r["seed"] for r in group})
+    for seed in seeds:
+        hit = [r for r in sorted(group, key=lambda r: r["step"]) if r["seed"] == seed and
+               r["normalized_score"] >= threshold]
+        if hit:
+            steps.append(float(hit[0]["step"]))
+            walls.append(float(hit[0]["wall_s"]))
+    return steps, walls, len(seeds)
+
+
+def summarize(paths: list[Path], thresholds: tuple[float, ...] = (0.5, 1.0)) -> None:
     rows = [json.loads(line) for p in paths for line in p.read_text().splitlines() if line.strip()]
     by_label: dict[str, list[dict]] = {}
     for r in rows:
         by_label.setdefault(r["label"], []).append(r)
-    keys = ("q_tot_mean", "target_mean", "slope_mean", "dead_slope_frac", "critic_grad_norm", "actor_grad_norm",
-            "action_abs_mean")
-    print("| run | seeds | step | normalized score (last) | deployment EE (last) | best checkpoint score | "
-          + " | ".join(keys) + " |")
-    print("|" + "---|" * (6 + len(keys)))
+    print("| run | seeds | last step | normalized score | deployment EE (Mbit/J) | best checkpoint score | "
+          + " | ".join(f"steps to {t} (reached) | wall s to {t}" for t in thresholds) + " |")
+    print("|" + "---|" * (6 + 2 * len(thresholds)))
     for label, group in by_label.items():
         seeds = sorted({r["seed"] for r in group})
         last = [max((r for r in group if r["seed"] == s), key=lambda r: r["step"]) for s in seeds]
         best = [max(r["normalized_score"] for r in group if r["seed"] == s) for s in seeds]
-        score = mean_confidence_interval([r["normalized_score"] for r in last])
-        ee = mean_confidence_interval([r["deployment_ee"] for r in last])
-        best_ci = mean_confidence_interval(best)
-        cells = [f"{np.mean([r[k] for r in last]):.3g}" for k in keys]
-        print(f"| {label} | {len(seeds)} | {last[0]['step']} | {score} | {ee} | {best_ci} | " + " | ".join(cells) + " |")
+        cells = []
+        for t in thresholds:
+            steps, walls, n = time_to_quality(group, t)
+            cells += [f"{_ci(steps, '{:.0f}')} ({len(steps)}/{n})", _ci(walls, "{:.0f}")]
+        print(f"| {label} | {len(seeds)} | {last[0]['step']} | {_ci([r['normalized_score'] for r in last])} | "
+              f"{_ci([r['deployment_ee'] for r in last])} | {_ci(best)} | " + " | ".join(cells) + " |")
+    print()
+    keys = ("q_tot_mean", "agent_q_mean", "slope_max", "dead_slope_frac", "hgcn_dead_column_frac", "critic_grad_norm",
+            "td_loss", "action_abs_mean", "action_saturated_frac")
+    print("Critic internals at the last checkpoint (mean over seeds; the maximum over seeds in brackets):")
+    print("| run | " + " | ".join(keys) + " |")
+    print("|" + "---|" * (1 + len(keys)))
+    for label, group in by_label.items():
+        seeds = sorted({r["seed"] for r in group})
+        last = [max((r for r in group if r["seed"] == s), key=lambda r: r["step"]) for s in seeds]
+        cells = []
+        for k in keys:
+            values = [r[k] for r in last if k in r]
+            cells.append(f"{np.mean(values):.3g} [{np.max(values):.3g}]" if values else "-")
+        print(f"| {label} | " + " | ".join(cells) + " |")
 
 
 def main() -> None:

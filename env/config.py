@@ -104,8 +104,8 @@ class AeBSConfig:
     boundary_penalty: float = 0.0
     # --- observation extension (off by default, docs/MODEL.md §6)
     obs_visibility_bits: bool = False
-    # --- observation mode [D]: "paper" (ENV_SPEC §6) or "local" (sensed UE counts, load, neighbour offsets)
-    obs_mode: str = "paper"
+    # --- observation mode [D]: "paper" (docs/MODEL.md §6) or "local" (sensed UE counts, load, neighbour offsets)
+    obs_mode: str = "local"
     sensing_range_m: float = 1000.0  #: "local": UEs within this horizontal distance are counted (inclusive)
     sensing_sectors: int = 8  #: "local": angular sectors of the UE counts
     sensing_rings: int = 3  #: "local": rings of the UE counts, outer radii sensing_range_m * (k / rings)^2

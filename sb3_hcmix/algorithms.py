@@ -87,6 +87,13 @@ _PRESETS: dict[str, dict[str, dict[str, Any]]] = {
 }
 
 
+def display_name(name: str) -> str:
+    """The readable name of an algorithm, or of a variant ``"<algo>+<obs_mode>"`` (e.g. ``"HCMIX-DDPG (local obs)"``)."""
+    algo, _, mode = name.partition("+")
+    base = DISPLAY_NAMES.get(algo, algo)
+    return f"{base} ({mode} obs)" if mode else base
+
+
 def check_algo(algo: str) -> str:
     if algo not in ALGOS:
         raise ValueError(f"algo must be one of {list(ALGOS)}, got {algo!r}")

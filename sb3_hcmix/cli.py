@@ -26,7 +26,7 @@ from pathlib import Path
 from typing import Any
 
 from env import SCENARIOS, AeBSConfig
-from env.config import ETA_MODES, PC_MODES
+from env.config import ETA_MODES, OBS_MODES, PC_MODES
 from env.references import OPTIMIZER_TIME_LIMIT_S
 from sb3_hcmix.algorithms import ALGOS, CENTRALIZED_ALGOS, DISPLAY_NAMES, PAPER_ALGOS
 
@@ -47,6 +47,8 @@ CONFIG_OPTIONS: tuple[tuple[str, type, str], ...] = (
     ("max_step_m", float, "largest move per axis and step, m"),
     ("min_separation_m", float, "minimum AeBS separation (C4), m"),
     ("obs_range_m", float, "observation range, m"),
+    ("obs_mode", str, f"what an AeBS observes ({', '.join(OBS_MODES)}): the paper's positions, or local sensing"),
+    ("sensing_range_m", float, "local mode: UEs within this distance are counted, m"),
     ("altitude_m", float, "AeBS altitude, m"),
     ("gain_tx_dbi", float, "transmit antenna gain, dBi"),
     ("gain_rx_dbi", float, "receive antenna gain, dBi"),
@@ -382,6 +384,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--plot-metric", choices=("episode", "deployment"), default="episode",
                    help="what <fig>.png shows: episode means with flight (the paper's quantity, default) or the "
                         "final deployment")
+    p.add_argument("--obs-modes", nargs="+", choices=("paper", "local"), default=None, metavar="MODE",
+                   help="observation modes each figure is run in (default: paper local: the paper's observation for "
+                        "its figures, the local one beside it; --env-set obs_mode=... runs that mode only)")
     add_experiment_options(p, "reproduce")
 
     # ---------------------------------------------------------------- tune
@@ -559,7 +564,7 @@ def cmd_compare(args: argparse.Namespace, parser: argparse.ArgumentParser) -> in
 def cmd_reproduce(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     from sb3_hcmix.experiments.reproduce import parse_figures, run_reproduce
 
-    opts = _experiment_options(args, parser)
+    opts = dataclasses.replace(_experiment_options(args, parser), obs_modes=args.obs_modes)
     try:
         return run_reproduce(parse_figures(args.figures), opts, metric_kind=args.plot_metric)
     except FileExistsError as exc:  # --out is someone else's folder: refused before any work

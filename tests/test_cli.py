@@ -161,7 +161,10 @@ def test_reproduce_smoke(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> 
     for name in ("fig6.png", "fig6_deployment.png", "fig6.csv", "fig6.json"):
         assert (out_dir / name).is_file(), name
     doc = read_json(out_dir / "fig6.json")
-    assert sorted(r["x"] for r in doc["rows"]) == [1, 2, 4, 6, 8, 10]
+    # the paper's observation mode (its figure) and the local mode beside it
+    assert sorted((r["algo"], r["x"]) for r in doc["rows"]) == sorted(
+        (algo, x) for algo in ("vdn", "vdn+local") for x in (1, 2, 4, 6, 8, 10))
+    assert "VDN-DDPG (local obs)" in out
 
 
 def test_tune_subcommand_is_wired(capsys: pytest.CaptureFixture[str]) -> None:

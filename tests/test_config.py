@@ -90,7 +90,10 @@ def test_defaults_are_the_spec_values():
     assert (cfg.pc_mode, cfg.eta_mode, cfg.idle_aebs_transmit, cfg.resample_ues) == ("per_ue", "corrected", True, False)
     assert (cfg.ue_seed, cfg.collision_penalty) == (0, 1.0)
     assert cfg.los_params == SCENARIOS["urban"] == (9.61, 0.16, 1.0, 20.0)
-    assert cfg.agent_obs_dim == 20 and cfg.state_dim == 40
+    assert (cfg.obs_mode, cfg.sensing_range_m, cfg.sensing_sectors, cfg.sensing_rings) == ("local", 1000.0, 8, 3)
+    assert cfg.agent_obs_dim == 2 + 24 + 2 + 27 and cfg.state_dim == 40 + 100
+    paper = cfg.replace(obs_mode="paper")  # docs/MODEL.md §6
+    assert paper.agent_obs_dim == 20 and paper.state_dim == 40
 
 
 @pytest.mark.parametrize(("field", "value", "error"), CASES, ids=[f"{f}={v!r}" for f, v, _ in CASES])
@@ -144,8 +147,9 @@ def test_replace_validates():
 
 
 def test_derived_dimensions():
-    assert AeBSConfig(n_aebs=3, obs_visibility_bits=True).agent_obs_dim == 6 + 2
-    assert AeBSConfig(n_aebs=3, resample_ues=True).state_dim == 12 + 100
+    assert AeBSConfig(n_aebs=3, obs_visibility_bits=True, obs_mode="paper").agent_obs_dim == 6 + 2
+    assert AeBSConfig(n_aebs=3, resample_ues=True, obs_mode="paper").state_dim == 12 + 100
+    assert AeBSConfig(n_aebs=3, resample_ues=True).state_dim == 12 + 100  # local: the histogram either way
 
 
 def test_to_dict_from_dict_round_trip():

@@ -16,7 +16,7 @@ from env.physics import evaluate_deployment, propulsion_power
 from env.sampling import pairwise_distance_m, sample_ues
 from sb3_hcmix.layout import JointLayout
 
-SMALL = AeBSConfig(n_aebs=3, n_ues=20)
+SMALL = AeBSConfig(n_aebs=3, n_ues=20, obs_mode="paper")  # these tests pin the paper's observation (docs/MODEL.md §6)
 INFO_KEYS = {"capacity_mbps", "power_w", "energy_j", "ee_mbit_per_j", "collisions"}
 
 
@@ -93,7 +93,7 @@ def test_sb3_env_checker():
 
 
 def test_gymnasium_make_with_fields_and_with_config():
-    env = gymnasium.make(ENV_ID, n_aebs=3, n_ues=20)
+    env = gymnasium.make(ENV_ID, n_aebs=3, n_ues=20, obs_mode="paper")
     obs, info = env.reset(seed=0)
     assert env.unwrapped.config == SMALL
     assert obs.shape == env.observation_space.shape == (3 * 6 + 12,)
@@ -102,7 +102,7 @@ def test_gymnasium_make_with_fields_and_with_config():
     assert np.isfinite(reward) and INFO_KEYS <= set(info)
     env.close()
 
-    cfg = AeBSConfig(n_aebs=4, n_ues=30, scenario="suburban")
+    cfg = AeBSConfig(n_aebs=4, n_ues=30, scenario="suburban", obs_mode="paper")
     env = gymnasium.make(ENV_ID, config=cfg)
     assert env.unwrapped.config == cfg
     assert env.reset(seed=1)[0].shape == (4 * 8 + 16,)

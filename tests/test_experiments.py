@@ -312,14 +312,26 @@ def test_reproduce_sweeps_share_settings_and_follow_the_paper() -> None:
     assert parse_figures(["all"]) == ["fig3", "fig4", "fig5", "fig6", "fig7"]
     assert FIGURES["fig4"].x_values == (8, 10, 12, 14)
     assert FIGURES["fig3"].panels == ("ee", "capacity", "energy")
-    sweep, info = build_reproduce_sweep(["fig3", "fig4"], ExperimentOptions(preset="quick", seeds=1))
+    paper_only = ExperimentOptions(preset="quick", seeds=1, obs_modes=["paper"])
+    sweep, info = build_reproduce_sweep(["fig3", "fig4"], paper_only)
     # 5 UE counts + 4 AeBS counts, the default (100 UEs, 10 AeBSs) shared
     assert len(sweep.references) == 8
     assert len({j.key for j in sweep.jobs if isinstance(j, TrainSpec)}) == 8 * 4
     # the shared default setting is one run per (algo, seed), not one per figure (else its CI would be over copies)
     assert len(sweep.train) == 8 * 4
-    sweep5, _ = build_reproduce_sweep(["fig5"], ExperimentOptions(preset="paper", algos=["hcmix"]))
+    assert {spec.config["obs_mode"] for spec in sweep.train} == {"paper"}
+    sweep5, _ = build_reproduce_sweep(["fig5"], ExperimentOptions(preset="paper", algos=["hcmix"], obs_modes=["paper"]))
     assert len(sweep5.references) == 12 and len(sweep5.train) == 12 * 5  # the paper preset: 5 seeds
+    # by default every figure runs in the paper's observation mode and, beside it, in the local one
+    both, info = build_reproduce_sweep(["fig4"], ExperimentOptions(preset="quick", seeds=1))
+    assert info["obs_modes"] == ["paper", "local"]
+    assert sorted(spec.config["obs_mode"] for spec in both.train) == ["local"] * 16 + ["paper"] * 16
+    # an obs_mode set on the command line runs that mode only; an unknown mode is refused
+    only_local, _ = build_reproduce_sweep(["fig4"], ExperimentOptions(preset="quick", seeds=1,
+                                                                     config={"obs_mode": "local"}))
+    assert {spec.config["obs_mode"] for spec in only_local.train} == {"local"}
+    with pytest.raises(ValueError, match="obs_modes"):
+        build_reproduce_sweep(["fig4"], ExperimentOptions(preset="quick", obs_modes=["global"]))
 
 
 def test_resolve_hyperparams_sources(tmp_path: Path) -> None:

@@ -62,6 +62,8 @@ class ExperimentOptions:
         out: output directory.
         progress: progress bars (None: only on a terminal).
         stale_after_s: storage heartbeat age after which a RUNNING run counts as dead.
+        obs_modes: ``reproduce`` only: the observation modes each figure is run in (None: ``("paper", "local")``,
+            the paper's observation for the figures and the local one beside it; an ``obs_mode`` in ``config`` wins).
     """
 
     preset: str = "quick"
@@ -79,6 +81,7 @@ class ExperimentOptions:
     out: str | Path | None = None
     progress: bool | None = None
     stale_after_s: float = 600.0
+    obs_modes: Sequence[str] | None = None
 
 
 def resolved_settings(opts: ExperimentOptions, preset: Preset) -> tuple[EvalSettings, ReferenceSettings]:

@@ -23,7 +23,7 @@ matplotlib.use("Agg")  # files only: no display needed (headless machines, worke
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from sb3_hcmix.algorithms import DISPLAY_NAMES  # noqa: E402
+from sb3_hcmix.algorithms import display_name  # noqa: E402
 
 #: One colour and marker per algorithm, stable across plots.
 STYLE: dict[str, tuple[str, str]] = {
@@ -41,7 +41,18 @@ ALGO_ORDER = ("hcmix", "qmix", "vdn", "iddpg", "ddpg", "td3", "sac")
 
 
 def _order(algos: Sequence[str]) -> list[str]:
-    return sorted(set(algos), key=lambda a: ALGO_ORDER.index(a) if a in ALGO_ORDER else len(ALGO_ORDER))
+    def rank(name: str) -> tuple[int, str]:
+        algo, _, mode = name.partition("+")
+        return (ALGO_ORDER.index(algo) if algo in ALGO_ORDER else len(ALGO_ORDER), mode)
+
+    return sorted(set(algos), key=rank)
+
+
+def _style(name: str) -> tuple[str, str]:
+    """Colour and marker of an algorithm; a variant ``algo+<obs_mode>`` keeps the colour with a hollow-looking x."""
+    algo, _, mode = name.partition("+")
+    color, marker = STYLE.get(algo, ("k", "o"))
+    return (color, "x") if mode else (color, marker)
 
 
 def _save(fig: Any, path: str | os.PathLike[str]) -> Path:
@@ -78,9 +89,9 @@ def plot_learning_curves(rows: Sequence[Mapping[str, Any]], ref_rows: Sequence[M
             continue
         m = np.asarray(curve["deployment_ee_mean"], dtype=float)
         h = np.asarray([v if _finite(v) else np.nan for v in curve["deployment_ee_ci95"]], dtype=float)
-        color, marker = STYLE.get(algo, ("k", "o"))
+        color, marker = _style(algo)
         ax.plot(x, m, color=color, marker=marker, markersize=3,
-                label=f"{DISPLAY_NAMES.get(algo, algo)} (n={by_algo[algo]['n_seeds']})")
+                label=f"{display_name(algo)} (n={by_algo[algo]['n_seeds']})")
         if np.any(np.isfinite(h)):
             ax.fill_between(x, m - h, m + h, color=color, alpha=0.15, linewidth=0)
     for name, value in _ref_values(ref_rows).items():
@@ -108,13 +119,13 @@ def plot_bars(rows: Sequence[Mapping[str, Any]], ref_rows: Sequence[Mapping[str,
                                          (width / 2, "episode_ee", "episode EE (with flight)", 0.45)):
         means = [by_algo[a][f"{metric}_mean"] for a in algos]
         errs = [by_algo[a][f"{metric}_ci95"] if _finite(by_algo[a][f"{metric}_ci95"]) else 0.0 for a in algos]
-        colors = [STYLE.get(a, ("k", "o"))[0] for a in algos]
+        colors = [_style(a)[0] for a in algos]
         ax.bar(x + offset, means, width, yerr=errs, color=colors, alpha=alpha, capsize=4, label=label,
                edgecolor="black", linewidth=0.5)
     for name, value in _ref_values(ref_rows).items():
         color, ls = REF_STYLE[name]
         ax.axhline(value, color=color, linestyle=ls, linewidth=1.2, label=f"{REF_LABEL[name]} ({value:.2f})")
-    ax.set_xticks(x, [DISPLAY_NAMES.get(a, a) for a in algos], rotation=15)
+    ax.set_xticks(x, [display_name(a) for a in algos], rotation=15)
     ax.set_ylabel("Energy efficiency (Mbit/J)")
     ax.set_title(title or "Deployment energy efficiency (mean ± 95% CI)")
     ax.grid(axis="y", alpha=0.3)
@@ -168,9 +179,9 @@ def plot_deployment_maps(results_by_algo: Mapping[str, Mapping[str, Any]], refer
     panels: list[tuple[str, np.ndarray, np.ndarray, np.ndarray | None, str]] = []
     for algo in _order(results_by_algo):
         ev = results_by_algo[algo]["evaluation"]
-        panels.append((f"{DISPLAY_NAMES.get(algo, algo)} (seed {results_by_algo[algo]['seed']})",
+        panels.append((f"{display_name(algo)} (seed {results_by_algo[algo]['seed']})",
                        np.asarray(ev["final_layouts"][episode], float), np.asarray(ev["tx_power_w"][episode], float),
-                       np.asarray(ev["initial_layouts"][episode], float), STYLE.get(algo, ("k", "o"))[0]))
+                       np.asarray(ev["initial_layouts"][episode], float), _style(algo)[0]))
     if references is not None and results_by_algo:
         tx = panels[0][2]
         for name, key in (("k-means", "kmeans_layouts"), ("optimized", "optimized_layouts")):
@@ -222,7 +233,7 @@ def plot_figure(figure: Any, points: Sequence[Mapping[str, Any]], path: str | os
             metric = metric_of[panel]
             for algo in _order([p["algo"] for p in points]):
                 pts = sorted((p for p in points if p["algo"] == algo), key=lambda p: p["x"])
-                _line(ax, pts, metric, DISPLAY_NAMES.get(algo, algo), *STYLE.get(algo, ("k", "o")))
+                _line(ax, pts, metric, display_name(algo), *_style(algo))
             ax.set_xlabel(figure.x_label)
             ax.set_ylabel(PANEL_INFO[panel][0])
             if n > 1:
@@ -240,7 +251,7 @@ def plot_figure(figure: Any, points: Sequence[Mapping[str, Any]], path: str | os
         for j, s in enumerate(series):
             pts = sorted((p for p in points if p["algo"] == main_algo and p["series"] == s), key=lambda p: p["x"])
             _line(ax, pts, metric, str(s).replace("_", " "), f"C{j}", markers[j % len(markers)])
-        ax.set_title(f"{DISPLAY_NAMES.get(main_algo, main_algo)}: channel conditions", fontsize=10)
+        ax.set_title(f"{display_name(main_algo)}: channel conditions", fontsize=10)
         ax.set_xlabel(figure.x_label)
         ax.set_ylabel(PANEL_INFO["ee"][0])
         ax.grid(alpha=0.3)
@@ -248,7 +259,7 @@ def plot_figure(figure: Any, points: Sequence[Mapping[str, Any]], path: str | os
         for ax, s in zip(axes.flat[1:], series):
             for algo in _order([p["algo"] for p in points]):
                 pts = sorted((p for p in points if p["algo"] == algo and p["series"] == s), key=lambda p: p["x"])
-                _line(ax, pts, metric, DISPLAY_NAMES.get(algo, algo), *STYLE.get(algo, ("k", "o")))
+                _line(ax, pts, metric, display_name(algo), *_style(algo))
             ax.set_title(str(s).replace("_", " "), fontsize=10)
             ax.set_xlabel(figure.x_label)
             ax.grid(alpha=0.3)

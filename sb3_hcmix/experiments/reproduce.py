@@ -17,7 +17,8 @@ from pathlib import Path
 from typing import Any
 
 from env import AeBSConfig
-from sb3_hcmix.algorithms import DISPLAY_NAMES, PAPER_ALGOS
+from env.config import OBS_MODES
+from sb3_hcmix.algorithms import PAPER_ALGOS, display_name
 from sb3_hcmix.experiments import plots, tables
 from sb3_hcmix.experiments.compare import (
     ExperimentOptions,
@@ -43,22 +44,45 @@ def parse_figures(names: Sequence[str]) -> list[str]:
     return list(dict.fromkeys(out))
 
 
+#: Observation modes of ``reproduce`` by default: the paper's (its figures) and the local one side by side.
+REPRODUCE_OBS_MODES: tuple[str, ...] = ("paper", "local")
+
+
+def obs_modes_of(opts: ExperimentOptions) -> tuple[str, ...]:
+    """The observation modes a reproduction runs: an ``obs_mode`` config override, else ``opts.obs_modes``."""
+    if "obs_mode" in (opts.config or {}):
+        return (str(opts.config["obs_mode"]),)
+    modes = tuple(dict.fromkeys(opts.obs_modes)) if opts.obs_modes else REPRODUCE_OBS_MODES
+    for mode in modes:
+        if mode not in OBS_MODES:
+            raise ValueError(f"obs_modes must be a subset of {list(OBS_MODES)}, got {mode!r}")
+    return modes
+
+
+def variant(algo: str, obs_mode: str) -> str:
+    """The name of an algorithm's line in a figure: ``algo`` in the paper's observation mode, ``algo+<mode>`` else."""
+    return algo if obs_mode == "paper" else f"{algo}+{obs_mode}"
+
+
 def build_reproduce_sweep(figures: Sequence[str], opts: ExperimentOptions) -> tuple[Sweep, dict[str, Any]]:
-    """One sweep over the settings of all requested figures (shared settings once)."""
+    """One sweep over the settings of all requested figures (shared settings once), in every observation mode."""
     plan = plan_sweep(opts, PAPER_ALGOS, "reproduce_seeds", "reproduce_timesteps")
+    modes = obs_modes_of(opts)
     sweep = Sweep(name=f"reproduce-{'-'.join(figures)}-{plan.preset.name}")
     points: dict[str, list[tuple[dict[str, Any], Any, Any]]] = {}
     for name in figures:
         fig = FIGURES[name]
         pts = []
-        for cfg in fig.settings(plan.config):
-            sweep.add_setting(cfg, plan.algos, range(plan.n_seeds), plan.timesteps, plan.hyperparams, plan.source,
-                              plan.eval, plan.references)
-            full = AeBSConfig.from_dict(cfg).to_dict()
-            pts.append((full, cfg[fig.x_field], cfg.get(fig.series_field) if fig.series_field else None))
+        for mode in modes:
+            for cfg in fig.settings({**plan.config, "obs_mode": mode}):
+                sweep.add_setting(cfg, plan.algos, range(plan.n_seeds), plan.timesteps, plan.hyperparams,
+                                  plan.source, plan.eval, plan.references)
+                full = AeBSConfig.from_dict(cfg).to_dict()
+                pts.append((full, cfg[fig.x_field], cfg.get(fig.series_field) if fig.series_field else None))
         points[name] = pts
     info = {"preset": plan.preset.name, "figures": list(figures), "algos": list(plan.algos), "seeds": plan.n_seeds,
-            "timesteps": plan.timesteps, "hyperparams": plan.source, "base_config": plan.config, "points": points}
+            "timesteps": plan.timesteps, "hyperparams": plan.source, "base_config": plan.config,
+            "obs_modes": list(modes), "points": points}
     return sweep, info
 
 
@@ -90,10 +114,11 @@ def run_reproduce(figures: Sequence[str], opts: ExperimentOptions, metric_kind: 
         for cfg, x, series in info["points"][name]:
             slug = setting_slug(cfg)
             for r in by_setting.get(slug, []):
-                fig_rows.append({**r, "figure": name, "x": x, "series": series})
+                fig_rows.append({**r, "algo": variant(r["algo"], cfg["obs_mode"]), "figure": name, "x": x,
+                                 "series": series})
             for r in ref_rows:
                 if r["setting"] == slug:
-                    fig_refs.append({**r, "figure": name, "x": x, "series": series})
+                    fig_refs.append({**r, "figure": name, "x": x, "series": series, "obs_mode": cfg["obs_mode"]})
         print_figure_table(fig, fig_rows, metric_kind)
         paths += tables.write_results(out, name, fig_rows, fig_refs, {"figure": name, "title": fig.title,
                                                                       "x_field": fig.x_field,
@@ -128,7 +153,7 @@ def print_figure_table(fig: Any, rows: Sequence[dict[str, Any]], metric_kind: st
         series = fig.series_values if fig.series_field else (None,)
         for s in series:
             for algo in dict.fromkeys(r["algo"] for r in rows):
-                cells = [(f"{s} / " if s is not None else "") + DISPLAY_NAMES.get(algo, algo)]
+                cells = [(f"{s} / " if s is not None else "") + display_name(algo)]
                 for x in xs:
                     match = [r for r in rows if r["algo"] == algo and r["x"] == x and r["series"] == s]
                     cells.append(tables.fmt(match[0][f"{metric}_mean"], match[0][f"{metric}_ci95"], pattern)

@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from sb3_hcmix.algorithms import DISPLAY_NAMES
+from sb3_hcmix.algorithms import display_name
 from sb3_hcmix.evaluation import mean_confidence_interval
 from sb3_hcmix.experiments.runs import ReferenceSpec, TrainSpec, describe_config, write_json_atomic
 
@@ -134,7 +134,7 @@ def aggregate(
             "config": configs[setting],
             "config_desc": describe_config(configs[setting]),
             "algo": algo,
-            "name": DISPLAY_NAMES.get(algo, algo),
+            "name": display_name(algo),
             "n_seeds": len(seeds),
             "seeds": seeds,
             "ci_over": "seeds" if len(seeds) > 1 else "episodes",
