@@ -444,6 +444,11 @@ def cmd_train(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     spec = TrainSpec(algo=args.algo, config=AeBSConfig.from_dict(overrides).to_dict(), hyperparams=hp,
                      hyperparams_source=source, timesteps=args.timesteps, seed=args.seed, eval=ev)
     out = Path(args.out)
+    if args.tensorboard_log is not None:
+        tb, run = Path(os.path.abspath(args.tensorboard_log)), Path(os.path.abspath(out))
+        if tb == run or run in tb.parents:
+            parser.error(f"argument --tensorboard-log: {args.tensorboard_log!r} is inside --out {args.out!r}, which "
+                         "is written atomically as a whole; choose a directory outside it, e.g. runs/tb")
     if not is_done(out) or args.force:
         try:
             check_replaceable_run(out)

@@ -486,3 +486,10 @@ def test_evaluate_shows_a_progress_bar_of_the_references(tmp_path: Path, fast_hp
     assert "references" in capsys.readouterr().err  # the bar, forced on although pytest is not a terminal
     assert main(["evaluate", str(run), "--episodes", "1", *ref, "--no-progress"]) == 0
     assert "references" not in capsys.readouterr().err
+
+
+def test_tensorboard_log_inside_the_run_directory_is_refused(tmp_path: Path,
+                                                              capsys: pytest.CaptureFixture[str]) -> None:
+    run = tmp_path / "run"
+    assert _exit_code(["train", "--algo", "vdn", "--out", str(run), "--tensorboard-log", str(run / "tb"), *TINY]) == 2
+    assert "argument --tensorboard-log" in capsys.readouterr().err and not run.exists()
