@@ -309,7 +309,8 @@ def test_export_without_completed_trials_is_an_error(tmp_path):
 def test_shipped_tuned_presets_build(algo):
     assert algo in tuned_presets.available_tuned_presets()
     doc = tuned_presets.read_preset_file(tuned_presets.tuned_preset_path(algo))
-    assert doc["algo"] == algo and AeBSConfig.from_dict(doc["config"]) == AeBSConfig()
+    # tuned on the default scenario in the paper's observation mode (before the local mode existed)
+    assert doc["algo"] == algo and AeBSConfig.from_dict(doc["config"]) == AeBSConfig(obs_mode="paper")
     hp = preset_hyperparams(algo, "tuned")
     assert hp == doc["hyperparams"]
     build_model(algo, TINY, hp, seed=0)
