@@ -197,6 +197,39 @@ def summarize(paths: list[Path], thresholds: tuple[float, ...] = (0.5, 1.0)) -> 
         print(f"| {label} | " + " | ".join(cells) + " |")
 
 
+def plot_curves(paths: list[Path], out: Path) -> None:
+    """Normalized score against environment steps and against wall seconds, mean and 95% band over seeds."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = [json.loads(line) for p in paths for line in p.read_text().splitlines() if line.strip()]
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
+    for label in dict.fromkeys(r["label"] for r in rows):
+        group = [r for r in rows if r["label"] == label]
+        steps = sorted({r["step"] for r in group})
+        stats = [mean_confidence_interval([r["normalized_score"] for r in group if r["step"] == st]) for st in steps]
+        walls = [np.mean([r["wall_s"] for r in group if r["step"] == st]) for st in steps]
+        mean = np.array([s.mean for s in stats])
+        half = np.nan_to_num(np.array([s.half_width for s in stats]))
+        n = max(s.n for s in stats)
+        for ax, x in zip(axes, (steps, walls)):
+            ax.plot(x, mean, marker="o", markersize=3, label=f"{label} (n={n})")
+            ax.fill_between(x, mean - half, mean + half, alpha=0.15)
+    for ax, xlabel in zip(axes, ("environment steps", "wall seconds (mean over seeds)")):
+        ax.axhline(0.0, color="black", linestyle=":", linewidth=1, label="random layout")
+        ax.axhline(1.0, color="black", linestyle="--", linewidth=1, label="k-means layout")
+        ax.set_xlabel(xlabel)
+        ax.set_ylabel("normalized score")
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=7)
+    fig.tight_layout()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
+    print(f"wrote {out}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--algo", choices=sorted(MIXER_OF), default="hcmix")
@@ -211,9 +244,12 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--out", type=Path, help="JSON-lines file to append the checkpoints to")
     parser.add_argument("--summarize", type=Path, nargs="*", help="print the summary table of these files and exit")
+    parser.add_argument("--plot", type=Path, help="with --summarize: also write the learning curves to this PNG")
     args = parser.parse_args()
     if args.summarize:
         summarize(args.summarize)
+        if args.plot:
+            plot_curves(args.summarize, args.plot)
         return
     hyper, env_set = parse_assignments(args.set), parse_assignments(args.env_set)
     label = args.label or " ".join([args.algo, *args.set, *args.env_set])
