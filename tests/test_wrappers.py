@@ -3,6 +3,8 @@ on mpe2's simple_spread_v4 (an environment nobody here wrote)."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from gymnasium import spaces
@@ -14,6 +16,7 @@ from env import AeBSConfig, MultiAeBSJointEnv, MultiAeBSParallelEnv
 from sb3_hcmix import HCMIXDDPG, VDNDDPG, JointLayout
 from sb3_hcmix.wrappers import ParallelJointEnv
 
+REPO = Path(__file__).resolve().parents[1]
 FAST = dict(learning_starts=50, batch_size=16, buffer_size=1_000, policy_kwargs=dict(net_arch=[16]))
 
 
@@ -268,3 +271,26 @@ def test_short_learn_on_simple_spread(cls) -> None:
     obs, _ = env.reset(seed=0)
     action, _ = model.predict(obs, deterministic=True)
     assert action.shape == (15,) and np.all(np.abs(action) <= 1)
+
+
+@pytest.mark.slow
+def test_vdn_beats_random_and_zero_actions_on_simple_spread() -> None:
+    """examples/simple_spread.py's protocol, 2 seeds x 4,000 steps with SB3's tau 0.005 (~35 s): measured -21.48 and
+    -21.64 against random -24.45 and zero action -24.55 (docs/DESIGN.md); the mean must beat both by 1."""
+    import importlib.util
+
+    pytest.importorskip("mpe2", reason="mpe2 is a test extra (Python >= 3.11)")
+    spec = importlib.util.spec_from_file_location("simple_spread", REPO / "examples" / "simple_spread.py")
+    example = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(example)
+    env = example.make_env()
+    n = env.action_space.shape[0]
+    rng = np.random.default_rng(0)
+    random_ret = example.episode_returns(lambda obs, rng: rng.uniform(-1.0, 1.0, n), env, rng).mean()
+    zero_ret = example.episode_returns(lambda obs, rng: np.zeros(n), env, rng).mean()
+    learned = []
+    for seed in (0, 2):
+        model = example.build("vdn", example.make_env(), seed, {"tau": 0.005}).learn(4_000)
+        learned.append(example.episode_returns(lambda obs, rng, m=model: m.predict(obs, deterministic=True)[0], env,
+                                               rng).mean())
+    assert np.mean(learned) > max(random_ret, zero_ret) + 1.0, (learned, random_ret, zero_ret)
