@@ -108,6 +108,8 @@ def check_mixer_class(cls: Any, parameter: str = "mixer_class") -> type[Mixer]:
 
 #: Non-negative activations of the HGCN incidence H = act(Linear(o_i)): ReLU (paper eq. 15) or softplus.
 INCIDENCE_ACTIVATIONS: dict[str, type[nn.Module]] = {"relu": nn.ReLU, "softplus": nn.Softplus}
+#: The default incidence activation (docs/ALGORITHMS.md: a ReLU incidence row that reaches 0 never recovers).
+HGCN_DEFAULT_INCIDENCE = "softplus"
 
 
 def check_mixer_name(name: str, parameter: str = "mixer") -> str:
@@ -253,7 +255,7 @@ class HGCNMixer(Mixer):
         self_loops: bool = False,
         embed_dim: int = 32,
         hypernet_embed: int = 64,
-        incidence: str = "softplus",
+        incidence: str = HGCN_DEFAULT_INCIDENCE,
     ) -> None:
         _check_positive_int("state_dim", state_dim)
         _check_positive_int("agent_obs_dim", agent_obs_dim)

@@ -570,6 +570,19 @@ def test_default_preset_is_the_constructor_defaults_and_the_registry_agrees() ->
                 assert preset_hyperparams("hcmix")[key] == value, (algo, key)
 
 
+def test_hgcn_incidence_is_stored_and_old_model_files_keep_their_relu(tmp_path) -> None:
+    model = fast_model()
+    assert model.policy_kwargs["hgcn_incidence"] == "softplus" == model.mixer.incidence_name
+    model.save(tmp_path / "new")
+    assert HCMIXDDPG.load(tmp_path / "new").mixer.incidence_name == "softplus"
+    # a file written before the option existed has no hgcn_incidence: it was trained with Eq. 15's ReLU
+    old = HCMIXDDPG("MlpPolicy", make_env(), _init_setup_model=False, **FAST)
+    del old.policy_kwargs["hgcn_incidence"]
+    old._setup_model()
+    assert old.mixer.incidence_name == "relu"
+    assert VDNDDPG("MlpPolicy", make_env(), **FAST).policy_kwargs.get("hgcn_incidence") is None
+
+
 def test_gradient_norm_clipping_bounds_every_update() -> None:
     model = fast_model(max_grad_norm=1e-3)
     model.learn(80)

@@ -31,7 +31,7 @@ from torch.nn import functional as F
 
 from sb3_hcmix.hcmix.policies import HCMIXPolicy, MlpPolicy
 from sb3_hcmix.layout import JointLayout, as_joint_layout
-from sb3_hcmix.mixers import Mixer, check_mixer_class, check_mixer_name
+from sb3_hcmix.mixers import HGCN_DEFAULT_INCIDENCE, Mixer, check_mixer_class, check_mixer_name
 from sb3_hcmix.utils import warn_torch_threads_deprecated
 
 SelfHCMIXDDPG = TypeVar("SelfHCMIXDDPG", bound="HCMIXDDPG")
@@ -166,6 +166,9 @@ class HCMIXDDPG(DDPG):
             policy_kwargs.pop("mixer_class", None)
             name = policy_kwargs.get("mixer")
             policy_kwargs["mixer"] = check_mixer_name(self.default_mixer if name is None else name)
+            if policy_kwargs["mixer"] == "hgcn":
+                # stored explicitly, so that a model file without it is known to predate the softplus default
+                policy_kwargs.setdefault("hgcn_incidence", HGCN_DEFAULT_INCIDENCE)
 
         super().__init__(
             policy=policy,
@@ -224,6 +227,9 @@ class HCMIXDDPG(DDPG):
         return as_joint_layout(layout, "env.joint_layout")
 
     def _setup_model(self) -> None:
+        if self.policy_kwargs.get("mixer") == "hgcn" and "hgcn_incidence" not in self.policy_kwargs:
+            # a model file saved before the incidence became an option was trained with Eq. 15's ReLU
+            self.policy_kwargs["hgcn_incidence"] = "relu"
         layout = self._env_layout()
         stored = self.policy_kwargs.get("joint_layout")
         stored = None if stored is None else as_joint_layout(stored, "policy_kwargs['joint_layout']")

@@ -20,7 +20,15 @@ from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 
 from sb3_hcmix.layout import JointLayout, as_joint_layout
-from sb3_hcmix.mixers import MIXERS, HGCNMixer, Mixer, build_mixer, check_mixer_class, check_mixer_name
+from sb3_hcmix.mixers import (
+    HGCN_DEFAULT_INCIDENCE,
+    MIXERS,
+    HGCNMixer,
+    Mixer,
+    build_mixer,
+    check_mixer_class,
+    check_mixer_name,
+)
 
 
 class BatchedLinear(nn.Module):
@@ -343,7 +351,7 @@ class HCMIXPolicy(BasePolicy):
         hypernet_embed: int = 64,
         hgcn_n_edges: int = 32,
         hgcn_self_loops: bool = False,
-        hgcn_incidence: str = "softplus",
+        hgcn_incidence: str = HGCN_DEFAULT_INCIDENCE,
         normalize_images: bool = True,
         optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
         optimizer_kwargs: dict[str, Any] | None = None,
