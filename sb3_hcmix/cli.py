@@ -29,6 +29,7 @@ from env import SCENARIOS, AeBSConfig
 from env.config import ETA_MODES, OBS_MODES, PC_MODES
 from env.references import OPTIMIZER_TIME_LIMIT_S
 from sb3_hcmix.algorithms import ALGOS, CENTRALIZED_ALGOS, DISPLAY_NAMES, PAPER_ALGOS
+from sb3_hcmix.argtypes import non_negative_int, positive_float, positive_int
 
 PROG = "sb3-hcmix"
 
@@ -66,34 +67,6 @@ def _flag(field: str) -> str:
 
 
 # ============================================================================================== argument types
-def _int_type(minimum: int) -> Any:
-    def parse(text: str) -> int:
-        try:
-            value = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"must be an integer, got {text!r}") from None
-        if value < minimum:
-            raise argparse.ArgumentTypeError(f"must be an integer >= {minimum}, got {value}")
-        return value
-
-    parse.__name__ = f"int>={minimum}"
-    return parse
-
-
-positive_int = _int_type(1)
-non_negative_int = _int_type(0)
-
-
-def positive_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
-    if not math.isfinite(value) or value <= 0:
-        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text!r}")
-    return value
-
-
 def _number(kind: type) -> Any:
     def parse(text: str) -> Any:
         try:

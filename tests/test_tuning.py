@@ -207,7 +207,7 @@ def test_resume_with_other_settings_is_refused(tmp_path):
     ("argv", "message"),
     [
         (["--algo", "nope", "--trials", "2"], "invalid choice: 'nope'"),
-        (["--algo", "vdn", "--trials", "0"], "must be >= 1"),
+        (["--algo", "vdn", "--trials", "0"], "must be an integer >= 1"),
         (["--algo", "vdn", "--trials", "2", "--space", "nope"], "invalid choice: 'nope'"),
     ],
 )

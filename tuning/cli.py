@@ -17,15 +17,14 @@ import argparse
 import dataclasses
 import json
 import logging
-import math
 import os
 import sys
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 from env import AeBSConfig
 from sb3_hcmix.algorithms import ALGOS
+from sb3_hcmix.argtypes import non_negative_int, positive_float, positive_int
 
 #: Config fields that get their own option (``--n-aebs`` ...); any other field: ``--env-set FIELD=VALUE``.
 CONFIG_OPTIONS: tuple[tuple[str, type], ...] = (
@@ -36,36 +35,6 @@ CONFIG_OPTIONS: tuple[tuple[str, type], ...] = (
     ("ue_seed", int),
     ("pc_mode", str),
 )
-
-
-def _int_at_least(minimum: int) -> Callable[[str], int]:
-    """An argparse ``type`` parsing an integer >= ``minimum``."""
-
-    def parse(text: str) -> int:
-        try:
-            value = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"must be an integer, got {text!r}") from None
-        if value < minimum:
-            raise argparse.ArgumentTypeError(f"must be >= {minimum}, got {value}")
-        return value
-
-    return parse
-
-
-_positive_int = _int_at_least(1)
-_non_negative_int = _int_at_least(0)
-
-
-def _positive_seconds(text: str) -> float:
-    """An argparse ``type`` parsing a finite number > 0 (``nan`` or ``inf`` would never expire)."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a number of seconds, got {text!r}") from None
-    if not math.isfinite(value) or value <= 0:
-        raise argparse.ArgumentTypeError(f"must be a finite number of seconds > 0, got {text!r}")
-    return value
 
 
 def _add(parser: argparse.ArgumentParser, *flags: str, **kwargs: Any) -> None:
@@ -82,15 +51,15 @@ def add_tune_arguments(parser: argparse.ArgumentParser) -> None:
 
     g = parser.add_argument_group("study")
     _add(g, "--algo", choices=list(ALGOS), default=None, help="algorithm to tune (required)")
-    _add(g, "--max-trials", type=_positive_int, default=None, metavar="N",
+    _add(g, "--max-trials", type=positive_int, default=None, metavar="N",
          help="the study's total target of finished trials, all workers and machines together (rl-baselines3-zoo's "
               "--max-total-trials; rerunning the command resumes and runs only the rest)")
-    _add(g, "--n-trials", type=_positive_int, default=None, metavar="N",
+    _add(g, "--n-trials", type=positive_int, default=None, metavar="N",
          help="run N new trials in this call (rl-baselines3-zoo's --n-trials); with --max-trials, stop at "
               "whichever comes first")
-    _add(g, "--trials", dest="trials_deprecated", type=_positive_int, default=None, metavar="N",
+    _add(g, "--trials", dest="trials_deprecated", type=positive_int, default=None, metavar="N",
          help="deprecated alias of --max-trials")
-    _add(g, "--workers", type=_positive_int, default=1, metavar="W", help="worker processes on this machine")
+    _add(g, "--workers", type=positive_int, default=1, metavar="W", help="worker processes on this machine")
     _add(g, "--storage", default=None, metavar="URL_OR_PATH",
          help="Optuna storage: a database URL (postgresql://, mysql://, sqlite:///) shared by several machines, or "
               "a .journal/.log (journal) or .db (SQLite) file; default: <run-dir>/<study>/study.journal")
@@ -109,29 +78,29 @@ def add_tune_arguments(parser: argparse.ArgumentParser) -> None:
               "parameters are sampled at random), auto (= tpe)")
     _add(g, "--pruner", default="median", choices=list(PRUNERS),
          help="pruning of the periodic evaluations: median (default), halving (successive halving), hyperband, none")
-    _add(g, "--n-startup-trials", type=_non_negative_int, default=5, metavar="N",
+    _add(g, "--n-startup-trials", type=non_negative_int, default=5, metavar="N",
          help="random trials before the sampler models the results and median pruning starts (default 5)")
-    _add(g, "--sampler-seed", type=_non_negative_int, default=None, metavar="S",
+    _add(g, "--sampler-seed", type=non_negative_int, default=None, metavar="S",
          help="seed of the sampler: one worker on a new study proposes the same trials for the same seed; each "
               "worker of --workers W gets its own stream (not reproducible trial by trial)")
     _add(g, "--progress", action=argparse.BooleanOptionalAction, default=None,
          help="a progress bar of finished trials and the best value (default: on a terminal only)")
-    _add(g, "--timeout", type=_positive_seconds, default=None, metavar="SECONDS",
+    _add(g, "--timeout", type=positive_float, default=None, metavar="SECONDS",
          help="start no trial after this many seconds (running trials finish; rerun the command to go on)")
     _add(g, "--list-spaces", action="store_true", help="print the search spaces and exit")
 
     b = parser.add_argument_group("trial budget")
-    _add(b, "--timesteps", type=_positive_int, default=3000, help="environment steps of training per seed")
-    _add(b, "--eval-freq", type=_non_negative_int, default=None,
+    _add(b, "--timesteps", type=positive_int, default=3000, help="environment steps of training per seed")
+    _add(b, "--eval-freq", type=non_negative_int, default=None,
          help="environment steps between the evaluations that feed the pruner (0: only at the end; default 1000)")
-    _add(b, "--n-evaluations", type=_positive_int, default=None, metavar="N",
+    _add(b, "--n-evaluations", type=positive_int, default=None, metavar="N",
          help="instead of --eval-freq: N evaluations per seed (eval-freq = timesteps // N), as rl-baselines3-zoo")
-    _add(b, "--eval-episodes", type=_positive_int, default=5, help="episodes per evaluation")
-    _add(b, "--seeds", dest="n_seeds", type=_positive_int, default=2, help="training seeds per trial (objective: mean)")
-    _add(b, "--seed", type=_non_negative_int, default=0, help="first training seed")
-    _add(b, "--n-envs", type=_positive_int, default=1, help="parallel env copies per model")
-    _add(b, "--heartbeat-interval", type=_positive_int, default=30, help="seconds between worker heartbeats")
-    _add(b, "--grace-period", type=_positive_int, default=120,
+    _add(b, "--eval-episodes", type=positive_int, default=5, help="episodes per evaluation")
+    _add(b, "--seeds", dest="n_seeds", type=positive_int, default=2, help="training seeds per trial (objective: mean)")
+    _add(b, "--seed", type=non_negative_int, default=0, help="first training seed")
+    _add(b, "--n-envs", type=positive_int, default=1, help="parallel env copies per model")
+    _add(b, "--heartbeat-interval", type=positive_int, default=30, help="seconds between worker heartbeats")
+    _add(b, "--grace-period", type=positive_int, default=120,
          help="seconds without heartbeat after which a running trial counts as interrupted")
 
     e = parser.add_argument_group("export")
