@@ -32,7 +32,12 @@ from stable_baselines3.common.callbacks import BaseCallback
 from env import AeBSConfig, MultiAeBSJointEnv
 from sb3_hcmix import HCMIXDDPG
 from sb3_hcmix.algorithms import MIXER_OF
-from sb3_hcmix.evaluation import evaluate_deployment_policy, mean_confidence_interval, reference_scores
+from sb3_hcmix.evaluation import (
+    evaluate_deployment_policy,
+    mean_confidence_interval,
+    reference_scores,
+    score_deployment,
+)
 from sb3_hcmix.utils import set_torch_threads
 
 EVAL_SEED = 10_000  #: first reset seed of the evaluation episodes (disjoint from training resets)
@@ -119,7 +124,7 @@ def checkpoint(model: HCMIXDDPG, config: AeBSConfig, refs: Any, n_eval: int, rec
     wall_s = time.perf_counter() - t0
     result = evaluate_deployment_policy(model, config, n_episodes=n_eval, seed=EVAL_SEED)
     ee = result.deployment_ee_mbit_per_j
-    score = (ee - refs.random_ee_mbit_per_j) / (refs.kmeans_ee_mbit_per_j - refs.random_ee_mbit_per_j)
+    score = score_deployment(result, refs).normalized_score  # per episode, against that episode's references
     row = dict(record, step=int(model.num_timesteps), wall_s=wall_s, deployment_ee=float(ee.mean()),
                episode_ee=float(result.episode_ee_mbit_per_j.mean()), normalized_score=float(score.mean()),
                kmeans_ee=float(refs.kmeans_ee_mbit_per_j.mean()), random_ee=float(refs.random_ee_mbit_per_j.mean()))

@@ -58,6 +58,8 @@ class AeBSSimulator:
             self._self_inf = np.where(self._diag, np.inf, 0.0)
             self._ring_edges_m = np.array(config.sensing_ring_edges_m)
             self._ues_per_share = config.n_ues / m  # counts are relative to an equal share of the UEs
+            self._rows = np.arange(m)[:, None]
+            self._cell_base = self._rows * config.sensing_rings  # first ring cell of each AeBS
         self.ue_xy = sample_ues(config, np.random.default_rng(config.ue_seed))
         self._ue_histogram = self._histogram(self.ue_xy)
         self.aebs_xy = np.zeros((m, 2))
@@ -162,7 +164,7 @@ class AeBSSimulator:
         sector = np.minimum((angle * (n_sectors / (2.0 * np.pi))).astype(np.intp), n_sectors - 1)
         ring = np.searchsorted(self._ring_edges_m, dist, side="left")  # ring k holds (edge_{k-1}, edge_k]
         sensed = ring < n_rings  # dist <= sensing_range_m
-        cell = (np.arange(m)[:, None] * n_rings + ring) * n_sectors + sector
+        cell = (self._cell_base + ring) * n_sectors + sector
         counts = np.bincount(cell[sensed], minlength=m * n_rings * n_sectors).reshape(m, n_rings * n_sectors)
         metrics = self.metrics
         assert metrics is not None, "call reset() first"
@@ -172,8 +174,7 @@ class AeBSSimulator:
         rate_share = rate * (m / capacity) if capacity > 0.0 else np.zeros(m)
         # neighbours nearest first; the stable sort keeps index order among equal distances
         order = np.argsort(self._dist_m + self._self_inf, axis=1, kind="stable")[:, : m - 1]  # (M, M - 1)
-        rows = np.arange(m)[:, None]
-        near_m = self._dist_m[rows, order]
+        near_m = self._dist_m[self._rows, order]
         present = near_m <= cfg.obs_range_m
         offsets = (self.aebs_xy[order] - self.aebs_xy[:, None, :]) * (present[..., None] / cfg.obs_range_m)
         neighbours = np.concatenate([offsets, present[..., None]], axis=-1).reshape(m, 3 * (m - 1))

@@ -75,8 +75,9 @@ class HCMIXDDPG(DDPG):
         mixing weights bounded and the critic from diverging (docs/ALGORITHMS.md).
     :param reward_centering: Step size of a running mean of the rewards that is subtracted from them in the TD target
         (Naik et al. 2024, "Reward centering"); ``0`` disables it. Subtracting a constant is policy-invariant here
-        (time limits bootstrap), but it removes the large common part r_mean / (1 - gamma) of every value, which the
-        state-conditioned mixers would otherwise carry with large, unstable mixing weights (docs/ALGORITHMS.md).
+        (time limits bootstrap) and removes the common part r_mean / (1 - gamma) of every value. Measured, it does
+        not stop the QMIX/HGCN collapse that clipping and ``tau=0.001`` stop, so it is off by default
+        (docs/ALGORITHMS.md).
     :param replay_buffer_class: Replay buffer class (default :class:`ReplayBuffer`).
     :param replay_buffer_kwargs: Keyword arguments of the replay buffer on creation.
     :param optimize_memory_usage: SB3's memory-efficient replay buffer (incompatible with timeout handling).
