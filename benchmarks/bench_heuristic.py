@@ -22,6 +22,7 @@ import numpy as np
 from env import AeBSConfig, MultiAeBSJointEnv
 from env.physics import propulsion_power
 from env.references import assign_sites, max_speed_mps, min_energy_speed_mps
+from experiments.runs import DEFAULT_EVAL_SEED
 from sb3_hcmix.evaluation import (
     energy_aware_policy,
     evaluate_deployment_policy,
@@ -29,7 +30,6 @@ from sb3_hcmix.evaluation import (
     hover_policy,
     reference_scores,
 )
-from sb3_hcmix.experiments.runs import DEFAULT_EVAL_SEED
 
 
 def _parse_args(argv: list[str] | None = None) -> argparse.Namespace:

@@ -1,6 +1,6 @@
 """One registry for every algorithm the project compares: build a model from a name, a config and hyperparameters.
 
-The experiments (``sb3_hcmix.experiments``) and the tuning studies (``tuning``) both go through
+The experiments (``experiments``) and the tuning studies (``tuning``) both go through
 :func:`build_model`, so an algorithm is configured the same way everywhere.
 
 A hyperparameter set is a flat dict of the SB3 constructor's keyword arguments plus three keys of our own:

@@ -10,8 +10,8 @@ from pathlib import Path
 
 import pytest
 
-from sb3_hcmix.cli import main
-from sb3_hcmix.experiments.runs import is_done, read_json
+from experiments.cli import main
+from experiments.runs import is_done, read_json
 
 #: 3 AeBSs, 20 UEs, 10-step episodes: a few hundred steps train in seconds.
 TINY = ["--n-aebs", "3", "--n-ues", "20", "--max-steps", "10"]
@@ -44,13 +44,13 @@ def test_help_of_every_command(capsys: pytest.CaptureFixture[str]) -> None:
 
 
 def test_real_subprocess_help() -> None:
-    """The installed entry point (or ``python -m sb3_hcmix.cli``) runs in a fresh process."""
+    """The installed entry point (or ``python -m experiments.cli``) runs in a fresh process."""
     script = Path(sys.executable).with_name("sb3-hcmix")
-    cmd = [str(script)] if script.exists() else [sys.executable, "-m", "sb3_hcmix.cli"]
+    cmd = [str(script)] if script.exists() else [sys.executable, "-m", "experiments.cli"]
     res = subprocess.run([*cmd, "--help"], capture_output=True, text=True, timeout=120)
     assert res.returncode == 0, res.stderr
     assert "compare" in res.stdout and "reproduce" in res.stdout
-    res = subprocess.run([sys.executable, "-m", "sb3_hcmix.cli", "train", "--algo", "nope", "--out", "x"],
+    res = subprocess.run([sys.executable, "-m", "experiments.cli", "train", "--algo", "nope", "--out", "x"],
                          capture_output=True, text=True, timeout=120)
     assert res.returncode == 2
     assert "--algo" in res.stderr and "invalid choice" in res.stderr
@@ -180,7 +180,7 @@ def test_tune_subcommand_is_wired(capsys: pytest.CaptureFixture[str]) -> None:
 def test_keyboard_interrupt_leaves_no_partial_run(tmp_path: Path, fast_hp: str, monkeypatch: pytest.MonkeyPatch,
                                                   capsys: pytest.CaptureFixture[str]) -> None:
     """Ctrl-C during training: exit code 130, no final directory, no temp directory left behind."""
-    import sb3_hcmix.experiments.runs as runs
+    import experiments.runs as runs
 
     def interrupted(*args, **kwargs):
         raise KeyboardInterrupt
@@ -196,7 +196,7 @@ def test_keyboard_interrupt_leaves_no_partial_run(tmp_path: Path, fast_hp: str, 
 
 def test_readme_main_command_is_documented() -> None:
     """The README's main job is ``sb3-hcmix compare --preset quick``; the CLI must accept exactly that."""
-    from sb3_hcmix.cli import build_parser
+    from experiments.cli import build_parser
 
     args = build_parser().parse_args(["compare", "--preset", "quick"])
     assert args.command == "compare" and args.preset == "quick"
@@ -215,7 +215,7 @@ def test_train_refuses_a_folder_that_is_not_a_run_and_leaves_it_untouched(tmp_pa
     assert sorted(p.name for p in folder.iterdir()) == ["thesis.txt"]
     assert (folder / "thesis.txt").read_text() == "four years of work"
     # the API refuses as well (a sweep's run key holding someone else's files)
-    from sb3_hcmix.experiments.runs import TrainSpec, execute_train
+    from experiments.runs import TrainSpec, execute_train
 
     spec = TrainSpec(algo="vdn", config={"n_aebs": 3, "n_ues": 20, "max_steps": 10}, hyperparams={},
                      hyperparams_source="test", timesteps=20, seed=0)
@@ -278,7 +278,7 @@ def _start_compare_with_two_workers(tmp_path: Path, fast_hp: str) -> tuple[subpr
     import os
 
     out = tmp_path / "cmp"
-    cmd = [sys.executable, "-m", "sb3_hcmix.cli", "compare", "--algos", "vdn", "--seeds", "3", "--timesteps", "3000",
+    cmd = [sys.executable, "-m", "experiments.cli", "compare", "--algos", "vdn", "--seeds", "3", "--timesteps", "3000",
            "--hyperparams", fast_hp, "--eval-episodes", "1", "--no-optimizer", "--workers", "2", "--out", str(out),
            "--no-progress", *TINY]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
@@ -456,7 +456,7 @@ def test_train_checkpoints_tensorboard_device_verbose(tmp_path: Path, capsys: py
 def test_interrupted_run_keeps_its_checkpoints_and_the_rerun_replaces_them(tmp_path: Path,
                                                                          monkeypatch: pytest.MonkeyPatch,
                                                                          capsys: pytest.CaptureFixture[str]) -> None:
-    import sb3_hcmix.experiments.runs as runs
+    import experiments.runs as runs
 
     def interrupted(*args, **kwargs):
         raise KeyboardInterrupt

@@ -15,9 +15,8 @@ import numpy as np
 import pytest
 
 from env import AeBSConfig
-from sb3_hcmix.algorithms import preset_hyperparams
-from sb3_hcmix.experiments import plots, tables
-from sb3_hcmix.experiments.runs import (
+from experiments import plots, tables
+from experiments.runs import (
     DONE_FILE,
     EvalSettings,
     ReferenceSettings,
@@ -31,13 +30,14 @@ from sb3_hcmix.experiments.runs import (
     setting_slug,
     write_json_atomic,
 )
-from sb3_hcmix.experiments.sweeps import (
+from experiments.sweeps import (
     FIGURES,
     OptunaQueue,
     Sweep,
     resolve_hyperparams,
     run_jobs,
 )
+from sb3_hcmix.algorithms import preset_hyperparams
 
 TINY = AeBSConfig(n_aebs=3, n_ues=20, max_steps=10).to_dict()
 EVAL = EvalSettings(n_episodes=2, curve_every=100, curve_episodes=1)
@@ -76,7 +76,7 @@ def test_keys_depend_on_content_and_shared_settings_share_directories() -> None:
 
 
 def test_cleanup_removes_only_dead_local_temp_dirs(tmp_path: Path) -> None:
-    from sb3_hcmix.experiments.runs import _hostname
+    from experiments.runs import _hostname
 
     dead = subprocess.Popen([sys.executable, "-c", "pass"])
     dead.wait()
@@ -124,8 +124,8 @@ def test_failed_run_is_reported_and_leaves_no_directory(tmp_path: Path) -> None:
 # ============================================================================================== killed worker
 _SWEEP_SCRIPT = """
 import json, sys
-from sb3_hcmix.experiments.runs import job_from_dict
-from sb3_hcmix.experiments.sweeps import run_jobs
+from experiments.runs import job_from_dict
+from experiments.sweeps import run_jobs
 jobs = [job_from_dict(d) for d in json.load(open(sys.argv[1]))]
 storage = sys.argv[3] if len(sys.argv) > 3 else None
 run_jobs(jobs, sys.argv[2], workers=1, storage=storage, study_name="killed", progress=False, log=print)
@@ -232,7 +232,7 @@ def test_optuna_queue_duplicates_and_stale_trials(tmp_path: Path, kind: str, req
     queue.study.enqueue_trial({}, user_attrs={"run_key": other.key})
     claim_and_die = (
         "import os, sys\n"
-        "from sb3_hcmix.experiments.sweeps import OptunaQueue\n"
+        "from experiments.sweeps import OptunaQueue\n"
         "q = OptunaQueue(sys.argv[1], sys.argv[2], sys.argv[3])\n"
         "assert q.claim() is not None\n"
         "os._exit(0)  # no cleanup: as if killed right after the claim\n"
@@ -277,7 +277,7 @@ def test_two_commands_share_one_sweep_without_shared_filesystem(tmp_path: Path) 
     """Two ``compare`` commands (two "machines", separate output directories) on one storage: every run executes
     once in total, and both print the full table, built from the metrics the storage carries."""
     storage = str(tmp_path / "shared.journal")
-    cmds = [[sys.executable, "-m", "sb3_hcmix.cli", *_TWO_MACHINES, "--storage", storage, "--out",
+    cmds = [[sys.executable, "-m", "experiments.cli", *_TWO_MACHINES, "--storage", storage, "--out",
              str(tmp_path / f"machine{i}")] for i in (0, 1)]
     procs = [subprocess.Popen(c, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for c in cmds]
     outs = [p.communicate(timeout=300) for p in procs]
@@ -296,7 +296,7 @@ def test_two_commands_share_one_sweep_without_shared_filesystem(tmp_path: Path) 
 
 def test_completed_results_feed_collect_results(tmp_path: Path) -> None:
     """A machine without the run directories builds its table from the storage's copy of the metrics."""
-    from sb3_hcmix.experiments.sweeps import collect_results
+    from experiments.sweeps import collect_results
 
     job = tiny_spec()
     metrics = {"key": job.key, "seed": 0, "evaluation": {"deployment_ee_mbit_per_j": [1.0]}}
@@ -306,8 +306,8 @@ def test_completed_results_feed_collect_results(tmp_path: Path) -> None:
 
 # ============================================================================================== sweeps
 def test_reproduce_sweeps_share_settings_and_follow_the_paper() -> None:
-    from sb3_hcmix.experiments.compare import ExperimentOptions
-    from sb3_hcmix.experiments.reproduce import build_reproduce_sweep, parse_figures
+    from experiments.compare import ExperimentOptions
+    from experiments.reproduce import build_reproduce_sweep, parse_figures
 
     assert parse_figures(["all"]) == ["fig3", "fig4", "fig5", "fig6", "fig7"]
     assert FIGURES["fig4"].x_values == (8, 10, 12, 14)

@@ -177,7 +177,7 @@ def test_a_missing_optional_extra_is_a_one_line_install_hint(tmp_path) -> None:
                 return None
 
         sys.meta_path.insert(0, NoMatplotlib())
-        from sb3_hcmix.cli import main
+        from experiments.cli import main
         sys.exit(main(["compare", "--preset", "quick", "--out", {str(tmp_path / "out")!r}]))
     """
     result = _run(code, tmp_path)
@@ -218,7 +218,7 @@ def test_the_wheel_works_alone(tmp_path) -> None:
     assert "sb3_hcmix/py.typed" in names and any(n.endswith("licenses/LICENSE") for n in names)
     assert "License-Expression: MIT" in metadata and "Requires-Dist: stable-baselines3<2.10,>=2.9" in metadata
     assert not any(line.startswith("Requires-Dist: optuna") and "extra" not in line for line in metadata.splitlines())
-    assert "sb3-hcmix = sb3_hcmix.cli:main" in entry_points and "gymnasium.envs" not in entry_points
+    assert "sb3-hcmix = experiments.cli:main" in entry_points and "gymnasium.envs" not in entry_points
     code = f"""
         import sys
         sys.path[:0] = [{str(tmp_path / "wheel")!r}]
@@ -228,7 +228,7 @@ def test_the_wheel_works_alone(tmp_path) -> None:
         assert env.__file__.startswith({str(tmp_path / "wheel")!r}), env.__file__
         from sb3_hcmix import VDNDDPG
         model = VDNDDPG("MlpPolicy", env.MultiAeBSJointEnv(env.AeBSConfig(n_aebs=3, n_ues=20)), seed=0)
-        from sb3_hcmix.cli import main
+        from experiments.cli import main
         main(["--help"])
     """
     result = subprocess.run([sys.executable, "-S", "-c", textwrap.dedent(code)], cwd=tmp_path, capture_output=True,

@@ -18,17 +18,17 @@ from typing import Any
 
 from env import AeBSConfig
 from env.config import OBS_MODES
-from sb3_hcmix.algorithms import PAPER_ALGOS, display_name
-from sb3_hcmix.experiments import plots, tables
-from sb3_hcmix.experiments.compare import (
+from experiments import plots, tables
+from experiments.compare import (
     ExperimentOptions,
     default_out,
     execute_sweep,
     plan_sweep,
     report_outcome,
 )
-from sb3_hcmix.experiments.runs import claim_output_dir, optimizer_safety_net_note, setting_slug, write_json_atomic
-from sb3_hcmix.experiments.sweeps import FIGURES, Sweep
+from experiments.runs import claim_output_dir, optimizer_safety_net_note, setting_slug, write_json_atomic
+from experiments.sweeps import FIGURES, Sweep
+from sb3_hcmix.algorithms import PAPER_ALGOS, display_name
 
 
 def parse_figures(names: Sequence[str]) -> list[str]:

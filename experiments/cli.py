@@ -139,8 +139,8 @@ def resolve_and_check_hyperparams(algo: str, config: AeBSConfig, source: str, pa
                                   parser: argparse.ArgumentParser, timesteps: int | None = None) -> dict[str, Any]:
     """``--hyperparams`` with ``--params`` on top, built once (a bad set is one argparse error naming its option);
     prints a warning to stderr when ``timesteps`` leave no gradient step."""
+    from experiments.sweeps import resolve_hyperparams
     from sb3_hcmix.algorithms import check_hyperparams, merge_hyperparams, no_learning_warning
-    from sb3_hcmix.experiments.sweeps import resolve_hyperparams
 
     try:
         base = resolve_hyperparams(algo, source)
@@ -224,7 +224,7 @@ def validate_config(data: dict[str, Any], parser: argparse.ArgumentParser, base:
 
 def add_experiment_options(parser: argparse.ArgumentParser, command: str) -> None:
     """Options shared by ``compare`` and ``reproduce``."""
-    from sb3_hcmix.experiments.sweeps import PRESETS, describe_preset
+    from experiments.sweeps import PRESETS, describe_preset
 
     default_algos = "hcmix,qmix,vdn,iddpg,ddpg" if command == "compare" else "hcmix,qmix,vdn,iddpg"
     g = parser.add_argument_group("experiment")
@@ -344,7 +344,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_experiment_options(p, "compare")
 
     # ---------------------------------------------------------------- reproduce
-    from sb3_hcmix.experiments.sweeps import FIGURES
+    from experiments.sweeps import FIGURES
 
     p = sub.add_parser("reproduce", help="regenerate the paper's result figures (fig3 ... fig7, all)",
                        description="The paper's sweeps with its four algorithms: "
@@ -394,7 +394,7 @@ def _version() -> str:
 
 # ============================================================================================== commands
 def cmd_train(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
-    from sb3_hcmix.experiments.runs import (
+    from experiments.runs import (
         DEFAULT_EVAL_SEED,
         EvalSettings,
         TrainSpec,
@@ -449,7 +449,7 @@ def _comparable(spec: dict[str, Any]) -> str:
 
 
 def print_run_summary(metrics: dict[str, Any], out: Path) -> None:
-    from sb3_hcmix.experiments.tables import fmt
+    from experiments.tables import fmt
 
     summary = metrics["evaluation"]["summary"]
     name = DISPLAY_NAMES.get(metrics["algo"], metrics["algo"])
@@ -468,7 +468,7 @@ def print_run_summary(metrics: dict[str, Any], out: Path) -> None:
 
 
 def cmd_evaluate(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
-    from sb3_hcmix.experiments.evaluate import evaluate_run_dir, print_evaluation
+    from experiments.evaluate import evaluate_run_dir, print_evaluation
 
     run_dir = Path(args.run_dir)
     try:
@@ -486,8 +486,8 @@ def cmd_evaluate(args: argparse.Namespace, parser: argparse.ArgumentParser) -> i
 
 
 def _experiment_options(args: argparse.Namespace, parser: argparse.ArgumentParser) -> Any:
-    from sb3_hcmix.experiments.compare import ExperimentOptions
-    from sb3_hcmix.experiments.sweeps import get_preset
+    from experiments.compare import ExperimentOptions
+    from experiments.sweeps import get_preset
 
     overrides = config_overrides(args, parser)
     validate_config(overrides, parser, base=get_preset(args.preset).config, named_fields=_named_config_fields(args))
@@ -530,7 +530,7 @@ def _check_storage(storage: str, parser: argparse.ArgumentParser) -> None:
 
 
 def cmd_compare(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
-    from sb3_hcmix.experiments.compare import run_compare
+    from experiments.compare import run_compare
 
     opts = _experiment_options(args, parser)
     try:
@@ -540,7 +540,7 @@ def cmd_compare(args: argparse.Namespace, parser: argparse.ArgumentParser) -> in
 
 
 def cmd_reproduce(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
-    from sb3_hcmix.experiments.reproduce import parse_figures, run_reproduce
+    from experiments.reproduce import parse_figures, run_reproduce
 
     opts = dataclasses.replace(_experiment_options(args, parser), obs_modes=args.obs_modes)
     try:
@@ -569,7 +569,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     from sb3_hcmix.utils import set_torch_threads
 
     set_torch_threads(None)  # one torch thread unless SB3_HCMIX_TORCH_THREADS says otherwise
-    from sb3_hcmix.experiments.sweeps import exit_status, sigterm_as_interrupt
+    from experiments.sweeps import exit_status, sigterm_as_interrupt
 
     parser = build_parser()
     args = parser.parse_args(list(argv) if argv is not None else None)

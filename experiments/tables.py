@@ -20,9 +20,9 @@ from typing import Any
 
 import numpy as np
 
+from experiments.runs import ReferenceSpec, TrainSpec, describe_config, write_json_atomic
 from sb3_hcmix.algorithms import display_name
 from sb3_hcmix.evaluation import mean_confidence_interval
-from sb3_hcmix.experiments.runs import ReferenceSpec, TrainSpec, describe_config, write_json_atomic
 
 #: (column, metrics.json evaluation key or derived name, header, format) of the per-algorithm metrics.
 METRICS: tuple[tuple[str, str, str], ...] = (

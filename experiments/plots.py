@@ -217,8 +217,8 @@ def plot_figure(figure: Any, points: Sequence[Mapping[str, Any]], path: str | os
     """One of the paper's Figs. 3–7 from aggregated rows.
 
     Args:
-        figure: a :class:`sb3_hcmix.experiments.sweeps.Figure`.
-        points: rows of :func:`sb3_hcmix.experiments.tables.aggregate` with ``x`` and ``series`` added.
+        figure: a :class:`experiments.sweeps.Figure`.
+        points: rows of :func:`experiments.tables.aggregate` with ``x`` and ``series`` added.
         path: output PNG.
         metric_kind: ``"episode"`` (the paper's quantities: means over the episode, flight included) or
             ``"deployment"`` (EE of the final layout; capacity / energy of the final step).

@@ -1,7 +1,7 @@
 """``sb3-hcmix evaluate DIR``: a trained run against the three references, on the same episodes (docs/MODEL.md §9).
 
 The references of a (config, evaluation seeds, budget) are cached on disk as a reference file
-(:class:`~sb3_hcmix.experiments.runs.ReferenceSpec`): under the sweep's root when DIR is a run of a
+(:class:`~experiments.runs.ReferenceSpec`): under the sweep's root when DIR is a run of a
 ``compare`` / ``reproduce`` output (shared with the table), else under ``DIR/references/``.
 """
 
@@ -15,9 +15,7 @@ from typing import Any
 import numpy as np
 
 from env.references import OPTIMIZER_TIME_LIMIT_S
-from sb3_hcmix.algorithms import DISPLAY_NAMES, load_model
-from sb3_hcmix.evaluation import evaluate_deployment_policy, mean_confidence_interval
-from sb3_hcmix.experiments.runs import (
+from experiments.runs import (
     EvalSettings,
     ReferenceSettings,
     ReferenceSpec,
@@ -29,7 +27,9 @@ from sb3_hcmix.experiments.runs import (
     read_json,
     write_json_atomic,
 )
-from sb3_hcmix.experiments.tables import fmt
+from experiments.tables import fmt
+from sb3_hcmix.algorithms import DISPLAY_NAMES, load_model
+from sb3_hcmix.evaluation import evaluate_deployment_policy, mean_confidence_interval
 
 _ROWS = (
     ("deployment_ee_mbit_per_j", "Deployment EE (hover, final layout)", "Mbit/J", "{:.3f}"),
@@ -123,7 +123,7 @@ def evaluate_run_dir(
 
 def print_evaluation(doc: dict[str, Any], file: Any = None) -> None:
     """Console table of :func:`evaluate_run_dir`."""
-    from sb3_hcmix.experiments.tables import plain_table
+    from experiments.tables import plain_table
 
     file = file or sys.stdout
     s = summary = doc["summary"]

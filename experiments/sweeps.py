@@ -42,8 +42,7 @@ from pathlib import Path
 from typing import Any
 
 from env import AeBSConfig
-from sb3_hcmix.algorithms import ALGOS, PAPER_ALGOS, check_algo, preset_hyperparams
-from sb3_hcmix.experiments.runs import (
+from experiments.runs import (
     EvalSettings,
     Job,
     ReferenceSettings,
@@ -58,6 +57,7 @@ from sb3_hcmix.experiments.runs import (
     load_result,
     pid_alive,
 )
+from sb3_hcmix.algorithms import ALGOS, PAPER_ALGOS, check_algo, preset_hyperparams
 
 
 # ============================================================================================== presets

@@ -3,7 +3,7 @@
 Outputs under ``out`` (default ``results/compare-<preset>``):
 
 - ``runs/<setting>/<algo>-<hash>/seed<S>/``: one directory per run (model, metrics, config; see
-  :mod:`sb3_hcmix.experiments.runs`), ``references/<setting>/<hash>.json``: the reference layouts;
+  :mod:`experiments.runs`), ``references/<setting>/<hash>.json``: the reference layouts;
 - ``compare.csv`` / ``compare.json``: the table (per algorithm: mean and 95 % CI of deployment EE, episode EE,
   capacity, energy, fraction of the optimized layout, normalised score, training time; then the references);
 - ``learning_curves.png``, ``deployment_ee.png`` (bars with the references as lines), ``deployment_maps.png``.
@@ -21,16 +21,15 @@ from pathlib import Path
 from typing import Any
 
 from env import AeBSConfig
-from sb3_hcmix.algorithms import merge_hyperparams
-from sb3_hcmix.experiments import plots, tables
-from sb3_hcmix.experiments.runs import (
+from experiments import plots, tables
+from experiments.runs import (
     EvalSettings,
     ReferenceSettings,
     claim_output_dir,
     optimizer_safety_net_note,
     write_json_atomic,
 )
-from sb3_hcmix.experiments.sweeps import (
+from experiments.sweeps import (
     Preset,
     QueueReport,
     Sweep,
@@ -40,6 +39,7 @@ from sb3_hcmix.experiments.sweeps import (
     run_jobs,
     study_name_for,
 )
+from sb3_hcmix.algorithms import merge_hyperparams
 
 
 @dataclass
