@@ -3,6 +3,7 @@
     python benchmarks/learning_diagnostics.py --algo hcmix --seeds 0 1 2 3 4 --timesteps 20000 --out diag/hcmix.jsonl
     python benchmarks/learning_diagnostics.py --algo qmix --set gamma=0.95 --env-set obs_mode=paper --out diag/q.jsonl
     python benchmarks/learning_diagnostics.py --summarize diag/*.jsonl
+    python benchmarks/learning_diagnostics.py --summarize diag/long.jsonl --curve --optimized-ee 8.88 --plot curves.png
 
 Every ``--eval-every`` steps each run records, on one replay minibatch: the scale of Q_tot and of its TD target, the
 per-agent values Q_i, the mixer's slopes dQ_tot/dQ_i (what scales each actor's gradient) and the fraction of agents
@@ -19,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import multiprocessing as mp
 import sys
 import time
@@ -34,6 +36,7 @@ from sb3_hcmix import HCMIXDDPG
 from sb3_hcmix.algorithms import MIXER_OF
 from sb3_hcmix.evaluation import (
     evaluate_deployment_policy,
+    iqm_bootstrap_interval,
     mean_confidence_interval,
     reference_scores,
     score_deployment,
@@ -93,7 +96,7 @@ def critic_diagnostics(model: HCMIXDDPG, batch_size: int = 256) -> dict[str, flo
     return {
         "q_tot_mean": float(q_tot.detach().mean()),
         "target_mean": float(target.mean()),
-        "td_loss": float(loss),
+        "td_loss": float(loss.detach()),
         "agent_q_mean": float(agent_qs.mean()),
         "agent_q_std": float(agent_qs.std()),
         "slope_mean": float(slopes.mean()),
@@ -168,14 +171,25 @@ def time_to_quality(group: list[dict], threshold: float) -> tuple[list[float], l
     return steps, walls, len(seeds)
 
 
-def summarize(paths: list[Path], thresholds: tuple[float, ...] = (0.5, 1.0)) -> None:
-    rows = [json.loads(line) for p in paths for line in p.read_text().splitlines() if line.strip()]
+def _iqm(values: list[float]) -> str:
+    s = iqm_bootstrap_interval(values)
+    return f"{s.iqm:.2f} [{s.low:.2f}, {s.high:.2f}]"
+
+
+def _read(paths: list[Path]) -> list[dict]:
+    return [json.loads(line) for p in paths for line in p.read_text().splitlines() if line.strip()]
+
+
+def summarize(paths: list[Path], thresholds: tuple[float, ...] = (0.5, 1.0), optimized_ee: float | None = None) -> None:
+    """The last-checkpoint table; with ``optimized_ee`` (Mbit/J on the same evaluation episodes) a fraction column."""
+    rows = _read(paths)
     by_label: dict[str, list[dict]] = {}
     for r in rows:
         by_label.setdefault(r["label"], []).append(r)
-    print("| run | seeds | last step | normalized score | deployment EE (Mbit/J) | best checkpoint score | "
+    print("| run | seeds | last step | normalized score | IQM [95% bootstrap] | deployment EE (Mbit/J) | "
+          + ("fraction of optimized | " if optimized_ee else "") + "best checkpoint score | "
           + " | ".join(f"steps to {t} (reached) | wall s to {t}" for t in thresholds) + " |")
-    print("|" + "---|" * (6 + 2 * len(thresholds)))
+    print("|" + "---|" * (7 + bool(optimized_ee) + 2 * len(thresholds)))
     for label, group in by_label.items():
         seeds = sorted({r["seed"] for r in group})
         last = [max((r for r in group if r["seed"] == s), key=lambda r: r["step"]) for s in seeds]
@@ -184,8 +198,11 @@ def summarize(paths: list[Path], thresholds: tuple[float, ...] = (0.5, 1.0)) -> 
         for t in thresholds:
             steps, walls, n = time_to_quality(group, t)
             cells += [f"{_ci(steps, '{:.0f}')} ({len(steps)}/{n})", _ci(walls, "{:.0f}")]
+        ee = [r["deployment_ee"] for r in last]
+        fraction = f"{_ci([e / optimized_ee for e in ee])} | " if optimized_ee else ""
         print(f"| {label} | {len(seeds)} | {last[0]['step']} | {_ci([r['normalized_score'] for r in last])} | "
-              f"{_ci([r['deployment_ee'] for r in last])} | {_ci(best)} | " + " | ".join(cells) + " |")
+              f"{_iqm([r['normalized_score'] for r in last])} | {_ci(ee)} | {fraction}{_ci(best)} | "
+              + " | ".join(cells) + " |")
     print()
     keys = ("q_tot_mean", "agent_q_mean", "slope_max", "dead_slope_frac", "hgcn_dead_column_frac", "critic_grad_norm",
             "td_loss", "action_abs_mean", "action_saturated_frac")
@@ -202,38 +219,61 @@ def summarize(paths: list[Path], thresholds: tuple[float, ...] = (0.5, 1.0)) -> 
         print(f"| {label} | " + " | ".join(cells) + " |")
 
 
-def plot_curves(paths: list[Path], out: Path) -> None:
-    """Normalized score against environment steps and against wall seconds, mean and 95% band over seeds."""
+
+def curve_table(paths: list[Path], optimized_ee: float | None = None) -> None:
+    """Per checkpoint and run: normalized score (mean, 95% t-interval; IQM, bootstrap), deployment EE, wall time."""
+    rows = _read(paths)
+    print("| run | step | seeds | normalized score | IQM [95% bootstrap] | deployment EE (Mbit/J) | "
+          + ("fraction of optimized | " if optimized_ee else "") + "wall s |")
+    print("|" + "---|" * (7 + bool(optimized_ee)))
+    for label in dict.fromkeys(r["label"] for r in rows):
+        group = [r for r in rows if r["label"] == label]
+        for step in sorted({r["step"] for r in group}):
+            at = [r for r in group if r["step"] == step]
+            scores, ee = [r["normalized_score"] for r in at], [r["deployment_ee"] for r in at]
+            fraction = f"{_ci([e / optimized_ee for e in ee])} | " if optimized_ee else ""
+            print(f"| {label} | {step} | {len(at)} | {_ci(scores)} | {_iqm(scores)} | {_ci(ee)} | {fraction}"
+                  f"{_ci([r['wall_s'] for r in at], '{:.0f}')} |")
+
+
+def plot_curves(paths: list[Path], out: Path, optimized_ee: float | None = None) -> None:
+    """Normalized score (and, with ``optimized_ee``, the fraction of the optimized EE) against environment steps and
+    against wall seconds: mean and 95% t-band over seeds."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    rows = [json.loads(line) for p in paths for line in p.read_text().splitlines() if line.strip()]
-    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
+    rows = _read(paths)
+    metrics = [("normalized score", lambda r: r["normalized_score"])]
+    if optimized_ee:
+        metrics.append(("fraction of the optimized EE", lambda r: r["deployment_ee"] / optimized_ee))
+    fig, axes = plt.subplots(len(metrics), 2, figsize=(10, 3.8 * len(metrics)), squeeze=False)
     for label in dict.fromkeys(r["label"] for r in rows):
         group = [r for r in rows if r["label"] == label]
         steps = sorted({r["step"] for r in group})
-        stats = [mean_confidence_interval([r["normalized_score"] for r in group if r["step"] == st]) for st in steps]
         walls = [np.mean([r["wall_s"] for r in group if r["step"] == st]) for st in steps]
-        mean = np.array([s.mean for s in stats])
-        half = np.nan_to_num(np.array([s.half_width for s in stats]))
-        n = max(s.n for s in stats)
-        for ax, x in zip(axes, (steps, walls)):
-            ax.plot(x, mean, marker="o", markersize=3, label=f"{label} (n={n})")
-            ax.fill_between(x, mean - half, mean + half, alpha=0.15)
-    for ax, xlabel in zip(axes, ("environment steps", "wall seconds (mean over seeds)")):
-        ax.axhline(0.0, color="black", linestyle=":", linewidth=1, label="random layout")
-        ax.axhline(1.0, color="black", linestyle="--", linewidth=1, label="k-means layout")
-        ax.set_xlabel(xlabel)
-        ax.set_ylabel("normalized score")
-        ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=7)
+        for row, (_, value) in enumerate(metrics):
+            stats = [mean_confidence_interval([value(r) for r in group if r["step"] == st]) for st in steps]
+            mean = np.array([s.mean for s in stats])
+            half = np.nan_to_num(np.array([s.half_width for s in stats]))
+            n = max(s.n for s in stats)
+            for ax, x in zip(axes[row], (steps, walls)):
+                ax.plot(x, mean, marker="o", markersize=3, label=f"{label} (n={n})")
+                ax.fill_between(x, mean - half, mean + half, alpha=0.15)
+    for row, (ylabel, _) in enumerate(metrics):
+        for ax, xlabel in zip(axes[row], ("environment steps", "wall seconds (mean over seeds)")):
+            if row == 0:
+                ax.axhline(0.0, color="black", linestyle=":", linewidth=1, label="random layout")
+                ax.axhline(1.0, color="black", linestyle="--", linewidth=1, label="k-means layout")
+            ax.set_xlabel(xlabel)
+            ax.set_ylabel(ylabel)
+            ax.grid(alpha=0.3)
+    axes[0][0].legend(fontsize=7)
     fig.tight_layout()
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=110)
     print(f"wrote {out}")
-
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
@@ -250,11 +290,20 @@ def main() -> None:
     parser.add_argument("--out", type=Path, help="JSON-lines file to append the checkpoints to")
     parser.add_argument("--summarize", type=Path, nargs="*", help="print the summary table of these files and exit")
     parser.add_argument("--plot", type=Path, help="with --summarize: also write the learning curves to this PNG")
+    parser.add_argument("--curve", action="store_true", help="with --summarize: also print every checkpoint's row")
+    parser.add_argument("--optimized-ee", type=float, default=None, metavar="MBIT_PER_J",
+                        help="with --summarize: the optimized layout's mean EE on the same evaluation episodes, for a "
+                             "fraction-of-optimized column (docs/RESULTS.md says how it was computed)")
     args = parser.parse_args()
+    if args.optimized_ee is not None and not (math.isfinite(args.optimized_ee) and args.optimized_ee > 0):
+        parser.error(f"--optimized-ee must be a positive number of Mbit/J, got {args.optimized_ee!r}")
     if args.summarize:
-        summarize(args.summarize)
+        summarize(args.summarize, optimized_ee=args.optimized_ee)
+        if args.curve:
+            print()
+            curve_table(args.summarize, optimized_ee=args.optimized_ee)
         if args.plot:
-            plot_curves(args.summarize, args.plot)
+            plot_curves(args.summarize, args.plot, optimized_ee=args.optimized_ee)
         return
     hyper, env_set = parse_assignments(args.set), parse_assignments(args.env_set)
     label = args.label or " ".join([args.algo, *args.set, *args.env_set])

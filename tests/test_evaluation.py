@@ -23,6 +23,7 @@ from sb3_hcmix.evaluation import (
     evaluate_deployment_policy,
     fly_to_layout_policy,
     hover_policy,
+    iqm_bootstrap_interval,
     mean_confidence_interval,
     normalized_score,
     reference_scores,
@@ -62,6 +63,27 @@ def test_confidence_interval_on_known_numbers():
     with pytest.raises(ValueError):
         mean_confidence_interval([1.0, 2.0], confidence=1.0)
 
+
+
+def test_iqm_is_the_mean_of_the_middle_half_and_ignores_one_collapsed_seed():
+    # 8 values: trim_mean(0.25) drops the 2 lowest and the 2 highest and averages the middle 4
+    s = iqm_bootstrap_interval([-50.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 100.0])
+    assert s.iqm == pytest.approx((2.0 + 3.0 + 4.0 + 5.0) / 4) and s.n == 8
+    five = iqm_bootstrap_interval([0.9, 1.0, 1.1, 1.2, -3.0])  # one collapsed seed of five
+    assert five.iqm == pytest.approx((0.9 + 1.0 + 1.1) / 3)
+    assert mean_confidence_interval([0.9, 1.0, 1.1, 1.2, -3.0]).mean < 0.3 < five.iqm
+    assert five.low <= five.iqm <= five.high and five.low >= -3.0 and five.high <= 1.2
+    assert iqm_bootstrap_interval([1.2, -3.0, 1.1, 0.9, 1.0]) == five  # seeded, and the order does not matter
+    narrow = iqm_bootstrap_interval([0.9, 1.0, 1.1, 1.2, -3.0], confidence=0.5)
+    assert five.low <= narrow.low <= narrow.high <= five.high
+    assert iqm_bootstrap_interval([2.5]) == type(five)(2.5, 2.5, 2.5, 1, 0.95)
+    for bad, match in (([], "at least one"), ([1.0, float("nan")], "finite")):
+        with pytest.raises(ValueError, match=match):
+            iqm_bootstrap_interval(bad)
+    with pytest.raises(ValueError, match="confidence"):
+        iqm_bootstrap_interval([1.0, 2.0], confidence=0.0)
+    with pytest.raises(ValueError, match="n_resamples"):
+        iqm_bootstrap_interval([1.0, 2.0], n_resamples=10)
 
 # ============================================================================================== episodes
 def test_hover_policy_deployment_ee_is_initial_layout_ee():
