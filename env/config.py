@@ -28,6 +28,11 @@ ETA_MODES = ("corrected", "literal")
 #: What an agent observes: "paper" = docs/MODEL.md §6 exactly (positions only); "local" = what an AeBS senses itself
 #: (UE counts around it, its own load and rate share, its neighbours as relative offsets; docs/DESIGN.md).
 OBS_MODES = ("paper", "local")
+#: How UE layouts are drawn (docs/DESIGN.md "UE layouts"): "uniform" = i.i.d. on the square (docs/MODEL.md §2.4);
+#: "hotspots" = a Gaussian mixture, ``hotspot_fraction`` of the UEs around ``n_hotspots`` uniform centres.
+UE_DISTRIBUTIONS = ("uniform", "hotspots")
+#: Most hotspots of a "hotspots" layout.
+MAX_HOTSPOTS = 1_000
 #: Side of the global state's UE histogram (a UE_HISTOGRAM_BINS x UE_HISTOGRAM_BINS grid over the area).
 UE_HISTOGRAM_BINS = 10
 #: [low, high] of numeric fields (None: no bound beyond the sign check). Beyond them the model leaves float64
@@ -99,6 +104,10 @@ class AeBSConfig:
     # --- UE layout [D]
     ue_seed: int = 0
     resample_ues: bool = False
+    ue_distribution: str = "uniform"  #: "uniform" or "hotspots" (UE_DISTRIBUTIONS)
+    n_hotspots: int = 3  #: "hotspots": number of Gaussian clusters, in [1, MAX_HOTSPOTS]
+    hotspot_spread_m: float = 100.0  #: "hotspots": per-axis standard deviation of a cluster, in (0, area_m]
+    hotspot_fraction: float = 0.8  #: "hotspots": share of the UEs in clusters (the rest uniform), in [0, 1]
     # --- reward shaping [D]
     collision_penalty: float = 1.0
     boundary_penalty: float = 0.0
@@ -115,7 +124,8 @@ class AeBSConfig:
         self._check_choice("pc_mode", PC_MODES)
         self._check_choice("eta_mode", ETA_MODES)
         self._check_choice("obs_mode", OBS_MODES)
-        for name in ("n_aebs", "n_ues", "n_beams", "max_steps", "sensing_sectors", "sensing_rings"):
+        self._check_choice("ue_distribution", UE_DISTRIBUTIONS)
+        for name in ("n_aebs", "n_ues", "n_beams", "max_steps", "sensing_sectors", "sensing_rings", "n_hotspots"):
             self._check_int(name, minimum=1)
         self._check_int("ue_seed", minimum=0)
         for name in ("resample_ues", "idle_aebs_transmit", "obs_visibility_bits"):
@@ -125,13 +135,13 @@ class AeBSConfig:
             "tx_power_mean_w", "tx_power_min_w", "altitude_m", "area_m", "max_step_m", "obs_range_m", "dt_s",
             "carrier_freq_hz", "bandwidth_hz", "speed_of_light_mps", "blade_profile_power_w", "induced_power_w",
             "tip_speed_mps", "mean_induced_speed_mps", "air_density_kg_m3", "rotor_solidity", "rotor_disc_area_m2",
-            "sensing_range_m",
+            "sensing_range_m", "hotspot_spread_m",
         )
         for name in positive:
             self._check_float(name, minimum=0.0, strict=True)
         non_negative = (
             "tx_power_std_w", "ue_height_m", "min_separation_m", "fuselage_drag_ratio",
-            "collision_penalty", "boundary_penalty", "noise_figure_db",
+            "collision_penalty", "boundary_penalty", "noise_figure_db", "hotspot_fraction",
         )
         for name in non_negative:
             self._check_float(name, minimum=0.0)
@@ -151,6 +161,15 @@ class AeBSConfig:
             if (low is not None and value < low) or (high is not None and value > high):
                 allowed = f"<= {high:g}" if low is None else f"in [{low:g}, {high:g}]"
                 raise ValueError(f"{name} must be {allowed}, got {value!r}")
+        # The hotspot fields' own ranges hold whatever the distribution (a config never carries a value that fails
+        # the moment ue_distribution becomes "hotspots"); the spread's bound by the area only with hotspots, so a
+        # small area with uniform UEs needs no hotspot field set.
+        if self.n_hotspots > MAX_HOTSPOTS:
+            raise ValueError(f"n_hotspots must be in [1, {MAX_HOTSPOTS}], got {self.n_hotspots!r}")
+        if self.ue_distribution == "hotspots" and self.hotspot_spread_m > self.area_m:
+            raise ValueError(f"hotspot_spread_m must be in (0, area_m={self.area_m}] m, got {self.hotspot_spread_m!r}")
+        if self.hotspot_fraction > 1.0:
+            raise ValueError(f"hotspot_fraction must be in [0, 1], got {self.hotspot_fraction!r}")
         if self.n_aebs * self.n_ues > MAX_AEBS_X_UES:
             raise ValueError(f"n_aebs * n_ues must be <= {MAX_AEBS_X_UES:,}, got {self.n_aebs} * {self.n_ues}")
         if not 0.0 <= self.pilot_ratio < 1.0:

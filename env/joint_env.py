@@ -11,7 +11,7 @@ from gymnasium import spaces
 from env.config import AeBSConfig
 from env.parallel_env import RENDER_MODES, check_render_mode
 from env.rendering import DeploymentRenderer
-from env.simulator import AeBSSimulator, validate_actions
+from env.simulator import AeBSSimulator, reset_ue_layout, validate_actions
 
 
 class MultiAeBSJointEnv(gym.Env):
@@ -23,7 +23,9 @@ class MultiAeBSJointEnv(gym.Env):
     Action: ``[a_0x, a_0y, a_1x, …]`` in [-1, 1]^(2M); finite values outside are clipped, NaN/inf raise ``ValueError``.
     Reward: the shared team reward. ``info`` carries the same keys as the parallel env's per-agent infos.
     Episodes are truncated after ``max_steps`` and never terminate; stepping a finished episode raises
-    ``RuntimeError`` (call ``reset()``).
+    ``RuntimeError`` (call ``reset()``). ``reset(options={"ue_xy": array})`` deploys over a given (n_ues, 2) UE
+    layout in m for that episode (shape, finiteness and the area are checked: ``ValueError``); the initial positions
+    and powers of a seed are the same with or without it.
 
     Args:
         config: scenario parameters (default: :class:`AeBSConfig` defaults).
@@ -76,8 +78,9 @@ class MultiAeBSJointEnv(gym.Env):
         return self.sim.joint_observation()
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        ue_xy = reset_ue_layout(self.config, options)  # checked before anything changes
         super().reset(seed=seed)
-        self.sim.reset(self.np_random)
+        self.sim.reset(self.np_random, ue_xy)
         if self._renderer is not None:
             self._renderer.reset()
         if self.render_mode == "human":

@@ -11,7 +11,7 @@ from pettingzoo import ParallelEnv
 
 from env.config import AeBSConfig
 from env.rendering import DeploymentRenderer
-from env.simulator import AeBSSimulator, validate_actions
+from env.simulator import AeBSSimulator, reset_ue_layout, validate_actions
 
 RENDER_MODES = ("human", "rgb_array")
 
@@ -29,7 +29,8 @@ class MultiAeBSParallelEnv(ParallelEnv):
     other AeBS within ``obs_range_m`` in ascending index order, (0, 0) when out of range; action in [-1, 1]^2
     scaled to (Δx, Δy) = max_step_m · a (finite values outside [-1, 1] are clipped; NaN/inf raise ``ValueError``).
     All agents get the same reward: EE in Mbit/J minus the collision (and optional boundary) penalty.
-    Episodes are truncated after ``max_steps`` and never terminate.
+    Episodes are truncated after ``max_steps`` and never terminate. ``reset(options={"ue_xy": array})`` deploys
+    over a given (n_ues, 2) UE layout in m for that episode (checked: ``ValueError``), as in the joint env.
 
     Args:
         config: scenario parameters (default: :class:`AeBSConfig` defaults).
@@ -78,9 +79,10 @@ class MultiAeBSParallelEnv(ParallelEnv):
 
     # ------------------------------------------------------------------ API
     def reset(self, seed: int | None = None, options: dict[str, Any] | None = None):
+        ue_xy = reset_ue_layout(self.config, options)  # checked before anything changes
         if seed is not None:
             self._np_random, self._np_random_seed = seeding.np_random(seed)
-        self.sim.reset(self._np_random)
+        self.sim.reset(self._np_random, ue_xy)
         self.agents = list(self.possible_agents)
         if self._renderer is not None:
             self._renderer.reset()

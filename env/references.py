@@ -106,7 +106,9 @@ def _check_positive_int(name: str, value: object) -> int:
 
 # ============================================================================================== sampling (env rules)
 def sample_ues(config: AeBSConfig, rng: RngLike) -> np.ndarray:
-    """UE positions i.i.d. uniform on [0, area_m]^2 (docs/MODEL.md §2.4), shape (n_ues, 2) in m.
+    """UE positions by ``config.ue_distribution`` (uniform on [0, area_m]^2, docs/MODEL.md §2.4, or the hotspot
+    mixture of :func:`env.sampling.sample_hotspot_ues`), shape (n_ues, 2) in m. Every reference below takes any
+    (U, 2) layout, drawn or measured.
 
     The env draws them from ``np.random.default_rng(config.ue_seed)``; pass that generator to reproduce them.
     """

@@ -13,7 +13,13 @@ import numpy as np
 
 from env import physics
 from env.config import UE_HISTOGRAM_BINS, AeBSConfig
-from env.sampling import pairwise_distance_m, sample_separated_positions, sample_tx_power, sample_ues
+from env.sampling import (
+    check_ue_layout,
+    pairwise_distance_m,
+    sample_separated_positions,
+    sample_tx_power,
+    sample_ues,
+)
 
 
 @dataclass(frozen=True)
@@ -60,7 +66,10 @@ class AeBSSimulator:
             self._ues_per_share = config.n_ues / m  # counts are relative to an equal share of the UEs
             self._rows = np.arange(m)[:, None]
             self._cell_base = self._rows * config.sensing_rings  # first ring cell of each AeBS
-        self.ue_xy = sample_ues(config, np.random.default_rng(config.ue_seed))
+        #: the layout of config.ue_seed, what an episode without resampling or a given layout deploys over
+        self._fixed_ue_xy = sample_ues(config, np.random.default_rng(config.ue_seed))
+        self._fixed_ue_xy.setflags(write=False)
+        self.ue_xy = self._fixed_ue_xy
         self._ue_histogram = self._histogram(self.ue_xy)
         self.aebs_xy = np.zeros((m, 2))
         self.tx_power_w = np.full(m, config.tx_power_mean_w)
@@ -69,12 +78,20 @@ class AeBSSimulator:
         self._dist_m = np.zeros((m, m))
 
     # ------------------------------------------------------------------ episode
-    def reset(self, rng: np.random.Generator) -> physics.DeploymentMetrics:
-        """Start an episode: separated uniform positions, fresh transmit powers (and UEs if resampled)."""
+    def reset(self, rng: np.random.Generator, ue_xy: np.ndarray | None = None) -> physics.DeploymentMetrics:
+        """Start an episode: separated uniform positions, fresh transmit powers and the UE layout: ``ue_xy``
+        (already checked by :func:`env.sampling.check_ue_layout`) if given, else a fresh draw if ``resample_ues``,
+        else the fixed layout of ``ue_seed``.
+
+        A given layout does not change what ``rng`` draws: with ``resample_ues`` the layout it replaces is still
+        drawn (and dropped), so the initial positions and powers of a seed are the same with or without it.
+        """
         cfg = self.config
-        if cfg.resample_ues:
-            self.ue_xy = sample_ues(cfg, rng)
-            self._ue_histogram = self._histogram(self.ue_xy)
+        drawn = sample_ues(cfg, rng) if cfg.resample_ues else None
+        layout = ue_xy if ue_xy is not None else drawn if drawn is not None else self._fixed_ue_xy
+        if layout is not self.ue_xy:
+            self.ue_xy = layout
+            self._ue_histogram = self._histogram(layout)
         self.aebs_xy = sample_separated_positions(cfg, rng)
         self.tx_power_w = sample_tx_power(cfg, rng)
         self.t = 0
@@ -240,6 +257,23 @@ class AeBSSimulator:
         edges = np.linspace(0.0, self.config.area_m, UE_HISTOGRAM_BINS + 1)
         hist, _, _ = np.histogram2d(ue_xy[:, 0], ue_xy[:, 1], bins=(edges, edges))
         return (hist / self.config.n_ues).ravel()
+
+
+
+
+def reset_ue_layout(config: AeBSConfig, options: object) -> np.ndarray | None:
+    """The UE layout asked for by ``reset(options=...)`` (checked, a copy), or None to use the config's rule.
+
+    ``options`` is None or a dict; ``{"ue_xy": array}`` deploys over that (n_ues, 2) layout in m for this episode.
+    Other keys are ignored, as Gymnasium and PettingZoo envs do (PettingZoo's ``parallel_api_test`` resets with
+    options of its own).
+    """
+    if options is None:
+        return None
+    if not isinstance(options, dict):
+        raise TypeError(f"options must be a dict or None, got {type(options).__name__}")
+    ue_xy = options.get("ue_xy")
+    return None if ue_xy is None else check_ue_layout(config, ue_xy, name='options["ue_xy"]')
 
 
 def validate_actions(actions: object, n_aebs: int, name: str = "actions") -> np.ndarray:

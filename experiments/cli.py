@@ -26,7 +26,7 @@ from pathlib import Path
 from typing import Any
 
 from env import SCENARIOS, AeBSConfig
-from env.config import ETA_MODES, OBS_MODES, PC_MODES
+from env.config import ETA_MODES, OBS_MODES, PC_MODES, UE_DISTRIBUTIONS
 from env.references import OPTIMIZER_TIME_LIMIT_S
 from sb3_hcmix.algorithms import ALGOS, CENTRALIZED_ALGOS, DISPLAY_NAMES, PAPER_ALGOS
 from sb3_hcmix.argtypes import non_negative_int, positive_float, positive_int
@@ -44,6 +44,7 @@ CONFIG_OPTIONS: tuple[tuple[str, type, str], ...] = (
     ("max_steps", int, "steps per episode"),
     ("ue_seed", int, "seed of the (fixed) UE layout"),
     ("resample_ues", bool, "draw a new UE layout every episode"),
+    ("ue_distribution", str, f"how UE layouts are drawn ({', '.join(UE_DISTRIBUTIONS)}; hotspot fields: --env-set)"),
     ("dt_s", float, "duration of one step, s"),
     ("max_step_m", float, "largest move per axis and step, m"),
     ("min_separation_m", float, "minimum AeBS separation (C4), m"),
