@@ -11,7 +11,23 @@ from gymnasium import spaces
 from env.config import AeBSConfig
 from env.parallel_env import RENDER_MODES, check_render_mode
 from env.rendering import DeploymentRenderer
-from env.simulator import AeBSSimulator, reset_ue_layout, validate_actions
+from env.simulator import AeBSSimulator, agent_observation_bounds, reset_ue_layout, validate_actions
+
+
+def joint_spaces(config: AeBSConfig) -> tuple[spaces.Box, spaces.Box]:
+    """(observation space, action space) of the joint env of ``config`` (also those of each copy of a batched one)."""
+    agent_low, agent_high = agent_observation_bounds(config)
+    # P_m / P_mean in the state is unbounded above.
+    low = np.concatenate([np.tile(agent_low, config.n_aebs), np.zeros(config.state_dim)]).astype(np.float32)
+    high = np.concatenate([np.tile(agent_high, config.n_aebs), np.full(config.state_dim, np.inf)]).astype(np.float32)
+    return (spaces.Box(low, high, dtype=np.float32),
+            spaces.Box(-1.0, 1.0, shape=(2 * config.n_aebs,), dtype=np.float32))
+
+
+def joint_layout(config: AeBSConfig) -> dict[str, int]:
+    """The four sizes of ``sb3_hcmix.JointLayout`` for the joint observation of ``config`` (a fresh dict)."""
+    return {"n_agents": config.n_aebs, "agent_obs_dim": config.agent_obs_dim, "agent_action_dim": 2,
+            "state_dim": config.state_dim}
 
 
 class MultiAeBSJointEnv(gym.Env):
@@ -41,13 +57,7 @@ class MultiAeBSJointEnv(gym.Env):
             raise TypeError(f"config must be an AeBSConfig, got {type(self.config).__name__}")
         self.render_mode = check_render_mode(render_mode)
         self.sim = AeBSSimulator(self.config)
-        cfg = self.config
-        agent_low, agent_high = self.sim.agent_observation_bounds()
-        # P_m / P_mean in the state is unbounded above.
-        low = np.concatenate([np.tile(agent_low, cfg.n_aebs), np.zeros(cfg.state_dim)]).astype(np.float32)
-        high = np.concatenate([np.tile(agent_high, cfg.n_aebs), np.full(cfg.state_dim, np.inf)]).astype(np.float32)
-        self.observation_space = spaces.Box(low, high, dtype=np.float32)
-        self.action_space = spaces.Box(-1.0, 1.0, shape=(2 * cfg.n_aebs,), dtype=np.float32)
+        self.observation_space, self.action_space = joint_spaces(self.config)
         self._renderer: DeploymentRenderer | None = None
 
     @property
@@ -55,9 +65,7 @@ class MultiAeBSJointEnv(gym.Env):
         """How the joint observation and action split (a fresh dict each time: ``n_agents``, ``agent_obs_dim``,
         ``agent_action_dim``, ``state_dim``), read by the factored learners of ``sb3_hcmix``
         (``sb3_hcmix.JointLayout.from_dict(env.joint_layout)`` gives the splitting helpers)."""
-        cfg = self.config
-        return {"n_agents": cfg.n_aebs, "agent_obs_dim": cfg.agent_obs_dim, "agent_action_dim": 2,
-                "state_dim": cfg.state_dim}
+        return joint_layout(self.config)
 
     @property
     def aebs_xy(self) -> np.ndarray:

@@ -7,7 +7,7 @@ observations, the global state and the shared reward.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 
@@ -33,6 +33,198 @@ class StepOutcome:
     clipped_m: float  #: total distance cut off by the area boundary
 
 
+@dataclass(frozen=True)
+class _Tables:
+    """Index arrays and constants of one config, shared by :class:`AeBSSimulator` and :class:`BatchedAeBSSimulator`
+    (every function below broadcasts over leading copy dimensions, so both run the same code)."""
+
+    obs_pos_idx: np.ndarray  #: (M, 2M) "paper": entry (i, 2k + c) is coordinate c of the k-th slot of agent i
+    obs_vis_idx: np.ndarray  #: (M, 2M) flat "i sees j" index of that entry
+    bits_idx: np.ndarray  #: (M, M - 1) flat index of the visibility bits
+    not_diag: np.ndarray  #: (M, M) bool
+    diag_close: int  #: diagonal entries of "distance < d_min" (M unless d_min == 0), subtracted from the count
+    self_inf: np.ndarray  #: (M, M) inf on the diagonal: pushes self last when sorting neighbours ("local")
+    ring_edges_m: np.ndarray  #: (R,) outer radii of the sensing rings
+    aebs_base: np.ndarray  #: (M, 1) AeBS index, to offset each AeBS's cells
+    hover_power_w: float
+
+
+def _tables(config: AeBSConfig) -> _Tables:
+    m = config.n_aebs
+    # Observation slot order per agent: self first, then the others in ascending index (self skipped).
+    others = np.array([[j for j in range(m) if j != i] for i in range(m)], dtype=np.intp).reshape(m, m - 1)
+    order = np.concatenate([np.arange(m)[:, None], others], axis=1)  # (M, M)
+    rows = np.arange(m)[:, None]
+    diag = np.eye(m, dtype=bool)
+    return _Tables(
+        obs_pos_idx=(2 * order[:, :, None] + np.arange(2)).reshape(m, 2 * m),
+        obs_vis_idx=np.repeat(rows * m + order, 2, axis=1),
+        bits_idx=rows * m + others,
+        not_diag=~diag,
+        diag_close=m if config.min_separation_m > 0.0 else 0,
+        self_inf=np.where(diag, np.inf, 0.0),
+        ring_edges_m=np.array(config.sensing_ring_edges_m),
+        aebs_base=rows,
+        hover_power_w=float(physics.propulsion_power(0.0, config)),
+    )
+
+
+def _move(
+    previous: np.ndarray, actions: np.ndarray, cfg: AeBSConfig, tables: _Tables
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Move (..., M, 2) positions by ``actions`` in [-1, 1]: clip to the area, then C4.
+
+    Returns (new positions, their pairwise distances (..., M, M), attempted colliding pairs (...) int, distance cut
+    off by the boundary (...) m, 0 unless ``boundary_penalty``).
+    """
+    target = previous + cfg.max_step_m * actions
+    proposed = np.maximum(target, 0.0)  # clip to the area (C1, C2); two ufuncs are cheaper than np.clip
+    np.minimum(proposed, cfg.area_m, out=proposed)
+    if cfg.boundary_penalty:
+        clipped_m = np.sqrt(((target - proposed) ** 2).sum(axis=-1)).sum(axis=-1)
+    else:
+        clipped_m = np.zeros(previous.shape[:-2])
+
+    dist = pairwise_distance_m(proposed)
+    close = dist < cfg.min_separation_m
+    collisions = (np.count_nonzero(close, axis=(-2, -1)) - tables.diag_close) // 2  # attempted pairs
+    if np.any(collisions):
+        # C4: colliding AeBSs fall back to where they were; repeat, since a fallback can hit a newcomer.
+        # Terminates because the previous configuration was collision-free (and stops if nothing changes,
+        # should a caller have placed the AeBSs too close by hand). Over copies: a copy without offenders, or
+        # whose revert changes nothing, is left as it is, so each copy ends where it would alone.
+        close &= tables.not_diag
+        while True:
+            offenders = close.any(axis=-1)
+            if not offenders.any():
+                break
+            reverted = np.where(offenders[..., None], previous, proposed)
+            if np.array_equal(reverted, proposed):
+                break
+            proposed = reverted
+            dist = pairwise_distance_m(proposed)
+            close = (dist < cfg.min_separation_m) & tables.not_diag
+    return proposed, dist, collisions, clipped_m
+
+
+def _speed_mps(previous: np.ndarray, proposed: np.ndarray, cfg: AeBSConfig) -> np.ndarray:
+    displacement = proposed - previous
+    displacement *= displacement
+    speed_mps = np.sqrt(np.add.reduce(displacement, axis=-1))
+    if cfg.dt_s != 1.0:
+        speed_mps /= cfg.dt_s
+    return speed_mps
+
+
+def _offset_bincount(index: np.ndarray, n_bins: int, weights: np.ndarray | None = None) -> np.ndarray:
+    """``np.bincount`` of the last axis of ``index`` (..., K) into (..., n_bins), all copies in one call."""
+    lead = index.shape[:-1]
+    if not lead:
+        return np.bincount(index, weights=weights, minlength=n_bins)
+    n = int(np.prod(lead))
+    flat = index.reshape(n, -1) + (np.arange(n) * n_bins)[:, None]
+    w = None if weights is None else weights.reshape(n, -1).ravel()
+    return np.bincount(flat.ravel(), weights=w, minlength=n * n_bins).reshape(lead + (n_bins,))
+
+
+def _agent_observations(
+    cfg: AeBSConfig, tables: _Tables, aebs_xy: np.ndarray, ue_xy: np.ndarray, dist_m: np.ndarray,
+    metrics: physics.DeploymentMetrics, pos: np.ndarray,
+) -> np.ndarray:
+    """(..., M, obs_dim) float64 observations; ``pos`` (..., 2M) are the flattened positions / area."""
+    if cfg.obs_mode == "local":
+        return _local_observations(cfg, tables, aebs_xy, ue_xy, dist_m, metrics, pos)
+    lead = aebs_xy.shape[:-2]
+    m = cfg.n_aebs
+    visible = (dist_m <= cfg.obs_range_m).reshape(lead + (m * m,))  # entry i * M + j = "i sees j"
+    obs = np.where(visible[..., tables.obs_vis_idx], pos[..., tables.obs_pos_idx], 0.0)
+    if cfg.obs_visibility_bits:
+        obs = np.concatenate([obs, visible[..., tables.bits_idx]], axis=-1)
+    return obs
+
+
+def _local_observations(
+    cfg: AeBSConfig, tables: _Tables, aebs_xy: np.ndarray, ue_xy: np.ndarray, dist_m: np.ndarray,
+    metrics: physics.DeploymentMetrics, pos: np.ndarray,
+) -> np.ndarray:
+    """The "local" mode (docs/DESIGN.md), per agent i, all from what AeBS i can sense or knows of itself:
+
+    own (x, y) / area; UE counts in sectors x rings within ``sensing_range_m`` (inclusive) divided by N_UE / M;
+    own N_m / (N_UE / M); own served rate / (capacity / M); then the M - 1 other AeBSs sorted by distance
+    (ties by index) as (dx, dy) / obs_range_m and a presence bit, zeros where farther than ``obs_range_m``.
+    """
+    m = cfg.n_aebs
+    lead = aebs_xy.shape[:-2]
+    n_sectors, n_rings = cfg.sensing_sectors, cfg.sensing_rings
+    ues_per_share = cfg.n_ues / m  # counts are relative to an equal share of the UEs
+    rel = ue_xy[..., None, :, :] - aebs_xy[..., :, None, :]  # (..., M, U, 2)
+    dist = np.sqrt(np.einsum("...mud,...mud->...mu", rel, rel))
+    # sector of each UE: [k * 2pi/S, (k+1) * 2pi/S) counter-clockwise from +x; a UE right under the AeBS
+    # (atan2(0, 0) = 0) falls in sector 0 and ring 0
+    angle = np.arctan2(rel[..., 1], rel[..., 0]) % (2.0 * np.pi)
+    sector = np.minimum((angle * (n_sectors / (2.0 * np.pi))).astype(np.intp), n_sectors - 1)
+    ring = np.searchsorted(tables.ring_edges_m, dist, side="left")  # ring k holds (edge_{k-1}, edge_k]
+    n_cells = n_rings * n_sectors
+    # UEs beyond sensing_range_m (ring == n_rings) go to one spill bin per AeBS, dropped below
+    per_aebs = n_cells + 1
+    cell = np.where(ring < n_rings, ring * n_sectors + sector, n_cells) + tables.aebs_base * per_aebs
+    counts = _offset_bincount(cell.reshape(lead + (-1,)), m * per_aebs).reshape(lead + (m, per_aebs))[..., :n_cells]
+    load = metrics.ues_per_aebs / ues_per_share
+    capacity = np.asarray(metrics.capacity_bps, dtype=np.float64)
+    rate = _offset_bincount(metrics.association, m, weights=metrics.ue_rate_bps)
+    scale = np.divide(m, capacity, out=np.zeros_like(capacity), where=capacity > 0.0)
+    rate_share = rate * scale[..., None]
+    # neighbours nearest first; the stable sort keeps index order among equal distances
+    order = np.argsort(dist_m + tables.self_inf, axis=-1, kind="stable")[..., : m - 1]  # (..., M, M - 1)
+    near_m = np.take_along_axis(dist_m, order, axis=-1)
+    present = near_m <= cfg.obs_range_m
+    n = int(np.prod(lead))
+    flat_order = order.reshape(n, m, m - 1) + (np.arange(n) * m)[:, None, None]
+    neighbour_xy = aebs_xy.reshape(n * m, 2)[flat_order].reshape(lead + (m, m - 1, 2))
+    offsets = (neighbour_xy - aebs_xy[..., :, None, :]) * (present[..., None] / cfg.obs_range_m)
+    neighbours = np.concatenate([offsets, present[..., None]], axis=-1).reshape(lead + (m, 3 * (m - 1)))
+    return np.concatenate(
+        [pos.reshape(lead + (m, 2)), counts / ues_per_share, load[..., None], rate_share[..., None], neighbours],
+        axis=-1,
+    )
+
+
+def _state_parts(
+    cfg: AeBSConfig, pos: np.ndarray, tx_power_w: np.ndarray, metrics: physics.DeploymentMetrics,
+    ue_histogram: np.ndarray,
+) -> list[np.ndarray]:
+    parts = [pos, tx_power_w / cfg.tx_power_mean_w, metrics.ues_per_aebs / cfg.n_ues]
+    if cfg.resample_ues or cfg.obs_mode == "local":
+        parts.append(ue_histogram)
+    return parts
+
+
+def _histogram(cfg: AeBSConfig, ue_xy: np.ndarray) -> np.ndarray:
+    edges = np.linspace(0.0, cfg.area_m, UE_HISTOGRAM_BINS + 1)
+    hist, _, _ = np.histogram2d(ue_xy[:, 0], ue_xy[:, 1], bins=(edges, edges))
+    return (hist / cfg.n_ues).ravel()
+
+
+def _reward(cfg: AeBSConfig, metrics: physics.DeploymentMetrics, collisions, clipped_m):
+    reward = metrics.energy_efficiency * 1e-6 - cfg.collision_penalty * collisions
+    if cfg.boundary_penalty:
+        reward = reward - cfg.boundary_penalty * clipped_m / 100.0
+    return reward
+
+
+def _fixed_ues(config: AeBSConfig) -> np.ndarray:
+    """The layout of ``config.ue_seed`` (read-only): what an episode deploys over without resampling or a given one."""
+    ue = sample_ues(config, np.random.default_rng(config.ue_seed))
+    ue.setflags(write=False)
+    return ue
+
+
+def _reset_draws(cfg: AeBSConfig, rng: np.random.Generator) -> tuple[np.ndarray | None, np.ndarray, np.ndarray]:
+    """What a reset draws from the episode's stream, in this order: UEs (if resampled), positions, powers."""
+    drawn = sample_ues(cfg, rng) if cfg.resample_ues else None
+    return drawn, sample_separated_positions(cfg, rng), sample_tx_power(cfg, rng)
+
+
 class AeBSSimulator:
     """State and transition of the multi-AeBS deployment Dec-POMDP (docs/MODEL.md §6).
 
@@ -45,32 +237,11 @@ class AeBSSimulator:
             raise TypeError(f"config must be an AeBSConfig, got {type(config).__name__}")
         self.config = config
         m = config.n_aebs
-        # Observation slot order per agent: self first, then the others in ascending index (self skipped).
-        others = np.array([[j for j in range(m) if j != i] for i in range(m)], dtype=np.intp).reshape(m, m - 1)
-        order = np.concatenate([np.arange(m)[:, None], others], axis=1)  # (M, M)
-        rows = np.arange(m)[:, None]
-        # Flat gather indices of the observation (M, 2M): entry (i, 2k + c) is coordinate c of AeBS order[i, k],
-        # shown if (i, order[i, k]) is within range; the visibility bits (M, M - 1) follow the same order.
-        self._obs_pos_idx = (2 * order[:, :, None] + np.arange(2)).reshape(m, 2 * m)
-        self._obs_vis_idx = np.repeat(rows * m + order, 2, axis=1)
-        self._bits_idx = rows * m + others
-        self._diag = np.eye(m, dtype=bool)
-        # Diagonal entries of "distance < d_min" (0 < d_min unless d_min == 0), subtracted from the close count.
-        self._diag_close = m if config.min_separation_m > 0.0 else 0
-        self._hover_power_w = float(physics.propulsion_power(0.0, config))
-        self._local = config.obs_mode == "local"
-        if self._local:
-            # "local" observation: neighbours sorted by distance; self is pushed last by an infinite diagonal
-            self._self_inf = np.where(self._diag, np.inf, 0.0)
-            self._ring_edges_m = np.array(config.sensing_ring_edges_m)
-            self._ues_per_share = config.n_ues / m  # counts are relative to an equal share of the UEs
-            self._rows = np.arange(m)[:, None]
-            self._cell_base = self._rows * config.sensing_rings  # first ring cell of each AeBS
-        #: the layout of config.ue_seed, what an episode without resampling or a given layout deploys over
-        self._fixed_ue_xy = sample_ues(config, np.random.default_rng(config.ue_seed))
-        self._fixed_ue_xy.setflags(write=False)
+        self._tables = _tables(config)
+        self._hover_power_w = self._tables.hover_power_w
+        self._fixed_ue_xy = _fixed_ues(config)
         self.ue_xy = self._fixed_ue_xy
-        self._ue_histogram = self._histogram(self.ue_xy)
+        self._ue_histogram = _histogram(config, self.ue_xy)
         self.aebs_xy = np.zeros((m, 2))
         self.tx_power_w = np.full(m, config.tx_power_mean_w)
         self.t = 0
@@ -87,13 +258,11 @@ class AeBSSimulator:
         drawn (and dropped), so the initial positions and powers of a seed are the same with or without it.
         """
         cfg = self.config
-        drawn = sample_ues(cfg, rng) if cfg.resample_ues else None
+        drawn, self.aebs_xy, self.tx_power_w = _reset_draws(cfg, rng)
         layout = ue_xy if ue_xy is not None else drawn if drawn is not None else self._fixed_ue_xy
         if layout is not self.ue_xy:
             self.ue_xy = layout
-            self._ue_histogram = self._histogram(layout)
-        self.aebs_xy = sample_separated_positions(cfg, rng)
-        self.tx_power_w = sample_tx_power(cfg, rng)
+            self._ue_histogram = _histogram(cfg, layout)
         self.t = 0
         self._dist_m = pairwise_distance_m(self.aebs_xy)
         self.metrics = physics._evaluate(self.aebs_xy, self.ue_xy, self.tx_power_w, cfg, None)
@@ -103,43 +272,15 @@ class AeBSSimulator:
         """Advance one Δt with ``actions`` (M, 2) in [-1, 1] (already validated and clipped by the caller)."""
         cfg = self.config
         previous = self.aebs_xy
-        target = previous + cfg.max_step_m * actions
-        proposed = np.maximum(target, 0.0)  # clip to the area (C1, C2); two ufuncs are cheaper than np.clip
-        np.minimum(proposed, cfg.area_m, out=proposed)
-        clipped_m = float(np.sqrt(((target - proposed) ** 2).sum(axis=-1)).sum()) if cfg.boundary_penalty else 0.0
-
-        dist = pairwise_distance_m(proposed)
-        close = dist < cfg.min_separation_m
-        collisions = (np.count_nonzero(close) - self._diag_close) // 2  # attempted pairs
-        if collisions:
-            # C4: colliding AeBSs fall back to where they were; repeat, since a fallback can hit a newcomer.
-            # Terminates because the previous configuration was collision-free (and stops if nothing changes,
-            # should a caller have placed the AeBSs too close by hand).
-            close &= ~self._diag
-            while True:
-                offenders = close.any(axis=1)
-                if not offenders.any():
-                    break
-                reverted = np.where(offenders[:, None], previous, proposed)
-                if np.array_equal(reverted, proposed):
-                    break
-                proposed = reverted
-                dist = pairwise_distance_m(proposed)
-                close = (dist < cfg.min_separation_m) & ~self._diag
-
-        displacement = proposed - previous
-        displacement *= displacement
-        speed_mps = np.sqrt(np.add.reduce(displacement, axis=-1))
-        if cfg.dt_s != 1.0:
-            speed_mps /= cfg.dt_s
+        proposed, dist, collisions, clipped_m = _move(previous, actions, cfg, self._tables)
+        speed_mps = _speed_mps(previous, proposed, cfg)
         metrics = physics._evaluate(proposed, self.ue_xy, self.tx_power_w, cfg, speed_mps)
         self.aebs_xy = proposed
         self._dist_m = dist
         self.metrics = metrics
         self.t += 1
-        reward = float(metrics.energy_efficiency) * 1e-6 - cfg.collision_penalty * collisions
-        if cfg.boundary_penalty:
-            reward -= cfg.boundary_penalty * clipped_m / 100.0
+        collisions, clipped_m = int(collisions), float(clipped_m)
+        reward = float(_reward(cfg, metrics, collisions, clipped_m))
         return StepOutcome(reward, metrics, collisions, speed_mps, clipped_m)
 
     @property
@@ -154,63 +295,12 @@ class AeBSSimulator:
 
     def _agent_observations(self, pos: np.ndarray) -> np.ndarray:
         """(M, obs_dim) float64 observations from the flattened positions / area ``pos`` (2M,)."""
-        cfg = self.config
-        if self._local:
-            return self._local_observations(pos)
-        visible = (self._dist_m <= cfg.obs_range_m).ravel()  # (M * M,): entry i * M + j = "i sees j"
-        obs = np.where(visible[self._obs_vis_idx], pos[self._obs_pos_idx], 0.0)
-        if cfg.obs_visibility_bits:
-            obs = np.concatenate([obs, visible[self._bits_idx]], axis=1)
-        return obs
-
-    def _local_observations(self, pos: np.ndarray) -> np.ndarray:
-        """The "local" mode (docs/DESIGN.md), per agent i, all from what AeBS i can sense or knows of itself:
-
-        own (x, y) / area; UE counts in sectors x rings within ``sensing_range_m`` (inclusive) divided by N_UE / M;
-        own N_m / (N_UE / M); own served rate / (capacity / M); then the M - 1 other AeBSs sorted by distance
-        (ties by index) as (dx, dy) / obs_range_m and a presence bit, zeros where farther than ``obs_range_m``.
-        """
-        cfg = self.config
-        m = cfg.n_aebs
-        n_sectors, n_rings = cfg.sensing_sectors, cfg.sensing_rings
-        rel = self.ue_xy[None, :, :] - self.aebs_xy[:, None, :]  # (M, U, 2)
-        dist = np.sqrt(np.einsum("mud,mud->mu", rel, rel))
-        # sector of each UE: [k * 2pi/S, (k+1) * 2pi/S) counter-clockwise from +x; a UE right under the AeBS
-        # (atan2(0, 0) = 0) falls in sector 0 and ring 0
-        angle = np.arctan2(rel[..., 1], rel[..., 0]) % (2.0 * np.pi)
-        sector = np.minimum((angle * (n_sectors / (2.0 * np.pi))).astype(np.intp), n_sectors - 1)
-        ring = np.searchsorted(self._ring_edges_m, dist, side="left")  # ring k holds (edge_{k-1}, edge_k]
-        sensed = ring < n_rings  # dist <= sensing_range_m
-        cell = (self._cell_base + ring) * n_sectors + sector
-        counts = np.bincount(cell[sensed], minlength=m * n_rings * n_sectors).reshape(m, n_rings * n_sectors)
-        metrics = self.metrics
-        assert metrics is not None, "call reset() first"
-        load = metrics.ues_per_aebs / self._ues_per_share
-        capacity = float(metrics.capacity_bps)
-        rate = np.bincount(metrics.association, weights=metrics.ue_rate_bps, minlength=m)
-        rate_share = rate * (m / capacity) if capacity > 0.0 else np.zeros(m)
-        # neighbours nearest first; the stable sort keeps index order among equal distances
-        order = np.argsort(self._dist_m + self._self_inf, axis=1, kind="stable")[:, : m - 1]  # (M, M - 1)
-        near_m = self._dist_m[self._rows, order]
-        present = near_m <= cfg.obs_range_m
-        offsets = (self.aebs_xy[order] - self.aebs_xy[:, None, :]) * (present[..., None] / cfg.obs_range_m)
-        neighbours = np.concatenate([offsets, present[..., None]], axis=-1).reshape(m, 3 * (m - 1))
-        return np.concatenate(
-            [pos.reshape(m, 2), counts / self._ues_per_share, load[:, None], rate_share[:, None], neighbours], axis=1
-        )
+        assert self.metrics is not None, "call reset() first"
+        return _agent_observations(self.config, self._tables, self.aebs_xy, self.ue_xy, self._dist_m, self.metrics, pos)
 
     def agent_observation_bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """(low, high) float32 bounds of one agent's observation, for the front ends' observation spaces."""
-        cfg = self.config
-        dim = cfg.agent_obs_dim
-        if not self._local:
-            return np.zeros(dim, dtype=np.float32), np.ones(dim, dtype=np.float32)
-        m = cfg.n_aebs
-        n_cells = cfg.sensing_sectors * cfg.sensing_rings
-        # a count, the load and the rate share are each at most all UEs (all capacity) against an equal share: M
-        low = np.concatenate([np.zeros(2 + n_cells + 2), np.tile([-1.0, -1.0, 0.0], m - 1)])
-        high = np.concatenate([np.ones(2), np.full(n_cells + 2, float(m)), np.ones(3 * (m - 1))])
-        return low.astype(np.float32), high.astype(np.float32)
+        return agent_observation_bounds(self.config)
 
     def state(self) -> np.ndarray:
         """Global state (state_dim,) float32: positions / area, P_m / P_mean, N_m / N_UE (+ UE histogram)."""
@@ -222,16 +312,10 @@ class AeBSSimulator:
         return np.concatenate([self._agent_observations(pos).ravel()] + self._state_parts(pos)).astype(np.float32)
 
     def _state_parts(self, pos: np.ndarray | None = None) -> list[np.ndarray]:
-        cfg = self.config
         assert self.metrics is not None, "call reset() first"
-        parts = [
-            (self.aebs_xy / cfg.area_m).ravel() if pos is None else pos,
-            self.tx_power_w / cfg.tx_power_mean_w,
-            self.metrics.ues_per_aebs / cfg.n_ues,
-        ]
-        if cfg.resample_ues or self._local:
-            parts.append(self._ue_histogram)
-        return parts
+        if pos is None:
+            pos = (self.aebs_xy / self.config.area_m).ravel()
+        return _state_parts(self.config, pos, self.tx_power_w, self.metrics, self._ue_histogram)
 
     def info(self, outcome: StepOutcome | None = None) -> dict[str, float]:
         """The per-step diagnostics of docs/MODEL.md §6/§8 (identical for every agent)."""
@@ -254,11 +338,154 @@ class AeBSSimulator:
         }
 
     def _histogram(self, ue_xy: np.ndarray) -> np.ndarray:
-        edges = np.linspace(0.0, self.config.area_m, UE_HISTOGRAM_BINS + 1)
-        hist, _, _ = np.histogram2d(ue_xy[:, 0], ue_xy[:, 1], bins=(edges, edges))
-        return (hist / self.config.n_ues).ravel()
+        return _histogram(self.config, ue_xy)
 
 
+@dataclass(frozen=True)
+class BatchedStepOutcome:
+    """What one step of :class:`BatchedAeBSSimulator` produced, one entry per copy."""
+
+    reward: np.ndarray  #: (n,) float64
+    collisions: np.ndarray  #: (n,) int, attempted colliding pairs (before reverting)
+    speed_mps: np.ndarray  #: (n, M) realised horizontal speed
+    clipped_m: np.ndarray  #: (n,) distance cut off by the area boundary
+
+
+class BatchedAeBSSimulator:
+    """``n_envs`` independent copies of :class:`AeBSSimulator`, advanced by one vectorized call per step.
+
+    A step moves every copy, resolves C4, evaluates Eqs. (1)–(12) for all copies in one batched
+    :func:`env.physics._evaluate` call and builds all observations at once; nothing loops over copies except a
+    reset (each copy draws from its own generator, in the order :class:`AeBSSimulator` draws) and the info dicts.
+    Copy c driven by generator g_c goes through exactly the states, observations, rewards and infos of an
+    :class:`AeBSSimulator` driven by g_c (tested bit for bit).
+
+    Args:
+        config: the scenario (shared by all copies).
+        n_envs: number of copies (>= 1).
+    """
+
+    def __init__(self, config: AeBSConfig, n_envs: int) -> None:
+        if not isinstance(config, AeBSConfig):
+            raise TypeError(f"config must be an AeBSConfig, got {type(config).__name__}")
+        if isinstance(n_envs, bool) or not isinstance(n_envs, (int, np.integer)) or n_envs < 1:
+            raise ValueError(f"n_envs must be an int >= 1, got {n_envs!r}")
+        self.config = config
+        self.n_envs = n = int(n_envs)
+        m = config.n_aebs
+        self._tables = _tables(config)
+        self._fixed_ue_xy = _fixed_ues(config)
+        fixed_histogram = _histogram(config, self._fixed_ue_xy)
+        self.ue_xy = np.repeat(self._fixed_ue_xy[None], n, axis=0)  #: (n, U, 2) m
+        self._ue_histogram = np.repeat(fixed_histogram[None], n, axis=0)
+        self._fixed_histogram = fixed_histogram
+        self.aebs_xy = np.zeros((n, m, 2))  #: (n, M, 2) m
+        self.tx_power_w = np.full((n, m), config.tx_power_mean_w)  #: (n, M) W
+        self.t = np.zeros(n, dtype=np.int64)  #: (n,) steps taken in the current episode
+        self.metrics: physics.DeploymentMetrics | None = None
+        self._dist_m = np.zeros((n, m, m))
+
+    def reset(
+        self,
+        indices: np.ndarray,
+        rngs: list[np.random.Generator],
+        ue_xys: list[np.ndarray | None] | None = None,
+    ) -> None:
+        """Start a new episode in the copies ``indices``, copy ``indices[k]`` drawing from ``rngs[k]`` (and
+        deploying over ``ue_xys[k]`` when given, checked by :func:`env.sampling.check_ue_layout`), as
+        :meth:`AeBSSimulator.reset` does. The first reset must cover every copy."""
+        cfg = self.config
+        idx = np.asarray(indices, dtype=np.intp).reshape(-1)
+        if self.metrics is None and not np.array_equal(np.sort(idx), np.arange(self.n_envs)):
+            raise RuntimeError("the first reset must reset every copy")
+        given = [None] * idx.size if ue_xys is None else ue_xys
+        for i, rng, ue in zip(idx.tolist(), rngs, given, strict=True):
+            drawn, self.aebs_xy[i], self.tx_power_w[i] = _reset_draws(cfg, rng)
+            layout = ue if ue is not None else drawn
+            if layout is not None:
+                self.ue_xy[i] = layout
+                self._ue_histogram[i] = _histogram(cfg, layout)
+            else:  # the fixed layout (again, after an episode over a given one)
+                self.ue_xy[i] = self._fixed_ue_xy
+                self._ue_histogram[i] = self._fixed_histogram
+        self.t[idx] = 0
+        self._dist_m[idx] = pairwise_distance_m(self.aebs_xy[idx])
+        fresh = physics._evaluate(self.aebs_xy[idx], self.ue_xy[idx], self.tx_power_w[idx], cfg, None)
+        if self.metrics is None or idx.size == self.n_envs:
+            order = np.argsort(idx)
+            self.metrics = physics.DeploymentMetrics(
+                **{f: np.array(np.asarray(getattr(fresh, f))[order]) for f in _METRIC_FIELDS}
+            )
+        else:
+            for f in _METRIC_FIELDS:
+                getattr(self.metrics, f)[idx] = getattr(fresh, f)
+
+    def step(self, actions: np.ndarray) -> BatchedStepOutcome:
+        """Advance every copy one Δt with ``actions`` (n, M, 2) in [-1, 1] (already validated and clipped)."""
+        cfg = self.config
+        previous = self.aebs_xy
+        proposed, dist, collisions, clipped_m = _move(previous, actions, cfg, self._tables)
+        speed_mps = _speed_mps(previous, proposed, cfg)
+        metrics = physics._evaluate(proposed, self.ue_xy, self.tx_power_w, cfg, speed_mps)
+        self.aebs_xy = proposed
+        self._dist_m = dist
+        self.metrics = metrics
+        self.t += 1
+        return BatchedStepOutcome(_reward(cfg, metrics, collisions, clipped_m), collisions, speed_mps, clipped_m)
+
+    @property
+    def truncated(self) -> np.ndarray:
+        """(n,) bool: the copies whose episode reached ``max_steps``."""
+        return self.t >= self.config.max_steps
+
+    def joint_observation(self) -> np.ndarray:
+        """(n, M * obs_dim + state_dim) float32: each copy's :meth:`AeBSSimulator.joint_observation`."""
+        assert self.metrics is not None, "call reset() first"
+        cfg = self.config
+        n = self.n_envs
+        pos = (self.aebs_xy / cfg.area_m).reshape(n, -1)
+        obs = _agent_observations(cfg, self._tables, self.aebs_xy, self.ue_xy, self._dist_m, self.metrics, pos)
+        parts = _state_parts(cfg, pos, self.tx_power_w, self.metrics, self._ue_histogram)
+        return np.concatenate([obs.reshape(n, -1)] + parts, axis=-1).astype(np.float32)
+
+    def infos(self, outcome: BatchedStepOutcome | None = None) -> list[dict[str, float]]:
+        """Each copy's :meth:`AeBSSimulator.info` (the same keys and values)."""
+        m = self.metrics
+        assert m is not None, "call reset() first"
+        cfg = self.config
+        capacity_bps, power_w = m.capacity_bps, m.total_power_w
+        hover_power_w = m.comm_power_w + cfg.n_aebs * self._tables.hover_power_w
+        zeros = np.zeros(self.n_envs)
+        columns = {
+            "capacity_mbps": capacity_bps * 1e-6,
+            "power_w": power_w,
+            "energy_j": power_w * cfg.dt_s,
+            "ee_mbit_per_j": capacity_bps / power_w * 1e-6,
+            "hover_ee_mbit_per_j": capacity_bps / hover_power_w * 1e-6,
+            "comm_power_w": m.comm_power_w,
+            "propulsion_power_w": m.propulsion_power_w,
+            "collisions": np.zeros(self.n_envs, dtype=np.int64) if outcome is None else outcome.collisions,
+            "mean_speed_mps": zeros if outcome is None else outcome.speed_mps.mean(axis=-1),
+            "step": self.t,
+        }
+        keys = list(columns)
+        return [dict(zip(keys, row)) for row in zip(*(np.asarray(v).tolist() for v in columns.values()))]
+
+
+_METRIC_FIELDS = tuple(f.name for f in fields(physics.DeploymentMetrics))
+
+
+def agent_observation_bounds(cfg: AeBSConfig) -> tuple[np.ndarray, np.ndarray]:
+    """(low, high) float32 bounds of one agent's observation, for the observation spaces."""
+    dim = cfg.agent_obs_dim
+    if cfg.obs_mode != "local":
+        return np.zeros(dim, dtype=np.float32), np.ones(dim, dtype=np.float32)
+    m = cfg.n_aebs
+    n_cells = cfg.sensing_sectors * cfg.sensing_rings
+    # a count, the load and the rate share are each at most all UEs (all capacity) against an equal share: M
+    low = np.concatenate([np.zeros(2 + n_cells + 2), np.tile([-1.0, -1.0, 0.0], m - 1)])
+    high = np.concatenate([np.ones(2), np.full(n_cells + 2, float(m)), np.ones(3 * (m - 1))])
+    return low.astype(np.float32), high.astype(np.float32)
 
 
 def reset_ue_layout(config: AeBSConfig, options: object) -> np.ndarray | None:

@@ -1,0 +1,120 @@
+"""The batched VecEnv of the AeBS simulation (issue 9): exactly the transitions of n independent joint envs."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from stable_baselines3.common.vec_env import DummyVecEnv
+
+from env import AeBSConfig, MultiAeBSJointEnv
+from env.sampling import sample_ues
+from sb3_hcmix.aebs_vec_env import AeBSVecEnv
+
+CONFIGS = {
+    "local": AeBSConfig(n_aebs=4, n_ues=30, max_steps=6),
+    "paper+bits+resampled": AeBSConfig(n_aebs=3, n_ues=20, max_steps=5, obs_mode="paper", obs_visibility_bits=True,
+                                       resample_ues=True),
+    "hotspots resampled": AeBSConfig(n_aebs=4, n_ues=40, max_steps=4, ue_distribution="hotspots", resample_ues=True,
+                                     sensing_range_m=400.0),
+    # crowded: collisions (C4 reverts) and boundary clipping happen every few steps
+    "collisions": AeBSConfig(n_aebs=6, n_ues=25, max_steps=7, area_m=600.0, min_separation_m=100.0,
+                             boundary_penalty=0.5, dt_s=2.0, pc_mode="per_bs", idle_aebs_transmit=False),
+}
+
+
+def _assert_same_info(a: dict, b: dict) -> None:
+    assert a.keys() == b.keys()
+    for key in a:
+        if isinstance(a[key], np.ndarray):
+            np.testing.assert_array_equal(a[key], b[key])
+            assert a[key].dtype == b[key].dtype
+        else:
+            assert a[key] == b[key] and type(a[key]) is type(b[key]), (key, a[key], b[key])
+
+
+@pytest.mark.parametrize("name", list(CONFIGS))
+@pytest.mark.parametrize("n_envs", [1, 3])
+def test_same_transitions_as_independent_joint_envs(name, n_envs) -> None:
+    cfg = CONFIGS[name]
+    batched = AeBSVecEnv(cfg, n_envs)
+    dummy = DummyVecEnv([lambda: MultiAeBSJointEnv(cfg) for _ in range(n_envs)])
+    assert batched.observation_space == dummy.observation_space and batched.action_space == dummy.action_space
+    for venv in (batched, dummy):
+        venv.seed(7)
+    obs_b, obs_d = batched.reset(), dummy.reset()
+    np.testing.assert_array_equal(obs_b, obs_d)
+    assert obs_b.dtype == obs_d.dtype == np.float32
+    for a, b in zip(batched.reset_infos, dummy.reset_infos, strict=True):
+        _assert_same_info(a, b)
+    rng = np.random.default_rng(0)
+    collisions = 0
+    for _ in range(3 * cfg.max_steps + 2):  # across auto-resets
+        actions = rng.uniform(-1.3, 1.3, size=(n_envs, 2 * cfg.n_aebs)).astype(np.float32)  # clipped by both
+        out_b, out_d = batched.step(actions), dummy.step(actions)
+        np.testing.assert_array_equal(out_b[0], out_d[0])
+        np.testing.assert_array_equal(out_b[1], out_d[1])
+        assert out_b[1].dtype == out_d[1].dtype
+        np.testing.assert_array_equal(out_b[2], out_d[2])
+        for a, b in zip(out_b[3], out_d[3], strict=True):
+            _assert_same_info(a, b)
+            collisions += a["collisions"]
+        for a, b in zip(batched.reset_infos, dummy.reset_infos, strict=True):
+            _assert_same_info(a, b)
+        np.testing.assert_array_equal(batched.get_attr("aebs_xy"), dummy.get_attr("aebs_xy"))
+        np.testing.assert_array_equal(batched.get_attr("ue_xy"), dummy.get_attr("ue_xy"))
+    if name == "collisions":
+        assert collisions > 0  # the C4 path ran
+
+
+def test_reset_options_and_unseeded_copies_match_the_joint_env() -> None:
+    cfg = CONFIGS["local"]
+    given = sample_ues(cfg.replace(ue_distribution="hotspots"), np.random.default_rng(3))
+    batched = AeBSVecEnv(cfg, 2)
+    dummy = DummyVecEnv([lambda: MultiAeBSJointEnv(cfg) for _ in range(2)])
+    for venv in (batched, dummy):
+        venv.seed(0)
+        venv.set_options([{"ue_xy": given}, {}])
+    np.testing.assert_array_equal(batched.reset(), dummy.reset())
+    np.testing.assert_array_equal(batched.get_attr("ue_xy", 0)[0], given)
+    # the given layout holds for that episode only; the auto-reset goes back to the fixed layout
+    zero = np.zeros((2, 2 * cfg.n_aebs), dtype=np.float32)
+    for _ in range(cfg.max_steps):
+        out_b, out_d = batched.step(zero), dummy.step(zero)
+        np.testing.assert_array_equal(out_b[0], out_d[0])
+    np.testing.assert_array_equal(batched.get_attr("ue_xy", 0)[0], dummy.get_attr("ue_xy", 1)[0])
+    # never seeded: the copies differ from each other (OS entropy), as unseeded joint envs do
+    fresh = AeBSVecEnv(cfg, 2)
+    obs = fresh.reset()
+    assert not np.array_equal(obs[0], obs[1])
+
+
+def test_bad_input_is_refused_clearly() -> None:
+    cfg = CONFIGS["local"]
+    venv = AeBSVecEnv(cfg, 2)
+    with pytest.raises(RuntimeError, match="before reset"):
+        venv.step(np.zeros((2, 8)))
+    venv.seed(0)
+    venv.reset()
+    with pytest.raises(ValueError, match=r"actions must have shape \(2, 8\) \(n_envs, 2 \* n_aebs\), got \(8,\)"):
+        venv.step(np.zeros(8))
+    bad = np.zeros((2, 8))
+    bad[1, 3] = np.nan
+    with pytest.raises(ValueError, match="actions must be finite"):
+        venv.step(bad)
+    with pytest.raises(ValueError, match="complex"):
+        venv.step(np.zeros((2, 8), dtype=complex))
+    venv.set_options({"ue_xy": np.zeros((3, 2))})
+    with pytest.raises(ValueError, match=r'options\["ue_xy"\] must have shape \(30, 2\)'):
+        venv.reset()
+    with pytest.raises(ValueError, match="n_envs must be an int >= 1, got 0"):
+        AeBSVecEnv(cfg, 0)
+    with pytest.raises(TypeError, match="config must be an AeBSConfig"):
+        AeBSVecEnv({"n_aebs": 3}, 1)
+    with pytest.raises(AttributeError, match="no per-copy attribute 'state'"):
+        venv.get_attr("state")
+    with pytest.raises(AttributeError, match="cannot call 'render'"):
+        venv.env_method("render")
+    with pytest.raises(IndexError, match=r"indices \[2\] out of range"):
+        venv.get_attr("aebs_xy", 2)
+    assert venv.get_attr("joint_layout", [0, 1]) == [MultiAeBSJointEnv(cfg).joint_layout] * 2
+    assert venv.env_is_wrapped(object) == [False, False]
