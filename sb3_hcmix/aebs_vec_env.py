@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 from gymnasium.utils import seeding
-from stable_baselines3.common.vec_env import VecEnv
+from stable_baselines3.common.vec_env import VecEnv, VecMonitor
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvObs, VecEnvStepReturn
 
 from env import AeBSConfig
@@ -153,3 +153,13 @@ class AeBSVecEnv(VecEnv):
         if bad:
             raise IndexError(f"indices {bad} out of range for {self.num_envs} copies")
         return out
+
+
+def make_aebs_vec_env(config: AeBSConfig, n_envs: int = 1, seed: int | None = None) -> VecMonitor:
+    """``VecMonitor(AeBSVecEnv(config, n_envs))`` seeded like SB3's ``make_vec_env(..., seed=seed)`` (copy c gets
+    ``seed + c`` at the first reset): the training env of every joint learner in :func:`sb3_hcmix.algorithms.build_model`.
+    """
+    venv = AeBSVecEnv(config, n_envs)
+    if seed is not None:
+        venv.seed(seed)
+    return VecMonitor(venv)

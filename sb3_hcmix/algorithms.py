@@ -19,10 +19,10 @@ from typing import Any
 import numpy as np
 from stable_baselines3 import DDPG, SAC, TD3
 from stable_baselines3.common.base_class import BaseAlgorithm
-from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.noise import NormalActionNoise
 
-from env import AeBSConfig, MultiAeBSJointEnv
+from env import AeBSConfig
+from sb3_hcmix.aebs_vec_env import make_aebs_vec_env
 from sb3_hcmix.presets import get_preset as get_hcmix_preset
 
 #: The paper's four multi-agent algorithms (Figs. 3–7 compare these).
@@ -171,7 +171,8 @@ def build_model(
         # make_iddpg draws independent noise per agent slot from its sigma.
         return make_iddpg(config, n_envs=n_envs, action_noise_sigma=noise_std, **common, **kwargs)
 
-    env = make_vec_env(MultiAeBSJointEnv, n_envs=n_envs, seed=seed, env_kwargs={"config": config})
+    # all copies in one batched simulation: the same transitions as n MultiAeBSJointEnvs (tested), one physics call
+    env = make_aebs_vec_env(config, n_envs=n_envs, seed=seed)
     action_dim = 2 * config.n_aebs
     if algo in MIXER_OF:
         from sb3_hcmix.hcmix import HCMIXDDPG
