@@ -157,17 +157,29 @@ def _local_observations(
     lead = aebs_xy.shape[:-2]
     n_sectors, n_rings = cfg.sensing_sectors, cfg.sensing_rings
     ues_per_share = cfg.n_ues / m  # counts are relative to an equal share of the UEs
-    rel = ue_xy[..., None, :, :] - aebs_xy[..., :, None, :]  # (..., M, U, 2)
-    dist = np.sqrt(np.einsum("...mud,...mud->...mu", rel, rel))
+    # per coordinate: broadcasting over a trailing axis of length 2 is several times slower in numpy
+    dx = np.subtract(ue_xy[..., None, :, 0], aebs_xy[..., :, None, 0])  # (..., M, U)
+    dy = np.subtract(ue_xy[..., None, :, 1], aebs_xy[..., :, None, 1])
+    dist = np.sqrt(dx * dx + dy * dy)
     # sector of each UE: [k * 2pi/S, (k+1) * 2pi/S) counter-clockwise from +x; a UE right under the AeBS
-    # (atan2(0, 0) = 0) falls in sector 0 and ring 0
-    angle = np.arctan2(rel[..., 1], rel[..., 0]) % (2.0 * np.pi)
-    sector = np.minimum((angle * (n_sectors / (2.0 * np.pi))).astype(np.intp), n_sectors - 1)
-    ring = np.searchsorted(tables.ring_edges_m, dist, side="left")  # ring k holds (edge_{k-1}, edge_k]
+    # (atan2(0, 0) = 0) falls in sector 0 and ring 0. Adding 2pi to the negative angles is what `% 2pi` does
+    # there (the same bits), at a fraction of the cost of the float modulo.
+    angle = np.arctan2(dy, dx)
+    np.add(angle, 2.0 * np.pi, out=angle, where=angle < 0.0)
+    angle *= n_sectors / (2.0 * np.pi)
+    sector = np.minimum(angle.astype(np.intp), n_sectors - 1)
+    # ring k holds (edge_{k-1}, edge_k]: the number of edges below the distance (searchsorted's "left" index,
+    # by R comparisons, much cheaper than a search per UE for these few edges; uint8 sums of the bool masks
+    # avoid numpy's slow bool-to-int casting loop)
+    edges = tables.ring_edges_m.tolist()
+    ring = (dist > edges[0]).view(np.uint8)
+    for edge in edges[1:]:
+        ring = ring + (dist > edge).view(np.uint8)
+    # UEs beyond sensing_range_m (ring == n_rings) fall into an extra ring of spill cells, dropped below
     n_cells = n_rings * n_sectors
-    # UEs beyond sensing_range_m (ring == n_rings) go to one spill bin per AeBS, dropped below
-    per_aebs = n_cells + 1
-    cell = np.where(ring < n_rings, ring * n_sectors + sector, n_cells) + tables.aebs_base * per_aebs
+    per_aebs = n_cells + n_sectors
+    cell = tables.aebs_base * per_aebs + sector
+    cell += np.multiply(ring, n_sectors, dtype=np.intp)  # in intp: R * S reaches 1024 at the bounds
     counts = _offset_bincount(cell.reshape(lead + (-1,)), m * per_aebs).reshape(lead + (m, per_aebs))[..., :n_cells]
     load = metrics.ues_per_aebs / ues_per_share
     capacity = np.asarray(metrics.capacity_bps, dtype=np.float64)
@@ -180,7 +192,11 @@ def _local_observations(
     present = near_m <= cfg.obs_range_m
     n = int(np.prod(lead))
     flat_order = order.reshape(n, m, m - 1) + (np.arange(n) * m)[:, None, None]
-    neighbour_xy = aebs_xy.reshape(n * m, 2)[flat_order].reshape(lead + (m, m - 1, 2))
+    flat_xy = aebs_xy.reshape(n * m, 2)
+    # per coordinate: gathering rows of 2 is several times slower than two flat gathers
+    neighbour_xy = np.stack([flat_xy[:, 0][flat_order], flat_xy[:, 1][flat_order]], axis=-1).reshape(
+        lead + (m, m - 1, 2)
+    )
     offsets = (neighbour_xy - aebs_xy[..., :, None, :]) * (present[..., None] / cfg.obs_range_m)
     neighbours = np.concatenate([offsets, present[..., None]], axis=-1).reshape(lead + (m, 3 * (m - 1)))
     return np.concatenate(

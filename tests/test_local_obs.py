@@ -76,9 +76,10 @@ def test_sector_and_ring_boundaries_and_inclusive_sensing_radius():
     np.testing.assert_allclose(counts, expected, atol=1e-12)
 
 
-def test_empty_rings_are_zero_and_counts_match_a_direct_computation():
+@pytest.mark.parametrize("cells", [{}, {"sensing_sectors": 64, "sensing_rings": 16}])  # the defaults, the bounds
+def test_empty_rings_are_zero_and_counts_match_a_direct_computation(cells):
     rng = np.random.default_rng(3)
-    config = AeBSConfig(n_aebs=4, n_ues=60, obs_mode="local", sensing_range_m=500.0)
+    config = AeBSConfig(n_aebs=4, n_ues=60, obs_mode="local", sensing_range_m=500.0, **cells)
     aebs = np.array([[400.0, 400.0], [1600.0, 400.0], [1000.0, 1500.0], [40.0, 1900.0]])
     ues = rng.uniform(0, 2000, size=(60, 2))
     obs = observe(config, aebs, ues)
