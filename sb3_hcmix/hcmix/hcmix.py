@@ -371,7 +371,7 @@ class HCMIXDDPG(DDPG):
 
             current_q = self.critic.q_tot(replay_data.observations, replay_data.actions)
             critic_loss = F.mse_loss(current_q, target_q)
-            critic_losses.append(critic_loss.item())
+            critic_losses.append(critic_loss.detach())  # no .item() per step: one device sync per train() call
             self.critic.optimizer.zero_grad()
             critic_loss.backward()
             if self.max_grad_norm is not None:
@@ -385,7 +385,7 @@ class HCMIXDDPG(DDPG):
             actor_loss = -self.critic.q_tot(replay_data.observations, policy_actions, frozen_mixer=True).mean()
             if self.actor_reg_coef > 0:
                 actor_loss = actor_loss + self.actor_reg_coef * pre_tanh.pow(2).mean()
-            actor_losses.append(actor_loss.item())
+            actor_losses.append(actor_loss.detach())
             self.actor.optimizer.zero_grad()
             # only the actor's gradients: skips the critic weight gradients this loss would otherwise accumulate
             actor_loss.backward(inputs=self._actor_params)
@@ -400,8 +400,9 @@ class HCMIXDDPG(DDPG):
 
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
         if len(actor_losses) > 0:
-            self.logger.record("train/actor_loss", np.mean(actor_losses))
-        self.logger.record("train/critic_loss", np.mean(critic_losses))
+            self.logger.record("train/actor_loss", th.stack(actor_losses).mean().item())
+        if len(critic_losses) > 0:
+            self.logger.record("train/critic_loss", th.stack(critic_losses).mean().item())
         if self.reward_offset is not None:
             self.logger.record("train/reward_offset", self.reward_offset)
 
