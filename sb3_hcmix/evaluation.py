@@ -44,6 +44,7 @@ from __future__ import annotations
 import functools
 import inspect
 import math
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, fields
 from typing import Any, Literal
@@ -214,6 +215,9 @@ class EvaluationResult:
     final_layouts: np.ndarray  #: (n, M, 2) m
     tx_power_w: np.ndarray  #: (n, M) W
     ue_xy: np.ndarray  #: (n, U, 2) m (identical rows unless config.resample_ues)
+    #: (n,) wall time of the policy's decisions over the episode (``predict`` or the callable, not the env), s:
+    #: the cost of deploying it on a layout, to set against computing the k-means or optimized layout
+    inference_wall_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
     @property
     def n_episodes(self) -> int:
@@ -321,16 +325,22 @@ def _run_episode(env: Any, per_agent: bool, act: Callable, episode_seed: int) ->
         "initial_ee": float(info["hover_ee_mbit_per_j"]),
     }
     ee, cap, power, energy_j, collisions, ret = [], [], [], [], 0, 0.0
+    inference_s = 0.0
     done = False
     while not done:
         if per_agent:
             stacked = np.stack([obs[a] for a in agents])
+            t0 = time.perf_counter()
             action = act(stacked, env).reshape(cfg.n_aebs, 2)
+            inference_s += time.perf_counter() - t0
             obs, rewards, terms, truncs, infos = env.step({a: action[i] for i, a in enumerate(agents)})
             reward, info = float(rewards[agents[0]]), infos[agents[0]]
             done = all(terms.values()) or all(truncs.values())
         else:
-            obs, reward, term, trunc, info = env.step(act(obs, env))
+            t0 = time.perf_counter()
+            action = act(obs, env)
+            inference_s += time.perf_counter() - t0
+            obs, reward, term, trunc, info = env.step(action)
             done = bool(term or trunc)
         ee.append(info["ee_mbit_per_j"])
         cap.append(info["capacity_mbps"])
@@ -351,6 +361,7 @@ def _run_episode(env: Any, per_agent: bool, act: Callable, episode_seed: int) ->
         collisions=collisions,
         episode_return=ret,
         length=len(ee),
+        inference_s=inference_s,
     )
     return record
 
@@ -426,6 +437,7 @@ def evaluate_deployment_policy(
         final_layouts=np.stack([r["final_layout"] for r in records]),
         tx_power_w=np.stack([r["tx_power_w"] for r in records]),
         ue_xy=np.stack([r["ue_xy"] for r in records]),
+        inference_wall_s=col("inference_s"),
     )
 
 
@@ -495,6 +507,10 @@ class ReferenceScores:
     #: (n,) the same heuristic flying to the optimized sites; NaN when the optimizer was skipped
     heuristic_optimized_episode_ee_mbit_per_j: np.ndarray = field(default_factory=lambda: np.zeros(0))
     heuristic_optimized_deployment_ee_mbit_per_j: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    #: (n,) wall time of computing the k-means / optimized layout of each episode (its first computation in this
+    #: process: the cache returns it afterwards), s; what a learned policy's ``inference_wall_s`` replaces
+    kmeans_wall_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    optimizer_wall_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
     def summary(self, confidence: float = 0.95) -> dict[str, MetricSummary]:
         return {
@@ -523,10 +539,10 @@ def _episode_references(
     n_random_layouts: int,
     optimizer_budget: int | None,
     optimizer_time_limit_s: float | None,
-) -> tuple[float, float, float, np.ndarray, np.ndarray, bool, float, float, float, float]:
+) -> tuple[float, float, float, np.ndarray, np.ndarray, bool, float, float, float, float, float, float]:
     """(random EE, k-means EE, optimized EE in bit/J, k-means layout, optimized layout, timed out, then the
-    heuristic's episode EE and deployment EE in Mbit/J to the k-means sites, then to the optimized sites) of one
-    episode.
+    heuristic's episode EE and deployment EE in Mbit/J to the k-means sites, then to the optimized sites, then the
+    wall time of computing the k-means and the optimized layout in s (NaN when skipped)) of one episode.
 
     Cached per argument tuple (``AeBSConfig`` is frozen, hence hashable): the optimizer costs seconds per episode.
     The three references draw from independent streams, so changing the optimizer budget leaves the random and
@@ -538,20 +554,25 @@ def _episode_references(
         np.random.default_rng(s) for s in np.random.SeedSequence([_REFERENCE_SALT, episode_seed]).spawn(3)
     )
     random_ee = refs.mean_random_ee(ue_xy, tx_power_w, config, rng_random, n_layouts=n_random_layouts)
+    t0 = time.perf_counter()
     kmeans_xy = refs.kmeans_layout(ue_xy, config, rng_kmeans)
+    kmeans_s = time.perf_counter() - t0
     kmeans_ee = float(evaluate_deployment(kmeans_xy, ue_xy, tx_power_w, config).energy_efficiency)
     if optimizer_budget is None:
-        opt_xy, opt_ee, timed_out = np.full_like(kmeans_xy, np.nan), math.nan, False
+        opt_xy, opt_ee, timed_out, optimizer_s = np.full_like(kmeans_xy, np.nan), math.nan, False, math.nan
     else:
+        t0 = time.perf_counter()
         res = refs.optimize_layout(
             ue_xy, tx_power_w, config, rng_opt, budget=optimizer_budget, time_limit_s=optimizer_time_limit_s
         )
+        optimizer_s = time.perf_counter() - t0
         opt_xy, opt_ee, timed_out = res.layout, float(res.energy_efficiency), bool(res.timed_out)
     heuristic_kmeans = _heuristic_episode(config, episode_seed, kmeans_xy)
     heuristic_opt = (math.nan, math.nan) if optimizer_budget is None else _heuristic_episode(config, episode_seed, opt_xy)
     for arr in (kmeans_xy, opt_xy):
         arr.setflags(write=False)  # cached: callers must not mutate
-    return (float(random_ee), kmeans_ee, opt_ee, kmeans_xy, opt_xy, timed_out) + heuristic_kmeans + heuristic_opt
+    return ((float(random_ee), kmeans_ee, opt_ee, kmeans_xy, opt_xy, timed_out) + heuristic_kmeans + heuristic_opt
+            + (kmeans_s, optimizer_s))
 
 
 def _heuristic_episode(config: AeBSConfig, episode_seed: int, sites_xy: np.ndarray) -> tuple[float, float]:
@@ -619,6 +640,8 @@ def reference_scores(
         heuristic_kmeans_deployment_ee_mbit_per_j=np.array([r[7] for r in rows]),
         heuristic_optimized_episode_ee_mbit_per_j=np.array([r[8] for r in rows]),
         heuristic_optimized_deployment_ee_mbit_per_j=np.array([r[9] for r in rows]),
+        kmeans_wall_s=np.array([r[10] for r in rows]),
+        optimizer_wall_s=np.array([r[11] for r in rows]),
     )
 
 
@@ -677,3 +700,72 @@ def score_deployment(result: EvaluationResult, references: ReferenceScores) -> D
         normalized_score=normalized_score(ee, references.random_ee_mbit_per_j, references.kmeans_ee_mbit_per_j),
     )
 
+
+
+# ============================================================================================== held-out layouts
+#: Reset seed of the first held-out evaluation episode. Training envs are seeded with the run's seed (+ the copy
+#: index) and the regular evaluation starts at 100000; the held-out episodes start far above both, so their UE
+#: layouts come from seeds no training run or regular evaluation uses.
+HELD_OUT_SEED = 9_000_000
+#: The UE distributions of the held-out set (:data:`env.config.UE_DISTRIBUTIONS`).
+HELD_OUT_DISTRIBUTIONS: tuple[str, ...] = ("uniform", "hotspots")
+
+
+def held_out_config(config: AeBSConfig, distribution: str) -> AeBSConfig:
+    """The config of the held-out episodes of ``distribution``: ``config`` with a fresh UE layout of that
+    distribution per episode (``resample_ues=True``; the hotspot fields are ``config``'s).
+
+    Raises:
+        ValueError: on an unknown distribution, or when a model trained on ``config`` could not be run on it (its
+            global state would lack the UE histogram: obs_mode="paper" without ``resample_ues``).
+    """
+    if not isinstance(config, AeBSConfig):
+        raise TypeError(f"config must be an AeBSConfig, got {type(config).__name__}")
+    if distribution not in HELD_OUT_DISTRIBUTIONS:
+        raise ValueError(f"distribution must be one of {list(HELD_OUT_DISTRIBUTIONS)}, got {distribution!r}")
+    held = config.replace(resample_ues=True, ue_distribution=distribution)
+    if held.state_dim != config.state_dim:
+        raise ValueError(
+            "held-out layouts need a model whose global state carries the UE histogram (obs_mode='local', or "
+            f"resample_ues=True in training); this config has obs_mode={config.obs_mode!r} and resample_ues=False"
+        )
+    return held
+
+
+@dataclass(frozen=True)
+class HeldOutEvaluation:
+    """One policy on the held-out layouts of one distribution, with the references on the same layouts."""
+
+    distribution: str
+    result: EvaluationResult
+    references: ReferenceScores
+    scores: DeploymentScores
+
+
+def evaluate_held_out(
+    policy: Any,
+    config: AeBSConfig,
+    n_episodes: int = 10,
+    seed: int = HELD_OUT_SEED,
+    *,
+    distributions: tuple[str, ...] = HELD_OUT_DISTRIBUTIONS,
+    deterministic: bool = True,
+    n_random_layouts: int = 500,
+    optimizer_budget: int | None = 8,
+    optimizer_time_limit_s: float | None = refs.OPTIMIZER_TIME_LIMIT_S,
+) -> dict[str, HeldOutEvaluation]:
+    """Score ``policy`` (trained on ``config``) on UE layouts it never saw: for each distribution, ``n_episodes``
+    episodes of :func:`held_out_config`, reset with seeds ``seed ..`` (each a fresh layout), scored against the
+    random / k-means / optimized layouts of the same episodes (:func:`reference_scores`, :func:`score_deployment`).
+
+    :return: ``{distribution: HeldOutEvaluation}``.
+    """
+    out = {}
+    for distribution in distributions:
+        held = held_out_config(config, distribution)
+        result = evaluate_deployment_policy(policy, held, n_episodes=n_episodes, seed=seed,
+                                            deterministic=deterministic)
+        references = reference_scores(held, seed=seed, n_episodes=n_episodes, n_random_layouts=n_random_layouts,
+                                      optimizer_budget=optimizer_budget, optimizer_time_limit_s=optimizer_time_limit_s)
+        out[distribution] = HeldOutEvaluation(distribution, result, references, score_deployment(result, references))
+    return out

@@ -176,3 +176,44 @@ def test_references_accept_any_layout(kind) -> None:
     assert opt.energy_efficiency >= km_ee * (1 - 1e-12)
     d = np.linalg.norm(km[:, None] - km[None], axis=-1)[~np.eye(4, dtype=bool)]
     assert d.min() >= cfg.min_separation_m - 1e-9
+
+
+# ============================================================================================== held-out layouts
+def test_held_out_config_and_its_refusals() -> None:
+    from sb3_hcmix.evaluation import held_out_config
+
+    cfg = AeBSConfig(n_aebs=3, n_ues=20)
+    held = held_out_config(cfg, "hotspots")
+    assert (held.resample_ues, held.ue_distribution, held.state_dim) == (True, "hotspots", cfg.state_dim)
+    with pytest.raises(ValueError, match=r"distribution must be one of \['uniform', 'hotspots'\], got 'grid'"):
+        held_out_config(cfg, "grid")
+    with pytest.raises(ValueError, match="global state carries the UE histogram"):
+        held_out_config(cfg.replace(obs_mode="paper"), "uniform")
+    assert held_out_config(cfg.replace(obs_mode="paper", resample_ues=True), "uniform").obs_mode == "paper"
+
+
+def test_evaluate_held_out_scores_fresh_layouts_of_each_distribution() -> None:
+    from sb3_hcmix.evaluation import HELD_OUT_SEED, evaluate_held_out, hover_policy
+
+    cfg = AeBSConfig(n_aebs=3, n_ues=30, max_steps=4)
+    out = evaluate_held_out(hover_policy, cfg, n_episodes=3, n_random_layouts=20, optimizer_budget=None)
+    assert set(out) == {"uniform", "hotspots"}
+    fixed = MultiAeBSJointEnv(cfg).ue_xy
+    for dist, held in out.items():
+        assert held.result.config.ue_distribution == dist
+        np.testing.assert_array_equal(held.result.seeds, HELD_OUT_SEED + np.arange(3))
+        layouts = held.result.ue_xy
+        assert not np.array_equal(layouts[0], layouts[1])  # a fresh layout per episode
+        assert not any(np.array_equal(layout, fixed) for layout in layouts)  # never the training layout
+        # the references were computed on exactly those layouts
+        np.testing.assert_array_equal(held.references.seeds, held.result.seeds)
+        assert np.all(np.isfinite(held.scores.normalized_score))
+        assert np.all(held.result.inference_wall_s > 0) and np.all(held.references.kmeans_wall_s > 0)
+        assert np.all(np.isnan(held.references.optimizer_wall_s))  # skipped
+    # hotspot layouts are clustered: far tighter nearest-neighbour distances than uniform ones
+    def nearest(ue):
+        d = np.linalg.norm(ue[:, None] - ue[None], axis=-1)
+        d[np.diag_indices_from(d)] = np.inf
+        return d.min(axis=1).mean()
+
+    assert nearest(out["hotspots"].result.ue_xy[0]) < 0.5 * nearest(out["uniform"].result.ue_xy[0])
