@@ -13,7 +13,7 @@ import argparse
 import time
 
 from env import AeBSConfig, MultiAeBSJointEnv
-from sb3_hcmix.algorithms import build_model, preset_hyperparams
+from sb3_hcmix.algorithms import build_model, resolve_preset
 from sb3_hcmix.evaluation import evaluate_deployment_policy, reference_scores, score_deployment
 from sb3_hcmix.utils import set_torch_threads
 
@@ -32,7 +32,7 @@ def main() -> None:
     print(f"env: {config.n_aebs} AeBSs, {config.n_ues} UEs, {config.scenario}; joint observation {obs.shape}, "
           f"action {env.action_space.shape}; initial EE {info['ee_mbit_per_j']:.3f} Mbit/J")
 
-    model = build_model("hcmix", config, preset_hyperparams("hcmix"), seed=args.seed, device="cpu")
+    model = build_model("hcmix", config, resolve_preset("hcmix"), seed=args.seed, device="cpu")
     t0 = time.perf_counter()
     model.learn(args.steps)
     print(f"trained HCMIX-DDPG for {args.steps} steps in {time.perf_counter() - t0:.0f} s")

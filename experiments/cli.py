@@ -2,9 +2,9 @@
 
 Which algorithm deploys AeBSs best, and by how much?
 
-    sb3-hcmix compare --preset quick --workers 2   # ~5 min on 2 idle cores: table, CSV/JSON, plots in results/compare-quick
-    sb3-hcmix compare --preset paper --workers 8   # the paper's sizes, 5 seeds
-    sb3-hcmix reproduce fig4 --preset quick        # one of the paper's figures (fig3 ... fig7, or all)
+    sb3-hcmix compare --budget quick --workers 2   # ~5 min on 2 idle cores: table, CSV/JSON, plots in results/compare-quick
+    sb3-hcmix compare --budget paper --workers 8   # the paper's sizes, 5 seeds
+    sb3-hcmix reproduce fig4 --budget quick        # one of the paper's figures (fig3 ... fig7, or all)
     sb3-hcmix train --algo hcmix --timesteps 5000 --seed 0 --out runs/hcmix-s0
     sb3-hcmix evaluate runs/hcmix-s0               # docs/MODEL.md §9 metrics + random / k-means / optimized references
 
@@ -140,11 +140,10 @@ def resolve_and_check_hyperparams(algo: str, config: AeBSConfig, source: str, pa
                                   parser: argparse.ArgumentParser, timesteps: int | None = None) -> dict[str, Any]:
     """``--hyperparams`` with ``--params`` on top, built once (a bad set is one argparse error naming its option);
     prints a warning to stderr when ``timesteps`` leave no gradient step."""
-    from experiments.sweeps import resolve_hyperparams
-    from sb3_hcmix.algorithms import check_hyperparams, merge_hyperparams, no_learning_warning
+    from sb3_hcmix.algorithms import check_hyperparams, merge_hyperparams, no_learning_warning, resolve_preset
 
     try:
-        base = resolve_hyperparams(algo, source)
+        base = resolve_preset(algo, source)
     except (ValueError, TypeError, FileNotFoundError) as exc:
         parser.error(f"argument --hyperparams: {exc}")
     hp = merge_hyperparams(base, params)
@@ -163,7 +162,7 @@ def resolve_and_check_hyperparams(algo: str, config: AeBSConfig, source: str, pa
 # ============================================================================================== option groups
 def add_config_options(parser: argparse.ArgumentParser) -> None:
     """One option per useful AeBSConfig field (validated by AeBSConfig itself), plus ``--env-set``."""
-    g = parser.add_argument_group("environment (AeBSConfig; default: the preset's / the paper's defaults)")
+    g = parser.add_argument_group("environment (AeBSConfig; default: the budget's / the paper's defaults)")
     defaults = AeBSConfig()
     for field, kind, text in CONFIG_OPTIONS:
         default = getattr(defaults, field)
@@ -225,29 +224,32 @@ def validate_config(data: dict[str, Any], parser: argparse.ArgumentParser, base:
 
 def add_experiment_options(parser: argparse.ArgumentParser, command: str) -> None:
     """Options shared by ``compare`` and ``reproduce``."""
-    from experiments.sweeps import PRESETS, describe_preset
+    from experiments.budgets import BUDGETS, describe_budget
 
     default_algos = "hcmix,qmix,vdn,iddpg,ddpg" if command == "compare" else "hcmix,qmix,vdn,iddpg"
     g = parser.add_argument_group("experiment")
-    g.add_argument("--preset", choices=sorted(PRESETS), default="quick",
-                   help="budget: " + " | ".join(describe_preset(p) for p in PRESETS.values()))
+    g.add_argument("--budget", choices=sorted(BUDGETS), default=None,
+                   help="run budget (default quick): " + " | ".join(describe_budget(b) for b in BUDGETS.values()))
+    # the budget's old name: "preset" now means a set of hyperparameters (--hyperparams)
+    g.add_argument("--preset", dest="preset_deprecated", choices=sorted(BUDGETS), default=None,
+                   help="deprecated spelling of --budget")
     g.add_argument("--algos", type=algo_list, default=None, metavar="A,B,...",
                    help=f"algorithms, comma-separated, from {', '.join(ALGOS)} (or all / paper / centralized); "
                         f"default {default_algos}")
     g.add_argument("--seeds", type=positive_int, default=None, metavar="K",
-                   help="training seeds per algorithm and setting (default: the preset's)")
+                   help="training seeds per algorithm and setting (default: the budget's)")
     g.add_argument("--timesteps", type=positive_int, default=None, metavar="N",
-                   help="environment steps per run (default: the preset's)")
+                   help="environment steps per run (default: the budget's)")
     g.add_argument("--hyperparams", default=None, metavar="default|paper|tuned|FILE",
-                   help="hyperparameter set: built-in default, the paper's Table 2, the tuned presets, or a JSON / "
-                        "YAML file (one dict for every algorithm, or {algo: dict})")
+                   help="the preset (constructor keywords of each algorithm): built-in default, the paper's Table 2, "
+                        "the tuned presets, or a JSON / YAML file (one dict for every algorithm, or {algo: dict})")
     add_params_option(g)
     g.add_argument("--eval-episodes", type=positive_int, default=None, metavar="N",
                    help="deterministic evaluation episodes per run (default 10, docs/MODEL.md §9)")
     g.add_argument("--no-optimizer", dest="optimizer", action="store_false",
                    help="skip the (slow) optimized-layout reference; 'fraction of optimized' is then blank")
     g.add_argument("--out", default=None, metavar="DIR",
-                   help=f"output directory (default results/{command}-<preset>)")
+                   help=f"output directory (default results/{command}-<budget>)")
     w = parser.add_argument_group("parallelism and resumption")
     w.add_argument("--workers", type=positive_int, default=1, metavar="W",
                    help="worker processes on this machine, one torch thread each (default 1)")
@@ -289,8 +291,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=non_negative_int, default=0, help="training seed (default 0)")
     p.add_argument("--out", required=True, metavar="DIR", help="run directory to create")
     p.add_argument("--hyperparams", default="default", metavar="default|paper|tuned|FILE",
-                   help="hyperparameter set: built-in default, the paper's Table 2, the tuned preset, or a JSON / "
-                        "YAML file, e.g. an --export-best preset (default: default)")
+                   help="the preset (constructor keywords of the algorithm): built-in default, the paper's Table 2, "
+                        "the tuned preset, or a JSON / YAML file, e.g. an --export-best preset (default: default)")
     add_params_option(p)
     p.add_argument("--device", type=torch_device, default="cpu",
                    help="torch device (default cpu: far faster than a GPU for these small networks; auto, cuda, ...)")
@@ -434,7 +436,11 @@ def cmd_train(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
         except (OSError, ValueError) as exc:
             parser.error(f"argument --out: {out} holds a finished run without a readable spec.json ({exc}); "
                          "choose another --out")
-        if _comparable(old) != _comparable(spec.to_dict()):
+        try:  # the run key covers every setting (a run written before the preset format changed has the same key)
+            same = TrainSpec.from_dict(old).key == spec.key
+        except (KeyError, TypeError, ValueError):
+            same = False
+        if not same:
             parser.error(f"argument --out: {out} holds a finished run with different settings; "
                          "choose another --out or pass --force to replace it")
         print(f"{out}: already finished (same settings); nothing to do (--force retrains)", file=sys.stderr)
@@ -443,10 +449,6 @@ def cmd_train(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
                             checkpoint_every=args.checkpoint_every)
     print_run_summary(metrics, out)
     return 0
-
-
-def _comparable(spec: dict[str, Any]) -> str:
-    return json.dumps(spec, sort_keys=True, default=repr)
 
 
 def print_run_summary(metrics: dict[str, Any], out: Path) -> None:
@@ -487,19 +489,25 @@ def cmd_evaluate(args: argparse.Namespace, parser: argparse.ArgumentParser) -> i
 
 
 def _experiment_options(args: argparse.Namespace, parser: argparse.ArgumentParser) -> Any:
+    from experiments.budgets import get_budget
     from experiments.compare import ExperimentOptions
-    from experiments.sweeps import get_preset
 
+    if args.preset_deprecated is not None:
+        if args.budget is not None and args.budget != args.preset_deprecated:
+            parser.error(f"argument --preset: --preset is the old name of --budget; got --budget {args.budget} and "
+                         f"--preset {args.preset_deprecated}: give --budget only")
+        print(f"{PROG}: warning: --preset {args.preset_deprecated} is deprecated: the run budget is --budget "
+              f"{args.preset_deprecated} (a preset is now a set of hyperparameters, --hyperparams)", file=sys.stderr)
+    budget = get_budget(args.budget or args.preset_deprecated or "quick")
     overrides = config_overrides(args, parser)
-    validate_config(overrides, parser, base=get_preset(args.preset).config, named_fields=_named_config_fields(args))
+    validate_config(overrides, parser, base=budget.config, named_fields=_named_config_fields(args))
     algos = list(dict.fromkeys(args.algos)) if args.algos else None
     params = parse_params(args, parser)
     if args.hyperparams is not None or params:
-        preset = get_preset(args.preset)
-        used = algos or (preset.compare_algos if args.command == "compare" else PAPER_ALGOS)
-        config = AeBSConfig.from_dict({**preset.config, **overrides})
+        used = algos or (budget.compare_algos if args.command == "compare" else PAPER_ALGOS)
+        config = AeBSConfig.from_dict({**budget.config, **overrides})
         for algo in used:  # one model built per algorithm: a bad set fails here, not in every run of the sweep
-            resolve_and_check_hyperparams(algo, config, args.hyperparams or preset.hyperparams, params, parser,
+            resolve_and_check_hyperparams(algo, config, args.hyperparams or "default", params, parser,
                                           timesteps=args.timesteps)
     storage = args.storage
     if args.storage_env is not None:
@@ -511,7 +519,7 @@ def _experiment_options(args: argparse.Namespace, parser: argparse.ArgumentParse
             parser.error(f"argument --storage-env: {exc}")
     if storage is not None:
         _check_storage(storage, parser)
-    return ExperimentOptions(preset=args.preset, algos=algos, seeds=args.seeds, timesteps=args.timesteps,
+    return ExperimentOptions(budget=budget.name, algos=algos, seeds=args.seeds, timesteps=args.timesteps,
                              config=overrides, hyperparams=args.hyperparams, params=params, eval_episodes=args.eval_episodes,
                              optimizer=args.optimizer, workers=args.workers, storage=storage,
                              study_name=args.study_name, out=args.out, progress=args.progress,

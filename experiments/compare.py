@@ -1,6 +1,6 @@
 """``sb3-hcmix compare``: train every algorithm on one configuration, evaluate, and answer "which deploys best?".
 
-Outputs under ``out`` (default ``results/compare-<preset>``):
+Outputs under ``out`` (default ``results/compare-<budget>``):
 
 - ``runs/<setting>/<algo>-<hash>/seed<S>/``: one directory per run (model, metrics, config; see
   :mod:`experiments.runs`), ``references/<setting>/<hash>.json``: the reference layouts;
@@ -22,6 +22,7 @@ from typing import Any
 
 from env import AeBSConfig
 from experiments import plots, tables
+from experiments.budgets import Budget, get_budget
 from experiments.runs import (
     EvalSettings,
     ReferenceSettings,
@@ -30,29 +31,26 @@ from experiments.runs import (
     write_json_atomic,
 )
 from experiments.sweeps import (
-    Preset,
     QueueReport,
     Sweep,
     collect_results,
-    get_preset,
-    resolve_hyperparams,
     run_jobs,
     study_name_for,
 )
-from sb3_hcmix.algorithms import merge_hyperparams
+from sb3_hcmix.algorithms import merge_hyperparams, resolve_preset
 
 
 @dataclass
 class ExperimentOptions:
-    """What ``compare`` and ``reproduce`` share (the CLI fills it; ``None`` means "the preset's value").
+    """What ``compare`` and ``reproduce`` share (the CLI fills it; ``None`` means "the budget's value").
 
     Attributes:
-        preset: ``quick`` or ``paper``.
+        budget: the run budget, ``quick`` or ``paper`` (:mod:`experiments.budgets`).
         algos: algorithms (None: the command's default).
         seeds: number of training seeds.
         timesteps: environment steps per run.
-        config: AeBSConfig overrides on top of the preset's config.
-        hyperparams: ``default`` / ``paper`` / ``tuned`` / a JSON or YAML file.
+        config: AeBSConfig overrides on top of the budget's config.
+        hyperparams: the preset: ``default`` / ``paper`` / ``tuned`` / a JSON or YAML file (None: ``default``).
         params: hyperparameters set on top of ``hyperparams`` for every algorithm (``--params KEY=VALUE``).
         eval_episodes: evaluation episodes per run.
         optimizer: whether to compute the optimized-layout reference (slow).
@@ -66,7 +64,7 @@ class ExperimentOptions:
             the paper's observation for the figures and the local one beside it; an ``obs_mode`` in ``config`` wins).
     """
 
-    preset: str = "quick"
+    budget: str = "quick"
     algos: Sequence[str] | None = None
     seeds: int | None = None
     timesteps: int | None = None
@@ -84,31 +82,31 @@ class ExperimentOptions:
     obs_modes: Sequence[str] | None = None
 
 
-def resolved_settings(opts: ExperimentOptions, preset: Preset) -> tuple[EvalSettings, ReferenceSettings]:
-    """The preset's evaluation / reference settings with the options' overrides."""
-    ev = preset.eval
+def resolved_settings(opts: ExperimentOptions, budget: Budget) -> tuple[EvalSettings, ReferenceSettings]:
+    """The budget's evaluation / reference settings with the options' overrides."""
+    ev = budget.eval
     if opts.eval_episodes is not None:
         ev = dataclasses.replace(ev, n_episodes=opts.eval_episodes, curve_episodes=min(ev.curve_episodes, opts.eval_episodes))
-    refs = preset.references
+    refs = budget.references
     if not opts.optimizer:
         refs = dataclasses.replace(refs, optimizer_budget=None)
     return ev, refs
 
 
-def base_config(opts: ExperimentOptions, preset: Preset) -> dict[str, Any]:
-    """The preset's config with the command-line overrides, validated (``ValueError`` names the field)."""
-    return AeBSConfig.from_dict({**preset.config, **dict(opts.config)}).to_dict()
+def base_config(opts: ExperimentOptions, budget: Budget) -> dict[str, Any]:
+    """The budget's config with the command-line overrides, validated (``ValueError`` names the field)."""
+    return AeBSConfig.from_dict({**budget.config, **dict(opts.config)}).to_dict()
 
 
 @dataclass(frozen=True)
 class SweepPlan:
-    """What ``compare`` and ``reproduce`` resolve from the options and the preset before building their sweeps."""
+    """What ``compare`` and ``reproduce`` resolve from the options and the budget before building their sweeps."""
 
-    preset: Preset
+    budget: Budget
     algos: tuple[str, ...]
     n_seeds: int
     timesteps: int
-    source: str  #: hyperparameter source (default / paper / tuned / file)
+    source: str  #: the preset (default / paper / tuned / file)
     hyperparams: dict[str, dict[str, Any]]
     eval: EvalSettings
     references: ReferenceSettings
@@ -116,40 +114,40 @@ class SweepPlan:
 
 
 def plan_sweep(opts: ExperimentOptions, default_algos: Sequence[str], seeds_field: str, timesteps_field: str) -> SweepPlan:
-    """Options over preset: ``seeds_field`` / ``timesteps_field`` name the preset's defaults for this command."""
-    preset = get_preset(opts.preset)
+    """Options over budget: ``seeds_field`` / ``timesteps_field`` name the budget's defaults for this command."""
+    budget = get_budget(opts.budget)
     algos = tuple(opts.algos) if opts.algos else tuple(default_algos)
-    source = opts.hyperparams or preset.hyperparams
+    source = opts.hyperparams or "default"
     params = dict(opts.params or {})
-    ev, refs = resolved_settings(opts, preset)
+    ev, refs = resolved_settings(opts, budget)
     return SweepPlan(
-        preset=preset,
+        budget=budget,
         algos=algos,
-        n_seeds=opts.seeds if opts.seeds is not None else getattr(preset, seeds_field),
-        timesteps=opts.timesteps if opts.timesteps is not None else getattr(preset, timesteps_field),
+        n_seeds=opts.seeds if opts.seeds is not None else getattr(budget, seeds_field),
+        timesteps=opts.timesteps if opts.timesteps is not None else getattr(budget, timesteps_field),
         # the source names the overrides too (run_info.json, tables); the hash of the runs covers the values
         source=source + "".join(f" {k}={json.dumps(v)}" for k, v in params.items()),
-        hyperparams={a: merge_hyperparams(resolve_hyperparams(a, source), params) for a in algos},
+        hyperparams={a: merge_hyperparams(resolve_preset(a, source), params) for a in algos},
         eval=ev,
         references=refs,
-        config=base_config(opts, preset),
+        config=base_config(opts, budget),
     )
 
 
 def build_compare_sweep(opts: ExperimentOptions) -> tuple[Sweep, dict[str, Any]]:
     """The jobs of ``compare`` and the settings they were built from (for the run record)."""
-    plan = plan_sweep(opts, get_preset(opts.preset).compare_algos, "seeds", "timesteps")
-    sweep = Sweep(name=f"compare-{plan.preset.name}")
+    plan = plan_sweep(opts, get_budget(opts.budget).compare_algos, "seeds", "timesteps")
+    sweep = Sweep(name=f"compare-{plan.budget.name}")
     sweep.add_setting(plan.config, plan.algos, range(plan.n_seeds), plan.timesteps, plan.hyperparams, plan.source,
                       plan.eval, plan.references)
-    info = {"preset": plan.preset.name, "algos": list(plan.algos), "seeds": plan.n_seeds, "timesteps": plan.timesteps,
+    info = {"budget": plan.budget.name, "algos": list(plan.algos), "seeds": plan.n_seeds, "timesteps": plan.timesteps,
             "hyperparams": plan.source, "config": plan.config, "eval": dataclasses.asdict(plan.eval),
             "references": dataclasses.asdict(plan.references)}
     return sweep, info
 
 
-def default_out(command: str, preset: str) -> Path:
-    return Path("results") / f"{command}-{preset}"
+def default_out(command: str, budget: str) -> Path:
+    return Path("results") / f"{command}-{budget}"
 
 
 def execute_sweep(sweep: Sweep, opts: ExperimentOptions, out: Path, log: Callable[[str], None]) -> tuple[
@@ -167,7 +165,7 @@ def run_compare(opts: ExperimentOptions, log: Callable[[str], None] | None = Non
     log = log or (lambda msg: print(msg, file=sys.stderr))
     t0 = time.perf_counter()
     sweep, info = build_compare_sweep(opts)
-    out = Path(opts.out) if opts.out else default_out("compare", info["preset"])
+    out = Path(opts.out) if opts.out else default_out("compare", info["budget"])
     claim_output_dir(out)  # refuses a folder that is not an output of ours, before any work
     log(f"compare: {len(info['algos'])} algorithms x {info['seeds']} seed(s) x {info['timesteps']} env steps on "
         f"{tables.describe_config(info['config'])}; output in {out}")
@@ -177,7 +175,7 @@ def run_compare(opts: ExperimentOptions, log: Callable[[str], None] | None = Non
         log(note)
 
     rows, ref_rows = tables.aggregate(sweep.train, sweep.references, results)
-    title = f"compare --preset {info['preset']}: {tables.describe_config(info['config'])}"
+    title = f"compare --budget {info['budget']}: {tables.describe_config(info['config'])}"
     tables.print_table(rows, ref_rows, title)
     answer = tables.headline(rows, ref_rows)
     print(answer)

@@ -1,8 +1,8 @@
 """``sb3-hcmix reproduce fig3|fig4|fig5|fig6|fig7|all``: the paper's sweeps with its four algorithms.
 
-Every point of a figure is one setting (the preset's config with the swept field changed) trained for every algorithm
+Every point of a figure is one setting (the budget's config with the swept field changed) trained for every algorithm
 and seed; settings shared by several figures (the default configuration appears in all five) are run once. Outputs
-under ``out`` (default ``results/reproduce-<preset>``): the run directories and reference files (``runs/``,
+under ``out`` (default ``results/reproduce-<budget>``): the run directories and reference files (``runs/``,
 ``references/``), and per figure ``<fig>.png`` (the paper's layout; fig3/fig4: (a) EE (b) capacity (c) energy),
 ``<fig>_deployment.png`` (the same with the final deployment's EE / capacity / energy), ``<fig>.csv`` and
 ``<fig>.json``.
@@ -68,7 +68,7 @@ def build_reproduce_sweep(figures: Sequence[str], opts: ExperimentOptions) -> tu
     """One sweep over the settings of all requested figures (shared settings once), in every observation mode."""
     plan = plan_sweep(opts, PAPER_ALGOS, "reproduce_seeds", "reproduce_timesteps")
     modes = obs_modes_of(opts)
-    sweep = Sweep(name=f"reproduce-{'-'.join(figures)}-{plan.preset.name}")
+    sweep = Sweep(name=f"reproduce-{'-'.join(figures)}-{plan.budget.name}")
     points: dict[str, list[tuple[dict[str, Any], Any, Any]]] = {}
     for name in figures:
         fig = FIGURES[name]
@@ -80,7 +80,7 @@ def build_reproduce_sweep(figures: Sequence[str], opts: ExperimentOptions) -> tu
                 full = AeBSConfig.from_dict(cfg).to_dict()
                 pts.append((full, cfg[fig.x_field], cfg.get(fig.series_field) if fig.series_field else None))
         points[name] = pts
-    info = {"preset": plan.preset.name, "figures": list(figures), "algos": list(plan.algos), "seeds": plan.n_seeds,
+    info = {"budget": plan.budget.name, "figures": list(figures), "algos": list(plan.algos), "seeds": plan.n_seeds,
             "timesteps": plan.timesteps, "hyperparams": plan.source, "base_config": plan.config,
             "obs_modes": list(modes), "points": points}
     return sweep, info
@@ -93,7 +93,7 @@ def run_reproduce(figures: Sequence[str], opts: ExperimentOptions, metric_kind: 
     t0 = time.perf_counter()
     figures = parse_figures(figures)
     sweep, info = build_reproduce_sweep(figures, opts)
-    out = Path(opts.out) if opts.out else default_out("reproduce", info["preset"])
+    out = Path(opts.out) if opts.out else default_out("reproduce", info["budget"])
     claim_output_dir(out)  # refuses a folder that is not an output of ours, before any work
     n_settings = len(sweep.references)
     log(f"reproduce {' '.join(figures)}: {n_settings} settings x {len(info['algos'])} algorithms x {info['seeds']} "

@@ -36,7 +36,6 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-import hashlib
 import json
 import math
 import os
@@ -55,6 +54,8 @@ import numpy as np
 
 from env import AeBSConfig
 from env.references import OPTIMIZER_TIME_LIMIT_S
+from sb3_hcmix.presets import legacy_spelling, normalize_preset
+from sb3_hcmix.serialization import content_hash, to_jsonable
 
 #: Marker file that defines "this run is finished".
 DONE_FILE = "done.json"
@@ -77,16 +78,6 @@ _DEFAULT_CONFIG = AeBSConfig().to_dict()
 
 
 # ============================================================================================== small helpers
-def canonical_json(obj: Any) -> str:
-    """Deterministic JSON (sorted keys, no spaces): the input of every content hash."""
-    return json.dumps(obj, sort_keys=True, separators=(",", ":"), default=repr)
-
-
-def content_hash(obj: Any, n: int = 8) -> str:
-    """First ``n`` hex digits of the SHA-256 of :func:`canonical_json` ``(obj)``."""
-    return hashlib.sha256(canonical_json(obj).encode()).hexdigest()[:n]
-
-
 def _hostname() -> str:
     """This machine's name, reduced to characters that are safe in file names."""
     return re.sub(r"[^A-Za-z0-9_.-]", "_", socket.gethostname()) or "host"
@@ -105,24 +96,6 @@ def pid_alive(pid: int) -> bool:
     return True
 
 
-def _to_jsonable(obj: Any) -> Any:
-    """numpy scalars / arrays and NaN into plain JSON (NaN and inf become None: strict JSON has neither)."""
-    if isinstance(obj, dict):
-        return {str(k): _to_jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_to_jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return _to_jsonable(obj.tolist())
-    if isinstance(obj, (np.integer,)):
-        return int(obj)
-    if isinstance(obj, (np.floating, float)):
-        value = float(obj)
-        return value if math.isfinite(value) else None
-    if isinstance(obj, np.bool_):
-        return bool(obj)
-    return obj
-
-
 def write_json_atomic(path: str | os.PathLike[str], data: Any) -> None:
     """Write ``data`` as JSON to ``path`` atomically: temp file in the same directory, fsync, ``os.replace``.
 
@@ -133,7 +106,7 @@ def write_json_atomic(path: str | os.PathLike[str], data: Any) -> None:
     tmp = path.with_name(f".{path.name}.tmp-{_hostname()}-{os.getpid()}-{uuid.uuid4().hex[:6]}")
     try:
         with open(tmp, "w", encoding="utf-8") as fh:
-            json.dump(_to_jsonable(data), fh, indent=1, allow_nan=False)
+            json.dump(to_jsonable(data), fh, indent=1, allow_nan=False)
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, path)
@@ -143,7 +116,7 @@ def write_json_atomic(path: str | os.PathLike[str], data: Any) -> None:
 
 
 def read_json(path: str | os.PathLike[str]) -> Any:
-    """Parse a JSON file (``None`` values stand for NaN, see :func:`_to_jsonable`)."""
+    """Parse a JSON file (``None`` values stand for NaN, see :func:`sb3_hcmix.serialization.to_jsonable`)."""
     with open(path, encoding="utf-8") as fh:
         return json.load(fh)
 
@@ -326,8 +299,8 @@ class TrainSpec:
     Attributes:
         algo: one of :data:`sb3_hcmix.algorithms.ALGOS`.
         config: the full environment configuration (``AeBSConfig.to_dict()``).
-        hyperparams: the hyperparameter set given to :func:`sb3_hcmix.algorithms.build_model`.
-        hyperparams_source: where they came from (``"default"``, ``"paper"``, ``"tuned"``, a file name).
+        hyperparams: the preset given to :func:`sb3_hcmix.algorithms.build_model` (constructor keywords).
+        hyperparams_source: where it came from (``"default"``, ``"paper"``, ``"tuned"``, a file name).
         timesteps: environment steps of training.
         seed: training seed.
         eval: evaluation settings.
@@ -349,8 +322,13 @@ class TrainSpec:
 
     @property
     def key(self) -> str:
-        """``runs/<setting>/<algo>-<hash>/seed<S>``; the hash covers hyperparameters, budget and evaluation."""
-        h = content_hash([self.hyperparams, self.timesteps, dataclasses.asdict(self.eval), FORMAT_VERSION])
+        """``runs/<setting>/<algo>-<hash>/seed<S>``; the hash covers hyperparameters, budget and evaluation.
+
+        The hyperparameters are hashed as earlier versions spelled them (:func:`sb3_hcmix.presets.legacy_spelling`),
+        so that a run written before the preset format changed keeps its directory and is not redone.
+        """
+        h = content_hash([legacy_spelling(self.hyperparams), self.timesteps, dataclasses.asdict(self.eval),
+                          FORMAT_VERSION])
         return f"runs/{self.setting}/{self.algo}-{h}/seed{self.seed}"
 
     def aebs_config(self) -> AeBSConfig:
@@ -374,7 +352,7 @@ class TrainSpec:
         return cls(
             algo=data["algo"],
             config=dict(data["config"]),
-            hyperparams=dict(data["hyperparams"]),
+            hyperparams=normalize_preset(data["hyperparams"]),  # a spec.json of an earlier version: old spellings
             hyperparams_source=data.get("hyperparams_source", "?"),
             timesteps=int(data["timesteps"]),
             seed=int(data["seed"]),
@@ -754,7 +732,7 @@ def references_payload(refs: Any) -> dict[str, Any]:
     for f in dataclasses.fields(refs):
         if f.name == "config":
             continue
-        out[f.name] = _to_jsonable(getattr(refs, f.name))
+        out[f.name] = to_jsonable(getattr(refs, f.name))
     return out
 
 

@@ -1,11 +1,6 @@
-"""Presets, the paper's figure sweeps, and the work queue that runs them (locally or across machines).
+"""The paper's figure sweeps, and the work queue that runs them (locally or across machines).
 
-Presets (:data:`PRESETS`):
-
-- ``quick``: a small budget that shows the ordering the algorithms reach on the paper's default configuration;
-  ``compare --preset quick`` is sized to finish within 10 minutes on 2 cores with ``--workers 2``.
-- ``paper``: the paper's sizes (M = 10 AeBSs, 100 UEs, urban; the sweeps of Figs. 3–7), 5 seeds, tens of thousands
-  of environment steps per run, the full reference budget of docs/MODEL.md §5.
+Run budgets (``quick``, ``paper``) are :mod:`experiments.budgets`.
 
 Figures (:data:`FIGURES`): fig3 number of UEs, fig4 number of AeBSs (8–14), fig5 channel scenario x number of
 AeBSs, fig6 number of beams, fig7 mean transmit power; each with the paper's four algorithms.
@@ -57,73 +52,6 @@ from experiments.runs import (
     load_result,
     pid_alive,
 )
-from sb3_hcmix.algorithms import ALGOS, PAPER_ALGOS, check_algo, preset_hyperparams
-
-
-# ============================================================================================== presets
-@dataclass(frozen=True)
-class Preset:
-    """A named budget: environment, training length, seeds, evaluation and reference settings.
-
-    Attributes:
-        name: ``"quick"`` or ``"paper"``.
-        description: one line for ``--help``.
-        config: AeBSConfig overrides of the base configuration (empty: the paper's defaults).
-        timesteps: environment steps per training run.
-        seeds: training seeds per (algorithm, setting) for ``compare``.
-        reproduce_seeds: seeds per (algorithm, setting) for ``reproduce``.
-        reproduce_timesteps: environment steps per run for ``reproduce`` (its sweeps have many settings).
-        eval: evaluation settings.
-        references: reference-layout budget.
-        hyperparams: hyperparameter source (``default`` / ``paper`` / ``tuned``).
-        compare_algos: default algorithms of ``compare``.
-    """
-
-    name: str
-    description: str
-    config: dict[str, Any]
-    timesteps: int
-    seeds: int
-    reproduce_seeds: int
-    reproduce_timesteps: int
-    eval: EvalSettings
-    references: ReferenceSettings
-    hyperparams: str = "default"
-    compare_algos: tuple[str, ...] = PAPER_ALGOS + ("ddpg",)
-
-
-PRESETS: dict[str, Preset] = {
-    "quick": Preset(
-        name="quick",
-        description="small budget: compare ~5 min on 2 idle cores with --workers 2 (4000 steps/run, 3 seeds); "
-                    "reproduce all ~35 min",
-        config={},
-        timesteps=4_000,
-        seeds=3,
-        reproduce_seeds=1,
-        reproduce_timesteps=3_000,
-        eval=EvalSettings(n_episodes=10, curve_every=500, curve_episodes=5),
-        references=ReferenceSettings(n_random_layouts=200, optimizer_budget=1),
-    ),
-    "paper": Preset(
-        name="paper",
-        description="the paper's sizes (M=10, 100 UEs, urban; Figs. 3-7 sweeps), 5 seeds, 30k steps/run: compare "
-                    "~1 h on 2 cores, reproduce all ~50 CPU-hours (spread it with --storage)",
-        config={},
-        timesteps=30_000,
-        seeds=5,
-        reproduce_seeds=5,
-        reproduce_timesteps=30_000,
-        eval=EvalSettings(n_episodes=10, curve_every=2_000, curve_episodes=5),
-        references=ReferenceSettings(n_random_layouts=500, optimizer_budget=8),
-    ),
-}
-
-
-def get_preset(name: str) -> Preset:
-    if name not in PRESETS:
-        raise ValueError(f"preset must be one of {sorted(PRESETS)}, got {name!r}")
-    return PRESETS[name]
 
 
 # ============================================================================================== figures
@@ -178,43 +106,6 @@ FIGURES: dict[str, Figure] = {
     "fig7": Figure("fig7", "Energy efficiency vs mean transmit power", "tx_power_mean_w",
                    "Mean transmit power (W)", (10.0, 15.0, 20.0, 25.0, 30.0)),
 }
-
-
-# ============================================================================================== hyperparameters
-def resolve_hyperparams(algo: str, source: str) -> dict[str, Any]:
-    """The hyperparameter set of ``algo`` from ``source``: ``default``, ``paper``, ``tuned`` or a JSON / YAML file.
-
-    A file is either a preset written by ``sb3-hcmix tune --export-best`` / a bare hyperparameter dict (applied to
-    every algorithm, over the ``default`` preset), or ``{"<algo>": {...}, ...}`` (per algorithm; algorithms the file
-    does not name use ``default``).
-
-    Raises:
-        ValueError / FileNotFoundError: unknown source, unreadable file, or a preset of another algorithm.
-    """
-    check_algo(algo)
-    if source in ("default", "paper", "tuned"):
-        return preset_hyperparams(algo, source)
-    path = Path(source)
-    if not path.is_file():
-        raise FileNotFoundError(f"--hyperparams must be default, paper, tuned or an existing JSON or YAML file; "
-                                f"{source!r} is none of these")
-    from tuning.presets import read_preset_file  # one parser for every hyperparameter file
-
-    doc = read_preset_file(path)
-    data = doc["hyperparams"]
-    if any(k in ALGOS for k in data):
-        own = data.get(algo)
-        base = preset_hyperparams(algo, "default")
-        if own is None:
-            return base
-        if not isinstance(own, dict):
-            raise ValueError(f"entry {algo!r} of {source!r} must be a JSON object")
-        return {**base, **own}
-    if "algo" in doc:  # an export of ``tune --export-best``: complete, for one algorithm
-        if doc["algo"] not in (None, algo):
-            raise ValueError(f"hyperparameter file {source!r} is a preset for {doc['algo']!r}, not for {algo!r}")
-        return dict(data)
-    return {**preset_hyperparams(algo, "default"), **data}
 
 
 # ============================================================================================== job lists
@@ -848,15 +739,3 @@ def collect_results(jobs: Iterable[Job], root: str | os.PathLike[str],
         elif remote and job.key in remote:
             out[job.key] = dict(remote[job.key])
     return out
-
-
-def describe_preset(preset: Preset) -> str:
-    """One sentence for ``--help``."""
-    ev, rf = preset.eval, preset.references
-    cfg = AeBSConfig.from_dict(preset.config)
-    return (
-        f"{preset.name} = {cfg.n_aebs} AeBSs, {cfg.n_ues} UEs, {cfg.scenario}; compare {preset.timesteps} steps x "
-        f"{preset.seeds} seeds, reproduce {preset.reproduce_timesteps} steps x {preset.reproduce_seeds} seed(s); "
-        f"{ev.n_episodes} eval episodes; optimizer {rf.optimizer_budget} start(s) "
-        f"({preset.description})"
-    )

@@ -1,19 +1,21 @@
-"""One registry for every algorithm the project compares: build a model from a name, a config and hyperparameters.
+"""One registry for every algorithm the project compares: build a model from a name, a config and a preset.
 
-The experiments (``experiments``) and the tuning studies (``tuning``) both go through
-:func:`build_model`, so an algorithm is configured the same way everywhere.
+The experiments (``experiments``) and the tuning studies (``tuning``) both go through :func:`build_model`, so an
+algorithm is configured the same way everywhere.
 
-A hyperparameter set is a flat dict of the SB3 constructor's keyword arguments plus three keys of our own:
-
-- ``net_arch``: list of hidden sizes, put into ``policy_kwargs["net_arch"]``;
-- ``noise_std``: standard deviation of Gaussian action noise (0 disables it);
-- ``policy_kwargs``: merged with the above (HCMIX-DDPG's mixer sizes live here).
+A preset (:mod:`sb3_hcmix.presets`) is the keyword arguments of the algorithm's class as JSON data:
+``VDNDDPG("MlpPolicy", env, **resolve_preset("vdn", "tuned"))`` is the model ``build_model("vdn", ...)`` builds. The
+classes: HCMIX/QMIX/VDN-DDPG (``sb3_hcmix.hcmix``), ``sb3_hcmix.iddpg.make_iddpg``, SB3's ``DDPG`` / ``TD3`` /
+``SAC``; for DDPG and TD3 ``action_noise_sigma`` stands for ``NormalActionNoise`` of that scale (their constructors
+take an object). A key the preset leaves out takes the class's default. :func:`resolve_preset` is the one place
+where a preset name or file becomes such a set.
 """
 
 from __future__ import annotations
 
 import copy
 from collections.abc import Mapping
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -24,6 +26,7 @@ from stable_baselines3.common.noise import NormalActionNoise
 from env import AeBSConfig
 from sb3_hcmix.aebs_vec_env import make_aebs_vec_env
 from sb3_hcmix.presets import get_preset as get_hcmix_preset
+from sb3_hcmix.presets import load_tuned_preset, normalize_preset, read_preset_file
 
 #: The paper's four multi-agent algorithms (Figs. 3–7 compare these).
 PAPER_ALGOS = ("hcmix", "qmix", "vdn", "iddpg")
@@ -40,39 +43,33 @@ DISPLAY_NAMES = {
     "td3": "TD3 (joint)",
     "sac": "SAC (joint)",
 }
-
-def _registry_format(kwargs: dict[str, Any]) -> dict[str, Any]:
-    """HCMIXDDPG keyword arguments -> a hyperparameter set of this module (JSON-serialisable)."""
-    out = copy.deepcopy(kwargs)
-    policy_kwargs = out.pop("policy_kwargs", {})
-    out["net_arch"] = list(policy_kwargs["net_arch"])  # ReLU is the default activation of every algorithm here
-    out["noise_std"] = out.pop("action_noise_sigma")
-    return out
-
+#: Names of the built-in presets; ``"tuned"`` and a file name are the other sources :func:`resolve_preset` reads.
+BUILTIN_PRESETS = ("default", "paper")
 
 #: One source of defaults: the mixing learners' "default" is HCMIXDDPG's constructor defaults
 #: (:data:`sb3_hcmix.presets.PRESETS`), and every other algorithm takes the same values of the arguments it shares.
-_MIXING_DEFAULT: dict[str, Any] = _registry_format(get_hcmix_preset("default"))
+_MIXING_DEFAULT: dict[str, Any] = get_hcmix_preset("default")
 _COMMON_DEFAULT: dict[str, Any] = {
     k: _MIXING_DEFAULT[k]
     for k in ("learning_rate", "buffer_size", "learning_starts", "batch_size", "tau", "gamma", "train_freq",
-              "gradient_steps", "net_arch")
+              "gradient_steps", "policy_kwargs")
 }
+_NOISE_DEFAULT = {"action_noise_sigma": _MIXING_DEFAULT["action_noise_sigma"]}
 
 #: Paper Table 2 (hidden [64, 64] ReLU, Adam lr 0.01 / 0.01, tau 0.5, eps 0.1, replay 10,000, batch 256), from the
 #: single source :data:`sb3_hcmix.presets.PRESETS`; the other algorithms take the same values except the
 #: mixing learners' epsilon and warm-up (they keep SB3's own warm-up).
-_PAPER_MIXING: dict[str, Any] = _registry_format(get_hcmix_preset("paper"))
+_PAPER_MIXING: dict[str, Any] = get_hcmix_preset("paper")
 _PAPER: dict[str, Any] = {k: v for k, v in _PAPER_MIXING.items() if k not in ("epsilon", "learning_starts")}
 
-_PRESETS: dict[str, dict[str, dict[str, Any]]] = {
+_BUILTIN: dict[str, dict[str, dict[str, Any]]] = {
     "default": {
         "hcmix": dict(_MIXING_DEFAULT),
         "qmix": dict(_MIXING_DEFAULT),
         "vdn": dict(_MIXING_DEFAULT),
-        "iddpg": {**_COMMON_DEFAULT, "noise_std": _MIXING_DEFAULT["noise_std"]},
-        "ddpg": {**_COMMON_DEFAULT, "noise_std": _MIXING_DEFAULT["noise_std"]},
-        "td3": {**_COMMON_DEFAULT, "noise_std": _MIXING_DEFAULT["noise_std"]},
+        "iddpg": {**_COMMON_DEFAULT, **_NOISE_DEFAULT},
+        "ddpg": {**_COMMON_DEFAULT, **_NOISE_DEFAULT},
+        "td3": {**_COMMON_DEFAULT, **_NOISE_DEFAULT},
         "sac": {**_COMMON_DEFAULT},
     },
     "paper": {
@@ -82,7 +79,7 @@ _PRESETS: dict[str, dict[str, dict[str, Any]]] = {
         "iddpg": dict(_PAPER),
         "ddpg": dict(_PAPER),
         "td3": dict(_PAPER),
-        "sac": {k: v for k, v in _PAPER.items() if k != "noise_std"},
+        "sac": {k: v for k, v in _PAPER.items() if k != "action_noise_sigma"},
     },
 }
 
@@ -100,35 +97,44 @@ def check_algo(algo: str) -> str:
     return algo
 
 
-def preset_hyperparams(algo: str, preset: str = "default") -> dict[str, Any]:
-    """A copy of the named built-in preset ("default" or "paper"), or of a tuned preset shipped in ``tuning/presets``."""
-    check_algo(algo)
-    if preset in _PRESETS:
-        return copy.deepcopy(_PRESETS[preset][algo])
-    if preset == "tuned":
-        from tuning.presets import load_tuned_preset
+def resolve_preset(algo: str, source: str = "default") -> dict[str, Any]:
+    """The preset of ``algo`` from ``source`` (a fresh copy, in the preset format of the module docstring).
 
-        return load_tuned_preset(algo)
-    raise ValueError(f"preset must be one of {sorted(_PRESETS) + ['tuned']}, got {preset!r}")
+    ``source`` is a built-in name (``default``, ``paper``), ``tuned`` (the shipped
+    ``sb3_hcmix/presets/tuned/<algo>.json``) or a JSON / YAML file: an export of ``sb3-hcmix tune --export-best``
+    (complete, for one algorithm), a bare hyperparameter dict (applied to every algorithm, over ``default``), or
+    ``{"<algo>": {...}, ...}`` (per algorithm, each over ``default``; algorithms the file does not name get
+    ``default``). Keys spelled as earlier versions did (``noise_std``, a top-level ``net_arch``) are read too.
 
-
-def constructor_kwargs(algo: str, hyperparams: Mapping[str, Any] | None = None) -> dict[str, Any]:
-    """The keyword arguments of the algorithm's class for a hyperparameter set (module docstring; ``None``: the
-    "default" preset): ``net_arch`` goes into ``policy_kwargs``; for HCMIX/QMIX/VDN-DDPG ``noise_std`` becomes
-    ``action_noise_sigma`` (0 when absent, as in :func:`build_model`) and ``mixer`` is set, so that
-    ``HCMIXDDPG("MlpPolicy", env, **constructor_kwargs("qmix", hp))`` is the model :func:`build_model` builds.
-    DDPG / TD3 / IDDPG keep ``noise_std`` (SB3 takes an ``ActionNoise`` object, which :func:`build_model` makes).
+    Raises:
+        ValueError / FileNotFoundError: unknown algorithm or source, unreadable file, or a preset of another algorithm.
     """
     check_algo(algo)
-    kwargs = preset_hyperparams(algo) if hyperparams is None else copy.deepcopy(dict(hyperparams))
-    policy_kwargs = dict(kwargs.pop("policy_kwargs", None) or {})
-    if "net_arch" in kwargs:
-        policy_kwargs["net_arch"] = list(kwargs.pop("net_arch"))
-    kwargs["policy_kwargs"] = policy_kwargs
-    if algo in MIXER_OF:
-        kwargs.setdefault("mixer", MIXER_OF[algo])
-        kwargs["action_noise_sigma"] = float(kwargs.pop("noise_std", 0.0))
-    return kwargs
+    if source in _BUILTIN:
+        return copy.deepcopy(_BUILTIN[source][algo])
+    if source == "tuned":
+        return load_tuned_preset(algo)
+    path = Path(source)
+    if not path.is_file():
+        raise FileNotFoundError(f"a preset must be one of {[*BUILTIN_PRESETS, 'tuned']} or an existing JSON or "
+                                f"YAML file; {source!r} is none of these")
+    doc = read_preset_file(path)
+    data = doc["hyperparams"]
+    try:
+        if any(k in ALGOS for k in data):
+            own = data.get(algo)
+            if own is None:
+                return resolve_preset(algo)
+            if not isinstance(own, dict):
+                raise ValueError(f"entry {algo!r} must be a JSON object")
+            return merge_hyperparams(resolve_preset(algo), own)
+        if "algo" in doc:  # an export of ``tune --export-best``: complete, for one algorithm
+            if doc["algo"] not in (None, algo):
+                raise ValueError(f"it is a preset for {doc['algo']!r}, not for {algo!r}")
+            return normalize_preset(data)
+        return merge_hyperparams(resolve_preset(algo), data)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"hyperparameter file {source!r}: {exc}") from None
 
 
 def build_model(
@@ -147,7 +153,7 @@ def build_model(
     Args:
         algo: one of :data:`ALGOS`.
         config: the environment.
-        hyperparams: a hyperparameter set (module docstring); ``None`` means the "default" preset.
+        hyperparams: a preset (module docstring; earlier spellings are read too); ``None`` means "default".
         seed: seed of the model and its env(s).
         n_envs: parallel env copies (for IDDPG: copies of the whole multi-agent env).
         device: torch device.
@@ -159,29 +165,34 @@ def build_model(
         raise TypeError(f"config must be an AeBSConfig, got {type(config).__name__}")
     if isinstance(n_envs, bool) or not isinstance(n_envs, int) or n_envs < 1:
         raise ValueError(f"n_envs must be a positive int, got {n_envs!r}")
-    kwargs = constructor_kwargs(algo, hyperparams)
-    policy_kwargs = kwargs.pop("policy_kwargs", {})
-    noise_std = float(kwargs.pop("action_noise_sigma" if algo in MIXER_OF else "noise_std", 0.0))
-    common = dict(seed=seed, device=device, tensorboard_log=tensorboard_log, verbose=verbose, policy_kwargs=policy_kwargs)
+    kwargs = normalize_preset(resolve_preset(algo) if hyperparams is None else hyperparams)
+    for key in ("action_noise", "mixer", "mixer_class"):
+        if key in kwargs:
+            raise ValueError(f"hyperparameter {key}={kwargs[key]!r}: not a preset key (set by {_RESERVED_KEYS[key]})")
+    common = dict(seed=seed, device=device, tensorboard_log=tensorboard_log, verbose=verbose)
 
     if algo == "iddpg":
         from sb3_hcmix.iddpg import make_iddpg
 
-        _noise(noise_std, 2)  # validates
+        if "action_noise_sigma" in kwargs:
+            _noise(float(kwargs["action_noise_sigma"]), 2)  # validates
         # make_iddpg draws independent noise per agent slot from its sigma.
-        return make_iddpg(config, n_envs=n_envs, action_noise_sigma=noise_std, **common, **kwargs)
+        return make_iddpg(config, n_envs=n_envs, **common, **kwargs)
 
     # all copies in one batched simulation: the same transitions as n MultiAeBSJointEnvs (tested), one physics call
     env = make_aebs_vec_env(config, n_envs=n_envs, seed=seed)
     action_dim = 2 * config.n_aebs
     if algo in MIXER_OF:
-        from sb3_hcmix.hcmix import HCMIXDDPG
+        from sb3_hcmix.hcmix import HCMIXDDPG, QMIXDDPG, VDNDDPG
 
-        _noise(noise_std, action_dim)  # validates
-        return HCMIXDDPG("MlpPolicy", env, action_noise_sigma=noise_std, **common, **kwargs)
+        if "action_noise_sigma" in kwargs:
+            _noise(float(kwargs["action_noise_sigma"]), action_dim)  # validates
+        cls = {"hcmix": HCMIXDDPG, "qmix": QMIXDDPG, "vdn": VDNDDPG}[algo]
+        return cls("MlpPolicy", env, **common, **kwargs)
+    noise_std = float(kwargs.pop("action_noise_sigma", 0.0))
     if algo == "sac":
         if noise_std:
-            raise ValueError("noise_std does not apply to SAC (it explores with its own stochastic policy)")
+            raise ValueError("action_noise_sigma does not apply to SAC (it explores with its own stochastic policy)")
         return SAC("MlpPolicy", env, **common, **kwargs)
     algo_class = {"ddpg": DDPG, "td3": TD3}[algo]
     return algo_class("MlpPolicy", env, action_noise=_noise(noise_std, action_dim), **common, **kwargs)
@@ -192,7 +203,8 @@ _RESERVED_KEYS = {
     "seed": "the run's seed", "device": "the run's device", "tensorboard_log": "build_model's tensorboard_log argument",
     "verbose": "build_model's verbose argument", "env": "the run's environment", "policy": "the algorithm",
     "n_envs": "build_model's n_envs argument", "_init_setup_model": "SB3 internals",
-    "action_noise": "noise_std", "action_noise_sigma": "noise_std",
+    "action_noise": "action_noise_sigma (JSON cannot hold an ActionNoise)",
+    "mixer": "the algorithm: hcmix, qmix or vdn", "mixer_class": "the algorithm: hcmix, qmix or vdn",
 }
 #: Values SB3 would accept at construction and fail on (or misuse) only later: (kind, lower, upper, lower open).
 _RANGES: dict[str, tuple[type, float | None, float | None, bool]] = {
@@ -202,7 +214,7 @@ _RANGES: dict[str, tuple[type, float | None, float | None, bool]] = {
     "batch_size": (int, 1, None, False),
     "buffer_size": (int, 1, None, False),
     "learning_starts": (int, 0, None, False),
-    "noise_std": (float, 0.0, None, False),
+    "action_noise_sigma": (float, 0.0, None, False),
     "epsilon": (float, 0.0, 1.0, False),
 }
 
@@ -231,6 +243,7 @@ def check_hyperparams(algo: str, config: AeBSConfig, hyperparams: Mapping[str, A
     check_algo(algo)
     if not isinstance(hyperparams, Mapping):
         raise TypeError(f"hyperparameters must be a mapping (JSON object), got {type(hyperparams).__name__}")
+    hyperparams = normalize_preset(hyperparams)
     for key, value in hyperparams.items():
         if key in _RESERVED_KEYS:
             raise ValueError(f"hyperparameter {key}={value!r}: not a hyperparameter (set by {_RESERVED_KEYS[key]})")
@@ -246,7 +259,7 @@ def check_hyperparams(algo: str, config: AeBSConfig, hyperparams: Mapping[str, A
         return
     except Exception as exc:  # SB3 raises TypeError, ValueError, AssertionError, ... naming no key
         error = exc
-    default = preset_hyperparams(algo)
+    default = resolve_preset(algo)
     for key, value in hyperparams.items():
         if key in default and default[key] == value:
             continue
@@ -267,8 +280,8 @@ def merge_hyperparams(base: Mapping[str, Any], overrides: Mapping[str, Any] | No
 
     The one merge of a hyperparameter set with pinned / command-line values (``--params``, ``tune --set``).
     """
-    out = copy.deepcopy(dict(base))
-    for key, value in dict(overrides or {}).items():
+    out = normalize_preset(base)
+    for key, value in normalize_preset(overrides or {}).items():
         if key == "policy_kwargs" and isinstance(value, Mapping) and isinstance(out.get(key), Mapping):
             out[key] = {**out[key], **copy.deepcopy(dict(value))}
         else:
@@ -307,7 +320,7 @@ def load_model(algo: str, path: str, device: str = "auto") -> BaseAlgorithm:
 
 def _noise(std: float, dim: int) -> NormalActionNoise | None:
     if std < 0 or not np.isfinite(std):
-        raise ValueError(f"noise_std must be a finite number >= 0, got {std!r}")
+        raise ValueError(f"action_noise_sigma must be a finite number >= 0, got {std!r}")
     return NormalActionNoise(np.zeros(dim), np.full(dim, std)) if std > 0 else None
 
 

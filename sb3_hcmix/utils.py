@@ -95,6 +95,14 @@ def warn_torch_threads_deprecated(torch_threads: Any, stacklevel: int = 3) -> No
         )
 
 
+def exit_status(exc: KeyboardInterrupt) -> int:
+    """The shell's exit status of an interrupt: 130 for Ctrl-C (SIGINT), 143 for SIGTERM (an exception carrying
+    ``signum``, as the command lines raise for SIGTERM)."""
+    import signal
+
+    return 128 + int(getattr(exc, "signum", signal.SIGINT))
+
+
 def exit_with_parent(parent_pid: int, *, grace_s: float = 0.0, poll_s: float = 1.0) -> None:
     """Make this (worker) process end once ``parent_pid`` is gone, from a daemon thread.
 

@@ -7,14 +7,14 @@ from stable_baselines3 import DDPG, SAC, TD3
 
 from env import AeBSConfig
 from sb3_hcmix import HCMIXDDPG
-from sb3_hcmix.algorithms import ALGOS, MIXER_OF, build_model, preset_hyperparams
+from sb3_hcmix.algorithms import ALGOS, MIXER_OF, build_model, resolve_preset
 
 TINY = AeBSConfig(n_aebs=3, n_ues=10, max_steps=5)
 
 
 @pytest.mark.parametrize("algo", ALGOS)
 def test_every_algo_builds_and_learns_a_few_steps(algo: str) -> None:
-    hp = preset_hyperparams(algo)
+    hp = resolve_preset(algo)
     hp.update(learning_starts=10, buffer_size=500, batch_size=8)
     model = build_model(algo, TINY, hp, seed=0, n_envs=2, device="cpu")
     expected = {"iddpg": DDPG, "ddpg": DDPG, "td3": TD3, "sac": SAC}.get(algo, HCMIXDDPG)
@@ -29,16 +29,16 @@ def test_every_algo_builds_and_learns_a_few_steps(algo: str) -> None:
 
 def test_paper_preset_is_table_2() -> None:
     for algo in ("hcmix", "qmix", "vdn"):
-        hp = preset_hyperparams(algo, "paper")
+        hp = resolve_preset(algo, "paper")
         assert hp["learning_rate"] == 0.01 and hp["tau"] == 0.5 and hp["epsilon"] == 0.1
-        assert hp["buffer_size"] == 10_000 and hp["batch_size"] == 256 and hp["net_arch"] == [64, 64]
-    assert "epsilon" not in preset_hyperparams("ddpg", "paper")
+        assert hp["buffer_size"] == 10_000 and hp["batch_size"] == 256 and hp["policy_kwargs"]["net_arch"] == [64, 64]
+    assert "epsilon" not in resolve_preset("ddpg", "paper")
 
 
 @pytest.mark.parametrize("algo", ["hcmix", "iddpg", "ddpg"])
-def test_noise_std_zero_disables_exploration_noise(algo: str) -> None:
-    hp = preset_hyperparams(algo)
-    hp["noise_std"] = 0.0
+def test_noise_sigma_zero_disables_exploration_noise(algo: str) -> None:
+    hp = resolve_preset(algo)
+    hp["action_noise_sigma"] = 0.0
     assert build_model(algo, TINY, hp, seed=0, device="cpu").action_noise is None
 
 
@@ -49,9 +49,53 @@ def test_bad_input_errors_name_the_parameter() -> None:
         build_model("ddpg", TINY, n_envs=0)
     with pytest.raises(TypeError, match="config"):
         build_model("ddpg", {"n_aebs": 3})
-    with pytest.raises(ValueError, match="noise_std"):
-        build_model("sac", TINY, {"noise_std": 0.1})
-    with pytest.raises(ValueError, match="noise_std"):
-        build_model("ddpg", TINY, {"noise_std": -1.0})
-    with pytest.raises(ValueError, match="preset"):
-        preset_hyperparams("ddpg", "fast")
+    with pytest.raises(ValueError, match="action_noise_sigma"):
+        build_model("sac", TINY, {"action_noise_sigma": 0.1})
+    with pytest.raises(ValueError, match="action_noise_sigma"):
+        build_model("ddpg", TINY, {"noise_std": -1.0})  # the earlier spelling is read as action_noise_sigma
+    with pytest.raises(ValueError, match="mixer"):
+        build_model("vdn", TINY, {"mixer": "qmix"})  # the algorithm names its mixer
+    with pytest.raises(FileNotFoundError, match="a preset must be one of"):
+        resolve_preset("ddpg", "fast")
+
+
+@pytest.mark.parametrize("source", ["default", "paper", "tuned"])
+@pytest.mark.parametrize("algo", ["hcmix", "qmix", "vdn"])
+def test_a_preset_is_the_constructor_keywords_of_the_algorithms_class(algo: str, source: str) -> None:
+    """One format: ``VDNDDPG("MlpPolicy", env, **preset)`` is the model build_model builds from that preset."""
+    from stable_baselines3.common.env_util import make_vec_env
+
+    from env import MultiAeBSJointEnv
+    from sb3_hcmix import QMIXDDPG, VDNDDPG
+    from sb3_hcmix.presets import available_tuned_presets
+
+    if source == "tuned" and algo not in available_tuned_presets():
+        pytest.skip(f"no tuned preset shipped for {algo}")
+    preset = resolve_preset(algo, source)
+    cls = {"hcmix": HCMIXDDPG, "qmix": QMIXDDPG, "vdn": VDNDDPG}[algo]
+    env = make_vec_env(MultiAeBSJointEnv, n_envs=1, seed=0, env_kwargs={"config": TINY})
+    direct = cls("MlpPolicy", env, seed=0, device="cpu", **preset)
+    built = build_model(algo, TINY, preset, seed=0, device="cpu")
+    assert type(built) is cls
+    for attr in ("learning_rate", "tau", "gamma", "batch_size", "buffer_size", "learning_starts", "epsilon",
+                 "action_noise_sigma", "max_grad_norm", "gradient_steps", "train_freq"):
+        assert getattr(built, attr) == getattr(direct, attr), attr
+    assert built.policy_kwargs == direct.policy_kwargs
+    for a, b in zip(built.policy.parameters(), direct.policy.parameters(), strict=True):
+        assert a.shape == b.shape and bool((a == b).all())  # same seed, same networks
+
+
+def test_earlier_spellings_are_read_and_two_spellings_of_one_key_are_refused() -> None:
+    from sb3_hcmix.presets import legacy_spelling, normalize_preset
+
+    old = {"learning_rate": 1e-3, "noise_std": 0.2, "net_arch": [32, 32], "policy_kwargs": {"mixer_embed_dim": 16}}
+    new = normalize_preset(old)
+    assert new == {"learning_rate": 1e-3, "action_noise_sigma": 0.2,
+                   "policy_kwargs": {"mixer_embed_dim": 16, "net_arch": [32, 32]}}
+    assert legacy_spelling(new) == old
+    model = build_model("ddpg", TINY, {"noise_std": 0.3, "net_arch": [16]}, seed=0, device="cpu")
+    assert float(model.action_noise._sigma[0]) == 0.3 and model.policy.actor.net_arch == [16]
+    with pytest.raises(ValueError, match="noise_std=0.2 and action_noise_sigma=0.1"):
+        normalize_preset({"noise_std": 0.2, "action_noise_sigma": 0.1})
+    with pytest.raises(ValueError, match="net_arch"):
+        normalize_preset({"net_arch": [8], "policy_kwargs": {"net_arch": [16]}})

@@ -194,12 +194,22 @@ def test_keyboard_interrupt_leaves_no_partial_run(tmp_path: Path, fast_hp: str, 
     assert sorted(p.name for p in tmp_path.iterdir()) == ["hp.json"]
 
 
-def test_readme_main_command_is_documented() -> None:
-    """The README's main job is ``sb3-hcmix compare --preset quick``; the CLI must accept exactly that."""
-    from experiments.cli import build_parser
+def test_readme_main_command_is_documented(capsys: pytest.CaptureFixture[str]) -> None:
+    """The README's main job is ``sb3-hcmix compare --budget quick``; the CLI must accept exactly that, and the old
+    spelling ``--preset quick`` (a budget, before "preset" came to mean hyperparameters) still works, with a warning."""
+    from experiments.cli import _experiment_options, build_parser
 
-    args = build_parser().parse_args(["compare", "--preset", "quick"])
-    assert args.command == "compare" and args.preset == "quick"
+    parser = build_parser()
+    args = parser.parse_args(["compare", "--budget", "quick"])
+    assert args.command == "compare" and args.budget == "quick"
+    sub = parser._subparsers._group_actions[0].choices["compare"]
+    old = parser.parse_args(["compare", "--preset", "paper"])
+    assert _experiment_options(old, sub).budget == "paper"
+    assert "--preset paper is deprecated: the run budget is --budget paper" in capsys.readouterr().err
+    assert _experiment_options(parser.parse_args(["compare"]), sub).budget == "quick"
+    with pytest.raises(SystemExit):
+        _experiment_options(parser.parse_args(["compare", "--preset", "paper", "--budget", "quick"]), sub)
+    assert "give --budget only" in capsys.readouterr().err
 
 
 # ============================================================================================== nothing a user owns is lost

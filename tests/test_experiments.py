@@ -34,17 +34,16 @@ from experiments.sweeps import (
     FIGURES,
     OptunaQueue,
     Sweep,
-    resolve_hyperparams,
     run_jobs,
 )
-from sb3_hcmix.algorithms import preset_hyperparams
+from sb3_hcmix.algorithms import resolve_preset
 
 TINY = AeBSConfig(n_aebs=3, n_ues=20, max_steps=10).to_dict()
 EVAL = EvalSettings(n_episodes=2, curve_every=100, curve_episodes=1)
 
 
 def tiny_spec(algo: str = "vdn", seed: int = 0, timesteps: int = 150, **hp: object) -> TrainSpec:
-    hyper = {**preset_hyperparams(algo), "learning_starts": 100, "batch_size": 32, **hp}
+    hyper = {**resolve_preset(algo), "learning_starts": 100, "batch_size": 32, **hp}
     return TrainSpec(algo=algo, config=TINY, hyperparams=hyper, hyperparams_source="test", timesteps=timesteps,
                      seed=seed, eval=EVAL)
 
@@ -312,7 +311,7 @@ def test_reproduce_sweeps_share_settings_and_follow_the_paper() -> None:
     assert parse_figures(["all"]) == ["fig3", "fig4", "fig5", "fig6", "fig7"]
     assert FIGURES["fig4"].x_values == (8, 10, 12, 14)
     assert FIGURES["fig3"].panels == ("ee", "capacity", "energy")
-    paper_only = ExperimentOptions(preset="quick", seeds=1, obs_modes=["paper"])
+    paper_only = ExperimentOptions(budget="quick", seeds=1, obs_modes=["paper"])
     sweep, info = build_reproduce_sweep(["fig3", "fig4"], paper_only)
     # 5 UE counts + 4 AeBS counts, the default (100 UEs, 10 AeBSs) shared
     assert len(sweep.references) == 8
@@ -320,36 +319,67 @@ def test_reproduce_sweeps_share_settings_and_follow_the_paper() -> None:
     # the shared default setting is one run per (algo, seed), not one per figure (else its CI would be over copies)
     assert len(sweep.train) == 8 * 4
     assert {spec.config["obs_mode"] for spec in sweep.train} == {"paper"}
-    sweep5, _ = build_reproduce_sweep(["fig5"], ExperimentOptions(preset="paper", algos=["hcmix"], obs_modes=["paper"]))
-    assert len(sweep5.references) == 12 and len(sweep5.train) == 12 * 5  # the paper preset: 5 seeds
+    sweep5, _ = build_reproduce_sweep(["fig5"], ExperimentOptions(budget="paper", algos=["hcmix"], obs_modes=["paper"]))
+    assert len(sweep5.references) == 12 and len(sweep5.train) == 12 * 5  # the paper budget: 5 seeds
     # by default every figure runs in the paper's observation mode and, beside it, in the local one
-    both, info = build_reproduce_sweep(["fig4"], ExperimentOptions(preset="quick", seeds=1))
+    both, info = build_reproduce_sweep(["fig4"], ExperimentOptions(budget="quick", seeds=1))
     assert info["obs_modes"] == ["paper", "local"]
     assert sorted(spec.config["obs_mode"] for spec in both.train) == ["local"] * 16 + ["paper"] * 16
     # an obs_mode set on the command line runs that mode only; an unknown mode is refused
-    only_local, _ = build_reproduce_sweep(["fig4"], ExperimentOptions(preset="quick", seeds=1,
+    only_local, _ = build_reproduce_sweep(["fig4"], ExperimentOptions(budget="quick", seeds=1,
                                                                      config={"obs_mode": "local"}))
     assert {spec.config["obs_mode"] for spec in only_local.train} == {"local"}
     with pytest.raises(ValueError, match="obs_modes"):
-        build_reproduce_sweep(["fig4"], ExperimentOptions(preset="quick", obs_modes=["global"]))
+        build_reproduce_sweep(["fig4"], ExperimentOptions(budget="quick", obs_modes=["global"]))
 
 
-def test_resolve_hyperparams_sources(tmp_path: Path) -> None:
-    assert resolve_hyperparams("hcmix", "paper")["learning_rate"] == 0.01
+def test_resolve_preset_sources(tmp_path: Path) -> None:
+    assert resolve_preset("hcmix", "paper")["learning_rate"] == 0.01
     flat = tmp_path / "flat.json"
     flat.write_text(json.dumps({"learning_rate": 3e-4}))
-    assert resolve_hyperparams("vdn", str(flat))["learning_rate"] == 3e-4
-    assert resolve_hyperparams("vdn", str(flat))["batch_size"] == preset_hyperparams("vdn")["batch_size"]
+    assert resolve_preset("vdn", str(flat))["learning_rate"] == 3e-4
+    assert resolve_preset("vdn", str(flat))["batch_size"] == resolve_preset("vdn")["batch_size"]
     per_algo = tmp_path / "per.json"
     per_algo.write_text(json.dumps({"vdn": {"tau": 0.01}}))
-    assert resolve_hyperparams("vdn", str(per_algo))["tau"] == 0.01
-    assert resolve_hyperparams("qmix", str(per_algo)) == preset_hyperparams("qmix")
+    assert resolve_preset("vdn", str(per_algo))["tau"] == 0.01
+    assert resolve_preset("qmix", str(per_algo)) == resolve_preset("qmix")
     exported = tmp_path / "best.json"
     exported.write_text(json.dumps({"algo": "sac", "hyperparams": {"learning_rate": 1e-3}}))
     with pytest.raises(ValueError, match="preset for 'sac'"):
-        resolve_hyperparams("vdn", str(exported))
+        resolve_preset("vdn", str(exported))
     with pytest.raises(FileNotFoundError):
-        resolve_hyperparams("vdn", str(tmp_path / "missing.json"))
+        resolve_preset("vdn", str(tmp_path / "missing.json"))
+    # a bare file spelled as earlier versions did is read into constructor keywords, over the default preset
+    legacy = tmp_path / "legacy.json"
+    legacy.write_text(json.dumps({"noise_std": 0.3, "net_arch": [128, 128]}))
+    hp = resolve_preset("vdn", str(legacy))
+    assert hp["action_noise_sigma"] == 0.3 and hp["policy_kwargs"] == {"net_arch": [128, 128]}
+    assert "noise_std" not in hp and "net_arch" not in hp
+
+
+#: The ``<algo>-<hash>`` part of run keys written before the preset format changed (hyperparameters spelled with
+#: ``noise_std`` and a top-level ``net_arch``), for timesteps 4000 and the quick budget's evaluation settings.
+LEGACY_RUN_HASHES = {
+    ("default", "hcmix"): "hcmix-1b096999", ("default", "ddpg"): "ddpg-f764c324", ("default", "sac"): "sac-25c3508a",
+    ("paper", "vdn"): "vdn-afa295b0", ("paper", "td3"): "td3-0b551064", ("tuned", "hcmix"): "hcmix-236872bb",
+    ("tuned", "qmix"): "qmix-cffb9d70", ("tuned", "ddpg"): "ddpg-e0a910f3",
+}
+
+
+@pytest.mark.parametrize(("source", "algo"), sorted(LEGACY_RUN_HASHES))
+def test_run_directories_of_earlier_versions_keep_their_keys(source: str, algo: str, tmp_path: Path) -> None:
+    """The preset format changed (constructor keywords); run keys did not, so a rerun finds (and skips) old runs."""
+    ev = EvalSettings(n_episodes=10, curve_every=500, curve_episodes=5)
+    spec = TrainSpec(algo=algo, config=TINY, hyperparams=resolve_preset(algo, source), hyperparams_source=source,
+                     timesteps=4000, seed=0, eval=ev)
+    assert spec.key.split("/")[2] == LEGACY_RUN_HASHES[(source, algo)]
+    # a spec.json written by an earlier version loads into today's format, with the same key
+    from sb3_hcmix.presets import legacy_spelling
+
+    old = TrainSpec.from_dict({**spec.to_dict(), "hyperparams": legacy_spelling(spec.hyperparams)})
+    assert old.hyperparams == spec.hyperparams and old.key == spec.key
+
+
 
 
 # ============================================================================================== tables and plots
@@ -372,7 +402,7 @@ def test_aggregate_mean_and_t_interval_over_seeds(tmp_path: Path) -> None:
     from scipy import stats
 
     sweep = Sweep(name="t")
-    hp = {"vdn": preset_hyperparams("vdn")}
+    hp = {"vdn": resolve_preset("vdn")}
     sweep.add_setting(TINY, ["vdn"], [0, 1, 2], 150, hp, "test", EVAL,
                       ReferenceSettings(n_random_layouts=10, optimizer_budget=None))
     ref = next(iter(sweep.references.values()))

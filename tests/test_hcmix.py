@@ -549,7 +549,7 @@ def test_default_preset_is_the_constructor_defaults_and_the_registry_agrees() ->
     """One source of defaults: HCMIXDDPG("MlpPolicy", env) and build_model(<mixing algo>) train the same learner."""
     import inspect
 
-    from sb3_hcmix.algorithms import build_model, preset_hyperparams
+    from sb3_hcmix.algorithms import build_model, resolve_preset
 
     signature = inspect.signature(HCMIXDDPG.__init__).parameters
     default = get_preset("default")
@@ -565,9 +565,9 @@ def test_default_preset_is_the_constructor_defaults_and_the_registry_agrees() ->
     assert built.train_freq == plain.train_freq
     assert built.policy.actor.net_arch == plain.policy.actor.net_arch
     for algo in ("iddpg", "ddpg", "td3", "sac"):  # the baselines share the values of every common argument
-        for key, value in preset_hyperparams(algo).items():
-            if key in preset_hyperparams("hcmix"):
-                assert preset_hyperparams("hcmix")[key] == value, (algo, key)
+        for key, value in resolve_preset(algo).items():
+            if key in resolve_preset("hcmix"):
+                assert resolve_preset("hcmix")[key] == value, (algo, key)
 
 
 def test_hgcn_incidence_is_stored_and_old_model_files_keep_their_relu(tmp_path) -> None:

@@ -407,12 +407,12 @@ def _small_scenario():
     return rng.uniform(0, cfg.area_m, (cfg.n_ues, 2)), np.full(cfg.n_aebs, cfg.tx_power_mean_w), cfg
 
 
-@pytest.mark.parametrize("preset", ["quick", "paper"])
-def test_optimized_reference_of_the_presets_does_not_depend_on_machine_load(monkeypatch, preset):
-    from experiments.sweeps import PRESETS
+@pytest.mark.parametrize("budget_name", ["quick", "paper"])
+def test_optimized_reference_of_the_budgets_does_not_depend_on_machine_load(monkeypatch, budget_name):
+    from experiments.budgets import BUDGETS
 
     ue, tx, cfg = _small_scenario()
-    settings = PRESETS[preset].references
+    settings = BUDGETS[budget_name].references
     budget = min(settings.optimizer_budget, 2)  # the paper's 8 starts behave alike; 2 keep the test short
     quiet = optimize_layout(ue, tx, cfg, np.random.default_rng(0), budget=budget,
                             time_limit_s=settings.optimizer_time_limit_s)

@@ -16,8 +16,8 @@ import pytest
 from optuna.trial import TrialState
 
 from env import AeBSConfig
-from sb3_hcmix.algorithms import ALGOS, build_model, preset_hyperparams
-from tuning import presets as tuned_presets
+from sb3_hcmix import presets as preset_files
+from sb3_hcmix.algorithms import ALGOS, build_model, resolve_preset
 from tuning.cli import main as tune_main
 from tuning.export import best_preset, export_best
 from tuning.objective import TuneSettings
@@ -28,7 +28,9 @@ from tuning.study import HOST_ID, fail_stale_trials, finished_trials, is_finishe
 REPO = Path(__file__).resolve().parents[1]
 TINY = AeBSConfig(n_aebs=3, n_ues=20, max_steps=10)
 #: Pinned hyperparameters that make a tiny trial take about a second.
-FAST = {"learning_starts": 100, "batch_size": 64, "net_width": 64, "train_freq": 4, "utd_ratio": 0.25}
+FAST = {"learning_starts": 100, "batch_size": 64, "train_freq": 4, "gradient_steps": 1}
+#: The same pins as a study of an earlier version spelled them (``net_width``, ``utd_ratio`` were parameters then).
+LEGACY_FAST = {"learning_starts": 100, "batch_size": 64, "net_width": 64, "train_freq": 4, "utd_ratio": 0.25}
 TINY_ARGS = ["--n-aebs", "3", "--n-ues", "20", "--max-steps", "10", "--eval-episodes", "2", "--pruner", "none"]
 SHIPPED = ("hcmix", "qmix", "ddpg")
 
@@ -82,7 +84,7 @@ def test_two_workers_share_one_journal_study(tmp_path):
 
 def test_killed_worker_resumes_without_losing_or_repeating_trials(tmp_path):
     storage = str(tmp_path / "study.journal")
-    slow = {**FAST, "train_freq": 1, "utd_ratio": 1.0}  # a few seconds per trial: room to kill one mid-trial
+    slow = {**FAST, "train_freq": 1, "gradient_steps": 1}  # a few seconds per trial: room to kill one mid-trial
     cmd = _cli(storage, "kill", 2, timesteps=400, fixed=slow)
     proc = subprocess.Popen(cmd, cwd=tmp_path, env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     victim = None
@@ -153,7 +155,7 @@ def test_two_workers_on_postgresql(tmp_path, postgres_url):
 # ============================================================================================== behaviour
 def test_diverging_trial_fails_with_reason_and_study_goes_on(tmp_path):
     settings = TuneSettings(algo="vdn", config=TINY, timesteps=200, eval_freq=100, eval_episodes=2,
-                            fixed={**FAST, "learning_starts": 50, "train_freq": 1, "utd_ratio": 1.0})
+                            fixed={**FAST, "learning_starts": 50, "train_freq": 1, "gradient_steps": 1})
     study = open_study(settings, run_dir=tmp_path, study_name="div", pruner="none")
     with pytest.warns(UserWarning, match="out of range"):
         study.enqueue_trial({"learning_rate": 1e6})  # far outside the space: the networks blow up
@@ -284,11 +286,11 @@ def test_export_best_writes_a_preset_build_model_accepts(tmp_path, capsys):
     assert doc["algo"] == "vdn" and doc["study"] == "exp" and doc["n_trials"] == 2
     assert doc["value"] == max(t.value for t in study.get_trials())
     assert AeBSConfig.from_dict(doc["config"]) == TINY
-    hp = tuned_presets.load_hyperparams_file(out, algo="vdn")
+    hp = preset_files.load_preset_file(out, algo="vdn")
     assert hp == doc["hyperparams"]
     build_model("vdn", TINY, hp, seed=1)
     with pytest.raises(ValueError, match="preset for 'vdn', not for 'ddpg'"):
-        tuned_presets.load_hyperparams_file(out, algo="ddpg")
+        preset_files.load_preset_file(out, algo="ddpg")
 
     # the CLI exports an existing study without running trials
     code = tune_main(["--algo", "vdn", "--study", "exp", "--run-dir", str(tmp_path), "--timesteps", "100",
@@ -307,31 +309,30 @@ def test_export_without_completed_trials_is_an_error(tmp_path):
 
 @pytest.mark.parametrize("algo", SHIPPED)
 def test_shipped_tuned_presets_build(algo):
-    assert algo in tuned_presets.available_tuned_presets()
-    doc = tuned_presets.read_preset_file(tuned_presets.tuned_preset_path(algo))
+    assert algo in preset_files.available_tuned_presets()
+    doc = preset_files.read_preset_file(preset_files.tuned_preset_path(algo))
     # tuned on the default scenario in the paper's observation mode (before the local mode existed)
     assert doc["algo"] == algo and AeBSConfig.from_dict(doc["config"]) == AeBSConfig(obs_mode="paper")
-    hp = preset_hyperparams(algo, "tuned")
+    hp = resolve_preset(algo, "tuned")
     assert hp == doc["hyperparams"]
     build_model(algo, TINY, hp, seed=0)
 
 
 def test_missing_tuned_preset_lists_the_available_ones(monkeypatch, tmp_path):
     (tmp_path / "qmix.json").write_text(json.dumps({"algo": "qmix", "hyperparams": {"learning_rate": 1e-3}}))
-    monkeypatch.setattr(tuned_presets, "PRESET_DIR", tmp_path)
+    monkeypatch.setattr(preset_files, "TUNED_DIR", tmp_path)
     with pytest.raises(ValueError, match=r"no tuned preset for 'sac'; tuned presets exist for \['qmix'\]"):
-        tuned_presets.load_tuned_preset("sac")
-    assert tuned_presets.load_tuned_preset("qmix") == {"learning_rate": 1e-3}
+        preset_files.load_tuned_preset("sac")
+    assert preset_files.load_tuned_preset("qmix") == {"learning_rate": 1e-3}
     with pytest.raises(FileNotFoundError, match="does not exist"):
-        tuned_presets.load_hyperparams_file(tmp_path / "missing.json")
+        preset_files.load_preset_file(tmp_path / "missing.json")
 
 
 def test_iddpg_trial_gets_the_experiments_env_step_budget():
     """IDDPG counts agent slots: a trial converts budget, learning_starts and buffer_size like the experiments do."""
-    from sb3_hcmix.algorithms import preset_hyperparams
     from tuning.objective import train_and_evaluate
 
-    hp = {**preset_hyperparams("iddpg"), "learning_starts": 40, "buffer_size": 1_000, "batch_size": 16}
+    hp = {**resolve_preset("iddpg"), "learning_starts": 40, "buffer_size": 1_000, "batch_size": 16}
     settings = TuneSettings(algo="iddpg", config=TINY, timesteps=60, eval_freq=0, eval_episodes=1)
     _, callback = train_and_evaluate(settings, hp, seed=0)
     model = callback.model
@@ -472,7 +473,11 @@ def test_n_trials_adds_trials_max_trials_caps_the_total_trials_is_deprecated(tmp
     assert "--max-trials N or --n-trials N is required" in capsys.readouterr().err
 
 
-def test_readable_study_attributes_and_constructor_keywords(tmp_path):
+def test_readable_study_attributes_and_best_params_are_constructor_keywords(tmp_path):
+    """``VDNDDPG("MlpPolicy", env, **study.best_params)`` builds the tuned model (issue 13), from a real study."""
+    from stable_baselines3.common.env_util import make_vec_env
+
+    from env import MultiAeBSJointEnv
     from sb3_hcmix.hcmix import VDNDDPG
     from tuning.export import best_constructor_kwargs
     from tuning.study import default_study_name
@@ -485,14 +490,57 @@ def test_readable_study_attributes_and_constructor_keywords(tmp_path):
     attrs = study.user_attrs
     assert attrs["algo"] == "vdn" and attrs["timesteps"] == 100 and attrs["space"] == "vdn"
     assert attrs["config_changes"] == {"n_aebs": 3, "n_ues": 20, "max_steps": 10}
-    assert attrs["fixed"]["utd_ratio"] == 0.25 and "settings" in attrs  # the object resumption compares
-    kwargs = best_constructor_kwargs(study)
-    assert kwargs == study.best_trial.user_attrs["constructor_kwargs"]
-    from env import MultiAeBSJointEnv
+    assert attrs["fixed"]["gradient_steps"] == 1 and "settings" in attrs  # the object resumption compares
+    best = study.best_trial
+    # derived quantities are user attributes, not parameters
+    assert best.user_attrs["utd_ratio"] == 0.25 and best.user_attrs["net_arch"] == [64, 64]
+    assert not {"net_width", "utd_ratio", "noise_std"} & set(study.best_params)
+    # the pinned and the base preset's scalars are parameters too: best_params is the whole scalar set
+    assert {"learning_rate", "tau", "action_noise_sigma", "epsilon", "buffer_size", "max_grad_norm"} <= set(
+        study.best_params)
+    assert study.best_params["learning_starts"] == 100 and study.best_params["gradient_steps"] == 1
+    env = make_vec_env(MultiAeBSJointEnv, n_envs=1, seed=0, env_kwargs={"config": TINY})
+    direct = VDNDDPG("MlpPolicy", env, seed=0, device="cpu", **study.best_params)
+    tuned = build_model("vdn", TINY, best.user_attrs["hyperparams"], seed=0, device="cpu")  # what the trial trained
+    for attr in ("learning_rate", "tau", "gamma", "batch_size", "buffer_size", "learning_starts", "epsilon",
+                 "action_noise_sigma", "max_grad_norm", "gradient_steps"):
+        assert getattr(direct, attr) == getattr(tuned, attr), attr
+    assert direct.train_freq == tuned.train_freq
+    # the trial's net_arch is the policy's own default, which VDNDDPG does not write into policy_kwargs
+    assert direct.policy.actor.net_arch == tuned.policy.actor.net_arch == [64, 64]
+    assert {k: v for k, v in tuned.policy_kwargs.items() if k != "net_arch"} == direct.policy_kwargs
+    for a, b in zip(direct.policy.parameters(), tuned.policy.parameters(), strict=True):
+        assert bool((a == b).all())  # same seed, same networks: the same model
+    # the whole preset (policy_kwargs too) for studies that pin what a parameter cannot hold
+    assert best_constructor_kwargs(study) == best.user_attrs["hyperparams"]
 
-    model = VDNDDPG("MlpPolicy", MultiAeBSJointEnv(TINY), **kwargs)
-    assert model.policy_kwargs["net_arch"] == [64, 64] and model.gradient_steps == 1 and model.train_freq.frequency == 4
-    assert model.learning_rate == study.best_params["learning_rate"]
+
+def test_a_study_of_an_earlier_version_resumes_and_exports(tmp_path):
+    """A study whose trials hold the earlier parameters (net_width, utd_ratio, noise_std) and whose settings pin
+    them resumes with its own command line; its best trial exports as constructor keywords."""
+    study = run_study("vdn", TINY, n_trials=1, run_dir=tmp_path, study_name="old", pruner="none", timesteps=100,
+                      eval_freq=0, eval_episodes=1, n_seeds=1, fixed=LEGACY_FAST)
+    new = study.trials[0]
+    assert new.params["gradient_steps"] == 1 and new.user_attrs["net_arch"] == [64, 64]
+    # a finished trial as an earlier version recorded it
+    old_hp = {"buffer_size": 100000, "learning_rate": 1e-3, "tau": 0.01, "gamma": 0.99, "batch_size": 64,
+              "learning_starts": 100, "train_freq": 4, "gradient_steps": 1, "net_arch": [64, 64], "noise_std": 0.2,
+              "epsilon": 0.0}
+    study.add_trial(optuna.trial.create_trial(
+        params={"learning_rate": 1e-3, "tau": 0.01, "gamma": 0.99, "noise_std": 0.2, "epsilon": 0.0},
+        distributions={"learning_rate": optuna.distributions.FloatDistribution(1e-5, 1e-2, log=True),
+                       "tau": optuna.distributions.FloatDistribution(1e-3, 0.5, log=True),
+                       "gamma": optuna.distributions.CategoricalDistribution([0.9, 0.95, 0.98, 0.99]),
+                       "noise_std": optuna.distributions.FloatDistribution(0.02, 0.5, log=True),
+                       "epsilon": optuna.distributions.CategoricalDistribution([0.0, 0.05, 0.1, 0.2])},
+        value=1e6, user_attrs={"hyperparams": old_hp}))
+    resumed = run_study("vdn", TINY, n_trials=3, run_dir=tmp_path, study_name="old", pruner="none", timesteps=100,
+                        eval_freq=0, eval_episodes=1, n_seeds=1, fixed=LEGACY_FAST)
+    assert len(finished_trials(resumed)) == 3
+    doc = best_preset(resumed)
+    assert doc["trial"] == 1 and doc["hyperparams"]["action_noise_sigma"] == 0.2
+    assert doc["hyperparams"]["policy_kwargs"] == {"net_arch": [64, 64]} and "noise_std" not in doc["hyperparams"]
+    build_model("vdn", TINY, doc["hyperparams"], seed=0)
 
 
 def test_a_study_of_the_old_default_name_is_still_found(tmp_path):

@@ -18,7 +18,6 @@ import argparse
 import json
 import math
 import multiprocessing as mp
-import os
 import time
 from pathlib import Path
 from typing import Any
@@ -26,17 +25,7 @@ from typing import Any
 import numpy as np
 
 from env import AeBSConfig
-from sb3_hcmix.algorithms import ALGOS, DISPLAY_NAMES
-
-
-def resolve_hyperparams(algo: str, preset: str) -> dict[str, Any]:
-    """A built-in preset name ("default", "paper", "tuned") or a preset file path."""
-    from sb3_hcmix.algorithms import preset_hyperparams
-    from tuning.presets import load_hyperparams_file
-
-    if preset.endswith(".json") or os.sep in preset:
-        return load_hyperparams_file(preset, algo=algo)
-    return preset_hyperparams(algo, preset)
+from sb3_hcmix.algorithms import ALGOS, DISPLAY_NAMES, resolve_preset
 
 
 def run_one(job: dict[str, Any]) -> dict[str, Any]:
@@ -49,7 +38,7 @@ def run_one(job: dict[str, Any]) -> dict[str, Any]:
 
     config = AeBSConfig.from_dict(job["config"])
     algo, preset, seed = job["algo"], job["preset"], job["seed"]
-    hp = resolve_hyperparams(algo, preset)
+    hp = resolve_preset(algo, preset)
     steps = job["timesteps"] * (config.n_aebs if algo == "iddpg" else 1)
     start = time.perf_counter()
     record: dict[str, Any] = {"algo": algo, "preset": preset, "seed": seed, "timesteps": job["timesteps"],
@@ -159,7 +148,7 @@ def main(argv: list[str] | None = None) -> int:
     config = AeBSConfig.from_dict(parse_assignments(args.env_set))
     for algo in args.algos:
         for preset in args.presets:
-            resolve_hyperparams(algo, preset)  # fail now, not after an hour
+            resolve_preset(algo, preset)  # fail now, not after an hour
     results = Path(args.results)
     results.parent.mkdir(parents=True, exist_ok=True)
     done = []

@@ -11,7 +11,7 @@ from typing import Any
 import optuna
 from optuna.trial import TrialState
 
-from sb3_hcmix.algorithms import constructor_kwargs
+from sb3_hcmix.presets import normalize_preset
 from tuning.study import finished_trials, settings_of
 
 
@@ -32,8 +32,8 @@ def best_preset(study: optuna.Study) -> dict[str, Any]:
     return {
         "algo": settings.algo,
         "config": settings.config.to_dict(),
-        "hyperparams": hyperparams,
-        "constructor_kwargs": constructor_kwargs(settings.algo, hyperparams),
+        # constructor keywords (a study of an earlier version recorded net_arch / noise_std: normalized here)
+        "hyperparams": normalize_preset(hyperparams),
         "value": best.value,
         "value_name": "mean deployment EE over the training seeds, Mbit/J",
         "seed_values": best.user_attrs.get("seed_values"),
@@ -47,10 +47,12 @@ def best_preset(study: optuna.Study) -> dict[str, Any]:
 
 
 def best_constructor_kwargs(study: optuna.Study) -> dict[str, Any]:
-    """The best COMPLETE trial's hyperparameters as keywords of the algorithm's class, e.g.
-    ``VDNDDPG("MlpPolicy", env, **best_constructor_kwargs(study))`` (``study.best_params`` holds the sampled
-    search-space values, some of which, like ``net_width``, are not constructor keywords)."""
-    return best_preset(study)["constructor_kwargs"]
+    """The best COMPLETE trial's whole preset: ``study.best_params`` plus what a parameter cannot hold (e.g.
+    ``policy_kwargs``, which Optuna's scalar parameters cannot be), so that
+    ``VDNDDPG("MlpPolicy", env, **best_constructor_kwargs(study))`` is the tuned model also for a study that pinned
+    ``policy_kwargs`` or was created by an earlier version (whose parameters, like ``net_width``, were not constructor
+    keywords). For DDPG / TD3, ``action_noise_sigma`` stands for ``NormalActionNoise`` (docs/TUNING.md)."""
+    return best_preset(study)["hyperparams"]
 
 
 def export_best(study: optuna.Study, out: str | os.PathLike[str]) -> Path:

@@ -25,7 +25,8 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
 
 from env import AeBSConfig
-from sb3_hcmix.algorithms import build_model, check_algo, constructor_kwargs, sb3_budget, steps_per_env_step
+from sb3_hcmix.algorithms import build_model, check_algo, resolve_preset, sb3_budget, steps_per_env_step
+from sb3_hcmix.serialization import to_jsonable
 from tuning.spaces import get_space
 
 #: Reset seed of the first evaluation episode of every tuning evaluation (kept apart from the training seeds).
@@ -109,7 +110,7 @@ def check_trial_hyperparams(settings: TuneSettings) -> None:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
         probe = optuna.create_study(sampler=optuna.samplers.RandomSampler(seed=0))  # in memory, thrown away
-    hp = settings.search_space.sample(probe.ask(), settings.fixed)
+    hp = settings.search_space.sample(probe.ask(), settings.fixed, base=resolve_preset(settings.algo))
     check_hyperparams(settings.algo, settings.config, hp, timesteps=settings.timesteps)
 
 
@@ -240,10 +241,10 @@ def train_and_evaluate(
 class Objective:
     """``objective(trial)``: sample hyperparameters, train ``n_seeds`` models, return the mean deployment EE.
 
-    Records on the trial: ``hyperparams`` (the build_model set), ``constructor_kwargs`` (the same as keywords of the
-    algorithm's class, :func:`sb3_hcmix.algorithms.constructor_kwargs`), ``seed_values``, ``evaluations``,
-    ``train_time_s``;
-    on divergence ``fail_reason`` and ``diverged`` before raising :class:`TrialDiverged`.
+    The trial's parameters are the scalar constructor keywords (:meth:`tuning.spaces.SearchSpace.sample`). Records on
+    the trial: ``hyperparams`` (the whole preset, ``policy_kwargs`` included), the derived ``utd_ratio``
+    (``gradient_steps / train_freq``) and ``net_arch``, ``seed_values``, ``evaluations``, ``train_time_s``; on
+    divergence ``fail_reason`` and ``diverged`` before raising :class:`TrialDiverged`.
     """
 
     def __init__(self, settings: TuneSettings) -> None:
@@ -251,11 +252,10 @@ class Objective:
 
     def __call__(self, trial: optuna.Trial) -> float:
         s = self.settings
-        hp = s.search_space.sample(trial, s.fixed)
-        trial.set_user_attr("hyperparams", _jsonable(hp))
-        # the keywords of the algorithm's class (net_arch in policy_kwargs, noise_std as action_noise_sigma):
-        # HCMIXDDPG / QMIXDDPG / VDNDDPG("MlpPolicy", env, **trial.user_attrs["constructor_kwargs"])
-        trial.set_user_attr("constructor_kwargs", _jsonable(constructor_kwargs(s.algo, hp)))
+        hp = s.search_space.sample(trial, s.fixed, base=resolve_preset(s.algo))
+        trial.set_user_attr("hyperparams", to_jsonable(hp))
+        for name, value in _derived(hp).items():  # what earlier versions sampled, now a consequence of the keywords
+            trial.set_user_attr(name, value)
         start = time.perf_counter()
         values: list[float] = []
         curves: list[list[list[float]]] = []
@@ -280,12 +280,13 @@ class Objective:
         return float(np.mean(values))
 
 
-def _jsonable(value: Any) -> Any:
-    """Plain JSON types (tuples -> lists, numpy scalars -> Python)."""
-    if isinstance(value, Mapping):
-        return {str(k): _jsonable(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, np.generic):
-        return value.item()
-    return value
+def _derived(hp: Mapping[str, Any]) -> dict[str, Any]:
+    """Quantities derived from a preset that earlier versions sampled: ``utd_ratio`` and ``net_arch``."""
+    out: dict[str, Any] = {}
+    freq, steps = hp.get("train_freq", 1), hp.get("gradient_steps", 1)
+    if isinstance(freq, int) and isinstance(steps, int) and freq > 0 and steps > 0:
+        out["utd_ratio"] = steps / freq
+    net_arch = (hp.get("policy_kwargs") or {}).get("net_arch")
+    if net_arch is not None:
+        out["net_arch"] = to_jsonable(net_arch)
+    return out

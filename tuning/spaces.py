@@ -1,46 +1,51 @@
 """Search spaces of the tuning studies, one per algorithm.
 
-A space is a list of :class:`Param` (what Optuna samples) plus a builder that turns the sampled values into a
-hyperparameter set in the format of :func:`sb3_hcmix.algorithms.build_model` (SB3 keyword arguments plus
-``net_arch``, ``noise_std`` and ``policy_kwargs``).
+A trial's parameters are the algorithm's scalar constructor keywords, under their constructor names, so that
+``study.best_params`` is usable as it is: ``VDNDDPG("MlpPolicy", env, **study.best_params)`` builds the tuned model.
+A space is a list of :class:`Param` (what Optuna samples); :meth:`SearchSpace.sample` lays the sampled values and
+the pinned ones (``--params``) over the algorithm's ``default`` preset, and records every other scalar keyword of
+the result as a one-value parameter, so that ``best_params`` holds the whole set, not only what was sampled.
 
 What every off-policy space samples (``COMMON``):
 
-===================  =========================================  ==================================================
-parameter            range                                      goes to
-===================  =========================================  ==================================================
-``learning_rate``    log-uniform [1e-5, 1e-2]                   ``learning_rate`` (actor and critic)
-``tau``              log-uniform [1e-3, 0.5] (0.5: Table 2)     ``tau``
-``gamma``            {0.9, 0.95, 0.98, 0.99}                    ``gamma``
-``batch_size``       {64, 128, 256}                             ``batch_size``
-``learning_starts``  {100, 500, 1000}                           ``learning_starts``
-``net_width``        {64, 128, 256}                             ``net_arch = [w, w]``
-``train_freq``       {1, 2, 4, 8}                               ``train_freq``
-``utd_ratio``        {0.25, 0.5, 1.0}                           ``gradient_steps = max(1, round(train_freq * r))``
-===================  =========================================  ==================================================
+===================  ==========================================  =================================================
+parameter            range                                       note
+===================  ==========================================  =================================================
+``learning_rate``    log-uniform [1e-5, 1e-2]                    actor and critic
+``tau``              log-uniform [1e-3, 0.5] (0.5: Table 2)
+``gamma``            {0.9, 0.95, 0.98, 0.99}
+``batch_size``       {64, 128, 256}
+``learning_starts``  {100, 500, 1000}
+``train_freq``       {1, 2, 4, 8}
+``gradient_steps``   log-uniform integer in [1, ``train_freq``]  ``gradient_steps / train_freq`` is the trial's
+                                                                 ``utd_ratio`` user attribute
+===================  ==========================================  =================================================
 
-plus, per algorithm: ``noise_std`` (log-uniform [0.02, 0.5], all but SAC); ``epsilon`` {0, 0.05, 0.1, 0.2} (the
-paper's epsilon-greedy, HCMIX/QMIX/VDN-DDPG); ``mixer_embed_dim`` {16, 32, 64} and ``hypernet_embed``
-{32, 64, 128} (QMIX and HCMIX mixers); ``hgcn_n_edges`` {4, 8, 16, 32, 64} and ``hgcn_self_loops`` {False, True}
-(HCMIX); ``policy_delay`` {1, 2} and ``target_policy_noise`` {0.1, 0.2, 0.3} (TD3); ``ent_coef``
-{auto, 0.1, 0.01, 0.001} (SAC).
+plus, per algorithm: ``action_noise_sigma`` (log-uniform [0.02, 0.5], all but SAC); ``epsilon``
+{0, 0.05, 0.1, 0.2} (the paper's epsilon-greedy, HCMIX/QMIX/VDN-DDPG); ``policy_delay`` {1, 2} and
+``target_policy_noise`` {0.1, 0.2, 0.3} (TD3); ``ent_coef`` {"auto", "0.1", "0.01", "0.001"} (SAC; the strings are
+SAC's own spelling of a fixed coefficient).
 
-The replay buffer is fixed at 100,000 transitions: a trial of a few thousand steps cannot tell buffer sizes apart.
+Not sampled: ``policy_kwargs`` (network widths, mixer and hypergraph sizes). Optuna's parameters are scalars and a
+constructor takes these nested in one dict, so no parameter can hold them and stay a constructor keyword: the
+architecture is the base preset's (``[64, 64]``), or pinned per study with ``--params policy_kwargs=...``; compare
+architectures with one study each (docs/TUNING.md). The replay buffer is the default preset's 100,000 transitions:
+a trial of a few thousand steps cannot tell buffer sizes apart.
+
+Studies of earlier versions sampled ``net_width``, ``utd_ratio``, ``noise_std`` and the mixer sizes; pinned values
+under those names (``--params net_width=64``) are still read, so such a study resumes with its own command line.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import optuna
 
-from sb3_hcmix.algorithms import ALGOS, check_algo
-
-#: Replay buffer size of every tuned set (not tuned, see the module docstring).
-BUFFER_SIZE = 100_000
+from sb3_hcmix.algorithms import ALGOS, check_algo, merge_hyperparams
 
 
 @dataclass(frozen=True)
@@ -53,6 +58,8 @@ class Param:
         low, high: bounds of ``float``/``int`` parameters.
         log: log-uniform sampling (``float``/``int``).
         choices: the values of a ``categorical`` parameter.
+        high_param: an ``int`` parameter whose upper bound is the value of this earlier parameter (``high`` is then
+            the largest it can be), e.g. ``gradient_steps`` up to ``train_freq``.
     """
 
     name: str
@@ -61,6 +68,7 @@ class Param:
     high: float | None = None
     log: bool = False
     choices: tuple[Any, ...] = ()
+    high_param: str | None = None
 
     def __post_init__(self) -> None:
         if self.kind not in ("float", "int", "categorical"):
@@ -71,11 +79,15 @@ class Param:
         elif self.low is None or self.high is None or not self.low <= self.high:
             raise ValueError(f"parameter {self.name!r} needs low <= high, got {self.low!r}, {self.high!r}")
 
-    def suggest(self, trial: optuna.Trial) -> Any:
+    def suggest(self, trial: optuna.Trial, values: Mapping[str, Any] | None = None) -> Any:
+        """Sample the parameter; ``values``: the parameters sampled (or pinned) before it."""
         if self.kind == "float":
             return trial.suggest_float(self.name, self.low, self.high, log=self.log)
         if self.kind == "int":
-            return trial.suggest_int(self.name, int(self.low), int(self.high), log=self.log)
+            high = int(self.high)
+            if self.high_param is not None:
+                high = max(int(self.low), min(high, int((values or {})[self.high_param])))
+            return trial.suggest_int(self.name, int(self.low), high, log=self.log)
         return trial.suggest_categorical(self.name, list(self.choices))
 
     def check(self, value: Any) -> Any:
@@ -109,6 +121,8 @@ class Param:
     def describe(self) -> str:
         if self.kind == "categorical":
             return f"{self.name} in {list(self.choices)}"
+        if self.high_param is not None:
+            return f"{self.name} in [{self.low:g}, {self.high_param}]{' (log)' if self.log else ''}"
         return f"{self.name} in [{self.low:g}, {self.high:g}]{' (log)' if self.log else ''}"
 
 
@@ -118,52 +132,40 @@ COMMON: tuple[Param, ...] = (
     Param("gamma", "categorical", choices=(0.9, 0.95, 0.98, 0.99)),
     Param("batch_size", "categorical", choices=(64, 128, 256)),
     Param("learning_starts", "categorical", choices=(100, 500, 1000)),
-    Param("net_width", "categorical", choices=(64, 128, 256)),
     Param("train_freq", "categorical", choices=(1, 2, 4, 8)),
-    Param("utd_ratio", "categorical", choices=(0.25, 0.5, 1.0)),
+    Param("gradient_steps", "int", 1, 8, log=True, high_param="train_freq"),
 )
-NOISE = Param("noise_std", "float", 0.02, 0.5, log=True)
+NOISE = Param("action_noise_sigma", "float", 0.02, 0.5, log=True)
 EPSILON = Param("epsilon", "categorical", choices=(0.0, 0.05, 0.1, 0.2))
-MIXER = (
-    Param("mixer_embed_dim", "categorical", choices=(16, 32, 64)),
-    Param("hypernet_embed", "categorical", choices=(32, 64, 128)),
-)
-HGCN = (
-    Param("hgcn_n_edges", "categorical", choices=(4, 8, 16, 32, 64)),
-    Param("hgcn_self_loops", "categorical", choices=(False, True)),
-)
 TD3_EXTRA = (
     Param("policy_delay", "categorical", choices=(1, 2)),
     Param("target_policy_noise", "categorical", choices=(0.1, 0.2, 0.3)),
 )
 SAC_EXTRA = (Param("ent_coef", "categorical", choices=("auto", "0.1", "0.01", "0.001")),)
 
-#: Keys of the sampled values that go into ``policy_kwargs`` (HCMIX/QMIX/VDN-DDPG policy arguments).
-_POLICY_KWARGS = ("mixer_embed_dim", "hypernet_embed", "hgcn_n_edges", "hgcn_self_loops")
+#: Parameters of earlier versions' spaces that were ``policy_kwargs`` entries (a pinned value is still read).
+_LEGACY_POLICY_KWARGS = ("mixer_embed_dim", "hypernet_embed", "hgcn_n_edges", "hgcn_self_loops")
+#: Scalar types an Optuna parameter can hold.
+_SCALAR = (bool, int, float, str, type(None))
 
 
-def _build(values: Mapping[str, Any]) -> dict[str, Any]:
-    """Sampled values -> a build_model hyperparameter set."""
-    v = dict(values)
-    hp: dict[str, Any] = {"buffer_size": BUFFER_SIZE}
-    for key in ("learning_rate", "tau", "gamma", "batch_size", "learning_starts", "train_freq"):
-        if key in v:
-            hp[key] = v.pop(key)
-    if "utd_ratio" in v:
-        hp["gradient_steps"] = max(1, round(hp.get("train_freq", 1) * float(v.pop("utd_ratio"))))
-    if "net_width" in v:
-        width = int(v.pop("net_width"))
-        hp["net_arch"] = [width, width]
-    if "noise_std" in v:
-        hp["noise_std"] = float(v.pop("noise_std"))
-    if "ent_coef" in v:
-        ent = v.pop("ent_coef")
-        hp["ent_coef"] = ent if ent == "auto" else float(ent)
-    policy_kwargs = {k: v.pop(k) for k in _POLICY_KWARGS if k in v}
+def _legacy_pins(fixed: Mapping[str, Any]) -> tuple[dict[str, Any], float | None]:
+    """Pinned values under earlier parameter names -> constructor keywords, and a pinned ``utd_ratio`` (or None).
+
+    ``net_width=w`` -> ``policy_kwargs["net_arch"] = [w, w]``; the mixer sizes -> ``policy_kwargs``; ``noise_std``
+    and a top-level ``net_arch`` -> :func:`sb3_hcmix.presets.normalize_preset`; ``utd_ratio=r`` ->
+    ``gradient_steps = max(1, round(train_freq * r))`` once ``train_freq`` is known.
+    """
+    pins = dict(fixed)
+    policy_kwargs = {k: pins.pop(k) for k in _LEGACY_POLICY_KWARGS if k in pins}
+    if "net_width" in pins:
+        width = int(pins.pop("net_width"))
+        policy_kwargs["net_arch"] = [width, width]
+    utd = pins.pop("utd_ratio", None)
+    pins = merge_hyperparams({}, pins)  # normalizes the earlier spellings
     if policy_kwargs:
-        hp["policy_kwargs"] = policy_kwargs
-    hp.update(v)  # epsilon, policy_delay, target_policy_noise, and anything a space adds
-    return hp
+        pins = merge_hyperparams(pins, {"policy_kwargs": policy_kwargs})
+    return pins, None if utd is None else float(utd)
 
 
 @dataclass(frozen=True)
@@ -173,7 +175,6 @@ class SearchSpace:
     name: str
     params: tuple[Param, ...]
     algos: tuple[str, ...]
-    build: Callable[[Mapping[str, Any]], dict[str, Any]] = _build
 
     @property
     def param_names(self) -> tuple[str, ...]:
@@ -193,25 +194,39 @@ class SearchSpace:
             out[key] = by_name[key].check(value) if key in by_name else value
         return out
 
-    def sample(self, trial: optuna.Trial, fixed: Mapping[str, Any] | None = None) -> dict[str, Any]:
-        """Sample a hyperparameter set; ``fixed`` values replace (and are not sampled as) the named parameters.
+    def sample(self, trial: optuna.Trial, fixed: Mapping[str, Any] | None = None,
+               base: Mapping[str, Any] | None = None) -> dict[str, Any]:
+        """Sample a preset: ``base`` (the algorithm's ``default`` preset) with the sampled values and ``fixed`` on top.
 
-        Fixed values that are not parameters of the space are added to (and override) the built set.
+        ``fixed`` values replace (and are not sampled as) the named parameters; fixed values that are not
+        parameters of the space are laid over the result too. Every scalar top-level key of the result that was not
+        sampled is recorded as a one-value categorical parameter, so that ``trial.params`` (and
+        ``study.best_params``) are the whole set of scalar constructor keywords; nested ones (``policy_kwargs``) are
+        only in the returned set (the objective stores it as ``user_attrs["hyperparams"]``).
         """
-        fixed = self.check_fixed(fixed)
-        values = {p.name: (fixed[p.name] if p.name in fixed else p.suggest(trial)) for p in self.params}
-        hp = self.build(values)
-        from sb3_hcmix.algorithms import merge_hyperparams
-
-        return merge_hyperparams(hp, {k: v for k, v in fixed.items() if k not in self.param_names})
+        pins, utd_ratio = _legacy_pins(self.check_fixed(fixed))
+        values: dict[str, Any] = {}
+        for p in self.params:
+            if p.name in pins:
+                values[p.name] = pins[p.name]
+            elif p.name == "gradient_steps" and utd_ratio is not None:
+                values[p.name] = max(1, round(int(values.get("train_freq", 1)) * utd_ratio))
+            else:
+                values[p.name] = p.suggest(trial, values)
+        hp = merge_hyperparams(merge_hyperparams(base or {}, values), pins)
+        for key, value in hp.items():
+            if key not in trial.params and isinstance(value, _SCALAR):
+                trial.suggest_categorical(key, [value])
+        return hp
 
     def describe(self) -> str:
         return f"{self.name} (for {', '.join(self.algos)}): " + "; ".join(p.describe() for p in self.params)
 
 
 SEARCH_SPACES: dict[str, SearchSpace] = {
-    "hcmix": SearchSpace("hcmix", (*COMMON, NOISE, EPSILON, *MIXER, *HGCN), ("hcmix",)),
-    "qmix": SearchSpace("qmix", (*COMMON, NOISE, EPSILON, *MIXER), ("qmix", "hcmix")),
+    # hcmix / qmix / vdn sample the same keywords; the names stay apart so that a study names its algorithm's space
+    "hcmix": SearchSpace("hcmix", (*COMMON, NOISE, EPSILON), ("hcmix",)),
+    "qmix": SearchSpace("qmix", (*COMMON, NOISE, EPSILON), ("qmix", "hcmix")),
     "vdn": SearchSpace("vdn", (*COMMON, NOISE, EPSILON), ("vdn", "qmix", "hcmix")),
     "iddpg": SearchSpace("iddpg", (*COMMON, NOISE), ("iddpg",)),
     "ddpg": SearchSpace("ddpg", (*COMMON, NOISE), ("ddpg", "td3")),

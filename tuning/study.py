@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import contextlib
 import datetime as _dt
-import hashlib
 import json
 import logging
 import math
@@ -41,6 +40,7 @@ import optuna
 from optuna.trial import FrozenTrial, TrialState
 
 from env import AeBSConfig
+from sb3_hcmix.serialization import DEFAULT_SEPARATORS, content_hash
 from sb3_hcmix.utils import exit_with_parent, set_torch_threads
 from tuning.objective import Objective, TrialDiverged, TuneSettings, check_trial_hyperparams
 from tuning.storage import describe_storage, resolve_storage
@@ -155,7 +155,8 @@ def _active_numbers(study: optuna.Study, grace_period: float) -> list[int]:
 
 # ============================================================================================== study
 def _config_digest(config: AeBSConfig) -> str:
-    return hashlib.sha256(json.dumps(config.to_dict(), sort_keys=True).encode()).hexdigest()[:8]
+    # json's default separators: the names of studies created by earlier versions must not change
+    return content_hash(config.to_dict(), 8, separators=DEFAULT_SEPARATORS)
 
 
 def config_summary(config: AeBSConfig, max_len: int = 48) -> str:

@@ -1,0 +1,95 @@
+"""Run budgets of ``compare`` and ``reproduce``: how much to train, on how many seeds, with which references.
+
+A budget is not a preset: a preset is the hyperparameters of an algorithm (:mod:`sb3_hcmix.presets`,
+``--hyperparams``); a budget says how long and how often to run them (``--budget``).
+
+- ``quick``: a small budget that shows the ordering the algorithms reach on the paper's default configuration;
+  ``compare --budget quick`` is sized to finish within 10 minutes on 2 cores with ``--workers 2``.
+- ``paper``: the paper's sizes (M = 10 AeBSs, 100 UEs, urban; the sweeps of Figs. 3–7), 5 seeds, tens of thousands
+  of environment steps per run, the full reference budget of docs/MODEL.md §5.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+from env import AeBSConfig
+from experiments.runs import EvalSettings, ReferenceSettings
+from sb3_hcmix.algorithms import PAPER_ALGOS
+
+
+@dataclass(frozen=True)
+class Budget:
+    """A named run budget: environment, training length, seeds, evaluation and reference settings.
+
+    Attributes:
+        name: ``"quick"`` or ``"paper"``.
+        description: one line for ``--help``.
+        config: AeBSConfig overrides of the base configuration (empty: the paper's defaults).
+        timesteps: environment steps per training run.
+        seeds: training seeds per (algorithm, setting) for ``compare``.
+        reproduce_seeds: seeds per (algorithm, setting) for ``reproduce``.
+        reproduce_timesteps: environment steps per run for ``reproduce`` (its sweeps have many settings).
+        eval: evaluation settings.
+        references: reference-layout budget.
+        compare_algos: default algorithms of ``compare``.
+    """
+
+    name: str
+    description: str
+    config: dict[str, Any]
+    timesteps: int
+    seeds: int
+    reproduce_seeds: int
+    reproduce_timesteps: int
+    eval: EvalSettings
+    references: ReferenceSettings
+    compare_algos: tuple[str, ...] = PAPER_ALGOS + ("ddpg",)
+
+
+BUDGETS: dict[str, Budget] = {
+    "quick": Budget(
+        name="quick",
+        description="small budget: compare ~5 min on 2 idle cores with --workers 2 (4000 steps/run, 3 seeds); "
+                    "reproduce all ~35 min",
+        config={},
+        timesteps=4_000,
+        seeds=3,
+        reproduce_seeds=1,
+        reproduce_timesteps=3_000,
+        eval=EvalSettings(n_episodes=10, curve_every=500, curve_episodes=5),
+        references=ReferenceSettings(n_random_layouts=200, optimizer_budget=1),
+    ),
+    "paper": Budget(
+        name="paper",
+        description="the paper's sizes (M=10, 100 UEs, urban; Figs. 3-7 sweeps), 5 seeds, 30k steps/run: compare "
+                    "~1 h on 2 cores, reproduce all ~50 CPU-hours (spread it over machines)",
+        config={},
+        timesteps=30_000,
+        seeds=5,
+        reproduce_seeds=5,
+        reproduce_timesteps=30_000,
+        eval=EvalSettings(n_episodes=10, curve_every=2_000, curve_episodes=5),
+        references=ReferenceSettings(n_random_layouts=500, optimizer_budget=8),
+    ),
+}
+
+
+def get_budget(name: str) -> Budget:
+    """The budget called ``name`` (``ValueError`` naming the choices otherwise)."""
+    if name not in BUDGETS:
+        raise ValueError(f"budget must be one of {sorted(BUDGETS)}, got {name!r}")
+    return BUDGETS[name]
+
+
+def describe_budget(budget: Budget) -> str:
+    """One sentence for ``--help``."""
+    ev, rf = budget.eval, budget.references
+    cfg = AeBSConfig.from_dict(budget.config)
+    return (
+        f"{budget.name} = {cfg.n_aebs} AeBSs, {cfg.n_ues} UEs, {cfg.scenario}; compare {budget.timesteps} steps x "
+        f"{budget.seeds} seeds, reproduce {budget.reproduce_timesteps} steps x {budget.reproduce_seeds} seed(s); "
+        f"{ev.n_episodes} eval episodes; optimizer {rf.optimizer_budget} start(s) "
+        f"({budget.description})"
+    )

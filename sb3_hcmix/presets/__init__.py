@@ -1,0 +1,248 @@
+"""Presets: named sets of constructor keyword arguments, built in or tuned, and the one reader of preset files.
+
+A *preset* is one thing everywhere in this project: the keyword arguments of the algorithm's class, as JSON data
+(``HCMIXDDPG("MlpPolicy", env, **get_preset("paper"))``). The one key that is not the class's own is
+``action_noise_sigma`` for stock SB3 DDPG / TD3, whose constructors take an ``ActionNoise`` object, which JSON cannot
+hold: :func:`sb3_hcmix.algorithms.build_model` turns it into ``NormalActionNoise`` (HCMIX/QMIX/VDN-DDPG and
+``make_iddpg`` take ``action_noise_sigma`` themselves).
+
+Built in (:data:`PRESETS`, for :class:`sb3_hcmix.HCMIXDDPG` and QMIX/VDN-DDPG):
+
+- ``"paper"``: Table 2 of He et al. (2023): per-agent networks [64, 64] ReLU, Adam 0.01 for actor and critic,
+  soft-update rate 0.5, epsilon-greedy 0.1, replay memory 10,000, batch 256. The paper gives no discount, noise or
+  warm-up; those are this package's defaults.
+- ``"default"``: exactly the constructor defaults of :class:`sb3_hcmix.HCMIXDDPG` (a test keeps them equal): Adam
+  1e-3, FACMAC's target rate tau 0.001 and gradient-norm clipping 0.5, gamma 0.99, buffer 100k, batch 256, Gaussian
+  noise 0.1, 1,000 warm-up steps, a gradient step per env step. :func:`sb3_hcmix.algorithms.resolve_preset` derives
+  every other algorithm's built-in presets from these (docs/ALGORITHMS.md says why these values).
+
+The paper's preset leaves what Table 2 does not name (gradient clipping among them) at these defaults. ReLU is the
+policies' default activation, so no preset names it (a class is not JSON).
+
+Tuned presets are data files shipped in ``sb3_hcmix/presets/tuned/<algo>.json`` (written by
+``sb3-hcmix tune --export-best``; read here, without importing the tuning package)::
+
+    {"algo": "hcmix", "config": {...AeBSConfig fields...}, "hyperparams": {...constructor keywords...},
+     "value": 1.23, "study": "hcmix-default", "trial": 5, "params": {...}, ...}
+
+A bare JSON object (without ``hyperparams``) is a preset file too; ``.yml`` / ``.yaml`` files are read as YAML
+(rl-baselines3-zoo's hyperparameter files).
+
+Earlier versions spelled two keys differently (``net_arch`` at the top level, ``noise_std`` for the noise scale);
+:func:`normalize_preset` reads them, so preset files, run directories and studies written before still load.
+
+Usage::
+
+    model = HCMIXDDPG("MlpPolicy", env, **get_preset("paper"))
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import os
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+PRESETS: dict[str, dict[str, Any]] = {
+    "paper": {
+        "learning_rate": 0.01,
+        "tau": 0.5,
+        "epsilon": 0.1,
+        "buffer_size": 10_000,
+        "batch_size": 256,
+        "gamma": 0.99,
+        "learning_starts": 1_000,
+        "action_noise_sigma": 0.1,
+        "policy_kwargs": {"net_arch": [64, 64]},
+    },
+    "default": {
+        "learning_rate": 1e-3,
+        "tau": 0.001,
+        "epsilon": 0.0,
+        "buffer_size": 100_000,
+        "batch_size": 256,
+        "gamma": 0.99,
+        "learning_starts": 1_000,
+        "train_freq": 1,
+        "gradient_steps": 1,
+        "action_noise_sigma": 0.1,
+        "max_grad_norm": 0.5,
+        "policy_kwargs": {"net_arch": [64, 64]},
+    },
+}
+
+#: Directory of the shipped tuned presets (package data).
+TUNED_DIR = Path(__file__).resolve().parent / "tuned"
+#: Suffixes read as YAML (rl-baselines3-zoo's hyperparameter files); anything else is JSON.
+YAML_SUFFIXES = (".yml", ".yaml")
+
+
+def get_preset(name: str) -> dict[str, Any]:
+    """A fresh copy of the keyword arguments of a built-in HCMIX/QMIX/VDN-DDPG preset.
+
+    :param name: ``"paper"`` or ``"default"``.
+    :return: Keyword arguments accepted by :class:`sb3_hcmix.HCMIXDDPG` (a deep copy: safe to modify).
+    :raises ValueError: On an unknown name.
+    """
+    if name not in PRESETS:
+        raise ValueError(f"preset must be one of {sorted(PRESETS)}, got {name!r}")
+    return copy.deepcopy(PRESETS[name])
+
+
+# ============================================================================================== spelling
+def normalize_preset(hyperparams: Mapping[str, Any]) -> dict[str, Any]:
+    """A copy of ``hyperparams`` in the preset format: earlier spellings become constructor keywords.
+
+    ``noise_std`` -> ``action_noise_sigma``; a top-level ``net_arch`` -> ``policy_kwargs["net_arch"]``.
+
+    Raises:
+        TypeError: if ``hyperparams`` (or its ``policy_kwargs``) is not a mapping.
+        ValueError: if both spellings of one key are given with different values.
+    """
+    if not isinstance(hyperparams, Mapping):
+        raise TypeError(f"hyperparameters must be a mapping (JSON object), got {type(hyperparams).__name__}")
+    out = copy.deepcopy(dict(hyperparams))
+    if "noise_std" in out:
+        value = out.pop("noise_std")
+        if "action_noise_sigma" in out and out["action_noise_sigma"] != value:
+            raise ValueError(f"hyperparameters give noise_std={value!r} and action_noise_sigma="
+                             f"{out['action_noise_sigma']!r}: one noise scale, please (noise_std is its old name)")
+        out["action_noise_sigma"] = value
+    if "net_arch" in out:
+        value = out.pop("net_arch")
+        policy_kwargs = out.get("policy_kwargs")
+        if policy_kwargs is None:
+            policy_kwargs = {}
+        if not isinstance(policy_kwargs, Mapping):
+            raise TypeError(f"policy_kwargs must be a mapping (JSON object), got {type(policy_kwargs).__name__}")
+        policy_kwargs = dict(policy_kwargs)
+        if "net_arch" in policy_kwargs and policy_kwargs["net_arch"] != value:
+            raise ValueError(f"hyperparameters give net_arch={value!r} and policy_kwargs['net_arch']="
+                             f"{policy_kwargs['net_arch']!r}: one network, please")
+        policy_kwargs["net_arch"] = value
+        out["policy_kwargs"] = policy_kwargs
+    return out
+
+
+def legacy_spelling(hyperparams: Mapping[str, Any]) -> dict[str, Any]:
+    """The inverse of :func:`normalize_preset`: ``hyperparams`` as earlier versions stored them.
+
+    Run directories are named by a hash of their hyperparameters; hashing this spelling keeps the names of runs
+    written before the preset format changed, so that a rerun finds (and skips) them instead of redoing them.
+    """
+    out = normalize_preset(hyperparams)
+    if "action_noise_sigma" in out:
+        out["noise_std"] = out.pop("action_noise_sigma")
+    policy_kwargs = out.get("policy_kwargs")
+    if isinstance(policy_kwargs, Mapping) and "net_arch" in policy_kwargs:
+        policy_kwargs = dict(policy_kwargs)
+        out["net_arch"] = policy_kwargs.pop("net_arch")
+        if policy_kwargs:
+            out["policy_kwargs"] = policy_kwargs
+        else:
+            del out["policy_kwargs"]
+    return out
+
+
+# ============================================================================================== files
+def _read_yaml(path: Path) -> Any:
+    """A YAML file's content (``yaml.safe_load``: plain data only, no Python objects or ``dict(...)`` strings)."""
+    try:
+        import yaml
+    except ImportError:  # PyYAML comes with Optuna; a minimal install may still lack it
+        raise ValueError(f"hyperparameter file {str(path)!r} is YAML, which needs PyYAML: pip install pyyaml "
+                         "(or give the same content as a .json file)") from None
+    try:
+        return yaml.safe_load(path.read_text())
+    except yaml.YAMLError as exc:
+        first = (str(exc).strip().splitlines() or [""])[0]
+        raise ValueError(f"hyperparameter file {str(path)!r} is not valid YAML: {first}") from None
+
+
+def read_preset_file(path: str | os.PathLike[str]) -> dict[str, Any]:
+    """The whole preset document of ``path`` (a bare hyperparameter dict is wrapped as ``{"hyperparams": ...}``).
+
+    ``.json`` files are JSON, ``.yml`` / ``.yaml`` files YAML (the same structure, as rl-baselines3-zoo writes them).
+    ``hyperparams`` is returned as written (see :func:`load_preset_file` for the normalized set).
+
+    Raises:
+        FileNotFoundError: if ``path`` does not exist.
+        ValueError: if it is not a JSON object, or ``hyperparams`` is not an object.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"hyperparameter file {str(path)!r} does not exist")
+    if path.suffix.lower() in YAML_SUFFIXES:
+        data = _read_yaml(path)
+    else:
+        try:
+            data = json.loads(path.read_text())
+        except json.JSONDecodeError as exc:
+            raise ValueError(f"hyperparameter file {str(path)!r} is not valid JSON: {exc}") from exc
+    if not isinstance(data, dict):
+        raise ValueError(f"hyperparameter file {str(path)!r} must hold a JSON object, got {type(data).__name__}")
+    if "hyperparams" not in data:
+        data = {"hyperparams": data}
+    if not isinstance(data["hyperparams"], dict):
+        raise ValueError(f"'hyperparams' of {str(path)!r} must be a JSON object, got {type(data['hyperparams']).__name__}")
+    return data
+
+
+def load_preset_file(path: str | os.PathLike[str], algo: str | None = None) -> dict[str, Any]:
+    """The hyperparameter set of a preset file (an export of ``tune --export-best``, or a bare dict), normalized.
+
+    Args:
+        path: the JSON / YAML file.
+        algo: if given and the file names an algorithm, they must agree.
+
+    Raises:
+        FileNotFoundError, ValueError: missing file, bad JSON, or a preset of another algorithm.
+    """
+    data = read_preset_file(path)
+    if algo is not None and data.get("algo") not in (None, algo):
+        raise ValueError(f"hyperparameter file {str(path)!r} is a preset for {data['algo']!r}, not for {algo!r}")
+    try:
+        return normalize_preset(data["hyperparams"])
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"hyperparameter file {str(path)!r}: {exc}") from None
+
+
+def available_tuned_presets() -> list[str]:
+    """Algorithms with a shipped tuned preset."""
+    return sorted(p.stem for p in TUNED_DIR.glob("*.json"))
+
+
+def tuned_preset_path(algo: str) -> Path:
+    """Where the shipped tuned preset of ``algo`` is (whether or not it exists)."""
+    return TUNED_DIR / f"{algo}.json"
+
+
+def load_tuned_preset(algo: str) -> dict[str, Any]:
+    """The shipped tuned hyperparameters of ``algo`` (``sb3_hcmix/presets/tuned/<algo>.json``).
+
+    Raises:
+        ValueError: if no tuned preset is shipped for ``algo`` (the message lists those that are).
+    """
+    path = tuned_preset_path(algo)
+    if not path.is_file():
+        raise ValueError(
+            f"no tuned preset for {algo!r}; tuned presets exist for {available_tuned_presets()} "
+            f"(make one: sb3-hcmix tune --algo {algo} --max-trials N, then --export-best --out {path})"
+        )
+    return load_preset_file(path, algo=algo)
+
+
+__all__ = [
+    "PRESETS",
+    "TUNED_DIR",
+    "available_tuned_presets",
+    "get_preset",
+    "legacy_spelling",
+    "load_preset_file",
+    "load_tuned_preset",
+    "normalize_preset",
+    "read_preset_file",
+    "tuned_preset_path",
+]
