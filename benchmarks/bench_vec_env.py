@@ -32,7 +32,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 from env import AeBSConfig, MultiAeBSJointEnv
 from env.simulator import BatchedAeBSSimulator
 from sb3_hcmix.aebs_vec_env import AeBSVecEnv
-from sb3_hcmix.algorithms import build_model
+from sb3_hcmix.algorithms import build_model, merge_hyperparams, resolve_preset
 
 
 def _median_rate(fn, n_steps: int, per_call: int, repeats: int) -> float:
@@ -78,7 +78,8 @@ def bench_vec(venv, n: int, config: AeBSConfig, steps: int, repeats: int) -> flo
 def bench_training(algo: str, config: AeBSConfig, n: int, vector_steps: int, gradient_steps: int,
                    learning_starts: int) -> tuple[float, float]:
     """(env steps/s, gradient steps/s) of training after the warm-up."""
-    hp = {"learning_starts": learning_starts, "train_freq": 1, "gradient_steps": gradient_steps}
+    hp = merge_hyperparams(resolve_preset(algo), {"learning_starts": learning_starts, "train_freq": 1,
+                                                   "gradient_steps": gradient_steps})
     model = build_model(algo, config, hp, seed=0, n_envs=n, device="cpu")
     warm = max(learning_starts + n, 2 * n)
     model.learn(warm)

@@ -1,0 +1,166 @@
+"""Does a learned deployment policy generalise to UE layouts it never saw, and how fast is it trained on many copies?
+
+For each training seed: ``build_model(algo, config.replace(resample_ues=True), n_envs=...)`` (the default preset with
+``--set`` overrides), trained for ``--steps`` environment steps in all (all copies together); every ``--curve-every``
+steps it is scored on ``--curve-episodes`` episodes of the training distribution (regular evaluation seeds 100000..),
+so the table can say when the normalised score (EE - EE_random) / (EE_kmeans - EE_random) first reached 1.0
+(training wall time, evaluations excluded). At the end it is scored on ``--episodes`` episodes of
+
+* the training distribution (uniform layouts, resampled per episode, seeds 100000..),
+* held-out uniform and held-out hotspot layouts (:func:`sb3_hcmix.evaluation.evaluate_held_out`, seeds 9,000,000..),
+
+and the wall time to deploy (the policy's decisions over one episode) is set against computing the k-means layout
+(every episode) and the optimized layout (``--optimizer-episodes`` episodes of each set, budget 8).
+
+Means over seeds with a 95 % t-interval. One torch thread. Usage::
+
+    nice -n 5 python benchmarks/generalization.py --algo vdn --seeds 0 1 2 3 4 --steps 30000 --n-envs 16 \\
+        --set gradient_steps=4
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import numpy as np
+import torch as th
+from stable_baselines3.common.callbacks import BaseCallback
+
+from env import AeBSConfig
+from env import references as refs
+from sb3_hcmix.algorithms import build_model, merge_hyperparams, resolve_preset
+from sb3_hcmix.evaluation import (
+    evaluate_deployment_policy,
+    evaluate_held_out,
+    held_out_config,
+    mean_confidence_interval,
+    reference_scores,
+    score_deployment,
+)
+
+TRAIN_EVAL_SEED = 100_000
+
+
+class ScoreCurve(BaseCallback):
+    """Normalised score on the training distribution every ``every`` env steps; training wall time excludes it."""
+
+    def __init__(self, config: AeBSConfig, every: int, episodes: int) -> None:
+        super().__init__()
+        self.config, self.every, self.episodes = config, every, episodes
+        self.refs = reference_scores(config, seed=TRAIN_EVAL_SEED, n_episodes=episodes, n_random_layouts=500,
+                                     optimizer_budget=None)
+        self.points: list[tuple[int, float, float]] = []  # (env steps, training wall s, score)
+        self._next = every
+        self._eval_s = 0.0
+        self._start = 0.0
+
+    def _on_training_start(self) -> None:
+        self._start = time.perf_counter()
+
+    def _on_step(self) -> bool:
+        if self.num_timesteps >= self._next:
+            self._next += self.every
+            t0 = time.perf_counter()
+            res = evaluate_deployment_policy(self.model, self.config, n_episodes=self.episodes, seed=TRAIN_EVAL_SEED)
+            score = float(np.mean(score_deployment(res, self.refs).normalized_score))
+            self._eval_s += time.perf_counter() - t0
+            self.points.append((self.num_timesteps, time.perf_counter() - self._start - self._eval_s, score))
+        return True
+
+
+def parse_set(items: list[str]) -> dict:
+    out = {}
+    for item in items:
+        key, _, value = item.partition("=")
+        out[key] = json.loads(value)
+    return out
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--algo", default="vdn")
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
+    parser.add_argument("--steps", type=int, default=30_000, help="environment steps of training, all copies")
+    parser.add_argument("--n-envs", type=int, default=16)
+    parser.add_argument("--set", nargs="*", default=[], metavar="KEY=JSON", help="preset overrides")
+    parser.add_argument("--episodes", type=int, default=10)
+    parser.add_argument("--curve-every", type=int, default=5_000)
+    parser.add_argument("--curve-episodes", type=int, default=5)
+    parser.add_argument("--optimizer-episodes", type=int, default=2)
+    parser.add_argument("--json", default=None, help="write the per-seed numbers here")
+    args = parser.parse_args()
+    th.set_num_threads(1)
+    config = AeBSConfig(resample_ues=True)
+    hp = merge_hyperparams(resolve_preset(args.algo), parse_set(args.set))
+    print(f"# {args.algo}, {args.steps} env steps, n_envs {args.n_envs}, preset default + {parse_set(args.set)}, "
+          f"resample_ues=True, seeds {args.seeds}", flush=True)
+    sets = {"training (uniform, resampled)": None, "held-out uniform": "uniform", "held-out hotspots": "hotspots"}
+    rows: dict[str, list[float]] = {name: [] for name in sets}
+    inference: list[float] = []
+    first_hit: list[float | None] = []
+    per_seed = []
+    for seed in args.seeds:
+        model = build_model(args.algo, config, hp, seed=seed, n_envs=args.n_envs, device="cpu")
+        curve = ScoreCurve(config, args.curve_every, args.curve_episodes)
+        t0, c0 = time.perf_counter(), time.process_time()
+        model.learn(args.steps, callback=curve)
+        wall, cpu = time.perf_counter() - t0 - curve._eval_s, time.process_time() - c0
+        hit = next((p[1] for p in curve.points if p[2] >= 1.0), None)
+        first_hit.append(hit)
+        res = evaluate_deployment_policy(model, config, n_episodes=args.episodes, seed=TRAIN_EVAL_SEED)
+        ref = reference_scores(config, seed=TRAIN_EVAL_SEED, n_episodes=args.episodes, optimizer_budget=None)
+        scores = {"training (uniform, resampled)": float(np.mean(score_deployment(res, ref).normalized_score))}
+        held = evaluate_held_out(model, config, n_episodes=args.episodes, optimizer_budget=None)
+        scores["held-out uniform"] = float(np.mean(held["uniform"].scores.normalized_score))
+        scores["held-out hotspots"] = float(np.mean(held["hotspots"].scores.normalized_score))
+        for name, value in scores.items():
+            rows[name].append(value)
+        inference.append(float(np.mean(np.concatenate([res.inference_wall_s] +
+                                                      [h.result.inference_wall_s for h in held.values()]))))
+        per_seed.append({"seed": seed, "train_wall_s": wall, "train_cpu_s": cpu, "scores": scores,
+                         "curve": curve.points, "first_score_1_wall_s": hit, "updates": model._n_updates})
+        print(f"seed {seed}: train {wall:.0f} s wall ({cpu:.0f} s CPU), {model._n_updates} gradient steps, "
+              f"scores {json.dumps({k: round(v, 3) for k, v in scores.items()})}, curve "
+              f"{[(p[0], round(p[1]), round(p[2], 2)) for p in curve.points]}", flush=True)
+
+    print("\n| layouts | normalized score (mean ± 95% CI over seeds) | per seed |")
+    print("|---|---|---|")
+    for name, values in rows.items():
+        s = mean_confidence_interval(values)
+        print(f"| {name} | {s.mean:.2f} ± {s.half_width:.2f} | {', '.join(f'{v:.2f}' for v in values)} |")
+    hits = [h for h in first_hit if h is not None]
+    print(f"\nnormalized score >= 1.0 on the training distribution ({args.curve_episodes} episodes) first reached "
+          f"by {len(hits)}/{len(first_hit)} seeds" + (f", after {np.median(hits):.0f} s training wall time (median)"
+                                                     if hits else ""))
+    # deployment cost on the same layouts: policy inference against computing the reference layouts
+    kmeans_s = []
+    opt_s = []
+    for dist in ("uniform", "hotspots"):
+        held = held_out_config(config, dist)
+        for k in range(args.optimizer_episodes):
+            ue, tx = _episode_state(held, 9_000_000 + k)
+            t0 = time.perf_counter()
+            refs.kmeans_layout(ue, held, 0)
+            kmeans_s.append(time.perf_counter() - t0)
+            t0 = time.perf_counter()
+            refs.optimize_layout(ue, tx, held, 0, budget=8)
+            opt_s.append(time.perf_counter() - t0)
+    print(f"\nwall time to deploy on one layout: policy inference over a {config.max_steps}-step episode "
+          f"{np.mean(inference) * 1e3:.1f} ms (mean); k-means layout {np.mean(kmeans_s) * 1e3:.0f} ms; optimized "
+          f"layout (budget 8) {np.mean(opt_s):.1f} s ({len(opt_s)} layouts)")
+    if args.json:
+        with open(args.json, "w") as fh:
+            json.dump({"args": vars(args), "per_seed": per_seed, "inference_s": inference, "kmeans_s": kmeans_s,
+                       "optimizer_s": opt_s}, fh, indent=1)
+
+
+def _episode_state(config: AeBSConfig, seed: int):
+    from sb3_hcmix.evaluation import _episode_state as state
+
+    return state(config, seed)
+
+
+if __name__ == "__main__":
+    main()
