@@ -5,22 +5,23 @@ The exported file needs only ``torch``: ``torch.jit.load(path)(obs_i)`` (or, for
 (``agent_obs_dim`` floats, optionally with leading batch dimensions) to its action (``agent_action_dim`` floats in the
 env's action bounds, [-1, 1] for the multi-AeBS env) exactly as ``model.predict(joint_obs, deterministic=True)`` does
 for that agent's slice.
+
+This module sits below ``hcmix.py`` (which imports it for :meth:`HCMIXDDPG.export_actor`): it reads a model only
+through the attributes every HCMIX/QMIX/VDN-DDPG has (``joint_layout``, ``actor.mu``, ``action_space``), typed as
+their SB3 base class, so the two never import each other.
 """
 
 from __future__ import annotations
 
 import io
 import pathlib
-from typing import TYPE_CHECKING
 
 import torch as th
+from stable_baselines3 import DDPG
 from torch import nn
 
 #: Accepted values of ``export_actor(..., method=...)``.
 EXPORT_METHODS: tuple[str, ...] = ("script", "trace", "export")
-
-if TYPE_CHECKING:
-    from sb3_hcmix.hcmix.hcmix import HCMIXDDPG
 
 
 class AgentActor(nn.Module):
@@ -45,7 +46,7 @@ class AgentActor(nn.Module):
         return self.low + 0.5 * (scaled + 1.0) * (self.high - self.low)
 
 
-def agent_actor(model: HCMIXDDPG, agent: int = 0) -> AgentActor:
+def agent_actor(model: DDPG, agent: int = 0) -> AgentActor:
     """A CPU copy of agent ``agent``'s actor as an :class:`AgentActor` (eval mode).
 
     :param model: A trained HCMIX/QMIX/VDN-DDPG model.
@@ -67,7 +68,7 @@ def agent_actor(model: HCMIXDDPG, agent: int = 0) -> AgentActor:
 
 
 def export_actor(
-    model: HCMIXDDPG,
+    model: DDPG,
     path: str | pathlib.Path | io.BufferedIOBase,
     agent: int = 0,
     method: str = "script",

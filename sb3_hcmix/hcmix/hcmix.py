@@ -29,6 +29,7 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedul
 from stable_baselines3.common.utils import polyak_update
 from torch.nn import functional as F
 
+from sb3_hcmix.hcmix import export
 from sb3_hcmix.hcmix.policies import HCMIXPolicy, MlpPolicy
 from sb3_hcmix.layout import JointLayout, as_joint_layout
 from sb3_hcmix.mixers import HGCN_DEFAULT_INCIDENCE, Mixer, check_mixer_class, check_mixer_name
@@ -472,9 +473,7 @@ class HCMIXDDPG(DDPG):
         :param agent: Agent index in [0, n_agents).
         :param method: ``"script"`` (torch.jit.script), ``"trace"`` (torch.jit.trace) or ``"export"`` (torch.export).
         """
-        from sb3_hcmix.hcmix.export import export_actor
-
-        export_actor(self, path, agent=agent, method=method)
+        export.export_actor(self, path, agent=agent, method=method)
 
 
 def _polyak_update_foreach(params: list[th.Tensor], target_params: list[th.Tensor], tau: float) -> None:
