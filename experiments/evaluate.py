@@ -29,7 +29,12 @@ from experiments.runs import (
 )
 from experiments.tables import fmt
 from sb3_hcmix.algorithms import DISPLAY_NAMES, load_model
-from sb3_hcmix.evaluation import evaluate_deployment_policy, mean_confidence_interval
+from sb3_hcmix.evaluation import (
+    evaluate_deployment_policy,
+    fraction_of_optimized,
+    mean_confidence_interval,
+    normalized_score,
+)
 
 _ROWS = (
     ("deployment_ee_mbit_per_j", "Deployment EE (hover, final layout)", "Mbit/J", "{:.3f}"),
@@ -97,8 +102,7 @@ def evaluate_run_dir(
 
     rnd, km, opt = arr("random_ee_mbit_per_j"), arr("kmeans_ee_mbit_per_j"), arr("optimized_ee_mbit_per_j")
     dep = result.deployment_ee_mbit_per_j
-    with np.errstate(divide="ignore", invalid="ignore"):
-        frac, norm = dep / opt, (dep - rnd) / (km - rnd)
+    frac, norm = fraction_of_optimized(dep, opt), normalized_score(dep, rnd, km)
     summary: dict[str, Any] = {"algo": spec.algo, "name": DISPLAY_NAMES.get(spec.algo, spec.algo), "seed": spec.seed,
                                "n_episodes": n, "eval_seed": seed, "metrics": {}}
     for key, *_ in _ROWS:

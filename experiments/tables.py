@@ -22,7 +22,7 @@ import numpy as np
 
 from experiments.runs import ReferenceSpec, TrainSpec, describe_config, write_json_atomic
 from sb3_hcmix.algorithms import display_name
-from sb3_hcmix.evaluation import mean_confidence_interval
+from sb3_hcmix.evaluation import fraction_of_optimized, mean_confidence_interval, normalized_score
 
 #: (column, metrics.json evaluation key or derived name, header, format) of the per-algorithm metrics.
 METRICS: tuple[tuple[str, str, str], ...] = (
@@ -75,9 +75,8 @@ def episode_metrics(metrics: Mapping[str, Any], refs: Mapping[str, Any] | None) 
     n = out["deployment_ee"].size
     if refs is not None and _arr(refs["seeds"]).tolist() == _arr(ev["seeds"]).tolist():
         rnd, km, opt = (_arr(refs[k]) for k in ("random_ee_mbit_per_j", "kmeans_ee_mbit_per_j", "optimized_ee_mbit_per_j"))
-        with np.errstate(divide="ignore", invalid="ignore"):
-            out["fraction_of_optimized"] = out["deployment_ee"] / opt
-            out["normalized_score"] = (out["deployment_ee"] - rnd) / (km - rnd)
+        out["fraction_of_optimized"] = fraction_of_optimized(out["deployment_ee"], opt)
+        out["normalized_score"] = normalized_score(out["deployment_ee"], rnd, km)
     else:
         out["fraction_of_optimized"] = np.full(n, np.nan)
         out["normalized_score"] = np.full(n, np.nan)

@@ -652,9 +652,21 @@ def clear_reference_cache() -> None:
 
 # ============================================================================================== scores
 def normalized_score(ee: Any, random_ee: Any, kmeans_ee: Any) -> np.ndarray:
-    """(EE - EE_random) / (EE_kmeans - EE_random), elementwise: 0 at random level, 1 at k-means level."""
+    """(EE - EE_random) / (EE_kmeans - EE_random), elementwise: 0 at random level, 1 at k-means level.
+
+    The one implementation (``score_deployment``, the tables of ``compare`` / ``reproduce`` and ``evaluate`` call
+    it); a NaN reference (a missing one) gives NaN, without a warning.
+    """
     ee, r, k = (np.asarray(a, dtype=np.float64) for a in (ee, random_ee, kmeans_ee))
-    return (ee - r) / (k - r)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return (ee - r) / (k - r)
+
+
+def fraction_of_optimized(ee: Any, optimized_ee: Any) -> np.ndarray:
+    """EE / EE_optimized, elementwise (NaN where the optimizer did not run, without a warning)."""
+    ee, opt = (np.asarray(a, dtype=np.float64) for a in (ee, optimized_ee))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return ee / opt
 
 
 @dataclass(frozen=True)
@@ -696,7 +708,7 @@ def score_deployment(result: EvaluationResult, references: ReferenceScores) -> D
         random_ee_mbit_per_j=references.random_ee_mbit_per_j.copy(),
         kmeans_ee_mbit_per_j=references.kmeans_ee_mbit_per_j.copy(),
         optimized_ee_mbit_per_j=references.optimized_ee_mbit_per_j.copy(),
-        fraction_of_optimized=ee / references.optimized_ee_mbit_per_j,
+        fraction_of_optimized=fraction_of_optimized(ee, references.optimized_ee_mbit_per_j),
         normalized_score=normalized_score(ee, references.random_ee_mbit_per_j, references.kmeans_ee_mbit_per_j),
     )
 
