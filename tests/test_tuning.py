@@ -634,3 +634,26 @@ def test_n_new_trials_is_shared_by_the_workers_of_one_call(tmp_path):
     trials = study.get_trials()
     assert len(trials) == 3 and all(t.state == TrialState.COMPLETE for t in trials)
     assert len({json.dumps(t.params, sort_keys=True) for t in trials}) == 3  # the workers' streams differ
+
+
+# ============================================================================================== held-out layouts
+def test_held_out_eval_layouts_are_the_objective_and_keep_old_studies_resumable(tmp_path):
+    from sb3_hcmix.evaluation import HELD_OUT_SEED, evaluate_deployment_policy, held_out_config
+    from tuning.objective import deployment_ee, train_and_evaluate
+
+    default = TuneSettings(algo="vdn", config=TINY, timesteps=100)
+    assert "eval_layouts" not in default.to_dict()  # a study stored before the option resumes unchanged
+    held = TuneSettings(algo="vdn", config=TINY, timesteps=120, eval_freq=0, eval_episodes=2,
+                        fixed={**FAST, "learning_starts": 40}, eval_layouts="held-out", n_envs=2)
+    assert TuneSettings.from_dict(held.to_dict()) == held
+    with pytest.raises(ValueError, match=r"eval_layouts must be one of \['training', 'held-out'\], got 'test'"):
+        TuneSettings(algo="vdn", config=TINY, eval_layouts="test")
+    with pytest.raises(ValueError, match="UE histogram"):
+        TuneSettings(algo="vdn", config=TINY.replace(obs_mode="paper"), eval_layouts="held-out")
+    value, callback = train_and_evaluate(held, resolve_preset("vdn") | held.fixed, seed=0)
+    # the objective is the mean over the held-out episodes of both distributions
+    expected = [evaluate_deployment_policy(callback.model, held_out_config(TINY, d), n_episodes=2,
+                                           seed=HELD_OUT_SEED).deployment_ee_mbit_per_j.mean()
+                for d in ("uniform", "hotspots")]
+    assert value == pytest.approx(sum(expected) / 2, rel=1e-12)
+    assert value != pytest.approx(deployment_ee(callback.model, TINY, 2), rel=1e-9)

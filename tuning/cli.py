@@ -25,16 +25,7 @@ from typing import Any
 from env import AeBSConfig
 from sb3_hcmix.algorithms import ALGOS
 from sb3_hcmix.argtypes import non_negative_int, positive_float, positive_int
-
-#: Config fields that get their own option (``--n-aebs`` ...); any other field: ``--env-set FIELD=VALUE``.
-CONFIG_OPTIONS: tuple[tuple[str, type], ...] = (
-    ("scenario", str),
-    ("n_aebs", int),
-    ("n_ues", int),
-    ("max_steps", int),
-    ("ue_seed", int),
-    ("pc_mode", str),
-)
+from sb3_hcmix.options import add_config_options, parse_assignments
 
 
 def _add(parser: argparse.ArgumentParser, *flags: str, **kwargs: Any) -> None:
@@ -98,7 +89,11 @@ def add_tune_arguments(parser: argparse.ArgumentParser) -> None:
     _add(b, "--eval-episodes", type=positive_int, default=5, help="episodes per evaluation")
     _add(b, "--seeds", dest="n_seeds", type=positive_int, default=2, help="training seeds per trial (objective: mean)")
     _add(b, "--seed", type=non_negative_int, default=0, help="first training seed")
-    _add(b, "--n-envs", type=positive_int, default=1, help="parallel env copies per model")
+    _add(b, "--n-envs", type=positive_int, default=1,
+         help="env copies per model, stepped in one batched simulation (--timesteps counts steps per copy)")
+    _add(b, "--eval-layouts", choices=("training", "held-out"), default="training",
+         help="UE layouts of the evaluations: the training config's, or held-out layouts (seeds disjoint from "
+              "training, uniform and hotspots; the objective is their mean deployment EE) (default training)")
     _add(b, "--heartbeat-interval", type=positive_int, default=30, help="seconds between worker heartbeats")
     _add(b, "--grace-period", type=positive_int, default=120,
          help="seconds without heartbeat after which a running trial counts as interrupted")
@@ -112,8 +107,7 @@ def add_tune_arguments(parser: argparse.ArgumentParser) -> None:
     _add(e, "--report-dir", default=None, metavar="DIR", help="directory of --report (default <run-dir>/<study>/report)")
 
     c = parser.add_argument_group("environment (AeBSConfig)")
-    for field, kind in CONFIG_OPTIONS:
-        _add(c, "--" + field.replace("_", "-"), dest=field, type=kind, default=None, help=f"AeBSConfig.{field}")
+    add_config_options(c)  # the one table of sb3-hcmix's options (dest: the field's name)
     _add(c, "--config", dest="config_file", default=None, metavar="JSON", help="AeBSConfig fields from a JSON file")
     _add(c, "--env-set", dest="env_set", action="append", default=[], metavar="FIELD=VALUE",
          help="any AeBSConfig field (JSON value); repeatable")
@@ -121,8 +115,6 @@ def add_tune_arguments(parser: argparse.ArgumentParser) -> None:
 
 def config_from_args(args: argparse.Namespace) -> AeBSConfig:
     """The AeBSConfig of the parsed options: defaults, then ``--config`` file, ``--env-set`` and named options."""
-    from tuning.spaces import parse_assignments
-
     existing = getattr(args, "config", None)
     if isinstance(existing, AeBSConfig):  # the main CLI may build it already
         return existing
@@ -174,7 +166,7 @@ def run_tune(args: argparse.Namespace) -> int:
     """Run ``tune`` from parsed options; returns the exit status (0 ok, 2 invalid arguments, 1 failure)."""
     from tuning.export import export_best
     from tuning.objective import TuneSettings
-    from tuning.spaces import SEARCH_SPACES, parse_assignments
+    from tuning.spaces import SEARCH_SPACES
     from tuning.study import open_study, run_study, study_summary
 
     if getattr(args, "list_spaces", False):
@@ -211,7 +203,7 @@ def run_tune(args: argparse.Namespace) -> int:
             _warn_no_learning(args.algo, args.space, args.timesteps, fixed)
         budget = dict(space=args.space, timesteps=args.timesteps, eval_freq=eval_freq,
                       eval_episodes=args.eval_episodes, n_seeds=args.n_seeds, seed=args.seed, fixed=fixed,
-                      n_envs=args.n_envs)
+                      n_envs=args.n_envs, eval_layouts=args.eval_layouts)
         _configure_logging()
         if running:
             study = run_study(args.algo, config, n_trials=max_trials, n_new_trials=args.n_trials,

@@ -31,6 +31,8 @@ from tuning.spaces import get_space
 
 #: Reset seed of the first evaluation episode of every tuning evaluation (kept apart from the training seeds).
 EVAL_SEED = 1_000_000
+#: What ``TuneSettings.eval_layouts`` accepts.
+EVAL_LAYOUTS = ("training", "held-out")
 #: Logger keys watched for divergence.
 LOSS_KEYS = ("train/critic_loss", "train/actor_loss", "train/ent_coef_loss", "train/ent_coef")
 
@@ -55,6 +57,10 @@ class TuneSettings:
         seed: first training seed (trial seeds are ``seed .. seed + n_seeds - 1``, the same for every trial).
         fixed: hyperparameters pinned for every trial (not sampled), e.g. ``{"learning_rate": 1e-3}``.
         n_envs: parallel env copies per model.
+        eval_layouts: UE layouts of the evaluations: ``"training"`` (the config's own, from reset seeds
+            :data:`EVAL_SEED` ..) or ``"held-out"`` (layouts the training never saw: ``eval_episodes`` episodes of
+            each distribution of :data:`sb3_hcmix.evaluation.HELD_OUT_DISTRIBUTIONS`, a fresh layout each, from
+            :data:`sb3_hcmix.evaluation.HELD_OUT_SEED`; the objective is the mean over all of them).
     """
 
     algo: str
@@ -67,11 +73,18 @@ class TuneSettings:
     seed: int = 0
     fixed: Mapping[str, Any] = dataclasses.field(default_factory=dict)
     n_envs: int = 1
+    eval_layouts: str = "training"
 
     def __post_init__(self) -> None:
         check_algo(self.algo)
         if not isinstance(self.config, AeBSConfig):
             raise TypeError(f"config must be an AeBSConfig, got {type(self.config).__name__}")
+        if self.eval_layouts not in EVAL_LAYOUTS:
+            raise ValueError(f"eval_layouts must be one of {list(EVAL_LAYOUTS)}, got {self.eval_layouts!r}")
+        if self.eval_layouts == "held-out":
+            from sb3_hcmix.evaluation import held_out_config
+
+            held_out_config(self.config, "uniform")  # raises where a model of this config cannot run on them
         for name, minimum in (("timesteps", 1), ("eval_freq", 0), ("eval_episodes", 1), ("n_seeds", 1),
                               ("seed", 0), ("n_envs", 1)):
             value = getattr(self, name)
@@ -90,6 +103,8 @@ class TuneSettings:
         out = dataclasses.asdict(self)
         out["config"] = self.config.to_dict()
         out["fixed"] = dict(self.fixed)
+        if self.eval_layouts == "training":  # the default: absent, so studies stored before it resume
+            del out["eval_layouts"]
         return out
 
     @classmethod
@@ -115,10 +130,22 @@ def check_trial_hyperparams(settings: TuneSettings) -> None:
 
 
 # ============================================================================================== evaluation
-def deployment_ee(model: BaseAlgorithm, config: AeBSConfig, n_episodes: int, seed: int = EVAL_SEED) -> float:
-    """Mean deployment EE (Mbit/J) of ``model`` over ``n_episodes`` deterministic episodes reset with ``seed + k``."""
-    from sb3_hcmix.evaluation import evaluate_deployment_policy
+def deployment_ee(model: BaseAlgorithm, config: AeBSConfig, n_episodes: int, seed: int = EVAL_SEED,
+                  eval_layouts: str = "training") -> float:
+    """Mean deployment EE (Mbit/J) of ``model`` over ``n_episodes`` deterministic episodes reset with ``seed + k``,
+    or (``eval_layouts="held-out"``) over ``n_episodes`` held-out episodes of each UE distribution."""
+    from sb3_hcmix.evaluation import (
+        HELD_OUT_DISTRIBUTIONS,
+        HELD_OUT_SEED,
+        evaluate_deployment_policy,
+        held_out_config,
+    )
 
+    if eval_layouts == "held-out":
+        values = [evaluate_deployment_policy(model, held_out_config(config, d), n_episodes=n_episodes,
+                                             seed=HELD_OUT_SEED, deterministic=True).deployment_ee_mbit_per_j
+                  for d in HELD_OUT_DISTRIBUTIONS]
+        return float(np.mean(np.concatenate(values)))
     result = evaluate_deployment_policy(model, config, n_episodes=n_episodes, seed=seed, deterministic=True)
     return float(np.mean(result.deployment_ee_mbit_per_j))
 
@@ -140,6 +167,7 @@ class TrialEvalCallback(BaseCallback):
         eval_episodes: episodes per evaluation.
         steps_per_env_step: SB3 timesteps per environment step (``n_envs``, times ``n_aebs`` for IDDPG).
         step_offset: added to the evaluation index in ``trial.report`` (``seed_index * evals_per_seed``).
+        eval_layouts: ``"training"`` or ``"held-out"`` (:class:`TuneSettings`).
     """
 
     def __init__(
@@ -150,8 +178,10 @@ class TrialEvalCallback(BaseCallback):
         eval_episodes: int,
         steps_per_env_step: int = 1,
         step_offset: int = 0,
+        eval_layouts: str = "training",
     ) -> None:
         super().__init__(verbose=0)
+        self.eval_layouts = eval_layouts
         self.trial = trial
         self.config = config
         self.eval_freq = int(eval_freq)
@@ -175,7 +205,7 @@ class TrialEvalCallback(BaseCallback):
         bad = _nonfinite_parameters(self.model)
         if bad is not None:
             raise TrialDiverged(f"non-finite network parameter {bad!r} after {self.env_steps()} env steps")
-        ee = deployment_ee(self.model, self.config, self.eval_episodes)
+        ee = deployment_ee(self.model, self.config, self.eval_episodes, eval_layouts=self.eval_layouts)
         if not math.isfinite(ee):
             raise TrialDiverged(f"non-finite deployment EE ({ee}) after {self.env_steps()} env steps")
         self.evaluations.append((self.env_steps(), ee))
@@ -216,7 +246,8 @@ def train_and_evaluate(
     evals_per_seed = settings.timesteps // settings.eval_freq if settings.eval_freq else 0
     model = build_model(algo, cfg, sb3_hyperparams, seed=seed, n_envs=settings.n_envs, device="cpu")
     callback = TrialEvalCallback(
-        trial, cfg, settings.eval_freq, settings.eval_episodes, slots_per_env_step, seed_index * evals_per_seed
+        trial, cfg, settings.eval_freq, settings.eval_episodes, slots_per_env_step, seed_index * evals_per_seed,
+        eval_layouts=settings.eval_layouts,
     )
     try:
         model.learn(total_timesteps * settings.n_envs, callback=callback)

@@ -556,6 +556,7 @@ def run_study(
     pruner: str = "median",
     sampler_seed: int | None = None,
     n_envs: int = 1,
+    eval_layouts: str = "training",
     heartbeat_interval: int = 30,
     grace_period: int = 120,
     torch_threads: int | None = 1,
@@ -628,7 +629,7 @@ def run_study(
     settings = TuneSettings(
         algo=algo, config=AeBSConfig() if config is None else config, space=space, timesteps=timesteps,
         eval_freq=eval_freq, eval_episodes=eval_episodes, n_seeds=n_seeds, seed=seed, fixed=dict(fixed or {}),
-        n_envs=n_envs,
+        n_envs=n_envs, eval_layouts=eval_layouts,
     )
     check_trial_hyperparams(settings)  # a set that cannot build fails here, before the study stores anything
     study = open_study(settings, storage, study_name, run_dir, pruner, sampler_seed,
