@@ -25,60 +25,19 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from env import SCENARIOS, AeBSConfig
-from env.config import ETA_MODES, OBS_MODES, PC_MODES, UE_DISTRIBUTIONS
+from env import AeBSConfig
 from env.references import OPTIMIZER_TIME_LIMIT_S
 from sb3_hcmix.algorithms import ALGOS, CENTRALIZED_ALGOS, DISPLAY_NAMES, PAPER_ALGOS
 from sb3_hcmix.argtypes import non_negative_int, positive_float, positive_int
+from sb3_hcmix.options import CONFIG_OPTIONS, config_flag, parse_assignments
+from sb3_hcmix.options import add_config_options as add_config_fields
 
 PROG = "sb3-hcmix"
 
-#: AeBSConfig fields with their own option: (field, type, help). Any other field: ``--env-set FIELD=VALUE``.
-CONFIG_OPTIONS: tuple[tuple[str, type, str], ...] = (
-    ("scenario", str, f"channel scenario, Table 3 ({', '.join(SCENARIOS)})"),
-    ("n_aebs", int, "number of AeBSs M (Fig. 4 sweeps 8-14)"),
-    ("n_ues", int, "number of UEs (Fig. 3)"),
-    ("n_beams", int, "mmWave beams per AeBS N_b (Fig. 6)"),
-    ("tx_power_mean_w", float, "mean transmit power per AeBS, W (Fig. 7)"),
-    ("tx_power_std_w", float, "standard deviation of the transmit power, W"),
-    ("max_steps", int, "steps per episode"),
-    ("ue_seed", int, "seed of the (fixed) UE layout"),
-    ("resample_ues", bool, "draw a new UE layout every episode"),
-    ("ue_distribution", str, f"how UE layouts are drawn ({', '.join(UE_DISTRIBUTIONS)}; hotspot fields: --env-set)"),
-    ("dt_s", float, "duration of one step, s"),
-    ("max_step_m", float, "largest move per axis and step, m"),
-    ("min_separation_m", float, "minimum AeBS separation (C4), m"),
-    ("obs_range_m", float, "observation range, m"),
-    ("obs_mode", str, f"what an AeBS observes ({', '.join(OBS_MODES)}): the paper's positions, or local sensing"),
-    ("sensing_range_m", float, "local mode: UEs within this distance are counted, m"),
-    ("altitude_m", float, "AeBS altitude, m"),
-    ("gain_tx_dbi", float, "transmit antenna gain, dBi"),
-    ("gain_rx_dbi", float, "receive antenna gain, dBi"),
-    ("noise_figure_db", float, "receiver noise figure, dB"),
-    ("pc_mode", str, f"communication-power reading of Eq. (10) ({', '.join(PC_MODES)})"),
-    ("eta_mode", str, f"resource share of Eq. (7) ({', '.join(ETA_MODES)})"),
-    ("collision_penalty", float, "reward penalty per attempted colliding pair"),
-    ("boundary_penalty", float, "reward penalty per 100 m clipped at the area boundary"),
-)
 _CONFIG_FIELDS = {f.name for f in dataclasses.fields(AeBSConfig)}
 
 
-def _flag(field: str) -> str:
-    return "--" + field.replace("_", "-")
-
-
 # ============================================================================================== argument types
-def _number(kind: type) -> Any:
-    def parse(text: str) -> Any:
-        try:
-            return kind(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"must be {'an integer' if kind is int else 'a number'}, got {text!r}") from None
-
-    parse.__name__ = kind.__name__
-    return parse
-
-
 def algo_list(text: str) -> list[str]:
     """``hcmix,qmix`` / ``all`` / ``paper`` / ``centralized`` -> algorithm names (validated)."""
     out: list[str] = []
@@ -128,8 +87,6 @@ def add_params_option(parser: Any) -> None:
 
 def parse_params(args: argparse.Namespace, parser: argparse.ArgumentParser) -> dict[str, Any]:
     """The ``--params`` items as a dict (a malformed item is an argparse error naming it)."""
-    from tuning.spaces import parse_assignments
-
     try:
         return parse_assignments(getattr(args, "params", None))
     except ValueError as exc:
@@ -163,15 +120,7 @@ def resolve_and_check_hyperparams(algo: str, config: AeBSConfig, source: str, pa
 def add_config_options(parser: argparse.ArgumentParser) -> None:
     """One option per useful AeBSConfig field (validated by AeBSConfig itself), plus ``--env-set``."""
     g = parser.add_argument_group("environment (AeBSConfig; default: the budget's / the paper's defaults)")
-    defaults = AeBSConfig()
-    for field, kind, text in CONFIG_OPTIONS:
-        default = getattr(defaults, field)
-        if kind is bool:
-            g.add_argument(_flag(field), dest=f"cfg_{field}", action=argparse.BooleanOptionalAction, default=None,
-                           help=f"{text} (default {default})")
-        else:
-            g.add_argument(_flag(field), dest=f"cfg_{field}", type=_number(kind) if kind is not str else str,
-                           default=None, metavar=kind.__name__.upper(), help=f"{text} (default {default})")
+    add_config_fields(g, dest_prefix="cfg_")
     g.add_argument("--env-set", dest="env_set", action="append", default=[], metavar="FIELD=VALUE",
                    help="any other AeBSConfig field (value parsed as JSON), repeatable, e.g. --env-set pilot_ratio=1e-3")
 
@@ -217,7 +166,7 @@ def validate_config(data: dict[str, Any], parser: argparse.ArgumentParser, base:
             field = max(named, key=len)  # the most specific field name in the message
             by_option = field in named_fields if named_fields is not None else \
                 any(f == field for f, *_ in CONFIG_OPTIONS)
-            option = _flag(field) if by_option else f"--env-set {field}"
+            option = config_flag(field) if by_option else f"--env-set {field}"
             parser.error(f"argument {option}: {msg}")
         parser.error(f"invalid environment configuration: {msg}")
 

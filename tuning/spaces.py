@@ -39,7 +39,7 @@ under those names (``--params net_width=64``) are still read, so such a study re
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -253,29 +253,3 @@ def get_space(algo: str, space: str | None = None) -> SearchSpace:
             f"(spaces for {algo!r}: {sorted(s for s, sp in SEARCH_SPACES.items() if algo in sp.algos)})"
         )
     return result
-
-
-def parse_assignments(items: Sequence[str] | None) -> dict[str, Any]:
-    """``["learning_rate=1e-3", "net_arch=[64,64]"]`` -> a dict; values are JSON (bare words stay strings).
-
-    ``KEY:VALUE`` (rl-baselines3-zoo's ``-params`` syntax) is accepted for items without ``=``.
-    """
-    import json
-
-    out: dict[str, Any] = {}
-    for item in items or ():
-        if "=" not in item and ":" not in item:
-            raise ValueError(f"expected KEY=VALUE (or rl-baselines3-zoo's KEY:VALUE), got {item!r}")
-        key, raw = item.split("=" if "=" in item else ":", 1)
-        key = key.strip()
-        if not key:
-            raise ValueError(f"expected KEY=VALUE with a non-empty KEY, got {item!r}")
-        try:
-            value = json.loads(raw)
-        except json.JSONDecodeError:
-            lowered = raw.strip().lower()
-            value = {"true": True, "false": False, "none": None, "null": None}.get(lowered, raw.strip())
-        if value in ("True", "False"):
-            value = value == "True"
-        out[key] = value
-    return out
