@@ -25,16 +25,8 @@ from typing import Any
 from env import AeBSConfig
 from sb3_hcmix.algorithms import ALGOS
 from sb3_hcmix.argtypes import non_negative_int, positive_float, positive_int
+from sb3_hcmix.options import add_config_options, parse_assignments
 
-#: Config fields that get their own option (``--n-aebs`` ...); any other field: ``--env-set FIELD=VALUE``.
-CONFIG_OPTIONS: tuple[tuple[str, type], ...] = (
-    ("scenario", str),
-    ("n_aebs", int),
-    ("n_ues", int),
-    ("max_steps", int),
-    ("ue_seed", int),
-    ("pc_mode", str),
-)
 
 
 def _add(parser: argparse.ArgumentParser, *flags: str, **kwargs: Any) -> None:
@@ -116,8 +108,7 @@ def add_tune_arguments(parser: argparse.ArgumentParser) -> None:
     _add(e, "--report-dir", default=None, metavar="DIR", help="directory of --report (default <run-dir>/<study>/report)")
 
     c = parser.add_argument_group("environment (AeBSConfig)")
-    for field, kind in CONFIG_OPTIONS:
-        _add(c, "--" + field.replace("_", "-"), dest=field, type=kind, default=None, help=f"AeBSConfig.{field}")
+    add_config_options(c)  # the one table of sb3-hcmix's options (dest: the field's name)
     _add(c, "--config", dest="config_file", default=None, metavar="JSON", help="AeBSConfig fields from a JSON file")
     _add(c, "--env-set", dest="env_set", action="append", default=[], metavar="FIELD=VALUE",
          help="any AeBSConfig field (JSON value); repeatable")
@@ -125,8 +116,6 @@ def add_tune_arguments(parser: argparse.ArgumentParser) -> None:
 
 def config_from_args(args: argparse.Namespace) -> AeBSConfig:
     """The AeBSConfig of the parsed options: defaults, then ``--config`` file, ``--env-set`` and named options."""
-    from tuning.spaces import parse_assignments
-
     existing = getattr(args, "config", None)
     if isinstance(existing, AeBSConfig):  # the main CLI may build it already
         return existing
@@ -178,7 +167,7 @@ def run_tune(args: argparse.Namespace) -> int:
     """Run ``tune`` from parsed options; returns the exit status (0 ok, 2 invalid arguments, 1 failure)."""
     from tuning.export import export_best
     from tuning.objective import TuneSettings
-    from tuning.spaces import SEARCH_SPACES, parse_assignments
+    from tuning.spaces import SEARCH_SPACES
     from tuning.study import open_study, run_study, study_summary
 
     if getattr(args, "list_spaces", False):
