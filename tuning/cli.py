@@ -28,7 +28,6 @@ from sb3_hcmix.argtypes import non_negative_int, positive_float, positive_int
 from sb3_hcmix.options import add_config_options, parse_assignments
 
 
-
 def _add(parser: argparse.ArgumentParser, *flags: str, **kwargs: Any) -> None:
     """``add_argument`` unless the parser already has the option (the main CLI may share config options)."""
     if any(flag in parser._option_string_actions for flag in flags):
