@@ -178,7 +178,7 @@ def test_a_missing_optional_extra_is_a_one_line_install_hint(tmp_path) -> None:
 
         sys.meta_path.insert(0, NoMatplotlib())
         from experiments.cli import main
-        sys.exit(main(["compare", "--preset", "quick", "--out", {str(tmp_path / "out")!r}]))
+        sys.exit(main(["compare", "--budget", "quick", "--out", {str(tmp_path / "out")!r}]))
     """
     result = _run(code, tmp_path)
     assert result.returncode == 2, result.stderr[-3000:]
