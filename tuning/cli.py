@@ -8,7 +8,7 @@ Examples::
     # several machines: the same command with one database URL
     python -m tuning --algo hcmix --max-trials 64 --storage postgresql://user:pw@db-host/optuna
     # write the best hyperparameters as a preset (train/compare/reproduce: --hyperparams tuned or a file)
-    python -m tuning --algo hcmix --export-best --out tuning/presets/hcmix.json
+    python -m tuning --algo hcmix --export-best --out sb3_hcmix/presets/tuned/hcmix.json
 """
 
 from __future__ import annotations
