@@ -9,8 +9,8 @@ Which algorithm deploys AeBSs best, and by how much?
     sb3-hcmix evaluate runs/hcmix-s0               # docs/MODEL.md §9 metrics + random / k-means / optimized references
 
 Every command is resumable: rerunning it skips finished runs and redoes unfinished ones; Ctrl-C leaves no corrupt
-file. --workers W runs independent runs in W processes (one torch thread each); --storage URL shares one sweep
-between machines through an Optuna storage (run the same command on each machine).
+file. --workers W runs independent runs in W processes (one torch thread each); --ray-address HOST:PORT runs them
+as tasks on a Ray cluster of several machines (docs/CLUSTER.md).
 """
 
 from __future__ import annotations
@@ -116,6 +116,22 @@ def resolve_and_check_hyperparams(algo: str, config: AeBSConfig, source: str, pa
     return hp
 
 
+#: Options of the Optuna-trial work queue that sweeps used before they ran on Ray (``--ray-address``).
+REMOVED_SWEEP_OPTIONS = ("--storage", "--storage-env", "--study-name", "--stale-after")
+
+
+class RemovedOption(argparse.Action):
+    """An option of an earlier version: passing it is a one-line error that says what replaced it."""
+
+    def __init__(self, option_strings: Sequence[str], dest: str, **kwargs: Any) -> None:
+        super().__init__(option_strings, dest, nargs="?", help=argparse.SUPPRESS, default=None)
+
+    def __call__(self, parser: argparse.ArgumentParser, namespace: argparse.Namespace, values: Any,
+                 option_string: str | None = None) -> None:
+        parser.error(f"argument {option_string}: removed: sweeps no longer share an Optuna storage; run them on a "
+                     "Ray cluster with --ray-address HOST:PORT (docs/CLUSTER.md)")
+
+
 # ============================================================================================== option groups
 def add_config_options(parser: argparse.ArgumentParser) -> None:
     """One option per useful AeBSConfig field (validated by AeBSConfig itself), plus ``--env-set``."""
@@ -202,19 +218,12 @@ def add_experiment_options(parser: argparse.ArgumentParser, command: str) -> Non
     w = parser.add_argument_group("parallelism and resumption")
     w.add_argument("--workers", type=positive_int, default=1, metavar="W",
                    help="worker processes on this machine, one torch thread each (default 1)")
-    w.add_argument("--storage", default=None, metavar="URL_OR_PATH",
-                   help="share the sweep between machines through an Optuna storage: a database URL "
-                        "(postgresql://user:pw@host/db, mysql://..., sqlite:///file.db) or a journal file "
-                        "(.journal/.log) on a shared filesystem; run the same command on each machine. Run "
-                        "directories are written under --out of the machine that ran them (use a shared "
-                        "filesystem to collect the models; metrics also go into the storage, so every machine's "
-                        "table is complete)")
-    w.add_argument("--storage-env", default=None, metavar="VAR",
-                   help="read the password of the --storage URL from environment variable VAR (a password in the "
-                        "URL is visible to every user in `ps`); PostgreSQL's drivers also read PGPASSWORD")
-    w.add_argument("--study-name", default=None, help="study name in --storage (default: derived from the sweep)")
-    w.add_argument("--stale-after", dest="stale_after_s", type=positive_float, default=600.0, metavar="SECONDS",
-                   help="--storage: a running run without heartbeat for this long counts as dead and is redone")
+    w.add_argument("--ray-address", default=None, metavar="HOST:PORT",
+                   help="run every run as a Ray task (one CPU each, retried if its worker dies) on the Ray cluster "
+                        "at this address (what `ray start --head` prints); the tables, plots and run directories "
+                        "are written here, under --out. Needs pip install 'sb3-hcmix[cluster]'; docs/CLUSTER.md")
+    for option in REMOVED_SWEEP_OPTIONS:
+        w.add_argument(option, action=RemovedOption, dest=f"removed_{option[2:].replace('-', '_')}")
     w.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
                    help="progress bars (default: on a terminal only)")
     add_config_options(parser)
@@ -351,10 +360,10 @@ def cmd_train(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
         EvalSettings,
         TrainSpec,
         check_replaceable_run,
-        execute_train,
         is_done,
         read_json,
     )
+    from experiments.training import execute_train
 
     overrides = config_overrides(args, parser)
     validate_config(overrides, parser, named_fields=_named_config_fields(args))
@@ -458,46 +467,43 @@ def _experiment_options(args: argparse.Namespace, parser: argparse.ArgumentParse
         for algo in used:  # one model built per algorithm: a bad set fails here, not in every run of the sweep
             resolve_and_check_hyperparams(algo, config, args.hyperparams or "default", params, parser,
                                           timesteps=args.timesteps)
-    storage = args.storage
-    if args.storage_env is not None:
-        from tuning.storage import with_password_from_env
-
-        try:
-            storage = with_password_from_env(storage, args.storage_env)
-        except ValueError as exc:
-            parser.error(f"argument --storage-env: {exc}")
-    if storage is not None:
-        _check_storage(storage, parser)
+    if args.ray_address is not None:
+        _check_ray_address(args.ray_address, parser)
     return ExperimentOptions(budget=budget.name, algos=algos, seeds=args.seeds, timesteps=args.timesteps,
                              config=overrides, hyperparams=args.hyperparams, params=params, eval_episodes=args.eval_episodes,
-                             optimizer=args.optimizer, workers=args.workers, storage=storage,
-                             study_name=args.study_name, out=args.out, progress=args.progress,
-                             stale_after_s=args.stale_after_s)
+                             optimizer=args.optimizer, workers=args.workers, ray_address=args.ray_address,
+                             out=args.out, progress=args.progress)
 
 
-def _check_storage(storage: str, parser: argparse.ArgumentParser) -> None:
-    """Fail fast (exit 2) on a storage that cannot be opened, before any training starts."""
+def _check_ray_address(address: str, parser: argparse.ArgumentParser) -> None:
+    """Fail fast (exit 2) on a Ray cluster that cannot be used, before anything is written."""
+    from experiments.ray_runner import ClusterError, check_reachable
+
     try:
-        from tuning.storage import resolve_storage
-    except ImportError as exc:
-        parser.error(f"argument --storage: needs the tuning package ({exc})")
+        check_reachable(address)
+    except (ValueError, ClusterError) as exc:
+        parser.error(f"argument --ray-address: {exc}")
     try:
-        resolve_storage(storage, default_path=os.devnull)
-    except (ValueError, OSError) as exc:
-        parser.error(f"argument --storage: {exc}")
+        import ray  # noqa: F401
+    except ModuleNotFoundError:
+        parser.error("argument --ray-address: needs Ray, which is not installed: pip install 'sb3-hcmix[cluster]'")
 
 
 def cmd_compare(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     from experiments.compare import run_compare
+    from experiments.ray_runner import ClusterError
 
     opts = _experiment_options(args, parser)
     try:
         return run_compare(opts)
     except FileExistsError as exc:  # --out is someone else's folder: refused before any work
         parser.error(f"argument --out: {exc}")
+    except ClusterError as exc:  # e.g. the cluster refused the connection (its token): nothing has run
+        parser.error(f"argument --ray-address: {exc}")
 
 
 def cmd_reproduce(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    from experiments.ray_runner import ClusterError
     from experiments.reproduce import parse_figures, run_reproduce
 
     opts = dataclasses.replace(_experiment_options(args, parser), obs_modes=args.obs_modes)
@@ -505,6 +511,8 @@ def cmd_reproduce(args: argparse.Namespace, parser: argparse.ArgumentParser) -> 
         return run_reproduce(parse_figures(args.figures), opts, metric_kind=args.plot_metric)
     except FileExistsError as exc:  # --out is someone else's folder: refused before any work
         parser.error(f"argument --out: {exc}")
+    except ClusterError as exc:  # e.g. the cluster refused the connection (its token): nothing has run
+        parser.error(f"argument --ray-address: {exc}")
 
 
 def cmd_tune(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
@@ -527,7 +535,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     from sb3_hcmix.utils import set_torch_threads
 
     set_torch_threads(None)  # one torch thread unless SB3_HCMIX_TORCH_THREADS says otherwise
-    from experiments.sweeps import exit_status, sigterm_as_interrupt
+    from experiments.interrupts import sigterm_as_interrupt
+    from sb3_hcmix.utils import exit_status
 
     parser = build_parser()
     args = parser.parse_args(list(argv) if argv is not None else None)

@@ -23,6 +23,7 @@ from typing import Any
 from env import AeBSConfig
 from experiments import plots, tables
 from experiments.budgets import Budget, get_budget
+from experiments.execution import RunReport, collect_results, run_jobs
 from experiments.runs import (
     EvalSettings,
     ReferenceSettings,
@@ -30,13 +31,7 @@ from experiments.runs import (
     optimizer_safety_net_note,
     write_json_atomic,
 )
-from experiments.sweeps import (
-    QueueReport,
-    Sweep,
-    collect_results,
-    run_jobs,
-    study_name_for,
-)
+from experiments.sweeps import Sweep
 from sb3_hcmix.algorithms import merge_hyperparams, resolve_preset
 
 
@@ -55,11 +50,9 @@ class ExperimentOptions:
         eval_episodes: evaluation episodes per run.
         optimizer: whether to compute the optimized-layout reference (slow).
         workers: worker processes on this machine.
-        storage: Optuna storage shared with other machines (None: local only).
-        study_name: override of the storage study's name.
+        ray_address: ``HOST:PORT`` of a Ray cluster that runs the jobs (None: this machine), docs/CLUSTER.md.
         out: output directory.
         progress: progress bars (None: only on a terminal).
-        stale_after_s: storage heartbeat age after which a RUNNING run counts as dead.
         obs_modes: ``reproduce`` only: the observation modes each figure is run in (None: ``("paper", "local")``,
             the paper's observation for the figures and the local one beside it; an ``obs_mode`` in ``config`` wins).
     """
@@ -74,11 +67,9 @@ class ExperimentOptions:
     eval_episodes: int | None = None
     optimizer: bool = True
     workers: int = 1
-    storage: str | None = None
-    study_name: str | None = None
+    ray_address: str | None = None
     out: str | Path | None = None
     progress: bool | None = None
-    stale_after_s: float = 600.0
     obs_modes: Sequence[str] | None = None
 
 
@@ -151,12 +142,11 @@ def default_out(command: str, budget: str) -> Path:
 
 
 def execute_sweep(sweep: Sweep, opts: ExperimentOptions, out: Path, log: Callable[[str], None]) -> tuple[
-        QueueReport, dict[str, dict[str, Any]]]:
-    """Run (or resume, or join) the sweep and load every finished result."""
-    report = run_jobs(sweep.jobs, out, workers=opts.workers, storage=opts.storage,
-                      study_name=opts.study_name or study_name_for(sweep), progress=opts.progress,
-                      stale_after_s=opts.stale_after_s, log=log)
-    results = collect_results(sweep.jobs, out, report.remote_results)
+        RunReport, dict[str, dict[str, Any]]]:
+    """Run (or resume) the sweep, here or on a Ray cluster, and load every finished result."""
+    report = run_jobs(sweep.jobs, out, workers=opts.workers, ray_address=opts.ray_address, progress=opts.progress,
+                      log=log)
+    results = collect_results(sweep.jobs, out)
     return report, results
 
 
@@ -189,7 +179,7 @@ def run_compare(opts: ExperimentOptions, log: Callable[[str], None] | None = Non
     return report_outcome(paths, wall, report)
 
 
-def report_outcome(paths: Sequence[Path], wall: float, report: QueueReport) -> int:
+def report_outcome(paths: Sequence[Path], wall: float, report: RunReport) -> int:
     """Print what a sweep command wrote, its wall time and its failed runs; return the exit status (1 on failures)."""
     print(f"wrote {', '.join(str(p) for p in paths)}")
     print(f"wall time {wall:.0f} s ({report.ran} run(s) executed, {report.skipped} already finished)")

@@ -20,7 +20,7 @@ from experiments.runs import (
     ReferenceSettings,
     ReferenceSpec,
     TrainSpec,
-    _evaluation_payload,
+    evaluation_payload,
     execute_reference,
     is_done,
     optimizer_safety_net_note,
@@ -118,7 +118,7 @@ def evaluate_run_dir(
         else:
             summary["metrics"][key] = {"mean": math.nan, "ci95": math.nan}
     summary["optimizer_safety_net"] = optimizer_safety_net_note([refs])
-    doc = {"summary": summary, "evaluation": _evaluation_payload(result), "references_file": str(ref_path),
+    doc = {"summary": summary, "evaluation": evaluation_payload(result), "references_file": str(ref_path),
            "fraction_of_optimized": frac, "normalized_score": norm}
     write_json_atomic(run_dir / "evaluation.json", doc)
     doc["summary"] = read_json(run_dir / "evaluation.json")["summary"]  # JSON form (NaN -> None) for printing

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+from pathlib import Path
 from typing import Any
 
 import torch as th
@@ -20,6 +21,7 @@ OPTIONAL_EXTRAS: dict[str, str] = {
     "optuna": "tune",
     "psycopg": "postgres",
     "mpe2": "mpe",
+    "ray": "cluster",
 }
 
 
@@ -101,6 +103,27 @@ def exit_status(exc: KeyboardInterrupt) -> int:
     import signal
 
     return 128 + int(getattr(exc, "signum", signal.SIGINT))
+
+
+def pid_alive(pid: int) -> bool:
+    """Whether process ``pid`` of this machine exists and is not a zombie (signal 0 sends nothing).
+
+    The one liveness check of the project: temp directories of dead processes (``experiments``) and trials of dead
+    tuning workers on a journal storage (``tuning.study``) are recognised by it.
+    """
+    if isinstance(pid, bool) or not isinstance(pid, int) or pid <= 0:
+        return False
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # exists, owned by someone else
+        return True
+    try:  # a zombie has exited: only its exit status is left for the parent to collect
+        stat = Path(f"/proc/{pid}/stat").read_text(encoding="ascii", errors="replace")
+        return stat.rsplit(")", 1)[1].split()[0] != "Z"
+    except (OSError, IndexError):  # no /proc (macOS): signal 0 is all there is
+        return True
 
 
 def exit_with_parent(parent_pid: int, *, grace_s: float = 0.0, poll_s: float = 1.0) -> None:

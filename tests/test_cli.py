@@ -40,7 +40,7 @@ def test_help_of_every_command(capsys: pytest.CaptureFixture[str]) -> None:
         assert "usage: sb3-hcmix" in out, argv
     _exit_code(["compare", "--help"])
     text = capsys.readouterr().out
-    assert "--preset" in text and "quick" in text and "--workers" in text and "--storage" in text
+    assert "--preset" in text and "quick" in text and "--workers" in text and "--ray-address" in text
 
 
 def test_real_subprocess_help() -> None:
@@ -73,7 +73,8 @@ def test_real_subprocess_help() -> None:
         (["compare", "--workers", "0"], "--workers"),
         (["compare", "--preset", "huge"], "--preset"),
         (["compare", "--n-ues", "0"], "--n-ues"),
-        (["compare", "--storage", "ftp://host/db"], "--storage"),
+        (["compare", "--storage", "ftp://host/db"], "--storage"),  # removed: one line naming its replacement
+        (["compare", "--ray-address", "no-port"], "--ray-address"),
         (["reproduce", "fig9"], "FIGURE"),
         (["evaluate", "/no/such/run"], "DIR"),
     ],
@@ -180,12 +181,12 @@ def test_tune_subcommand_is_wired(capsys: pytest.CaptureFixture[str]) -> None:
 def test_keyboard_interrupt_leaves_no_partial_run(tmp_path: Path, fast_hp: str, monkeypatch: pytest.MonkeyPatch,
                                                   capsys: pytest.CaptureFixture[str]) -> None:
     """Ctrl-C during training: exit code 130, no final directory, no temp directory left behind."""
-    import experiments.runs as runs
+    import experiments.training as training
 
     def interrupted(*args, **kwargs):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(runs, "_evaluation_payload", interrupted)
+    monkeypatch.setattr(training, "evaluation_payload", interrupted)
     run = tmp_path / "run"
     assert main(["train", "--algo", "vdn", "--timesteps", "50", "--out", str(run), "--eval-episodes", "1",
                  "--no-progress", *TINY]) == 130
@@ -225,7 +226,8 @@ def test_train_refuses_a_folder_that_is_not_a_run_and_leaves_it_untouched(tmp_pa
     assert sorted(p.name for p in folder.iterdir()) == ["thesis.txt"]
     assert (folder / "thesis.txt").read_text() == "four years of work"
     # the API refuses as well (a sweep's run key holding someone else's files)
-    from experiments.runs import TrainSpec, execute_train
+    from experiments.runs import TrainSpec
+    from experiments.training import execute_train
 
     spec = TrainSpec(algo="vdn", config={"n_aebs": 3, "n_ues": 20, "max_steps": 10}, hyperparams={},
                      hyperparams_source="test", timesteps=20, seed=0)
@@ -338,12 +340,25 @@ def test_compare_workers_die_with_a_killed_parent(tmp_path: Path, fast_hp: str) 
     assert _wait_session_empty(proc.pid, 20) == [], "pool workers outlived their killed parent"
 
 
-def test_compare_storage_env_names_the_missing_variable(monkeypatch: pytest.MonkeyPatch,
-                                                        capsys: pytest.CaptureFixture[str]) -> None:
-    monkeypatch.delenv("SB3_TEST_NO_SUCH_VAR", raising=False)
-    assert _exit_code(["compare", "--storage", "postgresql://u@h/db", "--storage-env", "SB3_TEST_NO_SUCH_VAR"]) == 2
+@pytest.mark.parametrize("option", ["--storage", "--storage-env", "--study-name", "--stale-after"])
+def test_removed_queue_options_are_one_line_errors(option: str, capsys: pytest.CaptureFixture[str]) -> None:
+    """The options of the deleted Optuna-trial work queue say what replaced them (--ray-address)."""
+    assert _exit_code(["reproduce", "fig4", option, "x"]) == 2
     err = capsys.readouterr().err
-    assert "--storage-env" in err and "SB3_TEST_NO_SUCH_VAR is not set" in err and "Traceback" not in err
+    assert f"argument {option}: removed" in err and "--ray-address" in err and "Traceback" not in err
+
+
+def test_unreachable_ray_cluster_is_a_one_line_error(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    import socket
+
+    with socket.socket() as s:  # a free port that nothing listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    out = tmp_path / "never"
+    assert _exit_code(["compare", "--ray-address", f"127.0.0.1:{port}", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "--ray-address" in err and "no Ray cluster reachable" in err and "Traceback" not in err
+    assert not out.exists()  # refused before anything is written
 
 
 # ============================================================================================== hyperparameters up front
@@ -466,7 +481,7 @@ def test_train_checkpoints_tensorboard_device_verbose(tmp_path: Path, capsys: py
 def test_interrupted_run_keeps_its_checkpoints_and_the_rerun_replaces_them(tmp_path: Path,
                                                                          monkeypatch: pytest.MonkeyPatch,
                                                                          capsys: pytest.CaptureFixture[str]) -> None:
-    import experiments.runs as runs
+    import experiments.training as training
 
     def interrupted(*args, **kwargs):
         raise KeyboardInterrupt
@@ -475,7 +490,7 @@ def test_interrupted_run_keeps_its_checkpoints_and_the_rerun_replaces_them(tmp_p
             "learning_starts=20", "batch_size=8", "--checkpoint-every", "30", "--eval-episodes", "1", "--no-progress",
             *TINY]
     with monkeypatch.context() as m:
-        m.setattr(runs, "_evaluation_payload", interrupted)
+        m.setattr(training, "evaluation_payload", interrupted)
         assert main(argv) == 130
     run = tmp_path / "run"
     assert not is_done(run) and (run / "checkpoints" / "model_60_steps.zip").is_file()

@@ -1,4 +1,4 @@
-"""Run directories, resumption, the work queues (local and Optuna storage), killed workers, tables and plots."""
+"""Run directories, resumption, the local work queue, killed workers, tables and plots (the Ray cluster: test_ray.py)."""
 
 from __future__ import annotations
 
@@ -16,6 +16,7 @@ import pytest
 
 from env import AeBSConfig
 from experiments import plots, tables
+from experiments.execution import collect_results, run_jobs
 from experiments.runs import (
     DONE_FILE,
     EvalSettings,
@@ -30,12 +31,7 @@ from experiments.runs import (
     setting_slug,
     write_json_atomic,
 )
-from experiments.sweeps import (
-    FIGURES,
-    OptunaQueue,
-    Sweep,
-    run_jobs,
-)
+from experiments.sweeps import FIGURES, Sweep
 from sb3_hcmix.algorithms import resolve_preset
 
 TINY = AeBSConfig(n_aebs=3, n_ues=20, max_steps=10).to_dict()
@@ -75,12 +71,12 @@ def test_keys_depend_on_content_and_shared_settings_share_directories() -> None:
 
 
 def test_cleanup_removes_only_dead_local_temp_dirs(tmp_path: Path) -> None:
-    from experiments.runs import _hostname
+    from experiments.runs import host_name
 
     dead = subprocess.Popen([sys.executable, "-c", "pass"])
     dead.wait()
-    stale = tmp_path / f".seed0.tmp-{_hostname()}-{dead.pid}"
-    alive = tmp_path / f".seed1.tmp-{_hostname()}-{os.getpid()}"
+    stale = tmp_path / f".seed0.tmp-{host_name()}-{dead.pid}"
+    alive = tmp_path / f".seed1.tmp-{host_name()}-{os.getpid()}"
     remote = tmp_path / f".seed2.tmp-otherhost-{dead.pid}"
     for d in (stale, alive, remote):
         d.mkdir()
@@ -124,19 +120,18 @@ def test_failed_run_is_reported_and_leaves_no_directory(tmp_path: Path) -> None:
 _SWEEP_SCRIPT = """
 import json, sys
 from experiments.runs import job_from_dict
-from experiments.sweeps import run_jobs
+from experiments.execution import run_jobs
 jobs = [job_from_dict(d) for d in json.load(open(sys.argv[1]))]
-storage = sys.argv[3] if len(sys.argv) > 3 else None
-run_jobs(jobs, sys.argv[2], workers=1, storage=storage, study_name="killed", progress=False, log=print)
+run_jobs(jobs, sys.argv[2], workers=1, progress=False, log=print)
 """
 
 
-def _run_and_kill_after_first(tmp_path: Path, jobs: list[TrainSpec], storage: str | None) -> None:
+def _run_and_kill_after_first(tmp_path: Path, jobs: list[TrainSpec]) -> None:
     spec_file = tmp_path / "jobs.json"
     spec_file.write_text(json.dumps([j.to_dict() for j in jobs]))
     script = tmp_path / "sweep.py"
     script.write_text(_SWEEP_SCRIPT)
-    cmd = [sys.executable, str(script), str(spec_file), str(tmp_path / "out")] + ([storage] if storage else [])
+    cmd = [sys.executable, str(script), str(spec_file), str(tmp_path / "out")]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     first = tmp_path / "out" / jobs[0].key / DONE_FILE
     deadline = time.time() + 240
@@ -151,11 +146,9 @@ def _run_and_kill_after_first(tmp_path: Path, jobs: list[TrainSpec], storage: st
     assert not is_done(tmp_path / "out" / jobs[1].key), "the second run finished before the kill"
 
 
-@pytest.mark.parametrize("use_storage", [False, True], ids=["local", "optuna-journal"])
-def test_killed_worker_loses_no_finished_result(tmp_path: Path, use_storage: bool) -> None:
+def test_killed_worker_loses_no_finished_result(tmp_path: Path) -> None:
     jobs = [tiny_spec(seed=0, timesteps=120), tiny_spec(seed=1, timesteps=600)]
-    storage = str(tmp_path / "queue.journal") if use_storage else None
-    _run_and_kill_after_first(tmp_path, jobs, storage)
+    _run_and_kill_after_first(tmp_path, jobs)
     out = tmp_path / "out"
     first = out / jobs[0].key
     assert is_done(first)
@@ -166,141 +159,18 @@ def test_killed_worker_loses_no_finished_result(tmp_path: Path, use_storage: boo
     load_model("vdn", str(first / "model.zip"), device="cpu")  # the model file is intact
     stamp = (first / DONE_FILE).stat().st_mtime_ns
 
-    report = run_jobs(jobs, out, storage=storage, study_name="killed", progress=False, log=lambda m: None)
+    report = run_jobs(jobs, out, progress=False, log=lambda m: None)
     assert report.ran == 1, report
     assert (first / DONE_FILE).stat().st_mtime_ns == stamp
     assert is_done(out / jobs[1].key)
     assert not [p for p in (out / jobs[1].key).parent.iterdir() if p.name.startswith(".")]
-    if use_storage:
-        queue = OptunaQueue(storage, "killed", tmp_path / "unused.journal")
-        states = {t.number: t.state.name for t in queue.trials()}
-        # one COMPLETE trial per run (where the kill landed decides whether a FAIL trial of it exists too)
-        assert list(states.values()).count("COMPLETE") == 2
-        assert set(states.values()) <= {"COMPLETE", "FAIL"}
-        assert set(queue.completed_results()) == {j.key for j in jobs}
 
 
-# ============================================================================================== Optuna work queue
-def test_optuna_queue_two_workers_run_each_job_exactly_once(tmp_path: Path) -> None:
-    jobs = [tiny_reference()] + [tiny_spec(algo=a, seed=s, timesteps=40) for a in ("vdn", "ddpg") for s in (0, 1)]
-    storage = str(tmp_path / "queue.journal")
-    report = run_jobs(jobs, tmp_path / "out", workers=2, storage=storage, study_name="two", progress=False,
-                      poll_s=0.5, log=lambda m: None)
-    assert not report.failures and report.ran == len(jobs)
-    queue = OptunaQueue(storage, "two", tmp_path / "unused.journal")
-    trials = queue.trials()
-    keys = [t.user_attrs["run_key"] for t in trials]
-    # one trial per job: a worker that finds the queue empty must not add a second one for a run another worker has
-    # finished but not yet reported (that race once added a COMPLETE trial without a worker)
-    assert sorted(keys) == sorted(j.key for j in jobs)
-    assert all(t.state.name == "COMPLETE" for t in trials)
-    pids = {t.user_attrs["worker_pid"] for t in trials}
-    assert os.getpid() not in pids  # run by the worker processes
-    for job in jobs[1:]:
-        assert is_done(tmp_path / "out" / job.key)
-        assert read_json(tmp_path / "out" / job.key / DONE_FILE)["pid"] in pids
-    # the storage holds the metrics, so a machine without the run directories can build the table
-    results = queue.completed_results()
-    assert results[jobs[1].key]["evaluation"]["deployment_ee_mbit_per_j"]
-    # rerun: nothing left to do
-    again = run_jobs(jobs, tmp_path / "out", storage=storage, study_name="two", progress=False, log=lambda m: None)
-    assert again.ran == 0 and again.skipped == len(jobs)
-
-
-@pytest.mark.parametrize("kind", ["journal", "sqlite", "postgresql"])
-def test_optuna_queue_duplicates_and_stale_trials(tmp_path: Path, kind: str, request: pytest.FixtureRequest) -> None:
-    """Claiming, duplicate detection and dead-worker recovery on each kind of storage."""
-    import uuid
-
-    if kind == "postgresql":
-        storage = request.getfixturevalue("postgres_url")
-        queue = OptunaQueue(storage, f"dup-{uuid.uuid4().hex[:10]}", tmp_path / "unused.journal", stale_after_s=3600)
-    else:
-        storage = str(tmp_path / ("q.journal" if kind == "journal" else "q.db"))
-        queue = OptunaQueue(storage, "dup", tmp_path / "unused.journal", stale_after_s=3600)
-    job = tiny_spec()
-    # two machines enqueued the same run at the same moment: the second claim is dropped as a duplicate
-    queue.study.enqueue_trial({}, user_attrs={"run_key": job.key})
-    queue.study.enqueue_trial({}, user_attrs={"run_key": job.key})
-    claimed = queue.claim()
-    assert claimed is not None and claimed[2] == job.key
-    assert queue.claim() is None
-    assert sorted(t.state.name for t in queue.trials()) == ["PRUNED", "RUNNING"]
-    # a worker (same host) that claims a run and dies: its RUNNING trial is marked FAIL, the run is re-enqueued
-    other = tiny_spec(seed=7)
-    queue.study.enqueue_trial({}, user_attrs={"run_key": other.key})
-    claim_and_die = (
-        "import os, sys\n"
-        "from experiments.sweeps import OptunaQueue\n"
-        "q = OptunaQueue(sys.argv[1], sys.argv[2], sys.argv[3])\n"
-        "assert q.claim() is not None\n"
-        "os._exit(0)  # no cleanup: as if killed right after the claim\n"
-    )
-    subprocess.run([sys.executable, "-c", claim_and_die, storage, queue.study_name, str(tmp_path / "u.journal")],
-                   check=True, timeout=120)
-    assert queue.enqueue_missing([other], tmp_path) == 0  # still RUNNING: not re-enqueued before recovery
-    assert queue.recover_stale() == 1  # only the dead worker's trial; ours (alive) stays RUNNING
-    assert queue.enqueue_missing([other], tmp_path) == 1
-    assert queue.claim()[2] == other.key
-    if kind == "postgresql":
-        import optuna
-
-        optuna.delete_study(study_name=queue.study_name, storage=queue.storage)
-
-
-def test_enqueue_missing_leaves_a_finished_run_to_its_live_worker(tmp_path: Path) -> None:
-    """A run whose done.json exists while its trial is still RUNNING (the worker is about to report) is neither
-    re-enqueued nor recorded a second time; once that worker is gone, the finished run is recorded."""
-    queue = OptunaQueue(str(tmp_path / "q.journal"), "race", tmp_path / "unused.journal", stale_after_s=3600)
-    job = tiny_reference()
-    assert queue.enqueue_missing([job], tmp_path) == 1
-    trial_id, number, key = queue.claim()
-    result = execute_job(job, tmp_path, progress=False)
-    assert is_done(tmp_path / key)
-    assert queue.enqueue_missing([job], tmp_path) == 0
-    assert [t.state.name for t in queue.trials()] == ["RUNNING"]
-    queue.complete(trial_id, number, result, 1.0)
-    assert [t.state.name for t in queue.trials()] == ["COMPLETE"]
-    # the same situation, but the worker died before reporting: recover_stale frees the trial, the run is recorded
-    other = OptunaQueue(str(tmp_path / "q2.journal"), "race", tmp_path / "unused.journal", stale_after_s=0.0)
-    assert other.enqueue_missing([job], tmp_path) == 0  # already done here: recorded at once, nothing to run
-    assert [t.state.name for t in other.trials()] == ["COMPLETE"]
-    assert other.trials()[0].user_attrs["result"]["key"] == job.key
-
-
-_TWO_MACHINES = ["compare", "--algos", "vdn,ddpg", "--seeds", "2", "--timesteps", "40", "--eval-episodes", "2",
-                 "--no-optimizer", "--no-progress", "--n-aebs", "3", "--n-ues", "20", "--max-steps", "10"]
-
-
-def test_two_commands_share_one_sweep_without_shared_filesystem(tmp_path: Path) -> None:
-    """Two ``compare`` commands (two "machines", separate output directories) on one storage: every run executes
-    once in total, and both print the full table, built from the metrics the storage carries."""
-    storage = str(tmp_path / "shared.journal")
-    cmds = [[sys.executable, "-m", "experiments.cli", *_TWO_MACHINES, "--storage", storage, "--out",
-             str(tmp_path / f"machine{i}")] for i in (0, 1)]
-    procs = [subprocess.Popen(c, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for c in cmds]
-    outs = [p.communicate(timeout=300) for p in procs]
-    for p, (out, err) in zip(procs, outs):
-        assert p.returncode == 0, err[-3000:]
-        assert "VDN-DDPG" in out and "DDPG (joint)" in out
-    runs = [d for i in (0, 1) for d in (tmp_path / f"machine{i}").glob("runs/*/*/seed*") if is_done(d)]
-    keys = ["/".join(d.parts[-4:]) for d in runs]
-    assert len(keys) == 4 and len(set(keys)) == 4  # 2 algorithms x 2 seeds, each run exactly once in total
-    for i in (0, 1):
-        doc = read_json(tmp_path / f"machine{i}" / "compare.json")
-        assert sorted((r["algo"], r["n_seeds"]) for r in doc["rows"]) == [("ddpg", 2), ("vdn", 2)]
-        assert {r["reference"] for r in doc["references"]} == {"random", "kmeans", "optimized", "heuristic_kmeans",
-                                                               "heuristic_optimized"}
-
-
-def test_completed_results_feed_collect_results(tmp_path: Path) -> None:
-    """A machine without the run directories builds its table from the storage's copy of the metrics."""
-    from experiments.sweeps import collect_results
-
-    job = tiny_spec()
-    metrics = {"key": job.key, "seed": 0, "evaluation": {"deployment_ee_mbit_per_j": [1.0]}}
-    assert collect_results([job], tmp_path, {job.key: metrics}) == {job.key: metrics}
-    assert collect_results([job], tmp_path, None) == {}
+def test_collect_results_reads_finished_jobs_only(tmp_path: Path) -> None:
+    done, missing = tiny_reference(), tiny_spec()
+    write_json_atomic(tmp_path / done.key, {"key": done.key, "random_ee_mbit_per_j": [1.0]})
+    (tmp_path / missing.key).mkdir(parents=True)  # a run directory without done.json: unfinished
+    assert collect_results([done, missing], tmp_path) == {done.key: {"key": done.key, "random_ee_mbit_per_j": [1.0]}}
 
 
 # ============================================================================================== sweeps
@@ -378,8 +248,6 @@ def test_run_directories_of_earlier_versions_keep_their_keys(source: str, algo: 
 
     old = TrainSpec.from_dict({**spec.to_dict(), "hyperparams": legacy_spelling(spec.hyperparams)})
     assert old.hyperparams == spec.hyperparams and old.key == spec.key
-
-
 
 
 # ============================================================================================== tables and plots

@@ -1,0 +1,51 @@
+"""Interrupts of the command line: SIGTERM handled like Ctrl-C, and the shell's exit status of either.
+
+Every command (``train``, ``compare``, ``reproduce``, ``tune``) cleans up the same way on Ctrl-C and on ``kill``
+(batch schedulers send SIGTERM): no half-written run under its final name, temp directories removed, and the exit
+status 130 (SIGINT) or 143 (SIGTERM) (:func:`sb3_hcmix.utils.exit_status`).
+"""
+
+from __future__ import annotations
+
+import signal
+import threading
+from typing import Any
+
+
+class Interrupted(KeyboardInterrupt):
+    """SIGTERM (or another signal) raised as KeyboardInterrupt; the command exits with ``128 + signum``."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(f"signal {signum}")
+        self.signum = signum
+
+
+def _raise_interrupted(signum: int, frame: Any) -> None:
+    raise Interrupted(signum)
+
+
+def sigterm_as_interrupt() -> Any:
+    """Make SIGTERM (``kill``, batch schedulers) raise KeyboardInterrupt, so that the same cleanup runs as on Ctrl-C.
+
+    Returns the previous handler (``None`` if nothing was changed: not the main thread).
+    """
+    if threading.current_thread() is not threading.main_thread():
+        return None
+    try:
+        return signal.signal(signal.SIGTERM, _raise_interrupted)
+    except (ValueError, OSError):
+        return None
+
+
+class keep_sigterm_handler:
+    """Restore this process's SIGTERM handler after the body (``ray.init`` installs its own, which would exit with
+    status 15 and skip the cleanup)."""
+
+    def __enter__(self) -> keep_sigterm_handler:
+        self._main = threading.current_thread() is threading.main_thread()
+        self._previous = signal.getsignal(signal.SIGTERM) if self._main else None
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self._main and self._previous is not None:
+            signal.signal(signal.SIGTERM, self._previous)

@@ -1,0 +1,29 @@
+"""The JSON forms of the evaluation protocol's results, as metrics.json and the reference files keep them."""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+from sb3_hcmix.serialization import to_jsonable
+
+
+def evaluation_payload(result: Any) -> dict[str, Any]:
+    """The JSON part of an :class:`~sb3_hcmix.evaluation.EvaluationResult` kept in metrics.json.
+
+    The UE positions are dropped: they follow from ``config.ue_seed`` (and would dominate the file's size).
+    """
+    data = result.to_dict()
+    data.pop("ue_xy", None)
+    data.pop("config", None)
+    return data
+
+
+def references_payload(refs: Any) -> dict[str, Any]:
+    """JSON form of a :class:`~sb3_hcmix.evaluation.ReferenceScores` (per-episode fields are lists)."""
+    out: dict[str, Any] = {}
+    for f in dataclasses.fields(refs):
+        if f.name == "config":
+            continue
+        out[f.name] = to_jsonable(getattr(refs, f.name))
+    return out
