@@ -170,31 +170,54 @@ def test_diverging_trial_fails_with_reason_and_study_goes_on(tmp_path):
     assert second.state == TrialState.COMPLETE and second.value > 0
 
 
-def test_stale_trials_of_dead_or_silent_workers_are_failed(tmp_path):
+def _retries(study: optuna.Study) -> list:
+    return [t for t in study.get_trials() if t.state == TrialState.WAITING]
+
+
+def test_trials_of_dead_local_workers_are_failed_and_retried(tmp_path):
+    """Journal storage (no trial heartbeat in Optuna): a trial whose worker is a dead process of this machine is
+    failed and its hyperparameters queued again; live workers' trials, and other machines' (which a journal cannot
+    judge), stay RUNNING."""
     study = optuna.create_study(storage=resolve_storage(None, tmp_path / "s.journal"), study_name="stale")
     dead = subprocess.Popen([sys.executable, "-c", "pass"])
     dead.wait()
-    cases = {
-        "dead": {"host": HOST_ID, "pid": dead.pid, "heartbeat": time.time()},
-        "silent": {"host": "elsewhere:1234", "pid": 1, "heartbeat": time.time() - 1000},
-        "alive": {"host": "elsewhere:1234", "pid": 1, "heartbeat": time.time()},
-        "self": {"host": HOST_ID, "pid": os.getpid(), "heartbeat": time.time()},
-    }
+    cases = {"dead": {"host": HOST_ID, "pid": dead.pid}, "elsewhere": {"host": "elsewhere:1234", "pid": 1},
+             "self": {"host": HOST_ID, "pid": os.getpid()}}
     numbers = {}
     for name, attrs in cases.items():
-        trial = study.ask()
-        for key, value in attrs.items():
+        trial = study.ask({"learning_rate": optuna.distributions.FloatDistribution(1e-5, 1e-2, log=True)})
+        for key, value in {**attrs, "hyperparams": {"learning_rate": trial.params["learning_rate"]}}.items():
             trial.set_user_attr(key, value)
         numbers[name] = trial.number
-    failed = fail_stale_trials(study, grace_period=120)
-    assert sorted(failed) == sorted([numbers["dead"], numbers["silent"]])
+    assert fail_stale_trials(study) == [numbers["dead"]]
     trials = {t.number: t for t in study.get_trials()}
-    for name in ("dead", "silent"):
-        assert trials[numbers[name]].state == TrialState.FAIL
-        assert trials[numbers[name]].user_attrs["interrupted"] is True
-        assert not is_finished(trials[numbers[name]])
-    for name in ("alive", "self"):
+    failed = trials[numbers["dead"]]
+    assert failed.state == TrialState.FAIL and failed.user_attrs["interrupted"] is True
+    assert "is gone" in failed.user_attrs["fail_reason"] and not is_finished(failed)
+    for name in ("elsewhere", "self"):
         assert trials[numbers[name]].state == TrialState.RUNNING
+    (retry,) = _retries(study)  # Optuna's retry callback: the same point, without the dead worker's attributes
+    assert retry.params == failed.params and retry.system_attrs["failed_trial"] == failed.number
+    assert "pid" not in retry.user_attrs and "interrupted" not in retry.user_attrs
+    assert retry.user_attrs["hyperparams"] == failed.user_attrs["hyperparams"]
+    assert fail_stale_trials(study) == []  # nothing twice
+
+
+@pytest.mark.filterwarnings("ignore:Heartbeat of storage is supposed to be used with Study.optimize")
+def test_silent_workers_fail_by_optunas_rdb_heartbeat_and_are_retried(tmp_path):
+    storage = resolve_storage(str(tmp_path / "s.db"), tmp_path / "unused.journal", heartbeat_interval=1,
+                              grace_period=2)
+    study = optuna.create_study(storage=storage, study_name="hb")
+    silent = study.ask({"x": optuna.distributions.FloatDistribution(0, 1)})
+    storage.record_heartbeat(silent._trial_id)  # what Optuna's heartbeat thread does while a worker lives
+    alive = study.ask({"x": optuna.distributions.FloatDistribution(0, 1)})
+    time.sleep(2.5)
+    storage.record_heartbeat(alive._trial_id)
+    assert fail_stale_trials(study) == [silent.number]
+    states = {t.number: t.state for t in study.get_trials()}
+    assert states[silent.number] == TrialState.FAIL and states[alive.number] == TrialState.RUNNING
+    (retry,) = _retries(study)
+    assert retry.params == silent.params and retry.system_attrs["failed_trial"] == silent.number
 
 
 def test_resume_with_other_settings_is_refused(tmp_path):

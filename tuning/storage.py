@@ -38,8 +38,11 @@ def resolve_storage(
       Without an explicit driver (``postgresql+psycopg://``) the first installed one is used (psycopg 3, then
       psycopg2, pg8000; for MySQL mysqlclient, PyMySQL, mysql-connector). ``postgres://`` means ``postgresql://``.
 
-    RDB storages get Optuna's heartbeat (``heartbeat_interval``, ``grace_period`` seconds), so that a trial whose
-    worker was killed is marked FAIL by the next worker instead of staying RUNNING forever.
+    RDB storages get Optuna's heartbeat (``heartbeat_interval``, ``grace_period`` seconds): a trial whose worker was
+    killed (or whose machine was lost) is marked FAIL by the next worker and queued again (:func:`retry_stale_trial`)
+    instead of staying RUNNING forever. Optuna's journal storage has no trial heartbeat (its file backend's
+    ``grace_period`` is about stale *lock files*, which it handles itself); on a journal, dead workers of the same
+    machine are recognised by their pid (:func:`tuning.study.fail_stale_trials`).
 
     Raises:
         ValueError: for an unsupported URL scheme, a missing database driver, an unreachable database, an empty
@@ -197,10 +200,43 @@ def _with_driver(url: str) -> str:
     )
 
 
+#: A trial whose worker died is run again with the same hyperparameters at most this many times.
+TRIAL_RETRIES = 3
+#: Attributes of the worker that ran a trial: not copied to its retry (another worker runs that one).
+_WORKER_ATTRS = ("host", "pid", "interrupted", "fail_reason", "surplus")
+
+
+def retry_stale_trial(study: optuna.Study, trial: optuna.trial.FrozenTrial) -> None:
+    """Queue a trial whose worker died again, with the same hyperparameters (a WAITING trial, picked up first).
+
+    Optuna's ``RetryHeartbeatStaleTrialCallback`` (``RetryFailedTrialCallback`` before Optuna 4.9), without the
+    dead worker's attributes; an RDB storage calls it for every trial its heartbeat declares stale, and
+    :func:`tuning.study.fail_stale_trials` for trials of dead worker processes of this machine.
+    """
+    import copy
+
+    retry = getattr(optuna.storages, "RetryHeartbeatStaleTrialCallback", None) or \
+        optuna.storages.RetryFailedTrialCallback
+    clean = copy.copy(trial)
+    clean.user_attrs = {k: v for k, v in trial.user_attrs.items() if k not in _WORKER_ATTRS}
+    with warnings.catch_warnings():  # "experimental" since Optuna 2.8
+        warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+        retry(max_retry=TRIAL_RETRIES)(study, clean)
+
+
 def _rdb(url: str, heartbeat_interval: int, grace_period: int) -> optuna.storages.RDBStorage:
+    """An RDB storage with Optuna's heartbeat: a RUNNING trial silent for ``grace_period`` s is failed (by the next
+    worker that starts a trial) and retried (:func:`retry_stale_trial`)."""
+    import inspect
+
+    params = inspect.signature(optuna.storages.RDBStorage).parameters
+    # the callback's keyword was renamed in Optuna 4.9 (failed_trial_callback is deprecated there)
+    callback = "heartbeat_stale_trial_callback" if "heartbeat_stale_trial_callback" in params else \
+        "failed_trial_callback"
     with warnings.catch_warnings():  # heartbeat is "experimental" since Optuna 2.9; we rely on it knowingly
         warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
-        return optuna.storages.RDBStorage(url, heartbeat_interval=heartbeat_interval, grace_period=grace_period)
+        return optuna.storages.RDBStorage(url, heartbeat_interval=heartbeat_interval, grace_period=grace_period,
+                                          **{callback: retry_stale_trial})
 
 
 def _is_journal_head(head: bytes) -> bool:

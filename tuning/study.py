@@ -6,10 +6,13 @@ Semantics (see ``docs/TUNING.md``):
   same command again after an interruption runs only the remainder. Finished = COMPLETE, PRUNED, or FAIL because the
   hyperparameters diverged (``user_attrs["diverged"]``). A trial whose worker died (killed, machine lost) is marked
   FAIL with ``user_attrs["interrupted"]`` and is *not* finished: its slot is run again by a fresh trial.
-- Every worker records ``host`` (hostname + boot id), ``pid`` and a ``heartbeat`` time on its running trial. Before each
-  trial a worker marks as interrupted every RUNNING trial whose worker is a dead process on this machine, or whose
-  heartbeat is older than ``grace_period`` seconds (workers on other machines). RDB storages additionally get
-  Optuna's own heartbeat (:func:`tuning.storage.resolve_storage`).
+- Dead workers are Optuna's business where Optuna has a mechanism: on an RDB storage (PostgreSQL, MySQL, SQLite)
+  every worker keeps Optuna's heartbeat (``heartbeat_interval``), and the next worker to start a trial fails a RUNNING
+  trial silent for ``grace_period`` seconds and queues its hyperparameters again (Optuna's retry callback,
+  :func:`tuning.storage.retry_stale_trial`). Optuna's journal storage (the default file) has no trial heartbeat, so
+  every worker records ``host`` (hostname + boot id) and ``pid`` on its trial, and a trial whose worker is a dead
+  process of this machine is failed (``user_attrs["interrupted"]``) and retried the same way. Several machines
+  share a study through a database, not a journal file.
 - A worker starts a trial only while finished + running trials are below the target, and a trial that finds itself
   beyond the target (two workers started at the same instant) gives its slot up (FAIL, ``user_attrs["surplus"]``,
   not counted), so the number of finished trials ends exactly at the target.
@@ -29,7 +32,6 @@ import math
 import multiprocessing as mp
 import os
 import socket
-import threading
 import time
 import warnings
 from collections.abc import Iterable, Mapping
@@ -41,9 +43,9 @@ from optuna.trial import FrozenTrial, TrialState
 
 from env import AeBSConfig
 from sb3_hcmix.serialization import DEFAULT_SEPARATORS, content_hash
-from sb3_hcmix.utils import exit_with_parent, set_torch_threads
+from sb3_hcmix.utils import exit_with_parent, pid_alive, set_torch_threads
 from tuning.objective import Objective, TrialDiverged, TuneSettings, check_trial_hyperparams
-from tuning.storage import describe_storage, resolve_storage
+from tuning.storage import describe_storage, resolve_storage, retry_stale_trial
 
 log = logging.getLogger("tuning")
 
@@ -72,23 +74,6 @@ def _boot_id() -> str:
 HOST_ID = f"{socket.gethostname()}:{_boot_id()}"
 
 
-def _pid_alive(pid: int) -> bool:
-    """True when process ``pid`` of this machine exists and is not a zombie."""
-    if not isinstance(pid, int) or pid <= 0:
-        return False
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    try:
-        stat = Path(f"/proc/{pid}/stat").read_text()
-        return stat.rsplit(")", 1)[1].split()[0] != "Z"
-    except (OSError, IndexError):
-        return True
-
-
 # ============================================================================================== counting
 def is_finished(trial: FrozenTrial) -> bool:
     """Counts towards the study's target: COMPLETE, PRUNED, or FAIL by divergence."""
@@ -101,31 +86,25 @@ def finished_trials(study: optuna.Study) -> list[FrozenTrial]:
     return [t for t in study.get_trials(deepcopy=False) if is_finished(t)]
 
 
-def _heartbeat_of(trial: FrozenTrial) -> float:
-    hb = trial.user_attrs.get("heartbeat")
-    if isinstance(hb, (int, float)):
-        return float(hb)
-    start = trial.datetime_start
-    return start.timestamp() if start is not None else time.time()
-
-
-def _stale_reason(trial: FrozenTrial, grace_period: float, now: float) -> str | None:
+def _dead_local_worker(trial: FrozenTrial) -> str | None:
+    """Why ``trial`` (RUNNING) has no worker any more, if its worker was a process of this machine that is gone."""
     host, pid = trial.user_attrs.get("host"), trial.user_attrs.get("pid")
-    if host == HOST_ID and pid is not None and pid != os.getpid() and not _pid_alive(pid):
+    if host == HOST_ID and isinstance(pid, int) and pid != os.getpid() and not pid_alive(pid):
         return f"interrupted: worker pid {pid} on {host} is gone"
-    age = now - _heartbeat_of(trial)
-    if age > grace_period:
-        return f"interrupted: no heartbeat from worker pid {pid} on {host} for {age:.0f} s (> {grace_period:g} s)"
     return None
 
 
-def fail_stale_trials(study: optuna.Study, grace_period: float = 120.0) -> list[int]:
-    """Mark RUNNING trials of dead workers FAIL (``fail_reason``, ``interrupted``); return their numbers."""
+def fail_stale_trials(study: optuna.Study) -> list[int]:
+    """Fail the RUNNING trials of dead workers and queue their hyperparameters again; return their numbers.
+
+    RDB storages: Optuna's own ``fail_stale_trials`` (no heartbeat for ``grace_period``), whose storage callback
+    retries them. Every storage: trials of dead worker processes of this machine (the journal storage has no trial
+    heartbeat), marked ``interrupted`` with a ``fail_reason``, then retried the same way.
+    """
     failed = []
-    now = time.time()
     storage = study._storage
     for trial in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
-        reason = _stale_reason(trial, grace_period, now)
+        reason = _dead_local_worker(trial)
         if reason is None:
             continue
         try:
@@ -133,24 +112,25 @@ def fail_stale_trials(study: optuna.Study, grace_period: float = 120.0) -> list[
             storage.set_trial_user_attr(trial._trial_id, "interrupted", True)
             storage.set_trial_state_values(trial._trial_id, TrialState.FAIL)
         except (optuna.exceptions.UpdateFinishedTrialError, RuntimeError):
-            continue  # another worker got there first, or the worker finished it after all
-        log.warning("trial %d marked FAIL (%s)", trial.number, reason)
+            continue  # another worker got there first (and retried it), or the worker finished it after all
+        log.warning("trial %d marked FAIL (%s); its hyperparameters are queued again", trial.number, reason)
+        retry_stale_trial(study, storage.get_trial(trial._trial_id))
         failed.append(trial.number)
-    if isinstance(storage, optuna.storages.RDBStorage):  # Optuna's own heartbeat
+    # Optuna's heartbeat (RDB storages, wrapped in Optuna's cache; it also runs before every trial of optimize)
+    if callable(getattr(storage, "get_heartbeat_interval", None)) and storage.get_heartbeat_interval() is not None:
+        running = {t.number for t in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,))}
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
             optuna.storages.fail_stale_trials(study)
+        states = {t.number: t.state for t in study.get_trials(deepcopy=False)}
+        failed += sorted(n for n in running if states[n] == TrialState.FAIL)
     return failed
 
 
-def _active_numbers(study: optuna.Study, grace_period: float) -> list[int]:
-    """Trial numbers that hold a slot of the target: finished, or running with a live worker."""
-    now = time.time()
-    out = []
-    for t in study.get_trials(deepcopy=False):
-        if is_finished(t) or (t.state == TrialState.RUNNING and _stale_reason(t, grace_period, now) is None):
-            out.append(t.number)
-    return sorted(out)
+def _active_numbers(study: optuna.Study) -> list[int]:
+    """Trial numbers that hold a slot of the target: finished, or running (dead workers' trials were failed first)."""
+    return sorted(t.number for t in study.get_trials(deepcopy=False)
+                  if is_finished(t) or t.state == TrialState.RUNNING)
 
 
 # ============================================================================================== study
@@ -379,50 +359,26 @@ def settings_of(study: optuna.Study) -> TuneSettings:
 
 
 # ============================================================================================== worker
-class _Heartbeat:
-    """Record ``heartbeat`` (unix time) on the running trial every ``interval`` seconds, from a thread."""
-
-    def __init__(self, study: optuna.Study, trial_id: int, interval: float) -> None:
-        self._storage, self._trial_id, self._interval = study._storage, trial_id, interval
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True, name="tuning-heartbeat")
-
-    def _run(self) -> None:
-        while not self._stop.wait(self._interval):
-            try:
-                self._storage.set_trial_user_attr(self._trial_id, "heartbeat", time.time())
-            except Exception:  # noqa: BLE001 - the trial finished (or the storage hiccupped): stop quietly
-                return
-
-    def __enter__(self) -> _Heartbeat:
-        self._thread.start()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self._stop.set()
-        self._thread.join(timeout=5)
-
-
 class _SlotObjective:
-    """Wrap :class:`Objective`: register the worker on the trial, keep a heartbeat, give up surplus slots."""
+    """Wrap :class:`Objective`: register the worker on the trial (host, pid), give up surplus slots.
 
-    def __init__(self, study: optuna.Study, settings: TuneSettings, n_trials: int | None, heartbeat_interval: float,
-                 grace_period: float) -> None:
+    (Optuna's ``MaxTrialsCallback`` stops a study at a count of trials by state; the target here counts diverged FAIL
+    trials and not interrupted ones, which states alone do not tell apart, and gives a surplus slot up exactly.)
+    """
+
+    def __init__(self, study: optuna.Study, settings: TuneSettings, n_trials: int | None) -> None:
         self.study, self.n_trials = study, n_trials
-        self.heartbeat_interval, self.grace_period = heartbeat_interval, grace_period
         self.objective = Objective(settings)
 
     def __call__(self, trial: optuna.Trial) -> float:
         trial.set_user_attr("host", HOST_ID)
         trial.set_user_attr("pid", os.getpid())
-        trial.set_user_attr("heartbeat", time.time())
-        active = _active_numbers(self.study, self.grace_period)
+        active = _active_numbers(self.study)
         if self.n_trials is not None and trial.number not in active[: self.n_trials]:
             trial.set_user_attr("surplus", True)
             trial.set_user_attr("fail_reason", f"surplus: the study already has {self.n_trials} trials")
             raise _SurplusTrial(f"trial {trial.number} is beyond the target of {self.n_trials} trials")
-        with _Heartbeat(self.study, trial._trial_id, self.heartbeat_interval):
-            return self.objective(trial)
+        return self.objective(trial)  # Optuna's heartbeat thread runs meanwhile on an RDB storage
 
 
 def _watch_parent(parent_pid: int) -> None:
@@ -462,11 +418,11 @@ def run_worker(
     study = open_study(settings, storage, study_name, run_dir, pruner, sampler_seed, create=False,
                        heartbeat_interval=heartbeat_interval, grace_period=grace_period, sampler=sampler,
                        n_startup_trials=n_startup_trials, worker_index=worker_index)
-    objective = _SlotObjective(study, settings, n_trials, heartbeat_interval, grace_period)
+    objective = _SlotObjective(study, settings, n_trials)
     ran = 0
     while True:
-        fail_stale_trials(study, grace_period)
-        if n_trials is not None and len(_active_numbers(study, grace_period)) >= n_trials:
+        fail_stale_trials(study)
+        if n_trials is not None and len(_active_numbers(study)) >= n_trials:
             break
         if deadline is not None and time.time() >= deadline:
             log.info("time budget spent: no new trial (the study resumes with the same command)")
@@ -590,8 +546,9 @@ def run_study(
             depends on timing, so a several-worker study is not reproducible trial by trial.
         sampler: one of :data:`SAMPLERS`.
         n_startup_trials: random trials before TPE / CMA-ES model the results (and before median pruning).
-        heartbeat_interval, grace_period: seconds; a RUNNING trial whose worker has been silent for
-            ``grace_period`` is declared interrupted (a dead worker process on this machine is detected at once).
+        heartbeat_interval, grace_period: seconds, of Optuna's heartbeat on an RDB storage: a RUNNING trial whose
+            worker has been silent for ``grace_period`` is failed and retried. A dead worker process of this machine
+            is detected at once on every storage (the journal file has no heartbeat).
         torch_threads: torch threads per worker (1: ~10x faster than 2 on small machines).
         timeout: seconds; no worker starts a trial after that (running ones finish). The study stays resumable.
         progress: a bar of finished trials and the best value (``None``: only on a terminal).
