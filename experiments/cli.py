@@ -291,6 +291,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="wall-clock safety net of one optimizer run; the optimizer's budget is its starts, so the "
                         f"result depends only on the seed unless this binds (reported) (default {OPTIMIZER_TIME_LIMIT_S:g})")
     p.add_argument("--no-optimizer", dest="optimizer", action="store_false", help="skip the optimized reference")
+    p.add_argument("--eval-layouts", choices=("training", "held-out"), default="training",
+                   help="the run's own UE layouts, or held-out ones it never saw (uniform and hotspots, reset seeds "
+                        "from 9000000; written to DIR/evaluation_held_out.json) (default training)")
     p.add_argument("--json", action="store_true", help="print the result as JSON instead of a table")
     p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
                    help="progress bar of the reference computation (default: on a terminal only)")
@@ -436,11 +439,13 @@ def cmd_evaluate(args: argparse.Namespace, parser: argparse.ArgumentParser) -> i
         doc = evaluate_run_dir(run_dir, episodes=args.episodes, eval_seed=args.eval_seed,
                                n_random_layouts=args.random_layouts,
                                optimizer_budget=args.optimizer_budget if args.optimizer else None,
-                               optimizer_time_limit_s=args.optimizer_time_limit, progress=args.progress)
+                               optimizer_time_limit_s=args.optimizer_time_limit, progress=args.progress,
+                               eval_layouts=args.eval_layouts)
     except (FileNotFoundError, ValueError, TypeError) as exc:  # no run, or a damaged / foreign model.zip
         parser.error(f"argument DIR: {exc}")
     if args.json:
-        print(json.dumps(doc["summary"], indent=1))
+        summary = doc["summary"] if "summary" in doc else {d: part["summary"] for d, part in doc["held_out"].items()}
+        print(json.dumps(summary, indent=1))
     else:
         print_evaluation(doc)
     return 0

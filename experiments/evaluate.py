@@ -14,13 +14,14 @@ from typing import Any
 
 import numpy as np
 
+from env import AeBSConfig
 from env.references import OPTIMIZER_TIME_LIMIT_S
 from experiments.runs import (
     EvalSettings,
     ReferenceSettings,
     ReferenceSpec,
     TrainSpec,
-    evaluation_payload,
+    _evaluation_payload,
     execute_reference,
     is_done,
     optimizer_safety_net_note,
@@ -30,8 +31,11 @@ from experiments.runs import (
 from experiments.tables import fmt
 from sb3_hcmix.algorithms import DISPLAY_NAMES, load_model
 from sb3_hcmix.evaluation import (
+    HELD_OUT_DISTRIBUTIONS,
+    HELD_OUT_SEED,
     evaluate_deployment_policy,
     fraction_of_optimized,
+    held_out_config,
     mean_confidence_interval,
     normalized_score,
 )
@@ -63,6 +67,10 @@ def _root_of(run_dir: Path, spec: TrainSpec) -> Path:
     return run_dir
 
 
+#: What ``--eval-layouts`` accepts: the run's own UE layouts, or layouts it never saw (both distributions).
+EVAL_LAYOUTS = ("training", "held-out")
+
+
 def evaluate_run_dir(
     run_dir: str | Path,
     *,
@@ -72,25 +80,56 @@ def evaluate_run_dir(
     optimizer_budget: int | None = 8,
     optimizer_time_limit_s: float | None = OPTIMIZER_TIME_LIMIT_S,
     progress: bool | None = None,
+    eval_layouts: str = "training",
 ) -> dict[str, Any]:
     """Evaluate the model of a finished run directory with its references; write and return ``evaluation.json``.
 
     ``progress``: a bar over the reference episodes while they are computed (``None``: on a terminal only; a
     cached reference file is read at once).
 
+    ``eval_layouts="held-out"``: instead of the run's own UE layouts, the held-out ones of each distribution
+    (:func:`sb3_hcmix.evaluation.held_out_config`, reset seeds from ``eval_seed`` or
+    :data:`sb3_hcmix.evaluation.HELD_OUT_SEED`, a fresh layout per episode); written to
+    ``evaluation_held_out.json`` (``evaluation.json`` is left as it is) and returned as ``{"held_out": {dist: doc}}``.
+
     Raises:
         FileNotFoundError: if ``run_dir`` is not a finished run directory.
+        ValueError: on an unknown ``eval_layouts``, or held-out layouts for a model whose state has no UE histogram.
     """
     run_dir = Path(run_dir)
+    if eval_layouts not in EVAL_LAYOUTS:
+        raise ValueError(f"eval_layouts must be one of {list(EVAL_LAYOUTS)}, got {eval_layouts!r}")
     if not is_done(run_dir):
         raise FileNotFoundError(f"{run_dir} is not a finished run directory (no valid done.json / metrics.json)")
     spec = TrainSpec.from_dict(read_json(run_dir / "spec.json"))
-    cfg = spec.aebs_config()
     n = episodes if episodes is not None else spec.eval.n_episodes
-    seed = eval_seed if eval_seed is not None else spec.eval.seed
+    settings = dict(n_random_layouts=n_random_layouts, optimizer_budget=optimizer_budget,
+                    optimizer_time_limit_s=optimizer_time_limit_s, progress=progress)
+    if eval_layouts == "training":
+        seed = eval_seed if eval_seed is not None else spec.eval.seed
+        doc = _evaluate_on(run_dir, spec, spec.aebs_config(), n, seed, **settings)
+        write_json_atomic(run_dir / "evaluation.json", doc)
+        doc["summary"] = read_json(run_dir / "evaluation.json")["summary"]  # JSON form (NaN -> None) for printing
+        return doc
+    seed = eval_seed if eval_seed is not None else HELD_OUT_SEED
+    configs = {d: held_out_config(spec.aebs_config(), d) for d in HELD_OUT_DISTRIBUTIONS}  # raises before work
+    docs = {d: _evaluate_on(run_dir, spec, c, n, seed, **settings) for d, c in configs.items()}
+    for d, doc in docs.items():
+        doc["summary"]["layouts"] = f"held-out {d}"
+    write_json_atomic(run_dir / "evaluation_held_out.json", {"held_out": docs})
+    stored = read_json(run_dir / "evaluation_held_out.json")["held_out"]
+    for d, doc in docs.items():
+        doc["summary"] = stored[d]["summary"]
+    return {"held_out": docs}
+
+
+def _evaluate_on(run_dir: Path, spec: TrainSpec, cfg: AeBSConfig, n: int, seed: int, *, n_random_layouts: int,
+                 optimizer_budget: int | None, optimizer_time_limit_s: float | None,
+                 progress: bool | None) -> dict[str, Any]:
+    """The evaluation document of the run's model on ``n`` episodes of ``cfg`` from reset seed ``seed``."""
     model = load_model(spec.algo, str(run_dir / "model.zip"), device="cpu")
     result = evaluate_deployment_policy(model, cfg, n_episodes=n, seed=seed)
-    ref_spec = ReferenceSpec(config=spec.config, eval=EvalSettings(n_episodes=n, seed=seed),
+    ref_spec = ReferenceSpec(config=cfg.to_dict(), eval=EvalSettings(n_episodes=n, seed=seed),
                              references=ReferenceSettings(n_random_layouts=n_random_layouts,
                                                           optimizer_budget=optimizer_budget,
                                                           optimizer_time_limit_s=optimizer_time_limit_s))
@@ -118,11 +157,13 @@ def evaluate_run_dir(
         else:
             summary["metrics"][key] = {"mean": math.nan, "ci95": math.nan}
     summary["optimizer_safety_net"] = optimizer_safety_net_note([refs])
-    doc = {"summary": summary, "evaluation": evaluation_payload(result), "references_file": str(ref_path),
-           "fraction_of_optimized": frac, "normalized_score": norm}
-    write_json_atomic(run_dir / "evaluation.json", doc)
-    doc["summary"] = read_json(run_dir / "evaluation.json")["summary"]  # JSON form (NaN -> None) for printing
-    return doc
+    # the wall time to deploy on these layouts: the policy's decisions over an episode against computing the layouts
+    summary["deploy_wall_s"] = {"policy_episode": float(np.mean(result.inference_wall_s))}
+    for name, key in (("kmeans_layout", "kmeans_wall_s"), ("optimized_layout", "optimizer_wall_s")):
+        times = arr(key) if key in refs else np.full(1, np.nan)  # absent from reference files of earlier versions
+        summary["deploy_wall_s"][name] = float(np.mean(times)) if np.all(np.isfinite(times)) else math.nan
+    return {"summary": summary, "evaluation": _evaluation_payload(result), "references_file": str(ref_path),
+            "fraction_of_optimized": frac, "normalized_score": norm}
 
 
 def print_evaluation(doc: dict[str, Any], file: Any = None) -> None:
@@ -130,6 +171,10 @@ def print_evaluation(doc: dict[str, Any], file: Any = None) -> None:
     from experiments.tables import plain_table
 
     file = file or sys.stdout
+    if "held_out" in doc:  # one table per distribution of held-out layouts
+        for part in doc["held_out"].values():
+            print_evaluation(part, file)
+        return
     s = summary = doc["summary"]
     m = summary["metrics"]
 
@@ -147,7 +192,15 @@ def print_evaluation(doc: dict[str, Any], file: Any = None) -> None:
         ["Fraction of optimized", cell("fraction_of_optimized", "{:.1%}"), ""],
         ["Normalised score (0 random, 1 k-means)", cell("normalized_score", "{:.2f}"), ""],
     ]
-    title = (f"{s['name']} (seed {s['seed']}): {s['n_episodes']} deterministic episodes from reset seed "
+    deploy = summary.get("deploy_wall_s") or {}  # absent from evaluation.json of earlier versions
+    for key, label in (("policy_episode", "Wall time to deploy: the policy, one episode"),
+                       ("kmeans_layout", "Wall time to deploy: k-means layout"),
+                       ("optimized_layout", "Wall time to deploy: optimized layout")):
+        if key in deploy:
+            value = deploy[key]
+            body.append([label, "-" if value is None or not math.isfinite(value) else f"{value:.3g}", "s"])
+    layouts = f" of {s['layouts']} layouts" if s.get("layouts") else ""
+    title = (f"{s['name']} (seed {s['seed']}): {s['n_episodes']} deterministic episodes{layouts} from reset seed "
              f"{s['eval_seed']}")
     print(plain_table(["Metric", "Mean ± 95% CI", "Unit"], body, title, "references on the same UE layouts and "
                       "transmit powers"), file=file)
