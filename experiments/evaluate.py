@@ -21,7 +21,7 @@ from experiments.runs import (
     ReferenceSettings,
     ReferenceSpec,
     TrainSpec,
-    _evaluation_payload,
+    evaluation_payload,
     execute_reference,
     is_done,
     optimizer_safety_net_note,
@@ -162,7 +162,7 @@ def _evaluate_on(run_dir: Path, spec: TrainSpec, cfg: AeBSConfig, n: int, seed: 
     for name, key in (("kmeans_layout", "kmeans_wall_s"), ("optimized_layout", "optimizer_wall_s")):
         times = arr(key) if key in refs else np.full(1, np.nan)  # absent from reference files of earlier versions
         summary["deploy_wall_s"][name] = float(np.mean(times)) if np.all(np.isfinite(times)) else math.nan
-    return {"summary": summary, "evaluation": _evaluation_payload(result), "references_file": str(ref_path),
+    return {"summary": summary, "evaluation": evaluation_payload(result), "references_file": str(ref_path),
             "fraction_of_optimized": frac, "normalized_score": norm}
 
 
