@@ -139,39 +139,8 @@ class HCMIXDDPG(DDPG):
         warn_torch_threads_deprecated(torch_threads)
         # SB3 would only assert; say what is wrong before it does
         _check_action_space(env)
-        if not 0.0 <= float(epsilon) <= 1.0:
-            raise ValueError(f"epsilon must be in [0, 1], got {epsilon!r}")
-        if action_noise_sigma < 0:
-            raise ValueError(f"action_noise_sigma must be >= 0, got {action_noise_sigma!r}")
-        if max_grad_norm is not None and not (
-            isinstance(max_grad_norm, (int, float)) and not isinstance(max_grad_norm, bool) and max_grad_norm > 0
-            and np.isfinite(max_grad_norm)
-        ):
-            raise ValueError(f"max_grad_norm must be a finite number > 0 or None, got {max_grad_norm!r}")
-        if isinstance(reward_centering, bool) or not isinstance(reward_centering, (int, float)) or not (
-            0.0 <= reward_centering <= 1.0
-        ):
-            raise ValueError(f"reward_centering must be a step size in [0, 1] (0: off), got {reward_centering!r}")
-        policy_kwargs = dict(policy_kwargs or {})  # never mutate the caller's dict
-        for key, value in (("mixer", mixer), ("mixer_class", mixer_class), ("mixer_kwargs", mixer_kwargs)):
-            if value is not None:
-                if policy_kwargs.get(key) is not None and policy_kwargs[key] != value:
-                    raise ValueError(f"{key}={value!r} conflicts with policy_kwargs[{key!r}]={policy_kwargs[key]!r}")
-                policy_kwargs[key] = value
-        if policy_kwargs.get("mixer_class") is not None:
-            check_mixer_class(policy_kwargs["mixer_class"])
-            if policy_kwargs.get("mixer") is not None:
-                raise ValueError(f"pass mixer (a name) or mixer_class, not both: got mixer={policy_kwargs['mixer']!r} "
-                                 f"and mixer_class={policy_kwargs['mixer_class'].__name__}")
-            policy_kwargs["mixer"] = None
-        else:
-            policy_kwargs.pop("mixer_class", None)
-            name = policy_kwargs.get("mixer")
-            policy_kwargs["mixer"] = check_mixer_name(self.default_mixer if name is None else name)
-            if policy_kwargs["mixer"] == "hgcn":
-                # stored explicitly, so that a model file without it is known to predate the softplus default
-                policy_kwargs.setdefault("hgcn_incidence", HGCN_DEFAULT_INCIDENCE)
-
+        _check_exploration_and_stabilizers(epsilon, action_noise_sigma, max_grad_norm, reward_centering)
+        policy_kwargs = _mixer_in_policy_kwargs(policy_kwargs, mixer, mixer_class, mixer_kwargs, self.default_mixer)
         super().__init__(
             policy=policy,
             env=env,  # type: ignore[arg-type]
@@ -474,6 +443,50 @@ class HCMIXDDPG(DDPG):
         :param method: ``"script"`` (torch.jit.script), ``"trace"`` (torch.jit.trace) or ``"export"`` (torch.export).
         """
         export.export_actor(self, path, agent=agent, method=method)
+
+
+def _check_exploration_and_stabilizers(epsilon: float, action_noise_sigma: float, max_grad_norm: float | None,
+                                       reward_centering: float) -> None:
+    """ValueError naming the argument for a value SB3 would accept and misuse later."""
+    if not 0.0 <= float(epsilon) <= 1.0:
+        raise ValueError(f"epsilon must be in [0, 1], got {epsilon!r}")
+    if action_noise_sigma < 0:
+        raise ValueError(f"action_noise_sigma must be >= 0, got {action_noise_sigma!r}")
+    if max_grad_norm is not None and not (
+        isinstance(max_grad_norm, (int, float)) and not isinstance(max_grad_norm, bool) and max_grad_norm > 0
+        and np.isfinite(max_grad_norm)
+    ):
+        raise ValueError(f"max_grad_norm must be a finite number > 0 or None, got {max_grad_norm!r}")
+    if isinstance(reward_centering, bool) or not isinstance(reward_centering, (int, float)) or not (
+        0.0 <= reward_centering <= 1.0
+    ):
+        raise ValueError(f"reward_centering must be a step size in [0, 1] (0: off), got {reward_centering!r}")
+
+
+def _mixer_in_policy_kwargs(policy_kwargs: dict[str, Any] | None, mixer: str | None, mixer_class: type[Mixer] | None,
+                            mixer_kwargs: dict[str, Any] | None, default_mixer: str) -> dict[str, Any]:
+    """A copy of ``policy_kwargs`` (the caller's dict is never changed) holding the mixer arguments of the algorithm,
+    where the policy (and a saved model) reads them: a name (``default_mixer`` when none is given) or a class."""
+    policy_kwargs = dict(policy_kwargs or {})
+    for key, value in (("mixer", mixer), ("mixer_class", mixer_class), ("mixer_kwargs", mixer_kwargs)):
+        if value is not None:
+            if policy_kwargs.get(key) is not None and policy_kwargs[key] != value:
+                raise ValueError(f"{key}={value!r} conflicts with policy_kwargs[{key!r}]={policy_kwargs[key]!r}")
+            policy_kwargs[key] = value
+    if policy_kwargs.get("mixer_class") is not None:
+        check_mixer_class(policy_kwargs["mixer_class"])
+        if policy_kwargs.get("mixer") is not None:
+            raise ValueError(f"pass mixer (a name) or mixer_class, not both: got mixer={policy_kwargs['mixer']!r} "
+                             f"and mixer_class={policy_kwargs['mixer_class'].__name__}")
+        policy_kwargs["mixer"] = None
+        return policy_kwargs
+    policy_kwargs.pop("mixer_class", None)
+    name = policy_kwargs.get("mixer")
+    policy_kwargs["mixer"] = check_mixer_name(default_mixer if name is None else name)
+    if policy_kwargs["mixer"] == "hgcn":
+        # stored explicitly, so that a model file without it is known to predate the softplus default
+        policy_kwargs.setdefault("hgcn_incidence", HGCN_DEFAULT_INCIDENCE)
+    return policy_kwargs
 
 
 def _polyak_update_foreach(params: list[th.Tensor], target_params: list[th.Tensor], tau: float) -> None:

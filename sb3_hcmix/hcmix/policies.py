@@ -369,36 +369,8 @@ class HCMIXPolicy(BasePolicy):
             normalize_images=normalize_images,
             squash_output=True,
         )
-        if joint_layout is None:
-            raise ValueError(
-                "HCMIXPolicy needs joint_layout (a sb3_hcmix.JointLayout or a mapping of its four sizes); "
-                "HCMIXDDPG fills it in from an env exposing `joint_layout`"
-            )
-        layout = as_joint_layout(joint_layout)
-        if not isinstance(action_space, spaces.Box):
-            raise TypeError(f"HCMIXPolicy needs a Box action space, got {action_space}")
-        if not isinstance(observation_space, spaces.Box) or len(observation_space.shape) != 1:
-            raise TypeError(f"HCMIXPolicy needs a flat Box observation space, got {observation_space}")
-        if observation_space.shape != (layout.obs_dim,):
-            raise ValueError(
-                f"observation space shape {observation_space.shape} does not match joint_layout {layout} "
-                f"(expected ({layout.obs_dim},))"
-            )
-        if action_space.shape != (layout.action_dim,):
-            raise ValueError(
-                f"action space shape {action_space.shape} does not match joint_layout {layout} "
-                f"(expected ({layout.action_dim},))"
-            )
-        if mixer_class is not None:
-            check_mixer_class(mixer_class)
-            if mixer is not None and MIXERS.get(mixer) is not mixer_class:
-                raise ValueError(f"pass mixer (a name) or mixer_class, not both: got mixer={mixer!r} and "
-                                 f"mixer_class={mixer_class.__name__}")
-            mixer = None
-        else:
-            mixer = check_mixer_name("hgcn" if mixer is None else mixer)
-        if mixer_kwargs is not None and not isinstance(mixer_kwargs, dict):
-            raise TypeError(f"mixer_kwargs must be a dict or None, got {type(mixer_kwargs).__name__}: {mixer_kwargs!r}")
+        layout = _checked_layout(observation_space, action_space, joint_layout)
+        mixer = _checked_mixer(mixer, mixer_class, mixer_kwargs)
         if isinstance(n_critics, bool) or n_critics != 1:
             raise ValueError(f"n_critics must be 1 for HCMIX/QMIX/VDN-DDPG (one mixed Q_tot), got {n_critics!r}")
         if share_features_extractor:
@@ -411,16 +383,9 @@ class HCMIXPolicy(BasePolicy):
         ):
             if not isinstance(value, bool):
                 raise TypeError(f"{name} must be a bool, got {value!r}")
-
         if net_arch is None:
             net_arch = [64, 64]
-        if isinstance(net_arch, dict):
-            unknown = set(net_arch) - {"pi", "qf"}
-            if unknown or not {"pi", "qf"} <= set(net_arch):
-                raise ValueError(f"net_arch as a dict needs exactly the keys 'pi' and 'qf', got {sorted(net_arch)}")
-            actor_arch, critic_arch = list(net_arch["pi"]), list(net_arch["qf"])
-        else:
-            actor_arch, critic_arch = list(net_arch), list(net_arch)
+        actor_arch, critic_arch = _split_net_arch(net_arch)
 
         self.joint_layout = layout
         self.net_arch = net_arch
@@ -433,41 +398,22 @@ class HCMIXPolicy(BasePolicy):
         self.mixer_kwargs = None if mixer_kwargs is None else dict(mixer_kwargs)
         self._mixer_embed_dim = mixer_embed_dim
         self._hypernet_embed = hypernet_embed
+        built_mixer_kwargs = dict(mixer_kwargs or {})
         if mixer_class is None:  # a built-in by name: the named arguments, then mixer_kwargs over them
-            built_mixer_kwargs: dict[str, Any] = dict(embed_dim=mixer_embed_dim, hypernet_embed=hypernet_embed)
-            if MIXERS[mixer] is HGCNMixer:
-                built_mixer_kwargs.update(n_edges=hgcn_n_edges, self_loops=hgcn_self_loops, incidence=hgcn_incidence)
-            elif MIXERS[mixer] is not MIXERS["qmix"]:
-                built_mixer_kwargs = {}
-            built_mixer_kwargs.update(mixer_kwargs or {})
-        else:
-            built_mixer_kwargs = dict(mixer_kwargs or {})
+            named = dict(embed_dim=mixer_embed_dim, hypernet_embed=hypernet_embed, n_edges=hgcn_n_edges,
+                         self_loops=hgcn_self_loops, incidence=hgcn_incidence)
+            built_mixer_kwargs = {**_builtin_mixer_kwargs(mixer, named), **built_mixer_kwargs}
         self._hgcn_n_edges = hgcn_n_edges
         self._hgcn_self_loops = hgcn_self_loops
         self._hgcn_incidence = hgcn_incidence
         self.n_critics = n_critics
         self.share_features_extractor = share_features_extractor
-        self.actor_kwargs = dict(
-            observation_space=observation_space,
-            action_space=action_space,
-            joint_layout=layout,
-            net_arch=actor_arch,
-            activation_fn=activation_fn,
-            share_params=share_actor_params,
-            normalize_images=normalize_images,
-        )
-        self.critic_kwargs = dict(
-            observation_space=observation_space,
-            action_space=action_space,
-            joint_layout=layout,
-            net_arch=critic_arch,
-            mixer=mixer_class if mixer_class is not None else mixer,
-            activation_fn=activation_fn,
-            share_params=share_critic_params,
-            agent_id=critic_agent_id,
-            mixer_kwargs=built_mixer_kwargs,
-            normalize_images=normalize_images,
-        )
+        common = dict(observation_space=observation_space, action_space=action_space, joint_layout=layout,
+                      activation_fn=activation_fn, normalize_images=normalize_images)
+        self.actor_kwargs = dict(**common, net_arch=actor_arch, share_params=share_actor_params)
+        self.critic_kwargs = dict(**common, net_arch=critic_arch, mixer=mixer_class if mixer_class is not None else mixer,
+                                  share_params=share_critic_params, agent_id=critic_agent_id,
+                                  mixer_kwargs=built_mixer_kwargs)
         self._build(lr_schedule)
 
     def _build(self, lr_schedule: Schedule) -> None:
@@ -553,6 +499,67 @@ class HCMIXPolicy(BasePolicy):
             # bypass nn.Module.__setattr__ (the slow path for plain attributes); ``training`` lives in __dict__
             module.__dict__["training"] = mode
         self.training = mode
+
+
+def _checked_layout(observation_space: spaces.Space, action_space: spaces.Space,
+                    joint_layout: Mapping[str, int] | JointLayout | None) -> JointLayout:
+    """The policy's :class:`JointLayout`, checked against the flat Box spaces it must split."""
+    if joint_layout is None:
+        raise ValueError(
+            "HCMIXPolicy needs joint_layout (a sb3_hcmix.JointLayout or a mapping of its four sizes); "
+            "HCMIXDDPG fills it in from an env exposing `joint_layout`"
+        )
+    layout = as_joint_layout(joint_layout)
+    if not isinstance(action_space, spaces.Box):
+        raise TypeError(f"HCMIXPolicy needs a Box action space, got {action_space}")
+    if not isinstance(observation_space, spaces.Box) or len(observation_space.shape) != 1:
+        raise TypeError(f"HCMIXPolicy needs a flat Box observation space, got {observation_space}")
+    if observation_space.shape != (layout.obs_dim,):
+        raise ValueError(
+            f"observation space shape {observation_space.shape} does not match joint_layout {layout} "
+            f"(expected ({layout.obs_dim},))"
+        )
+    if action_space.shape != (layout.action_dim,):
+        raise ValueError(
+            f"action space shape {action_space.shape} does not match joint_layout {layout} "
+            f"(expected ({layout.action_dim},))"
+        )
+    return layout
+
+
+def _checked_mixer(mixer: str | None, mixer_class: type[Mixer] | None, mixer_kwargs: Any) -> str | None:
+    """The built-in mixer's name (``None`` with a ``mixer_class``), after checking the three mixer arguments."""
+    if mixer_class is not None:
+        check_mixer_class(mixer_class)
+        if mixer is not None and MIXERS.get(mixer) is not mixer_class:
+            raise ValueError(f"pass mixer (a name) or mixer_class, not both: got mixer={mixer!r} and "
+                             f"mixer_class={mixer_class.__name__}")
+        mixer = None
+    else:
+        mixer = check_mixer_name("hgcn" if mixer is None else mixer)
+    if mixer_kwargs is not None and not isinstance(mixer_kwargs, dict):
+        raise TypeError(f"mixer_kwargs must be a dict or None, got {type(mixer_kwargs).__name__}: {mixer_kwargs!r}")
+    return mixer
+
+
+def _split_net_arch(net_arch: list[int] | dict[str, list[int]]) -> tuple[list[int], list[int]]:
+    """(actor widths, critic widths) of a ``net_arch`` list (both) or ``dict(pi=[...], qf=[...])``."""
+    if isinstance(net_arch, dict):
+        unknown = set(net_arch) - {"pi", "qf"}
+        if unknown or not {"pi", "qf"} <= set(net_arch):
+            raise ValueError(f"net_arch as a dict needs exactly the keys 'pi' and 'qf', got {sorted(net_arch)}")
+        return list(net_arch["pi"]), list(net_arch["qf"])
+    return list(net_arch), list(net_arch)
+
+
+def _builtin_mixer_kwargs(mixer: str, named: Mapping[str, Any]) -> dict[str, Any]:
+    """The policy's named mixer arguments that the built-in ``mixer`` takes: the QMIX widths for ``qmix`` and
+    ``hgcn``, the hypergraph ones for ``hgcn`` only, none for ``vdn``."""
+    if MIXERS[mixer] is HGCNMixer:
+        return dict(named)
+    if MIXERS[mixer] is MIXERS["qmix"]:
+        return {k: named[k] for k in ("embed_dim", "hypernet_embed")}
+    return {}
 
 
 MlpPolicy = HCMIXPolicy
