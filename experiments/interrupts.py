@@ -20,8 +20,23 @@ class Interrupted(KeyboardInterrupt):
         self.signum = signum
 
 
+#: The last signal :func:`sigterm_as_interrupt`'s handler received (see :func:`as_received`).
+_last_signal: int | None = None
+
+
 def _raise_interrupted(signum: int, frame: Any) -> None:
+    global _last_signal
+    _last_signal = signum
     raise Interrupted(signum)
+
+
+def as_received(exc: KeyboardInterrupt) -> KeyboardInterrupt:
+    """``exc``, or the :class:`Interrupted` of the signal this process received if a library replaced it by a bare
+    KeyboardInterrupt (Ray's ``wait`` turns whatever a signal handler raises into one, which would exit 130 on a
+    SIGTERM instead of 143)."""
+    if getattr(exc, "signum", None) is None and _last_signal is not None:
+        return Interrupted(_last_signal)
+    return exc
 
 
 def sigterm_as_interrupt() -> Any:

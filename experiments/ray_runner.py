@@ -26,11 +26,12 @@ from collections.abc import Callable, Sequence
 from pathlib import Path, PurePosixPath
 from typing import Any
 
-from experiments.interrupts import keep_sigterm_handler
+from experiments.interrupts import as_received, keep_sigterm_handler
 from experiments.runs import (
     Job,
     TrainSpec,
     check_replaceable_run,
+    cleanup_stale_tmp,
     execute_job,
     host_name,
     job_from_dict,
@@ -107,9 +108,29 @@ def connect(address: str) -> Any:
 
 
 # ============================================================================================== the task
+def scratch_base() -> Path:
+    """The scratch directory of sweeps on this node: ``<temp dir>/sb3-hcmix-ray`` (one subdirectory per driver)."""
+    return Path(tempfile.gettempdir()) / "sb3-hcmix-ray"
+
+
 def scratch_root(driver_id: str) -> Path:
-    """Where the tasks of one driver build their runs on a node (its own temp directory)."""
-    return Path(tempfile.gettempdir()) / "sb3-hcmix-ray" / driver_id
+    """Where the tasks of one driver build their runs on a node."""
+    return scratch_base() / driver_id
+
+
+def _tidy_scratch(base: Path) -> None:
+    """Remove what killed or cancelled tasks left on this node: temp directories of dead processes of this host
+    (:func:`~experiments.rundir.cleanup_stale_tmp`) and empty directories. A live task's directories hold files (or
+    are recreated by its next write), so they are not touched."""
+    if not base.is_dir():
+        return
+    dirs = sorted((d for d in base.rglob("*") if d.is_dir() and not d.is_symlink()), key=lambda d: len(d.parts),
+                  reverse=True)
+    for d in dirs:
+        cleanup_stale_tmp(d)
+    for d in dirs:
+        with contextlib.suppress(OSError):
+            d.rmdir()  # only if empty
 
 
 def _pack(path: Path) -> dict[str, Any]:
@@ -145,12 +166,13 @@ def run_job_task(job_dict: dict[str, Any], driver_id: str) -> dict[str, Any]:
 
     set_torch_threads(None)  # one torch thread, as in a local pool worker (Ray gives the task one CPU)
     job = job_from_dict(job_dict)
+    _tidy_scratch(scratch_base())
     root = scratch_root(driver_id)
     path = root / job.key
-    execute_job(job, root, progress=False)  # a copy finished by an earlier attempt is reused
     try:
+        execute_job(job, root, progress=False)  # a copy finished by an earlier attempt is reused
         return {"key": job.key, "host": host_name(), "pid": os.getpid(), **_pack(path)}
-    finally:
+    finally:  # also after a failure or a cancel (the run removed its own temp directory)
         _remove_scratch(path, root)
 
 
@@ -232,11 +254,11 @@ def run_on_ray(jobs: Sequence[Job], root: Path, address: str, on_done: Callable[
                         on_done(job, _task_error(ray, exc))
                         continue
                     on_done(job, None)
-        except KeyboardInterrupt:
+        except KeyboardInterrupt as exc:
             for ref in refs:  # not force: a KeyboardInterrupt inside the task, whose cleanup then runs
                 with contextlib.suppress(Exception):
                     ray.cancel(ref)
-            raise
+            raise as_received(exc) from None
     finally:
         with contextlib.suppress(Exception):
             ray.shutdown()
