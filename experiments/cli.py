@@ -247,6 +247,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="; ".join(f"{a}: {DISPLAY_NAMES[a]}" for a in ALGOS))
     p.add_argument("--timesteps", type=positive_int, default=5000, metavar="N", help="environment steps (default 5000)")
     p.add_argument("--seed", type=non_negative_int, default=0, help="training seed (default 0)")
+    p.add_argument("--n-envs", type=positive_int, default=1, metavar="N",
+                   help="env copies trained on at once, stepped in one batched simulation; --timesteps counts the "
+                        "steps of all copies (default 1)")
     p.add_argument("--out", required=True, metavar="DIR", help="run directory to create")
     p.add_argument("--hyperparams", default="default", metavar="default|paper|tuned|FILE",
                    help="the preset (constructor keywords of the algorithm): built-in default, the paper's Table 2, "
@@ -379,7 +382,8 @@ def cmd_train(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
                       seed=DEFAULT_EVAL_SEED if args.eval_seed is None else args.eval_seed,
                       curve_every=curve_every, curve_episodes=min(3, args.eval_episodes))
     spec = TrainSpec(algo=args.algo, config=AeBSConfig.from_dict(overrides).to_dict(), hyperparams=hp,
-                     hyperparams_source=source, timesteps=args.timesteps, seed=args.seed, eval=ev)
+                     hyperparams_source=source, timesteps=args.timesteps, seed=args.seed, eval=ev,
+                     n_envs=args.n_envs)
     out = Path(args.out)
     if args.tensorboard_log is not None:
         tb, run = Path(os.path.abspath(args.tensorboard_log)), Path(os.path.abspath(out))

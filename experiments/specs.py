@@ -108,6 +108,8 @@ class TrainSpec:
         timesteps: environment steps of training.
         seed: training seed.
         eval: evaluation settings.
+        n_envs: env copies trained on at once (one batched simulation, ``sb3_hcmix.aebs_vec_env``); ``timesteps``
+            counts the steps of all copies together. Part of :attr:`key` only when > 1 (earlier runs keep theirs).
     """
 
     algo: str
@@ -117,6 +119,7 @@ class TrainSpec:
     timesteps: int
     seed: int
     eval: EvalSettings = EvalSettings()
+    n_envs: int = 1
 
     kind = "train"
 
@@ -131,8 +134,10 @@ class TrainSpec:
         The hyperparameters are hashed as earlier versions spelled them (:func:`sb3_hcmix.presets.legacy_spelling`),
         so that a run written before the preset format changed keeps its directory and is not redone.
         """
-        h = content_hash([legacy_spelling(self.hyperparams), self.timesteps, dataclasses.asdict(self.eval),
-                          FORMAT_VERSION])
+        parts = [legacy_spelling(self.hyperparams), self.timesteps, dataclasses.asdict(self.eval), FORMAT_VERSION]
+        if self.n_envs != 1:  # a different training; n_envs = 1 hashes as before the option existed
+            parts.append({"n_envs": self.n_envs})
+        h = content_hash(parts)
         return f"runs/{self.setting}/{self.algo}-{h}/seed{self.seed}"
 
     def aebs_config(self) -> AeBSConfig:
@@ -148,6 +153,7 @@ class TrainSpec:
             "timesteps": self.timesteps,
             "seed": self.seed,
             "eval": dataclasses.asdict(self.eval),
+            "n_envs": self.n_envs,
             "format_version": FORMAT_VERSION,
         }
 
@@ -161,6 +167,7 @@ class TrainSpec:
             timesteps=int(data["timesteps"]),
             seed=int(data["seed"]),
             eval=EvalSettings(**data["eval"]),
+            n_envs=int(data.get("n_envs", 1)),  # absent from spec.json of earlier versions
         )
 
 

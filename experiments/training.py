@@ -124,14 +124,15 @@ def _train(spec: TrainSpec, cfg: AeBSConfig, sb3_hp: dict[str, Any], total_times
     from sb3_hcmix.evaluation import aebs_info_logger
 
     model = build_model(spec.algo, cfg, sb3_hp, seed=spec.seed, device=device, tensorboard_log=tensorboard_log,
-                        verbose=verbose)
+                        verbose=verbose, n_envs=spec.n_envs)
     curve = LearningCurveCallback(cfg, spec.eval, steps_per_env_step(spec.algo, cfg), spec.timesteps, advance)
     callbacks: list[Any] = [curve, aebs_info_logger()]  # + the env's metrics in the logs
     if checkpoint_every > 0:
         from stable_baselines3.common.callbacks import CheckpointCallback
 
-        # one callback call per environment step (n_envs = 1; IDDPG steps all its agent slots at once)
-        callbacks.append(CheckpointCallback(save_freq=int(checkpoint_every), save_path=str(tmp / CHECKPOINT_DIR),
+        # one callback call per vector step: n_envs environment steps (IDDPG steps all its agent slots at once)
+        callbacks.append(CheckpointCallback(save_freq=max(1, int(checkpoint_every) // spec.n_envs),
+                                            save_path=str(tmp / CHECKPOINT_DIR),
                                             name_prefix="model", save_replay_buffer=True, verbose=verbose))
     t_learn, cpu_learn = time.perf_counter(), time.process_time()
     model.learn(total_timesteps, callback=callbacks, tb_log_name=f"{spec.algo}-seed{spec.seed}")

@@ -1,4 +1,4 @@
-"""The command line of issue 9: ``evaluate --eval-layouts held-out``."""
+"""The command line of issue 9: ``train --n-envs`` (one batched simulation) and ``evaluate --eval-layouts held-out``."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from experiments.cli import main
-from experiments.runs import read_json
+from experiments.runs import TrainSpec, read_json
 
 TINY = ["--n-aebs", "3", "--n-ues", "20", "--max-steps", "10"]
 
@@ -28,6 +28,22 @@ def _train(tmp_path: Path, out: str, *extra: str) -> Path:
     assert _run(["train", "--algo", "vdn", "--timesteps", "120", "--out", str(run), "--hyperparams", str(hp),
                  "--eval-episodes", "2", "--curve-every", "0", "--no-progress", *TINY, *extra]) == 0
     return run
+
+
+def test_train_n_envs_is_recorded_and_keys_of_one_copy_are_unchanged(tmp_path: Path) -> None:
+    run = _train(tmp_path, "run4", "--n-envs", "4")
+    spec = read_json(run / "spec.json")
+    assert spec["n_envs"] == 4 and spec["timesteps"] == 120
+    assert read_json(run / "metrics.json")["timesteps"] == 120
+    one = TrainSpec.from_dict({**spec, "n_envs": 1})
+    old = {k: v for k, v in spec.items() if k != "n_envs"}  # a spec.json written before the option
+    assert TrainSpec.from_dict(old).key == one.key != TrainSpec.from_dict(spec).key
+
+
+def test_train_n_envs_is_validated(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert _run(["train", "--algo", "vdn", "--out", str(tmp_path / "r"), "--n-envs", "0", *TINY]) == 2
+    err = capsys.readouterr().err
+    assert "--n-envs" in err and "Traceback" not in err
 
 
 def test_evaluate_held_out_layouts(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
