@@ -215,6 +215,13 @@ def add_experiment_options(parser: argparse.ArgumentParser, command: str) -> Non
                    help="skip the (slow) optimized-layout reference; 'fraction of optimized' is then blank")
     g.add_argument("--out", default=None, metavar="DIR",
                    help=f"output directory (default results/{command}-<budget>)")
+    if command == "compare":
+        g.add_argument("--n-envs", type=positive_int, default=1, metavar="N",
+                       help="env copies each run trains on at once, stepped in one batched simulation; --timesteps "
+                            "counts the steps of all copies (default 1)")
+        g.add_argument("--eval-layouts", choices=("training", "held-out"), default="training",
+                       help="held-out: also score every run on held-out uniform and hotspot layouts it never saw "
+                            "(a second table, compare_held_out.json) (default training: the runs' own layouts only)")
     w = parser.add_argument_group("parallelism and resumption")
     w.add_argument("--workers", type=positive_int, default=1, metavar="W",
                    help="worker processes on this machine, one torch thread each (default 1)")
@@ -481,7 +488,8 @@ def _experiment_options(args: argparse.Namespace, parser: argparse.ArgumentParse
     return ExperimentOptions(budget=budget.name, algos=algos, seeds=args.seeds, timesteps=args.timesteps,
                              config=overrides, hyperparams=args.hyperparams, params=params, eval_episodes=args.eval_episodes,
                              optimizer=args.optimizer, workers=args.workers, ray_address=args.ray_address,
-                             out=args.out, progress=args.progress)
+                             out=args.out, progress=args.progress, n_envs=getattr(args, "n_envs", 1),
+                             eval_layouts=getattr(args, "eval_layouts", "training"))
 
 
 def _check_ray_address(address: str, parser: argparse.ArgumentParser) -> None:

@@ -55,6 +55,9 @@ class ExperimentOptions:
         progress: progress bars (None: only on a terminal).
         obs_modes: ``reproduce`` only: the observation modes each figure is run in (None: ``("paper", "local")``,
             the paper's observation for the figures and the local one beside it; an ``obs_mode`` in ``config`` wins).
+        n_envs: ``compare`` only: env copies each run trains on at once (one batched simulation).
+        eval_layouts: ``compare`` only: ``"held-out"`` also scores every run on held-out layouts
+            (:func:`experiments.evaluate.evaluate_run_dir`), printed as a second table.
     """
 
     budget: str = "quick"
@@ -71,6 +74,8 @@ class ExperimentOptions:
     out: str | Path | None = None
     progress: bool | None = None
     obs_modes: Sequence[str] | None = None
+    n_envs: int = 1
+    eval_layouts: str = "training"
 
 
 def resolved_settings(opts: ExperimentOptions, budget: Budget) -> tuple[EvalSettings, ReferenceSettings]:
@@ -130,10 +135,11 @@ def build_compare_sweep(opts: ExperimentOptions) -> tuple[Sweep, dict[str, Any]]
     plan = plan_sweep(opts, get_budget(opts.budget).compare_algos, "seeds", "timesteps")
     sweep = Sweep(name=f"compare-{plan.budget.name}")
     sweep.add_setting(plan.config, plan.algos, range(plan.n_seeds), plan.timesteps, plan.hyperparams, plan.source,
-                      plan.eval, plan.references)
+                      plan.eval, plan.references, n_envs=opts.n_envs)
     info = {"budget": plan.budget.name, "algos": list(plan.algos), "seeds": plan.n_seeds, "timesteps": plan.timesteps,
             "hyperparams": plan.source, "config": plan.config, "eval": dataclasses.asdict(plan.eval),
-            "references": dataclasses.asdict(plan.references)}
+            "references": dataclasses.asdict(plan.references), "n_envs": opts.n_envs,
+            "eval_layouts": opts.eval_layouts}
     return sweep, info
 
 
@@ -169,14 +175,63 @@ def run_compare(opts: ExperimentOptions, log: Callable[[str], None] | None = Non
     tables.print_table(rows, ref_rows, title)
     answer = tables.headline(rows, ref_rows)
     print(answer)
+    held_out_paths = []
+    if opts.eval_layouts == "held-out":
+        held_out_paths = compare_held_out(sweep, results, out, optimizer=opts.optimizer, progress=opts.progress)
     wall = time.perf_counter() - t0
     extra = {"headline": answer, "settings": info, "wall_s": wall, "optimizer_safety_net": note,
              "failures": [{"key": k, "error": e} for k, e in report.failures]}
     paths = tables.write_results(out, "compare", rows, ref_rows, extra)
-    paths += make_compare_plots(sweep, results, rows, ref_rows, out)
+    paths += make_compare_plots(sweep, results, rows, ref_rows, out) + held_out_paths
     write_json_atomic(out / "run_info.json", {"command": "compare", **extra, "ran": report.ran,
                                               "skipped": report.skipped, "total": report.total})
     return report_outcome(paths, wall, report)
+
+
+def compare_held_out(sweep: Sweep, results: Mapping[str, Any], out: Path, *, optimizer: bool,
+                     progress: bool | None) -> list[Path]:
+    """Every finished run of the sweep on held-out uniform and hotspot layouts (``evaluate --eval-layouts
+    held-out``, the runs' number of evaluation episodes): per algorithm the normalised score (mean and 95 % CI over
+    seeds of the per-seed means) and the wall time to deploy against k-means and the optimizer on the same layouts.
+    Prints the table and writes ``compare_held_out.json``."""
+    from experiments.evaluate import evaluate_run_dir
+    from experiments.tables import fmt, plain_table
+    from sb3_hcmix.algorithms import display_name
+    from sb3_hcmix.evaluation import HELD_OUT_DISTRIBUTIONS, mean_confidence_interval
+
+    per_algo: dict[str, dict[str, list[float]]] = {}
+    deploy: dict[str, list[float]] = {"policy_episode": [], "kmeans_layout": [], "optimized_layout": []}
+    for spec in sweep.train:
+        if spec.key not in results:
+            continue
+        doc = evaluate_run_dir(out / spec.key, eval_layouts="held-out", episodes=spec.eval.n_episodes,
+                               optimizer_budget=8 if optimizer else None, progress=progress)["held_out"]
+        scores = per_algo.setdefault(spec.algo, {d: [] for d in HELD_OUT_DISTRIBUTIONS})
+        for d, part in doc.items():
+            scores[d].append(part["summary"]["metrics"]["normalized_score"]["mean"])
+            for key, value in part["summary"]["deploy_wall_s"].items():
+                if value is not None:
+                    deploy[key].append(value)
+
+    def cell(values: list[float]) -> str:
+        if not values or any(v is None for v in values):
+            return "-"
+        s = mean_confidence_interval(values)
+        return fmt(s.mean, s.half_width, "{:.2f}")
+
+    body = [[display_name(a), *(cell(s[d]) for d in HELD_OUT_DISTRIBUTIONS), str(len(s[HELD_OUT_DISTRIBUTIONS[0]]))]
+            for a, s in per_algo.items()]
+    print(plain_table(["Algorithm", *(f"held-out {d}: normalised score" for d in HELD_OUT_DISTRIBUTIONS), "seeds"],
+                      body, "held-out UE layouts (never seen in training; seeds from 9000000)",
+                      "0 = random layouts, 1 = k-means, on the same layouts; mean ± 95% CI over seeds"))
+    times = {k: (sum(v) / len(v) if v else None) for k, v in deploy.items()}
+    labels = {"policy_episode": "the policy (its decisions over one episode)", "kmeans_layout": "the k-means layout",
+              "optimized_layout": "the optimized layout"}
+    print("wall time to deploy on one layout (mean over runs and episodes): "
+          + ", ".join(f"{labels[k]} {v:.3g} s" for k, v in times.items() if v is not None))
+    path = out / "compare_held_out.json"
+    write_json_atomic(path, {"normalized_score": per_algo, "deploy_wall_s": times})
+    return [path]
 
 
 def report_outcome(paths: Sequence[Path], wall: float, report: RunReport) -> int:

@@ -105,6 +105,7 @@ class Sweep:
         hyperparams_source: str,
         eval_settings: EvalSettings,
         reference_settings: ReferenceSettings,
+        n_envs: int = 1,
     ) -> None:
         cfg = AeBSConfig.from_dict(dict(config)).to_dict()  # validates and fills every field
         ref = ReferenceSpec(config=cfg, eval=eval_settings, references=reference_settings)
@@ -116,7 +117,7 @@ class Sweep:
             for seed in seeds:
                 spec = TrainSpec(algo=algo, config=cfg, hyperparams=hyperparams[algo],
                                  hyperparams_source=hyperparams_source, timesteps=int(timesteps), seed=int(seed),
-                                 eval=eval_settings)
+                                 eval=eval_settings, n_envs=int(n_envs))
                 if spec.key not in known:
                     known.add(spec.key)
                     self.train.append(spec)

@@ -77,3 +77,23 @@ def test_evaluate_held_out_of_a_model_without_the_ue_histogram_is_one_line(tmp_p
                  "--no-progress"]) == 2
     err = capsys.readouterr().err
     assert "Traceback" not in err and "UE histogram" in err.strip().splitlines()[-1]  # argparse's usage, one line
+
+
+def test_compare_n_envs_and_held_out_layouts(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    hp = tmp_path / "hp.json"
+    hp.write_text(json.dumps({"learning_starts": 60, "batch_size": 32}))
+    out = tmp_path / "cmp"
+    assert _run(["compare", "--algos", "vdn,ddpg", "--seeds", "2", "--timesteps", "120", "--hyperparams", str(hp),
+                 "--eval-episodes", "2", "--no-optimizer", "--n-envs", "2", "--eval-layouts", "held-out",
+                 "--out", str(out), "--no-progress", *TINY]) == 0
+    printed = capsys.readouterr().out
+    assert "held-out UE layouts" in printed and "held-out hotspots: normalised score" in printed
+    assert "the k-means layout" in printed
+    specs = [read_json(p) for p in out.glob("runs/*/*/seed*/spec.json")]
+    assert len(specs) == 4 and {s["n_envs"] for s in specs} == {2}
+    doc = read_json(out / "compare_held_out.json")
+    assert set(doc["normalized_score"]) == {"vdn", "ddpg"}
+    for scores in doc["normalized_score"].values():
+        assert len(scores["uniform"]) == len(scores["hotspots"]) == 2  # one per seed
+    assert doc["deploy_wall_s"]["policy_episode"] > 0 and doc["deploy_wall_s"]["optimized_layout"] is None
+    assert len(list(out.glob("runs/*/*/seed*/evaluation_held_out.json"))) == 4
