@@ -1,12 +1,13 @@
 """Does a learned deployment policy generalise to UE layouts it never saw, and how fast is it trained on many copies?
 
-For each training seed: ``build_model(algo, config.replace(resample_ues=True), n_envs=...)`` (the default preset with
+For each training seed: ``build_model(algo, config, n_envs=...)`` on resampled layouts (the default preset with
 ``--set`` overrides), trained for ``--steps`` environment steps in all (all copies together); every ``--curve-every``
 steps it is scored on ``--curve-episodes`` episodes of the training distribution (regular evaluation seeds 100000..),
 so the table can say when the normalised score (EE - EE_random) / (EE_kmeans - EE_random) first reached 1.0
 (training wall time, evaluations excluded). At the end it is scored on ``--episodes`` episodes of
 
-* the training distribution (uniform layouts, resampled per episode, seeds 100000..),
+* the training distribution (``--train-distribution``, resampled per episode, or with ``--fixed-layout`` the one
+  layout of the default configuration; seeds 100000..),
 * held-out uniform and held-out hotspot layouts (:func:`sb3_hcmix.evaluation.evaluate_held_out`, seeds 9,000,000..),
 
 and the wall time to deploy (the policy's decisions over one episode) is set against computing the k-means layout
@@ -89,14 +90,20 @@ def main() -> None:
     parser.add_argument("--curve-every", type=int, default=5_000)
     parser.add_argument("--curve-episodes", type=int, default=5)
     parser.add_argument("--optimizer-episodes", type=int, default=2)
+    parser.add_argument("--train-distribution", choices=("uniform", "hotspots"), default="uniform",
+                        help="UE distribution of the training layouts (default uniform)")
+    parser.add_argument("--fixed-layout", action="store_true",
+                        help="train on the one layout of ue_seed 0 (the default configuration) instead of resampling")
     parser.add_argument("--json", default=None, help="write the per-seed numbers here")
     args = parser.parse_args()
     th.set_num_threads(1)
-    config = AeBSConfig(resample_ues=True)
+    config = AeBSConfig(resample_ues=not args.fixed_layout, ue_distribution=args.train_distribution)
     hp = merge_hyperparams(resolve_preset(args.algo), parse_set(args.set))
     print(f"# {args.algo}, {args.steps} env steps, n_envs {args.n_envs}, preset default + {parse_set(args.set)}, "
-          f"resample_ues=True, seeds {args.seeds}", flush=True)
-    sets = {"training (uniform, resampled)": None, "held-out uniform": "uniform", "held-out hotspots": "hotspots"}
+          f"resample_ues={config.resample_ues}, ue_distribution={config.ue_distribution}, seeds {args.seeds}",
+          flush=True)
+    training = f"training ({config.ue_distribution}, {'fixed layout' if args.fixed_layout else 'resampled'})"
+    sets = {training: None, "held-out uniform": "uniform", "held-out hotspots": "hotspots"}
     rows: dict[str, list[float]] = {name: [] for name in sets}
     inference: list[float] = []
     first_hit: list[float | None] = []
@@ -111,7 +118,7 @@ def main() -> None:
         first_hit.append(hit)
         res = evaluate_deployment_policy(model, config, n_episodes=args.episodes, seed=TRAIN_EVAL_SEED)
         ref = reference_scores(config, seed=TRAIN_EVAL_SEED, n_episodes=args.episodes, optimizer_budget=None)
-        scores = {"training (uniform, resampled)": float(np.mean(score_deployment(res, ref).normalized_score))}
+        scores = {training: float(np.mean(score_deployment(res, ref).normalized_score))}
         held = evaluate_held_out(model, config, n_episodes=args.episodes, optimizer_budget=None)
         scores["held-out uniform"] = float(np.mean(held["uniform"].scores.normalized_score))
         scores["held-out hotspots"] = float(np.mean(held["hotspots"].scores.normalized_score))
