@@ -13,6 +13,9 @@ file. --workers W runs independent runs in W processes (one torch thread each); 
 as tasks on a Ray cluster of several machines (docs/CLUSTER.md).
 """
 
+# ~600 lines on purpose: the whole command line in one place (five subcommands, their options and their one-line
+# errors); the work itself is in the modules it calls (compare, reproduce, evaluate, training, tuning.cli).
+
 from __future__ import annotations
 
 import argparse
@@ -244,8 +247,14 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"{PROG} {_version()}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
+    for add in (_add_train_parser, _add_evaluate_parser, _add_compare_parser, _add_reproduce_parser,
+                _add_tune_parser):
+        add(sub)
+    return parser
 
-    # ---------------------------------------------------------------- train
+
+def _add_train_parser(sub: Any) -> None:
+    """``train`` and its options."""
     p = sub.add_parser("train", help="train one algorithm on one configuration (one run directory)",
                        description="Train one algorithm, evaluate it (docs/MODEL.md §9) and save model, metrics and "
                                    "config into --out atomically. Rerunning with the same options skips a finished "
@@ -282,7 +291,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="progress bar (default: on a terminal only)")
     add_config_options(p)
 
-    # ---------------------------------------------------------------- evaluate
+
+def _add_evaluate_parser(sub: Any) -> None:
+    """``evaluate`` and its options."""
     p = sub.add_parser("evaluate", help="evaluate a trained run directory against the references",
                        description="Deployment EE, episode EE, capacity and energy (docs/MODEL.md §9) of the model in DIR "
                                    "on deterministic episodes, with the random / k-means / optimized layouts on the "
@@ -308,7 +319,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
                    help="progress bar of the reference computation (default: on a terminal only)")
 
-    # ---------------------------------------------------------------- compare
+
+def _add_compare_parser(sub: Any) -> None:
+    """``compare`` and its options."""
     p = sub.add_parser("compare", help="train every algorithm on one configuration and print one table",
                        description="Train every algorithm (default: the paper's four + DDPG on the joint env) for "
                                    "several seeds on one configuration, evaluate, and print per algorithm: deployment "
@@ -317,7 +330,9 @@ def build_parser() -> argparse.ArgumentParser:
                                    "learning_curves.png, deployment_ee.png and deployment_maps.png to --out.")
     add_experiment_options(p, "compare")
 
-    # ---------------------------------------------------------------- reproduce
+
+def _add_reproduce_parser(sub: Any) -> None:
+    """``reproduce`` and its options."""
     from experiments.sweeps import FIGURES
 
     p = sub.add_parser("reproduce", help="regenerate the paper's result figures (fig3 ... fig7, all)",
@@ -335,10 +350,6 @@ def build_parser() -> argparse.ArgumentParser:
                    help="observation modes each figure is run in (default: paper local: the paper's observation for "
                         "its figures, the local one beside it; --env-set obs_mode=... runs that mode only)")
     add_experiment_options(p, "reproduce")
-
-    # ---------------------------------------------------------------- tune
-    _add_tune_parser(sub)
-    return parser
 
 
 def _add_tune_parser(sub: Any) -> None:
