@@ -37,10 +37,21 @@ def _add(parser: argparse.ArgumentParser, *flags: str, **kwargs: Any) -> None:
 
 def add_tune_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the options of ``tune`` to ``parser`` (config options already present are left alone)."""
+    _add_study_options(parser.add_argument_group("study"))
+    _add_budget_options(parser.add_argument_group("trial budget"))
+    _add_export_options(parser.add_argument_group("export"))
+    c = parser.add_argument_group("environment (AeBSConfig)")
+    add_config_options(c)  # the one table of sb3-hcmix's options (dest: the field's name)
+    _add(c, "--config", dest="config_file", default=None, metavar="JSON", help="AeBSConfig fields from a JSON file")
+    _add(c, "--env-set", dest="env_set", action="append", default=[], metavar="FIELD=VALUE",
+         help="any AeBSConfig field (JSON value); repeatable")
+
+
+def _add_study_options(g: Any) -> None:
+    """Which study, where it lives, how it samples and prunes, and how many trials this call runs."""
     from tuning.spaces import SEARCH_SPACES
     from tuning.study import DEFAULT_RUN_DIR, PRUNERS, SAMPLERS
 
-    g = parser.add_argument_group("study")
     _add(g, "--algo", choices=list(ALGOS), default=None, help="algorithm to tune (required)")
     _add(g, "--max-trials", type=positive_int, default=None, metavar="N",
          help="the study's total target of finished trials, all workers and machines together (rl-baselines3-zoo's "
@@ -80,7 +91,9 @@ def add_tune_arguments(parser: argparse.ArgumentParser) -> None:
          help="start no trial after this many seconds (running trials finish; rerun the command to go on)")
     _add(g, "--list-spaces", action="store_true", help="print the search spaces and exit")
 
-    b = parser.add_argument_group("trial budget")
+
+def _add_budget_options(b: Any) -> None:
+    """What one trial does: training steps, evaluations, seeds, heartbeats."""
     _add(b, "--timesteps", type=positive_int, default=3000, help="environment steps of training per seed")
     _add(b, "--eval-freq", type=non_negative_int, default=None,
          help="environment steps between the evaluations that feed the pruner (0: only at the end; default 1000)")
@@ -98,19 +111,15 @@ def add_tune_arguments(parser: argparse.ArgumentParser) -> None:
     _add(b, "--grace-period", type=positive_int, default=120,
          help="seconds without heartbeat after which a running trial counts as interrupted")
 
-    e = parser.add_argument_group("export")
+
+def _add_export_options(e: Any) -> None:
+    """``--export-best`` and ``--report``."""
     _add(e, "--export-best", action="store_true", help="write the best trial's hyperparameters as a preset file")
     _add(e, "--out", default=None, help="preset file of --export-best (default <run-dir>/<study>/best.json)")
     _add(e, "--report", action="store_true",
          help="after the trials (or alone, for an existing study): write trials.csv, the optimization history, the "
               "parameter importances and a parallel-coordinate plot, and print the best trial")
     _add(e, "--report-dir", default=None, metavar="DIR", help="directory of --report (default <run-dir>/<study>/report)")
-
-    c = parser.add_argument_group("environment (AeBSConfig)")
-    add_config_options(c)  # the one table of sb3-hcmix's options (dest: the field's name)
-    _add(c, "--config", dest="config_file", default=None, metavar="JSON", help="AeBSConfig fields from a JSON file")
-    _add(c, "--env-set", dest="env_set", action="append", default=[], metavar="FIELD=VALUE",
-         help="any AeBSConfig field (JSON value); repeatable")
 
 
 def config_from_args(args: argparse.Namespace) -> AeBSConfig:
@@ -162,12 +171,66 @@ def _configure_logging() -> None:
     optuna.logging.set_verbosity(optuna.logging.INFO)
 
 
+def _max_trials(args: argparse.Namespace) -> int | None:
+    """``--max-trials``, or its deprecated spelling ``--trials`` (with a warning)."""
+    if args.trials_deprecated is None:
+        return args.max_trials
+    print("sb3-hcmix tune: warning: --trials is deprecated: it is the study's total, use --max-trials "
+          "(--n-trials N runs N new trials)", file=sys.stderr)
+    return args.max_trials if args.max_trials is not None else args.trials_deprecated
+
+
+def _study_options(args: argparse.Namespace) -> dict[str, Any]:
+    """Where the study lives and how it samples and prunes (``open_study`` / ``run_study`` keywords)."""
+    from tuning.storage import with_password_from_env
+
+    storage = with_password_from_env(args.storage, getattr(args, "storage_env", None))
+    return dict(storage=storage, study_name=args.study, run_dir=args.run_dir, pruner=args.pruner,
+                sampler_seed=args.sampler_seed, heartbeat_interval=args.heartbeat_interval,
+                grace_period=args.grace_period, sampler=args.sampler, n_startup_trials=args.n_startup_trials)
+
+
+def _trial_budget(args: argparse.Namespace) -> dict[str, Any]:
+    """What each trial does (the ``TuneSettings`` fields besides the algorithm and the config)."""
+    eval_freq = args.eval_freq if args.eval_freq is not None else 1000
+    if getattr(args, "n_evaluations", None) is not None:
+        if args.eval_freq is not None:
+            raise ValueError("--eval-freq and --n-evaluations both set the evaluation frequency: give one")
+        eval_freq = max(1, args.timesteps // args.n_evaluations)
+    return dict(space=args.space, timesteps=args.timesteps, eval_freq=eval_freq, eval_episodes=args.eval_episodes,
+                n_seeds=args.n_seeds, seed=args.seed, fixed=parse_assignments(args.fixed), n_envs=args.n_envs,
+                eval_layouts=args.eval_layouts)
+
+
+def _export_and_report(args: argparse.Namespace, study: Any) -> None:
+    """Print the study's summary; ``--export-best`` and ``--report``."""
+    from tuning.export import export_best
+    from tuning.study import study_summary
+
+    summary = study_summary(study)
+    print(json.dumps(summary, indent=2, default=str))
+    if args.export_best:
+        out = args.out or Path(args.run_dir) / study.study_name / "best.json"
+        print(f"wrote {export_best(study, out)}")
+    if args.report:
+        from tuning.report import write_report
+
+        report = write_report(study, args.report_dir or Path(args.run_dir) / study.study_name / "report")
+        for name in report["files"]:
+            print(f"wrote {name}")
+        for name, why in report["skipped"].items():
+            print(f"no {name} plot: {why}")
+        if "best_trial" in summary:
+            print(f"best trial {summary['best_trial']}: {summary['best_value']:.4f} Mbit/J; the preset "
+                  f"(constructor keywords, --hyperparams format): "
+                  f"{json.dumps(summary.get('best_hyperparams'), sort_keys=True)}")
+
+
 def run_tune(args: argparse.Namespace) -> int:
     """Run ``tune`` from parsed options; returns the exit status (0 ok, 2 invalid arguments, 1 failure)."""
-    from tuning.export import export_best
     from tuning.objective import TuneSettings
     from tuning.spaces import SEARCH_SPACES
-    from tuning.study import open_study, run_study, study_summary
+    from tuning.study import open_study, run_study
 
     if getattr(args, "list_spaces", False):
         for space in SEARCH_SPACES.values():
@@ -177,33 +240,15 @@ def run_tune(args: argparse.Namespace) -> int:
         if not getattr(args, "algo", None):
             raise ValueError(f"--algo is required (one of {list(ALGOS)})")
         config = config_from_args(args)
-        fixed = parse_assignments(args.fixed)
-        max_trials = args.max_trials
-        if args.trials_deprecated is not None:
-            print("sb3-hcmix tune: warning: --trials is deprecated: it is the study's total, use --max-trials "
-                  "(--n-trials N runs N new trials)", file=sys.stderr)
-            if max_trials is None:
-                max_trials = args.trials_deprecated
+        max_trials = _max_trials(args)
         running = max_trials is not None or args.n_trials is not None
         if not running and not (args.export_best or args.report):
             raise ValueError("--max-trials N or --n-trials N is required (or --export-best / --report for an existing "
                              "study)")
-        from tuning.storage import with_password_from_env
-
-        storage = with_password_from_env(args.storage, getattr(args, "storage_env", None))
-        common = dict(storage=storage, study_name=args.study, run_dir=args.run_dir, pruner=args.pruner,
-                      sampler_seed=args.sampler_seed, heartbeat_interval=args.heartbeat_interval,
-                      grace_period=args.grace_period, sampler=args.sampler, n_startup_trials=args.n_startup_trials)
-        eval_freq = args.eval_freq if args.eval_freq is not None else 1000
-        if getattr(args, "n_evaluations", None) is not None:
-            if args.eval_freq is not None:
-                raise ValueError("--eval-freq and --n-evaluations both set the evaluation frequency: give one")
-            eval_freq = max(1, args.timesteps // args.n_evaluations)
+        common = _study_options(args)
+        budget = _trial_budget(args)
         if running:
-            _warn_no_learning(args.algo, args.space, args.timesteps, fixed)
-        budget = dict(space=args.space, timesteps=args.timesteps, eval_freq=eval_freq,
-                      eval_episodes=args.eval_episodes, n_seeds=args.n_seeds, seed=args.seed, fixed=fixed,
-                      n_envs=args.n_envs, eval_layouts=args.eval_layouts)
+            _warn_no_learning(args.algo, args.space, args.timesteps, budget["fixed"])
         _configure_logging()
         if running:
             study = run_study(args.algo, config, n_trials=max_trials, n_new_trials=args.n_trials,
@@ -212,23 +257,7 @@ def run_tune(args: argparse.Namespace) -> int:
         else:
             settings = TuneSettings(algo=args.algo, config=config, **budget)
             study = open_study(settings, create=False, **common)
-        summary = study_summary(study)
-        print(json.dumps(summary, indent=2, default=str))
-        if args.export_best:
-            out = args.out or Path(args.run_dir) / study.study_name / "best.json"
-            path = export_best(study, out)
-            print(f"wrote {path}")
-        if args.report:
-            from tuning.report import write_report
-
-            report = write_report(study, args.report_dir or Path(args.run_dir) / study.study_name / "report")
-            for name in report["files"]:
-                print(f"wrote {name}")
-            for name, why in report["skipped"].items():
-                print(f"no {name} plot: {why}")
-            if "best_trial" in summary:
-                print(f"best trial {summary['best_trial']}: {summary['best_value']:.4f} Mbit/J; hyperparameters "
-                      f"(build_model / --hyperparams format): {json.dumps(summary.get('best_hyperparams'), sort_keys=True)}")
+        _export_and_report(args, study)
     except (ValueError, TypeError, FileNotFoundError, FileExistsError) as exc:
         print(f"sb3-hcmix tune: error: {exc}", file=sys.stderr)
         return 2
