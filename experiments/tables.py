@@ -105,71 +105,79 @@ def aggregate(
         ``deployment_ee_*`` and ``episode_ee_*`` (flight included, like the learners' episode EE).
     """
     groups: dict[tuple[str, str], list[TrainSpec]] = {}
-    configs: dict[str, dict[str, Any]] = {}
     for spec in train:
         groups.setdefault((spec.setting, spec.algo), []).append(spec)
-        configs[spec.setting] = spec.config
-    rows: list[dict[str, Any]] = []
+    rows = []
     for (setting, algo), specs in groups.items():
         ref_spec = references.get(setting)
-        refs = results.get(ref_spec.key) if ref_spec is not None else None
-        per_seed: dict[str, list[float]] = {name: [] for name, *_ in METRICS}
-        episodes: dict[str, list[float]] = {name: [] for name, *_ in METRICS}
-        seeds, curves = [], []
-        for spec in sorted(specs, key=lambda s: s.seed):
-            metrics = results.get(spec.key)
-            if metrics is None:
-                continue
-            seeds.append(spec.seed)
-            em = episode_metrics(metrics, refs)
-            for name in per_seed:
-                per_seed[name].append(float(np.mean(em[name])))
-                episodes[name].extend(em[name].tolist())
-            curves.append(metrics.get("learning_curve", []))
-        if not seeds:
-            continue
-        row: dict[str, Any] = {
-            "setting": setting,
-            "config": configs[setting],
-            "config_desc": describe_config(configs[setting]),
-            "algo": algo,
-            "name": display_name(algo),
-            "n_seeds": len(seeds),
-            "seeds": seeds,
-            "ci_over": "seeds" if len(seeds) > 1 else "episodes",
-        }
-        for name, *_ in METRICS:
-            sample = per_seed[name] if len(seeds) > 1 else episodes[name]
-            if name in ("train_wall_s", "train_cpu_s"):
-                sample = per_seed[name]  # one value per run: its spread over episodes would be zero
-            row[f"{name}_mean"], row[f"{name}_ci95"] = _ci(sample)
-        row["learning_curve"] = aggregate_curves(curves)
-        rows.append(row)
-
-    ref_rows: list[dict[str, Any]] = []
+        row = _algorithm_row(setting, algo, specs, results, results.get(ref_spec.key) if ref_spec else None)
+        if row is not None:
+            rows.append(row)
+    ref_rows = []
     for setting, ref_spec in references.items():
         refs = results.get(ref_spec.key)
-        if refs is None:
-            continue
-        for ref_name, key in (("random", "random_ee_mbit_per_j"), ("kmeans", "kmeans_ee_mbit_per_j"),
-                              ("optimized", "optimized_ee_mbit_per_j")):
-            mean, half = _ci(_arr(refs[key]))
-            ref_rows.append({"setting": setting, "config": ref_spec.config,
-                             "config_desc": describe_config(ref_spec.config), "reference": ref_name,
-                             "deployment_ee_mean": mean, "deployment_ee_ci95": half,
-                             "n_episodes": len(refs[key])})
-        for ref_name, prefix in HEURISTIC_REFERENCES.items():
-            dep_key, ep_key = f"{prefix}_deployment_ee_mbit_per_j", f"{prefix}_episode_ee_mbit_per_j"
-            if dep_key not in refs or ep_key not in refs:
-                continue  # a reference file from before the heuristic existed: delete it to recompute
-            mean, half = _ci(_arr(refs[dep_key]))
-            ep_mean, ep_half = _ci(_arr(refs[ep_key]))
-            ref_rows.append({"setting": setting, "config": ref_spec.config,
-                             "config_desc": describe_config(ref_spec.config), "reference": ref_name,
-                             "deployment_ee_mean": mean, "deployment_ee_ci95": half,
-                             "episode_ee_mean": ep_mean, "episode_ee_ci95": ep_half,
-                             "n_episodes": len(refs[dep_key])})
+        if refs is not None:
+            ref_rows.extend(_reference_rows(setting, ref_spec, refs))
     return rows, ref_rows
+
+
+def _algorithm_row(setting: str, algo: str, specs: Sequence[TrainSpec], results: Mapping[str, Mapping[str, Any]],
+                   refs: Mapping[str, Any] | None) -> dict[str, Any] | None:
+    """The row of one (setting, algorithm) over its finished seeds (None: none finished); the interval is over the
+    per-seed means, or over the episodes of a single seed."""
+    per_seed: dict[str, list[float]] = {name: [] for name, *_ in METRICS}
+    episodes: dict[str, list[float]] = {name: [] for name, *_ in METRICS}
+    seeds, curves = [], []
+    for spec in sorted(specs, key=lambda s: s.seed):
+        metrics = results.get(spec.key)
+        if metrics is None:
+            continue
+        seeds.append(spec.seed)
+        em = episode_metrics(metrics, refs)
+        for name in per_seed:
+            per_seed[name].append(float(np.mean(em[name])))
+            episodes[name].extend(em[name].tolist())
+        curves.append(metrics.get("learning_curve", []))
+    if not seeds:
+        return None
+    config = specs[0].config
+    row: dict[str, Any] = {
+        "setting": setting,
+        "config": config,
+        "config_desc": describe_config(config),
+        "algo": algo,
+        "name": display_name(algo),
+        "n_seeds": len(seeds),
+        "seeds": seeds,
+        "ci_over": "seeds" if len(seeds) > 1 else "episodes",
+    }
+    for name, *_ in METRICS:
+        sample = per_seed[name] if len(seeds) > 1 else episodes[name]
+        if name in ("train_wall_s", "train_cpu_s"):
+            sample = per_seed[name]  # one value per run: its spread over episodes would be zero
+        row[f"{name}_mean"], row[f"{name}_ci95"] = _ci(sample)
+    row["learning_curve"] = aggregate_curves(curves)
+    return row
+
+
+def _reference_rows(setting: str, ref_spec: ReferenceSpec, refs: Mapping[str, Any]) -> list[dict[str, Any]]:
+    """The reference rows of one setting: the three layouts, then the heuristic flights where the file has them."""
+    base = {"setting": setting, "config": ref_spec.config, "config_desc": describe_config(ref_spec.config)}
+    out = []
+    for ref_name, key in (("random", "random_ee_mbit_per_j"), ("kmeans", "kmeans_ee_mbit_per_j"),
+                          ("optimized", "optimized_ee_mbit_per_j")):
+        mean, half = _ci(_arr(refs[key]))
+        out.append({**base, "reference": ref_name, "deployment_ee_mean": mean, "deployment_ee_ci95": half,
+                    "n_episodes": len(refs[key])})
+    for ref_name, prefix in HEURISTIC_REFERENCES.items():
+        dep_key, ep_key = f"{prefix}_deployment_ee_mbit_per_j", f"{prefix}_episode_ee_mbit_per_j"
+        if dep_key not in refs or ep_key not in refs:
+            continue  # a reference file from before the heuristic existed: delete it to recompute
+        mean, half = _ci(_arr(refs[dep_key]))
+        ep_mean, ep_half = _ci(_arr(refs[ep_key]))
+        out.append({**base, "reference": ref_name, "deployment_ee_mean": mean, "deployment_ee_ci95": half,
+                    "episode_ee_mean": ep_mean, "episode_ee_ci95": ep_half, "n_episodes": len(refs[dep_key])})
+    return out
 
 
 def aggregate_curves(curves: Sequence[Sequence[Mapping[str, float]]]) -> dict[str, list[float]]:
