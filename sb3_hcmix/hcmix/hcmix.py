@@ -10,6 +10,11 @@ and save/load machinery and replaces the networks (:mod:`sb3_hcmix.hcmix.policie
   penalty on the pre-tanh actions;
 - Polyak targets for actors, critics and mixer; Gaussian exploration noise after a uniform warm-up, plus the paper's
   per-agent epsilon-random actions as an option.
+
+One job, the algorithm, in ~530 lines: the constructor's SB3 signature and docstring and the SB3 methods it overrides
+(setup, rollout action choice, the train step, save/load checks) belong together, as in SB3's own ``td3.py``; the
+networks are :mod:`sb3_hcmix.hcmix.policies`, the mixers :mod:`sb3_hcmix.mixers`, the actor export
+:mod:`sb3_hcmix.hcmix.export`.
 """
 
 from __future__ import annotations

@@ -5,6 +5,9 @@
 - :class:`FactoredCritic`: per-agent critics Q_i(o_i, a_i) for all agents in one batched module, plus the mixer
   (so the critic optimizer, the critic target and SB3's ``critic``/``critic_target`` aliases all cover the mixer).
 - :class:`HCMIXPolicy`: holds both and their targets, with the attribute names TD3/DDPG expect.
+
+One job, the networks, in ~560 lines: the three classes SB3's policy protocol needs, each with its argument checks
+(the mixers are :mod:`sb3_hcmix.mixers`).
 """
 
 from __future__ import annotations
