@@ -505,7 +505,7 @@ def _experiment_options(args: argparse.Namespace, parser: argparse.ArgumentParse
 
 def _check_ray_address(address: str, parser: argparse.ArgumentParser) -> None:
     """Fail fast (exit 2) on a Ray cluster that cannot be used, before anything is written."""
-    from experiments.ray_runner import ClusterError, check_reachable
+    from sb3_hcmix.cluster import ClusterError, check_reachable
 
     try:
         check_reachable(address)
@@ -519,7 +519,7 @@ def _check_ray_address(address: str, parser: argparse.ArgumentParser) -> None:
 
 def cmd_compare(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     from experiments.compare import run_compare
-    from experiments.ray_runner import ClusterError
+    from sb3_hcmix.cluster import ClusterError
 
     opts = _experiment_options(args, parser)
     try:
@@ -531,8 +531,8 @@ def cmd_compare(args: argparse.Namespace, parser: argparse.ArgumentParser) -> in
 
 
 def cmd_reproduce(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
-    from experiments.ray_runner import ClusterError
     from experiments.reproduce import parse_figures, run_reproduce
+    from sb3_hcmix.cluster import ClusterError
 
     opts = dataclasses.replace(_experiment_options(args, parser), obs_modes=args.obs_modes)
     try:
@@ -563,7 +563,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     from sb3_hcmix.utils import set_torch_threads
 
     set_torch_threads(None)  # one torch thread unless SB3_HCMIX_TORCH_THREADS says otherwise
-    from experiments.interrupts import sigterm_as_interrupt
+    from sb3_hcmix.interrupts import sigterm_as_interrupt
     from sb3_hcmix.utils import exit_status
 
     parser = build_parser()

@@ -16,17 +16,14 @@ from __future__ import annotations
 
 import contextlib
 import json
-import logging
 import os
 import shutil
-import socket
 import tempfile
 import uuid
 from collections.abc import Callable, Sequence
 from pathlib import Path, PurePosixPath
 from typing import Any
 
-from experiments.interrupts import as_received, keep_sigterm_handler
 from experiments.runs import (
     Job,
     TrainSpec,
@@ -39,72 +36,13 @@ from experiments.runs import (
     tmp_name,
     write_json_atomic,
 )
+from sb3_hcmix.cluster import connect
+from sb3_hcmix.interrupts import as_received
 
 #: Ray re-runs a task whose worker process or node died up to this many times (Ray's own default for tasks).
 RAY_TASK_RETRIES = 3
 #: Prefix of every task name: a running task's process is titled ``ray::sb3-hcmix <job key>`` (``ps``).
 TASK_NAME_PREFIX = "sb3-hcmix"
-#: Seconds to wait for the cluster's address to accept a connection before the command gives up.
-CONNECT_TIMEOUT_S = 5.0
-
-
-class ClusterError(RuntimeError):
-    """The Ray cluster cannot be used (not installed, not reachable, refused the connection)."""
-
-
-# ============================================================================================== address
-def parse_address(address: str) -> tuple[str, int]:
-    """``HOST:PORT`` (what ``ray start --head`` prints) as (host, port).
-
-    Raises:
-        ValueError: naming the value and the expected form.
-    """
-    host, sep, port = str(address).strip().rpartition(":")
-    if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
-        raise ValueError(f"ray address must be HOST:PORT (the address `ray start --head` prints, e.g. "
-                         f"10.0.0.1:6379), got {address!r}")
-    return host.strip("[]"), int(port)
-
-
-def check_reachable(address: str, timeout_s: float = CONNECT_TIMEOUT_S) -> None:
-    """Fail fast when nothing listens at ``address`` (``ray.init`` would wait for minutes).
-
-    Raises:
-        ValueError: a malformed address. ClusterError: nothing reachable there.
-    """
-    host, port = parse_address(address)
-    try:
-        socket.create_connection((host, port), timeout=timeout_s).close()
-    except OSError as exc:
-        raise ClusterError(f"no Ray cluster reachable at {address} ({exc}); start one with `ray start --head` "
-                           "(docs/CLUSTER.md)") from None
-
-
-def _import_ray() -> Any:
-    try:
-        import ray
-    except ModuleNotFoundError:
-        raise ClusterError("--ray-address needs Ray, which is not installed: pip install 'sb3-hcmix[cluster]'") \
-            from None
-    return ray
-
-
-def connect(address: str) -> Any:
-    """``ray.init`` on an existing cluster, quietly; returns the ``ray`` module.
-
-    Raises:
-        ClusterError: Ray missing, nothing at ``address``, or the cluster refused the connection (e.g. its token).
-    """
-    check_reachable(address)
-    ray = _import_ray()
-    with keep_sigterm_handler():  # ray.init installs a SIGTERM handler that would skip our cleanup
-        try:
-            ray.init(address=address, logging_level=logging.WARNING, log_to_driver=False)
-        except Exception as exc:  # noqa: BLE001 - ConnectionError, AuthenticationError, version mismatch ...
-            first = (str(exc).strip().splitlines() or [""])[0]
-            raise ClusterError(f"cannot connect to the Ray cluster at {address}: {type(exc).__name__}: {first}") \
-                from None
-    return ray
 
 
 # ============================================================================================== the task
@@ -236,7 +174,7 @@ def run_on_ray(jobs: Sequence[Job], root: Path, address: str, on_done: Callable[
     """Run ``jobs`` as Ray tasks on the cluster at ``address``; ``on_done(job, error or None)`` as each ends.
 
     Raises:
-        ClusterError: the cluster cannot be used (before any job ran).
+        sb3_hcmix.cluster.ClusterError: the cluster cannot be used (before any job ran).
     """
     ray = connect(address)
     try:

@@ -1,4 +1,4 @@
-"""Interrupts of the command line: SIGTERM handled like Ctrl-C, and the shell's exit status of either.
+"""Interrupts of the command lines: SIGTERM handled like Ctrl-C (below both ``sb3-hcmix`` and ``python -m tuning``).
 
 Every command (``train``, ``compare``, ``reproduce``, ``tune``) cleans up the same way on Ctrl-C and on ``kill``
 (batch schedulers send SIGTERM): no half-written run under its final name, temp directories removed, and the exit
@@ -50,17 +50,3 @@ def sigterm_as_interrupt() -> Any:
         return signal.signal(signal.SIGTERM, _raise_interrupted)
     except (ValueError, OSError):
         return None
-
-
-class keep_sigterm_handler:
-    """Restore this process's SIGTERM handler after the body (``ray.init`` installs its own, which would exit with
-    status 15 and skip the cleanup)."""
-
-    def __enter__(self) -> keep_sigterm_handler:
-        self._main = threading.current_thread() is threading.main_thread()
-        self._previous = signal.getsignal(signal.SIGTERM) if self._main else None
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        if self._main and self._previous is not None:
-            signal.signal(signal.SIGTERM, self._previous)

@@ -24,8 +24,8 @@ SWEEP = ["compare", "--algos", "vdn", "--seeds", "3", "--timesteps", "600", "--e
 TIMING_PREFIXES = ("train_wall_s", "train_cpu_s")
 
 
-def _running_tasks() -> dict[int, str]:
-    """pid -> process title of every Ray worker process running one of our tasks (``ray::sb3-hcmix <key>``)."""
+def _running_tasks(kind: str = "runs/") -> dict[int, str]:
+    """pid -> process title of every Ray worker process running one of our tasks (``ray::sb3-hcmix <kind>...``)."""
     out = {}
     for entry in Path("/proc").iterdir():
         if entry.name.isdigit():
@@ -33,7 +33,7 @@ def _running_tasks() -> dict[int, str]:
                 title = (entry / "cmdline").read_bytes().split(b"\0")[0].decode(errors="replace")
             except OSError:
                 continue
-            if title.startswith(f"ray::{TASK_NAME_PREFIX} runs/"):
+            if title.startswith(f"ray::{TASK_NAME_PREFIX} {kind}"):
                 out[int(entry.name)] = title
     return out
 
@@ -105,3 +105,42 @@ def fast_hp_file(tmp_path: Path) -> str:
     path = tmp_path / "hp.json"
     path.write_text(json.dumps({"learning_starts": 100, "batch_size": 32, "train_freq": 1}))
     return str(path)
+
+
+def test_tuning_workers_on_ray_share_one_postgresql_study(tmp_path: Path, ray_cluster, postgres_url) -> None:
+    """``tune --ray-address``: the workers are Ray tasks (not the command's process) on one PostgreSQL study, which
+    ends with exactly the target of finished trials."""
+    import uuid
+
+    import optuna
+
+    from tuning.storage import resolve_storage
+
+    address, env = ray_cluster
+    name = f"test-ray-{uuid.uuid4().hex[:10]}"
+    fast = {"learning_starts": 100, "batch_size": 64, "train_freq": 4, "gradient_steps": 1}
+    cmd = [sys.executable, "-m", "tuning", "--algo", "vdn", "--max-trials", "3", "--workers", "2", "--ray-address",
+           address, "--storage", postgres_url, "--study", name, "--timesteps", "200", "--eval-freq", "100",
+           "--n-aebs", "3", "--n-ues", "20", "--max-steps", "10", "--eval-episodes", "2", "--pruner", "none",
+           *[a for k, v in fast.items() for a in ("--set", f"{k}={json.dumps(v)}")]]
+    storage = resolve_storage(postgres_url, tmp_path / "unused.journal")
+    try:
+        proc = subprocess.Popen(cmd, cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                                env={**env, "SB3_HCMIX_TORCH_THREADS": "1"})
+        seen: set[int] = set()  # Ray worker processes running a tuning worker task
+        deadline = time.time() + 240
+        while proc.poll() is None and time.time() < deadline:
+            seen |= {pid for pid, title in _running_tasks("tune worker ").items()}
+            time.sleep(0.1)
+        _, stderr = proc.communicate(timeout=30)
+        assert proc.returncode == 0, stderr[-3000:]
+        study = optuna.load_study(study_name=name, storage=storage)
+        trials = study.get_trials()
+        assert [t.state.name for t in trials] == ["COMPLETE"] * 3
+        pids = {t.user_attrs["pid"] for t in trials}
+        assert seen and pids <= seen, (pids, seen)  # every trial ran in a Ray task, none in the command itself
+    finally:
+        try:
+            optuna.delete_study(study_name=name, storage=storage)
+        except KeyError:
+            pass

@@ -205,8 +205,10 @@ def test_trials_of_dead_local_workers_are_failed_and_retried(tmp_path):
 
 @pytest.mark.filterwarnings("ignore:Heartbeat of storage is supposed to be used with Study.optimize")
 def test_silent_workers_fail_by_optunas_rdb_heartbeat_and_are_retried(tmp_path):
+    # SQLite's clock has whole seconds: a 1 s grace period and 2.5 s of silence make "stale" certain, and a heartbeat
+    # just before the check keeps a trial alive (at most 1 s old)
     storage = resolve_storage(str(tmp_path / "s.db"), tmp_path / "unused.journal", heartbeat_interval=1,
-                              grace_period=2)
+                              grace_period=1)
     study = optuna.create_study(storage=storage, study_name="hb")
     silent = study.ask({"x": optuna.distributions.FloatDistribution(0, 1)})
     storage.record_heartbeat(silent._trial_id)  # what Optuna's heartbeat thread does while a worker lives

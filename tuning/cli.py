@@ -61,7 +61,12 @@ def _add_study_options(g: Any) -> None:
               "whichever comes first")
     _add(g, "--trials", dest="trials_deprecated", type=positive_int, default=None, metavar="N",
          help="deprecated alias of --max-trials")
-    _add(g, "--workers", type=positive_int, default=1, metavar="W", help="worker processes on this machine")
+    _add(g, "--workers", type=positive_int, default=1, metavar="W",
+         help="worker processes on this machine (with --ray-address: worker tasks on the cluster)")
+    _add(g, "--ray-address", default=None, metavar="HOST:PORT",
+         help="run the --workers as Ray tasks (one CPU each) on the Ray cluster at this address; --storage must then "
+              "be a PostgreSQL / MySQL URL every node reaches (docs/CLUSTER.md); needs pip install "
+              "'sb3-hcmix[cluster]'")
     _add(g, "--storage", default=None, metavar="URL_OR_PATH",
          help="Optuna storage: a database URL (postgresql://, mysql://, sqlite:///) shared by several machines, or "
               "a .journal/.log (journal) or .db (SQLite) file; default: <run-dir>/<study>/study.journal")
@@ -228,6 +233,7 @@ def _export_and_report(args: argparse.Namespace, study: Any) -> None:
 
 def run_tune(args: argparse.Namespace) -> int:
     """Run ``tune`` from parsed options; returns the exit status (0 ok, 2 invalid arguments, 1 failure)."""
+    from sb3_hcmix.cluster import ClusterError
     from tuning.objective import TuneSettings
     from tuning.spaces import SEARCH_SPACES
     from tuning.study import open_study, run_study
@@ -253,12 +259,13 @@ def run_tune(args: argparse.Namespace) -> int:
         if running:
             study = run_study(args.algo, config, n_trials=max_trials, n_new_trials=args.n_trials,
                               workers=args.workers, timeout=getattr(args, "timeout", None),
-                              progress=getattr(args, "progress", None), **common, **budget)
+                              progress=getattr(args, "progress", None),
+                              ray_address=getattr(args, "ray_address", None), **common, **budget)
         else:
             settings = TuneSettings(algo=args.algo, config=config, **budget)
             study = open_study(settings, create=False, **common)
         _export_and_report(args, study)
-    except (ValueError, TypeError, FileNotFoundError, FileExistsError) as exc:
+    except (ValueError, TypeError, FileNotFoundError, FileExistsError, ClusterError) as exc:
         print(f"sb3-hcmix tune: error: {exc}", file=sys.stderr)
         return 2
     except RuntimeError as exc:

@@ -491,6 +491,49 @@ class StudyProgress:
             self.bar.close()
 
 
+def _run_local_workers(worker_kwargs: dict[str, Any], workers: int, bar: StudyProgress) -> None:
+    """``workers`` spawned processes on this machine, each :func:`run_worker`; they end with this process."""
+    ctx = mp.get_context("spawn")
+    started = ctx.Value("i", 0)  # trials this command started, shared by its workers (n_new_trials)
+    procs = []
+    for index in range(workers):
+        kwargs = {**worker_kwargs, "parent_pid": os.getpid(), "worker_index": index, "started": started,
+                  "optuna_verbosity": optuna.logging.get_verbosity()}
+        proc = ctx.Process(target=_worker_entry, args=(kwargs,), daemon=False)
+        proc.start()
+        procs.append(proc)
+        time.sleep(0.2)  # stagger the first asks a little
+    try:
+        for proc in procs:
+            while proc.is_alive():
+                proc.join(timeout=2.0)
+                bar.refresh()
+    finally:
+        for proc in procs:
+            if proc.is_alive():
+                proc.terminate()
+                proc.join(timeout=10)
+    bad = [p.exitcode for p in procs if p.exitcode]
+    if bad:
+        raise RuntimeError(f"{len(bad)} of {workers} tuning workers failed (exit codes {bad}); see their logs")
+
+
+def _run_ray_workers(study: optuna.Study, worker_kwargs: dict[str, Any], workers: int, address: str,
+                     bar: StudyProgress) -> None:
+    """``workers`` Ray tasks, each :func:`run_worker`. A process-shared counter cannot cross machines, so
+    ``n_new_trials`` becomes a target: the finished and running trials now plus ``n_new_trials``."""
+    from tuning.ray_workers import run_workers_on_ray
+
+    kwargs = dict(worker_kwargs)
+    n_new = kwargs.pop("n_new_trials")
+    if n_new is not None:
+        target = len(_active_numbers(study)) + n_new
+        kwargs["n_trials"] = target if kwargs["n_trials"] is None else min(kwargs["n_trials"], target)
+    per_worker = [{**kwargs, "n_new_trials": None, "worker_index": index,
+                   "optuna_verbosity": optuna.logging.get_verbosity()} for index in range(workers)]
+    run_workers_on_ray(_worker_entry, per_worker, address, bar.refresh)
+
+
 # ============================================================================================== public API
 def run_study(
     algo: str,
@@ -520,6 +563,7 @@ def run_study(
     sampler: str = "tpe",
     n_startup_trials: int = 5,
     progress: bool | None = False,
+    ray_address: str | None = None,
 ) -> optuna.Study:
     """Tune ``algo`` on ``config``: run trials until the study has ``n_trials`` finished trials.
 
@@ -552,6 +596,9 @@ def run_study(
         torch_threads: torch threads per worker (1: ~10x faster than 2 on small machines).
         timeout: seconds; no worker starts a trial after that (running ones finish). The study stays resumable.
         progress: a bar of finished trials and the best value (``None``: only on a terminal).
+        ray_address: ``HOST:PORT`` of a Ray cluster: the ``workers`` run as Ray tasks on its nodes
+            (:mod:`tuning.ray_workers`; ``storage`` must be a PostgreSQL / MySQL URL). ``n_new_trials`` then means:
+            until the study has that many more finished trials than when the call started.
 
     Returns:
         The study (loaded in this process).
@@ -572,6 +619,12 @@ def run_study(
     check_sampler(sampler)
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise ValueError(f"workers must be an int >= 1, got {workers!r}")
+    if ray_address is not None:
+        from sb3_hcmix.cluster import check_reachable
+        from tuning.ray_workers import check_cluster_storage
+
+        check_cluster_storage(storage)
+        check_reachable(address=ray_address)  # ValueError / ClusterError before the study is touched
     for name, value in (("heartbeat_interval", heartbeat_interval), ("grace_period", grace_period)):
         if isinstance(value, bool) or not isinstance(value, (int, float)) or value <= 0:
             raise ValueError(f"{name} must be a positive number of seconds, got {value!r}")
@@ -599,36 +652,15 @@ def run_study(
         n_new_trials=n_new_trials,
     )
     bar = StudyProgress(study, n_trials, n_new_trials, progress)
-    if workers == 1:
-        try:
+    try:
+        if ray_address is not None:
+            _run_ray_workers(study, worker_kwargs, workers, ray_address, bar)
+        elif workers == 1:
             run_worker(**worker_kwargs, callbacks=[bar.callback])
-        finally:
-            bar.close()
-    else:
-        ctx = mp.get_context("spawn")
-        started = ctx.Value("i", 0)  # trials this command started, shared by its workers (n_new_trials)
-        procs = []
-        for index in range(workers):
-            kwargs = {**worker_kwargs, "parent_pid": os.getpid(), "worker_index": index, "started": started,
-                      "optuna_verbosity": optuna.logging.get_verbosity()}
-            proc = ctx.Process(target=_worker_entry, args=(kwargs,), daemon=False)
-            proc.start()
-            procs.append(proc)
-            time.sleep(0.2)  # stagger the first asks a little
-        try:
-            for proc in procs:
-                while proc.is_alive():
-                    proc.join(timeout=2.0)
-                    bar.refresh()
-        finally:
-            bar.close()
-            for proc in procs:
-                if proc.is_alive():
-                    proc.terminate()
-                    proc.join(timeout=10)
-        bad = [p.exitcode for p in procs if p.exitcode]
-        if bad:
-            raise RuntimeError(f"{len(bad)} of {workers} tuning workers failed (exit codes {bad}); see their logs")
+        else:
+            _run_local_workers(worker_kwargs, workers, bar)
+    finally:
+        bar.close()
     return optuna.load_study(study_name=study.study_name, storage=study._storage)
 
 
