@@ -91,8 +91,8 @@ def make_iddpg(
         action_noise_sigma: exploration noise std on the [-1, 1] action scale; ``None`` or 0 for none. Ignored
             when ``action_noise`` is passed explicitly.
         torch_threads: deprecated and ignored (a ``DeprecationWarning`` when given): building a model leaves
-            torch's global thread count alone; call ``torch.set_num_threads(1)`` yourself (~10x faster than 2 on
-            2-core machines for these small networks; the ``sb3-hcmix`` command line does it).
+            torch's global thread count alone; call ``torch.set_num_threads(1)`` yourself (far faster than 2 on
+            few-core machines for these small networks, docs/BENCHMARKS.md, Code choices; the ``sb3-hcmix`` command line does it).
         policy: SB3 policy (default ``"MlpPolicy"``).
         **ddpg_kwargs: further keyword arguments of :class:`stable_baselines3.DDPG`.
 

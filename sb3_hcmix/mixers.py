@@ -314,8 +314,8 @@ class HGCNMixer(Mixer):
         """
         inv_sqrt_vertex_degree, edge_scale = cls.layer(h, edge_weight, inv_edge_degree)
         y = inv_sqrt_vertex_degree * x  # (B, n)
-        # broadcast-multiply-and-sum instead of bmm: batched (1 x n) @ (n x E) products are ~5x slower on CPU,
-        # mostly in their backward
+        # broadcast-multiply-and-sum instead of bmm: batched (1 x n) @ (n x E) products are slower on CPU, mostly
+        # in their backward (docs/BENCHMARKS.md, Training)
         edge = (y.unsqueeze(-1) * h).sum(dim=1) * edge_scale  # (B, E) = B^-1 |W| H^T D^-1/2 x
         return inv_sqrt_vertex_degree * (h * edge.unsqueeze(1)).sum(dim=-1)
 

@@ -65,7 +65,7 @@ def set_torch_threads(n: int | None = 1) -> int:
     """Set torch's intra-op thread count.
 
     Small RL networks are dominated by per-op overhead; on few-core machines torch's default
-    thread pool makes every op several times slower (measured ~10x on 2 cores), so the training
+    thread pool makes every op several times slower (docs/BENCHMARKS.md, Code choices), so the training
     entry points of this package default to one thread.
 
     :param n: Threads to use. ``None``: read ``SB3_HCMIX_TORCH_THREADS`` (default 1).

@@ -362,7 +362,7 @@ class HCMIXPolicy(BasePolicy):
         share_features_extractor: bool = False,
     ) -> None:
         if optimizer_kwargs is None and optimizer_class is th.optim.Adam:
-            # the fused kernel is ~5x faster than the per-tensor loop for these many small tensors (CPU and CUDA)
+            # the fused kernel is far faster than the per-tensor loop for these many small tensors (docs/BENCHMARKS.md, Code choices)
             optimizer_kwargs = {"fused": True}
         super().__init__(
             observation_space,
@@ -489,7 +489,7 @@ class HCMIXPolicy(BasePolicy):
         """Put the online actor and critic in training (True) or evaluation (False) mode.
 
         SB3 flips the mode twice per env step (predict, then train); ``nn.Module.train`` recurses through every
-        submodule each time, which cost ~1 ms per step here, so the flags are set from a cached flat list instead
+        submodule each time (its cost: docs/BENCHMARKS.md, Code choices), so the flags are set from a cached flat list instead
         (same effect: nothing in these networks overrides ``train()``).
 
         :param mode: Training mode flag.
