@@ -24,7 +24,8 @@ from tuning.export import best_preset, export_best
 from tuning.objective import TuneSettings
 from tuning.spaces import SEARCH_SPACES, get_space
 from tuning.storage import _with_driver, redact, resolve_storage
-from tuning.study import HOST_ID, fail_stale_trials, finished_trials, is_finished, open_study, run_study
+from tuning.study import finished_trials, is_finished, open_study
+from tuning.workers import HOST_ID, fail_stale_trials, run_study
 
 REPO = Path(__file__).resolve().parents[1]
 TINY = AeBSConfig(n_aebs=3, n_ues=20, max_steps=10)

@@ -5,7 +5,7 @@ files of the plugin, ``sb3_hcmix/presets/tuned/<algo>.json``, read with ``--hype
 Python API (each module imports Optuna; this package's ``__init__`` imports nothing, so that ``tuning.cli`` can
 print an install hint when Optuna is missing)::
 
-    from tuning.study import run_study
+    from tuning.workers import run_study
     from tuning.export import export_best
     study = run_study("hcmix", n_trials=16, workers=2)           # or storage="postgresql://..."
     VDNDDPG("MlpPolicy", env, **study.best_params)             # a trial's parameters are constructor keywords

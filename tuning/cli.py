@@ -236,7 +236,8 @@ def run_tune(args: argparse.Namespace) -> int:
     from sb3_hcmix.cluster import ClusterError
     from tuning.objective import TuneSettings
     from tuning.spaces import SEARCH_SPACES
-    from tuning.study import open_study, run_study
+    from tuning.study import open_study
+    from tuning.workers import run_study
 
     if getattr(args, "list_spaces", False):
         for space in SEARCH_SPACES.values():

@@ -1,5 +1,5 @@
 """Tuning workers as Ray tasks (``tune --ray-address HOST:PORT``): ``workers`` tasks, each one worker of the study
-(:func:`tuning.study.run_worker`, one CPU, one torch thread) on whichever nodes Ray picks.
+(:func:`tuning.workers.run_worker`, one CPU, one torch thread) on whichever nodes Ray picks.
 
 The workers share the study through its storage, so it must be a database every node reaches (PostgreSQL, MySQL);
 a journal or SQLite file lives on one machine. A task whose worker process or node dies is run again by Ray

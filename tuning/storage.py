@@ -42,7 +42,7 @@ def resolve_storage(
     killed (or whose machine was lost) is marked FAIL by the next worker and queued again (:func:`retry_stale_trial`)
     instead of staying RUNNING forever. Optuna's journal storage has no trial heartbeat (its file backend's
     ``grace_period`` is about stale *lock files*, which it handles itself); on a journal, dead workers of the same
-    machine are recognised by their pid (:func:`tuning.study.fail_stale_trials`).
+    machine are recognised by their pid (:func:`tuning.workers.fail_stale_trials`).
 
     Raises:
         ValueError: for an unsupported URL scheme, a missing database driver, an unreachable database, an empty
@@ -211,7 +211,7 @@ def retry_stale_trial(study: optuna.Study, trial: optuna.trial.FrozenTrial) -> N
 
     Optuna's ``RetryHeartbeatStaleTrialCallback`` (``RetryFailedTrialCallback`` before Optuna 4.9), without the
     dead worker's attributes; an RDB storage calls it for every trial its heartbeat declares stale, and
-    :func:`tuning.study.fail_stale_trials` for trials of dead worker processes of this machine.
+    :func:`tuning.workers.fail_stale_trials` for trials of dead worker processes of this machine.
     """
     import copy
 
