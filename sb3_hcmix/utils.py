@@ -109,7 +109,7 @@ def pid_alive(pid: int) -> bool:
     """Whether process ``pid`` of this machine exists and is not a zombie (signal 0 sends nothing).
 
     The one liveness check of the project: temp directories of dead processes (``experiments``) and trials of dead
-    tuning workers on a journal storage (``tuning.study``) are recognised by it.
+    tuning workers on a journal storage (``tuning.workers``) are recognised by it.
     """
     if isinstance(pid, bool) or not isinstance(pid, int) or pid <= 0:
         return False
