@@ -21,6 +21,7 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import os
 import platform
 import statistics
 import time
@@ -35,17 +36,20 @@ from sb3_hcmix.aebs_vec_env import AeBSVecEnv
 from sb3_hcmix.algorithms import build_model, merge_hyperparams, resolve_preset
 
 
-def _median_rate(fn, n_steps: int, per_call: int, repeats: int) -> float:
-    rates = []
+def _median_rate(fn, n_steps: int, per_call: int, repeats: int) -> tuple[float, float]:
+    """(median steps per wall second, median steps per CPU second): on a shared machine the second is what an idle
+    core would give."""
+    wall, cpu = [], []
     for _ in range(repeats):
-        start = time.perf_counter()
+        start, start_cpu = time.perf_counter(), time.process_time()
         for _ in range(n_steps):
             fn()
-        rates.append(n_steps * per_call / (time.perf_counter() - start))
-    return statistics.median(rates)
+        wall.append(n_steps * per_call / (time.perf_counter() - start))
+        cpu.append(n_steps * per_call / max(time.process_time() - start_cpu, 1e-9))
+    return statistics.median(wall), statistics.median(cpu)
 
 
-def bench_simulation(config: AeBSConfig, n: int, steps: int, repeats: int) -> float:
+def bench_simulation(config: AeBSConfig, n: int, steps: int, repeats: int) -> tuple[float, float]:
     sim = BatchedAeBSSimulator(config, n)
     rngs = [np.random.default_rng(c) for c in range(n)]
     sim.reset(np.arange(n), rngs)
@@ -62,7 +66,7 @@ def bench_simulation(config: AeBSConfig, n: int, steps: int, repeats: int) -> fl
     return _median_rate(step, steps, n, repeats)
 
 
-def bench_vec(venv, n: int, config: AeBSConfig, steps: int, repeats: int) -> float:
+def bench_vec(venv, n: int, config: AeBSConfig, steps: int, repeats: int) -> tuple[float, float]:
     venv.seed(0)
     venv.reset()
     actions = np.random.default_rng(0).uniform(-1.0, 1.0, size=(64, n, 2 * config.n_aebs)).astype(np.float32)
@@ -76,18 +80,19 @@ def bench_vec(venv, n: int, config: AeBSConfig, steps: int, repeats: int) -> flo
 
 
 def bench_training(algo: str, config: AeBSConfig, n: int, vector_steps: int, gradient_steps: int,
-                   learning_starts: int) -> tuple[float, float]:
-    """(env steps/s, gradient steps/s) of training after the warm-up."""
+                   learning_starts: int) -> tuple[float, float, float]:
+    """(env steps/s, gradient steps/s, gradient steps per CPU second) of training after the warm-up."""
     hp = merge_hyperparams(resolve_preset(algo), {"learning_starts": learning_starts, "train_freq": 1,
                                                    "gradient_steps": gradient_steps})
     model = build_model(algo, config, hp, seed=0, n_envs=n, device="cpu")
     warm = max(learning_starts + n, 2 * n)
     model.learn(warm)
     updates0, steps0 = model._n_updates, model.num_timesteps
-    start = time.perf_counter()
+    start, start_cpu = time.perf_counter(), time.process_time()
     model.learn(vector_steps * n, reset_num_timesteps=False)
-    elapsed = time.perf_counter() - start
-    return (model.num_timesteps - steps0) / elapsed, (model._n_updates - updates0) / elapsed
+    elapsed, cpu = time.perf_counter() - start, time.process_time() - start_cpu
+    updates = model._n_updates - updates0
+    return (model.num_timesteps - steps0) / elapsed, updates / elapsed, updates / cpu
 
 
 def main() -> None:
@@ -104,6 +109,8 @@ def main() -> None:
     config = AeBSConfig()
     print(f"# {platform.processor() or platform.machine()}, numpy {np.__version__}, torch {th.__version__}, "
           f"M={config.n_aebs}, {config.n_ues} UEs, obs_mode={config.obs_mode}")
+    print(f"# load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores; env steps per wall second (per CPU "
+          "second in brackets)")
     print("\n| n_envs | simulation alone (env steps/s) | AeBSVecEnv (env steps/s) | DummyVecEnv (env steps/s) |")
     print("|---|---|---|---|")
     for n in args.n_envs:
@@ -112,16 +119,18 @@ def main() -> None:
         dummy_steps = max(10, args.steps // max(1, n // 4))  # the slow baseline: fewer steps at large n
         dummy = bench_vec(DummyVecEnv([lambda: MultiAeBSJointEnv(config) for _ in range(n)]), n, config,
                           dummy_steps, args.repeats)
-        print(f"| {n} | {sim:,.0f} | {batched:,.0f} | {dummy:,.0f} |", flush=True)
+        cells = " | ".join(f"{wall:,.0f} ({cpu:,.0f})" for wall, cpu in (sim, batched, dummy))
+        print(f"| {n} | {cells} |", flush=True)
     if args.train_steps > 0:
         print(f"\n{args.algo}, train_freq 1, gradient_steps {args.gradient_steps} per vector step, batch 256, "
               f"[64, 64] (the default preset otherwise), after {args.learning_starts} warm-up steps:")
-        print("\n| n_envs | env steps/s | gradient steps/s | env steps per gradient step |")
-        print("|---|---|---|---|")
+        print("\n| n_envs | env steps/s | gradient steps/s | gradient steps per CPU second | env steps per gradient step |")
+        print("|---|---|---|---|---|")
         for n in args.n_envs:
-            env_rate, grad_rate = bench_training(args.algo, config, n, args.train_steps, args.gradient_steps,
-                                                 args.learning_starts)
-            print(f"| {n} | {env_rate:,.0f} | {grad_rate:,.0f} | {env_rate / grad_rate:.0f} |", flush=True)
+            env_rate, grad_rate, grad_cpu = bench_training(args.algo, config, n, args.train_steps, args.gradient_steps,
+                                                           args.learning_starts)
+            print(f"| {n} | {env_rate:,.0f} | {grad_rate:,.0f} | {grad_cpu:,.0f} | {env_rate / grad_rate:.0f} |",
+                  flush=True)
 
 
 if __name__ == "__main__":
