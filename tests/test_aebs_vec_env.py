@@ -118,3 +118,24 @@ def test_bad_input_is_refused_clearly() -> None:
         venv.get_attr("aebs_xy", 2)
     assert venv.get_attr("joint_layout", [0, 1]) == [MultiAeBSJointEnv(cfg).joint_layout] * 2
     assert venv.env_is_wrapped(object) == [False, False]
+
+
+def test_training_on_it_is_training_on_the_joint_envs() -> None:
+    """build_model's env: the same model, bit for bit, as SB3's make_vec_env of MultiAeBSJointEnv (n = 1 and 2)."""
+    import torch as th
+    from stable_baselines3.common.env_util import make_vec_env
+
+    from sb3_hcmix import HCMIXDDPG
+    from sb3_hcmix.aebs_vec_env import make_aebs_vec_env
+
+    cfg = AeBSConfig(n_aebs=3, n_ues=20, max_steps=8)
+    for n in (1, 2):
+        params = []
+        for venv in (make_vec_env(MultiAeBSJointEnv, n_envs=n, seed=3, env_kwargs={"config": cfg}),
+                     make_aebs_vec_env(cfg, n, seed=3)):
+            model = HCMIXDDPG("MlpPolicy", venv, learning_starts=30, batch_size=16, seed=3, device="cpu",
+                              policy_kwargs={"net_arch": [16]})
+            model.learn(80)
+            assert model._n_updates > 0
+            params.append(th.cat([p.detach().flatten() for p in model.policy.parameters()]))
+        assert th.equal(params[0], params[1])
