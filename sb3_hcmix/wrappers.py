@@ -45,6 +45,51 @@ REWARD_MODES: tuple[str, ...] = ("mean", "sum")
 STATE_MODES: tuple[str, ...] = ("env", "concat")
 
 
+def _checked_agents(parallel_env: Any) -> list[Any]:
+    """The agents of a PettingZoo ParallelEnv (TypeError for an AEC env or another object, naming the fix)."""
+    if hasattr(parallel_env, "agent_selection"):
+        raise TypeError(
+            f"ParallelJointEnv needs a PettingZoo ParallelEnv, got the AEC env {type(parallel_env).__name__}: "
+            "convert it with pettingzoo.utils.conversions.aec_to_parallel"
+        )
+    missing = [name for name in ("possible_agents", "reset", "step", "observation_space", "action_space")
+               if not hasattr(parallel_env, name)]
+    if missing or not callable(getattr(parallel_env, "action_space", None)):
+        raise TypeError(
+            f"parallel_env must be a PettingZoo ParallelEnv (possible_agents, reset, step, observation_space(agent),"
+            f" action_space(agent)), got {type(parallel_env).__name__}"
+            + (f" without {missing}" if missing else "")
+        )
+    agents = list(parallel_env.possible_agents)
+    if not agents:
+        raise ValueError(f"parallel_env has no agents (possible_agents={parallel_env.possible_agents!r})")
+    return agents
+
+
+def _agent_boxes(parallel_env: Any, agents: list[Any]) -> tuple[list[spaces.Box], list[spaces.Box]]:
+    """The agents' observation and action Boxes, each list of one shape (homogeneous agents)."""
+    obs_spaces = [_agent_box(parallel_env.observation_space(a), a, "observation") for a in agents]
+    act_spaces = [_agent_box(parallel_env.action_space(a), a, "action") for a in agents]
+    for what, boxes in (("observation", obs_spaces), ("action", act_spaces)):
+        shapes = {a: b.shape for a, b in zip(agents, boxes)}
+        if len(set(shapes.values())) > 1:
+            raise ValueError(
+                f"ParallelJointEnv needs agents with {what} spaces of one shape (heterogeneous agents are not "
+                f"supported), got {shapes}"
+            )
+    return obs_spaces, act_spaces
+
+
+def _state_bounds(state_space: Any, obs_low: list[np.ndarray], obs_high: list[np.ndarray]) -> tuple[list, list]:
+    """Bounds of the global state: the env's Box ``state_space``, or (None) the concatenated observations'."""
+    if state_space is None:
+        return obs_low, obs_high
+    if not isinstance(state_space, spaces.Box):
+        raise TypeError(f"ParallelJointEnv needs a Box state_space for state='env', got {state_space} "
+                        "(pass state='concat' to use the concatenated observations)")
+    return [state_space.low.reshape(-1)], [state_space.high.reshape(-1)]
+
+
 def _agent_box(space: Any, agent: Any, what: str) -> spaces.Box:
     """The agent's Box space, or a clear TypeError."""
     if isinstance(space, spaces.Box):
@@ -93,34 +138,11 @@ class ParallelJointEnv(gym.Env):
             raise ValueError(f"reward must be one of {list(REWARD_MODES)}, got {reward!r}")
         if not isinstance(state, str) or state not in STATE_MODES:
             raise ValueError(f"state must be one of {list(STATE_MODES)}, got {state!r}")
-        if hasattr(parallel_env, "agent_selection"):
-            raise TypeError(
-                f"ParallelJointEnv needs a PettingZoo ParallelEnv, got the AEC env {type(parallel_env).__name__}: "
-                "convert it with pettingzoo.utils.conversions.aec_to_parallel"
-            )
-        missing = [name for name in ("possible_agents", "reset", "step", "observation_space", "action_space")
-                   if not hasattr(parallel_env, name)]
-        if missing or not callable(getattr(parallel_env, "action_space", None)):
-            raise TypeError(
-                f"parallel_env must be a PettingZoo ParallelEnv (possible_agents, reset, step, observation_space(agent),"
-                f" action_space(agent)), got {type(parallel_env).__name__}"
-                + (f" without {missing}" if missing else "")
-            )
-        agents = list(parallel_env.possible_agents)
-        if not agents:
-            raise ValueError(f"parallel_env has no agents (possible_agents={parallel_env.possible_agents!r})")
+        agents = _checked_agents(parallel_env)
         self.parallel_env = parallel_env
         self.reward_mode = reward
         self.possible_agents = agents
-        obs_spaces = [_agent_box(parallel_env.observation_space(a), a, "observation") for a in agents]
-        act_spaces = [_agent_box(parallel_env.action_space(a), a, "action") for a in agents]
-        for what, boxes in (("observation", obs_spaces), ("action", act_spaces)):
-            shapes = {a: b.shape for a, b in zip(agents, boxes)}
-            if len(set(shapes.values())) > 1:
-                raise ValueError(
-                    f"ParallelJointEnv needs agents with {what} spaces of one shape (heterogeneous agents are not "
-                    f"supported), got {shapes}"
-                )
+        obs_spaces, act_spaces = _agent_boxes(parallel_env, agents)
         low = np.stack([b.low.reshape(-1) for b in act_spaces]).astype(np.float64)
         high = np.stack([b.high.reshape(-1) for b in act_spaces]).astype(np.float64)
         if not (np.isfinite(low).all() and np.isfinite(high).all()):
@@ -138,16 +160,8 @@ class ParallelJointEnv(gym.Env):
         self.state_mode = "env" if state_space is not None else "concat"
         obs_low = [b.low.reshape(-1) for b in obs_spaces]
         obs_high = [b.high.reshape(-1) for b in obs_spaces]
-        if state_space is not None:
-            if not isinstance(state_space, spaces.Box):
-                raise TypeError(f"ParallelJointEnv needs a Box state_space for state='env', got {state_space} "
-                                "(pass state='concat' to use the concatenated observations)")
-            state_dim = int(np.prod(state_space.shape))
-            state_low, state_high = [state_space.low.reshape(-1)], [state_space.high.reshape(-1)]
-        else:
-            state_dim = n * obs_dim
-            state_low, state_high = obs_low, obs_high
-        self._state_dim = state_dim
+        state_low, state_high = _state_bounds(state_space, obs_low, obs_high)
+        state_dim = self._state_dim = int(sum(x.size for x in state_low))
         self.joint_layout = JointLayout(n_agents=n, agent_obs_dim=obs_dim, agent_action_dim=act_dim, state_dim=state_dim)
         self.observation_space = spaces.Box(
             np.concatenate([*obs_low, *state_low]).astype(np.float32),
