@@ -567,6 +567,9 @@ def test_a_study_of_an_earlier_version_resumes_and_exports(tmp_path):
     doc = best_preset(resumed)
     assert doc["trial"] == 1 and doc["hyperparams"]["action_noise_sigma"] == 0.2
     assert doc["hyperparams"]["policy_kwargs"] == {"net_arch": [64, 64]} and "noise_std" not in doc["hyperparams"]
+    from tuning.study import study_summary
+
+    assert study_summary(resumed)["best_hyperparams"] == doc["hyperparams"]  # what tune --report prints
     build_model("vdn", TINY, doc["hyperparams"], seed=0)
 
 

@@ -41,6 +41,7 @@ import optuna
 from optuna.trial import FrozenTrial, TrialState
 
 from env import AeBSConfig
+from sb3_hcmix.presets import normalize_preset
 from sb3_hcmix.serialization import DEFAULT_SEPARATORS, content_hash
 from tuning.objective import TuneSettings
 from tuning.storage import describe_storage, resolve_storage
@@ -303,6 +304,8 @@ def study_summary(study: optuna.Study) -> dict[str, Any]:
     out: dict[str, Any] = {"study": study.study_name, "states": counts, "finished": sum(map(is_finished, trials))}
     with contextlib.suppress(ValueError):
         best = study.best_trial
+        hyperparams = best.user_attrs.get("hyperparams")
+        # a trial of an earlier version spelled its set differently (net_arch, noise_std): as constructor keywords
         out.update(best_trial=best.number, best_value=best.value, best_params=best.params,
-                   best_hyperparams=best.user_attrs.get("hyperparams"))
+                   best_hyperparams=normalize_preset(hyperparams) if isinstance(hyperparams, dict) else hyperparams)
     return out
