@@ -99,3 +99,25 @@ def test_earlier_spellings_are_read_and_two_spellings_of_one_key_are_refused() -
         normalize_preset({"noise_std": 0.2, "action_noise_sigma": 0.1})
     with pytest.raises(ValueError, match="net_arch"):
         normalize_preset({"net_arch": [8], "policy_kwargs": {"net_arch": [16]}})
+
+
+def test_a_model_saved_by_the_earlier_build_model_loads(tmp_path) -> None:
+    """build_model used to build QMIX/VDN-DDPG as HCMIXDDPG(mixer=...); it now builds QMIXDDPG / VDNDDPG. Files of
+    either kind load with load_model and predict the same actions."""
+    import numpy as np
+    from stable_baselines3.common.env_util import make_vec_env
+
+    from env import MultiAeBSJointEnv
+    from sb3_hcmix.algorithms import load_model
+
+    env = make_vec_env(MultiAeBSJointEnv, n_envs=1, seed=0, env_kwargs={"config": TINY})
+    old = HCMIXDDPG("MlpPolicy", env, mixer="qmix", learning_starts=5, batch_size=8, seed=0, device="cpu")
+    old.learn(20)
+    old.save(tmp_path / "old")
+    new = build_model("qmix", TINY, {"learning_starts": 5, "batch_size": 8}, seed=0, device="cpu")
+    new.save(tmp_path / "new")
+    obs = np.random.default_rng(0).uniform(-1, 1, (4, *env.observation_space.shape)).astype(np.float32)
+    for name, model in (("old", old), ("new", new)):
+        loaded = load_model("qmix", str(tmp_path / name), device="cpu")
+        assert loaded.policy_kwargs["mixer"] == "qmix"
+        assert np.array_equal(loaded.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0])
