@@ -97,10 +97,13 @@ def parse_params(args: argparse.Namespace, parser: argparse.ArgumentParser) -> d
 
 
 def resolve_and_check_hyperparams(algo: str, config: AeBSConfig, source: str, params: dict[str, Any],
-                                  parser: argparse.ArgumentParser, timesteps: int | None = None) -> dict[str, Any]:
+                                  parser: argparse.ArgumentParser, timesteps: int | None = None,
+                                  config_note: bool = True) -> dict[str, Any]:
     """``--hyperparams`` with ``--params`` on top, built once (a bad set is one argparse error naming its option);
-    prints a warning to stderr when ``timesteps`` leave no gradient step."""
+    prints a warning to stderr when ``timesteps`` leave no gradient step and, with ``config_note``, when a tuned
+    preset was tuned on another configuration than ``config``."""
     from sb3_hcmix.algorithms import check_hyperparams, merge_hyperparams, no_learning_warning, resolve_preset
+    from sb3_hcmix.presets import tuned_config_note
 
     try:
         base = resolve_preset(algo, source)
@@ -112,6 +115,9 @@ def resolve_and_check_hyperparams(algo: str, config: AeBSConfig, source: str, pa
     except (ValueError, TypeError) as exc:
         blame = "--params" if any(f"hyperparameter {k}=" in str(exc) for k in params) else "--hyperparams"
         parser.error(f"argument {blame} ({algo}): {exc}")
+    note = tuned_config_note(source, algo, dataclasses.asdict(config)) if config_note else None
+    if note:
+        print(f"{PROG}: warning: {note}", file=sys.stderr)
     if timesteps is not None:
         note = no_learning_warning(algo, timesteps, hp)
         if note:
@@ -492,8 +498,9 @@ def _experiment_options(args: argparse.Namespace, parser: argparse.ArgumentParse
         used = algos or (budget.compare_algos if args.command == "compare" else PAPER_ALGOS)
         config = AeBSConfig.from_dict({**budget.config, **overrides})
         for algo in used:  # one model built per algorithm: a bad set fails here, not in every run of the sweep
+            # reproduce runs each figure on its own configurations, not on this base one
             resolve_and_check_hyperparams(algo, config, args.hyperparams or "default", params, parser,
-                                          timesteps=args.timesteps)
+                                          timesteps=args.timesteps, config_note=args.command != "reproduce")
     if args.ray_address is not None:
         _check_ray_address(args.ray_address, parser)
     return ExperimentOptions(budget=budget.name, algos=algos, seeds=args.seeds, timesteps=args.timesteps,

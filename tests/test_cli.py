@@ -462,6 +462,16 @@ def test_train_below_learning_starts_warns_with_both_numbers(tmp_path: Path,
     assert "timesteps 30 <= learning_starts 1000" in err and "no gradient step" in err
 
 
+
+def test_train_with_a_preset_tuned_on_another_configuration_warns(tmp_path: Path,
+                                                                  capsys: pytest.CaptureFixture[str]) -> None:
+    """The shipped tuned presets were tuned in the paper mode: using one in the local mode says so (and still runs)."""
+    run = tmp_path / "run"
+    assert main(["train", "--algo", "hcmix", "--hyperparams", "tuned", "--timesteps", "30", "--out", str(run),
+                 "--eval-episodes", "1", "--no-progress", *TINY]) == 0
+    err = capsys.readouterr().err
+    assert "was tuned on another configuration" in err and "obs_mode='paper' (this run: 'local')" in err
+
 def test_train_checkpoints_tensorboard_device_verbose(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     """--checkpoint-every saves models and replay buffers inside the run; --tensorboard-log writes event files."""
     run, logs = tmp_path / "run", tmp_path / "tb"

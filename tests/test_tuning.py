@@ -355,6 +355,25 @@ def test_missing_tuned_preset_lists_the_available_ones(monkeypatch, tmp_path):
         preset_files.load_preset_file(tmp_path / "missing.json")
 
 
+
+def test_tuned_config_note_names_the_fields_the_preset_was_not_tuned_on(tmp_path):
+    import dataclasses
+
+    local, paper = dataclasses.asdict(AeBSConfig()), dataclasses.asdict(AeBSConfig(obs_mode="paper"))
+    # the shipped presets were tuned in the paper mode: the local mode (the default) is named, the paper mode is not
+    note = preset_files.tuned_config_note("tuned", "hcmix", local)
+    assert note is not None and "obs_mode='paper' (this run: 'local')" in note
+    assert preset_files.tuned_config_note("tuned", "hcmix", paper) is None
+    assert preset_files.tuned_config_note("default", "hcmix", local) is None  # built in: no configuration recorded
+    assert preset_files.tuned_config_note("tuned", "sac", local) is None  # no shipped file: resolve_preset says so
+    doc = tmp_path / "mine.json"
+    doc.write_text(json.dumps({"algo": "vdn", "config": {**paper, "n_aebs": 4, "n_ues": 30}, "hyperparams": {}}))
+    note = preset_files.tuned_config_note(str(doc), "vdn", local)
+    assert "n_aebs=4 (this run: 10)" in note and "n_ues=30 (this run: 100)" in note and "obs_mode" in note
+    bare = tmp_path / "bare.json"
+    bare.write_text(json.dumps({"learning_rate": 1e-3}))  # a bare preset records no configuration
+    assert preset_files.tuned_config_note(str(bare), "vdn", local) is None
+
 def test_iddpg_trial_gets_the_experiments_env_step_budget():
     """IDDPG counts agent slots: a trial converts budget, learning_starts and buffer_size like the experiments do."""
     from tuning.objective import train_and_evaluate

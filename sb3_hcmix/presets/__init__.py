@@ -234,6 +234,40 @@ def load_tuned_preset(algo: str) -> dict[str, Any]:
     return load_preset_file(path, algo=algo)
 
 
+
+def tuned_config_note(source: str, algo: str, config: Mapping[str, Any]) -> str | None:
+    """A warning when a tuned preset is used on a configuration other than the one it was tuned on, else ``None``.
+
+    A preset file records the configuration of its study (``"config"``); hyperparameters tuned with the paper's
+    observation (``obs_mode="paper"``, positions only) are not known to suit the local observation, and the shipped
+    tuned presets were tuned that way (docs/RESULTS.md). Only the fields the file records and ``config`` holds are
+    compared (``config`` as a mapping, e.g. ``dataclasses.asdict(AeBSConfig(...))``: the plugin core never imports
+    the environment package).
+
+    Args:
+        source: the preset source as the command line names it (``"tuned"``, a file path, or a built-in name: built-in
+            presets record no configuration, so they give ``None``).
+        algo: the algorithm whose tuned preset ``"tuned"`` means.
+        config: the run's environment configuration, field -> value.
+    """
+    if source == "tuned":
+        path = tuned_preset_path(algo)
+    elif source in PRESETS or not Path(source).is_file():
+        return None
+    else:
+        path = Path(source)
+    if not path.is_file():
+        return None
+    recorded = read_preset_file(path).get("config")
+    if not isinstance(recorded, Mapping):
+        return None
+    first = sorted(recorded, key=lambda k: (k != "obs_mode", k))  # the observation matters most: named first
+    differ = [f"{k}={recorded[k]!r} (this run: {config[k]!r})" for k in first if k in config and recorded[k] != config[k]]
+    if not differ:
+        return None
+    shown = ", ".join(differ[:4]) + (f" and {len(differ) - 4} more" if len(differ) > 4 else "")
+    return f"the {algo} preset {str(path)!r} was tuned on another configuration: {shown}"
+
 __all__ = [
     "PRESETS",
     "TUNED_DIR",
@@ -244,5 +278,6 @@ __all__ = [
     "load_tuned_preset",
     "normalize_preset",
     "read_preset_file",
+    "tuned_config_note",
     "tuned_preset_path",
 ]
