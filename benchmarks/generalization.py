@@ -154,9 +154,12 @@ def main() -> None:
             t0 = time.perf_counter()
             refs.optimize_layout(ue, tx, held, 0, budget=8)
             opt_s.append(time.perf_counter() - t0)
-    print(f"\nwall time to deploy on one layout: policy inference over a {config.max_steps}-step episode "
-          f"{np.mean(inference) * 1e3:.1f} ms (mean); k-means layout {np.mean(kmeans_s) * 1e3:.0f} ms; optimized "
-          f"layout (budget 8) {np.mean(opt_s):.1f} s ({len(opt_s)} layouts)")
+    line = (f"\nwall time to deploy on one layout: policy inference over a {config.max_steps}-step episode "
+            f"{np.mean(inference) * 1e3:.1f} ms (mean)")
+    if opt_s:  # --optimizer-episodes 0: not measured
+        line += (f"; k-means layout {np.mean(kmeans_s) * 1e3:.0f} ms; optimized layout (budget 8) "
+                 f"{np.mean(opt_s):.1f} s ({len(opt_s)} layouts)")
+    print(line)
     if args.json:
         with open(args.json, "w") as fh:
             json.dump({"args": vars(args), "per_seed": per_seed, "inference_s": inference, "kmeans_s": kmeans_s,
