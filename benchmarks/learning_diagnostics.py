@@ -33,6 +33,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 
 from env import AeBSConfig, MultiAeBSJointEnv
 from sb3_hcmix import HCMIXDDPG
+from sb3_hcmix.aebs_vec_env import make_aebs_vec_env
 from sb3_hcmix.algorithms import MIXER_OF
 from sb3_hcmix.evaluation import (
     evaluate_deployment_policy,
@@ -115,11 +116,15 @@ class _Diagnostics(BaseCallback):
     def __init__(self, every: int, config: AeBSConfig, refs: Any, n_eval: int, record: dict, sink: list) -> None:
         super().__init__()
         self.every, self.config, self.refs, self.n_eval, self.record, self.sink = every, config, refs, n_eval, record, sink
+        self.next_at = every
         self.t0 = time.perf_counter()
 
     def _on_step(self) -> bool:
-        if self.num_timesteps % self.every == 0 and self.num_timesteps > self.model.learning_starts:
-            self.sink.append(checkpoint(self.model, self.config, self.refs, self.n_eval, self.record, self.t0))
+        # with n copies num_timesteps grows by n per call: checkpoint at the first call at or past each multiple
+        if self.num_timesteps >= self.next_at:
+            self.next_at += self.every * (1 + (self.num_timesteps - self.next_at) // self.every)
+            if self.num_timesteps > self.model.learning_starts:
+                self.sink.append(checkpoint(self.model, self.config, self.refs, self.n_eval, self.record, self.t0))
         return True
 
 
@@ -140,13 +145,14 @@ def run_one(job: dict) -> list[dict]:
     config = AeBSConfig(**job["env_set"])
     hyper = dict(job["set"])
     policy_kwargs = {k.split(".", 1)[1]: hyper.pop(k) for k in list(hyper) if k.startswith("policy_kwargs.")}
-    env = MultiAeBSJointEnv(config)
+    n_envs = job.get("n_envs", 1)
+    env = MultiAeBSJointEnv(config) if n_envs == 1 else make_aebs_vec_env(config, n_envs=n_envs, seed=job["seed"])
     model = HCMIXDDPG("MlpPolicy", env, mixer=MIXER_OF[job["algo"]], seed=job["seed"], policy_kwargs=policy_kwargs,
                       **hyper)
     refs = reference_scores(config, seed=EVAL_SEED, n_episodes=job["n_eval"], optimizer_budget=None)
     rows: list[dict] = []
     record = {"label": job["label"], "algo": job["algo"], "seed": job["seed"], "set": job["set"],
-              "env_set": job["env_set"]}
+              "env_set": job["env_set"], "n_envs": n_envs}
     model.learn(job["timesteps"], callback=_Diagnostics(job["every"], config, refs, job["n_eval"], record, rows))
     return rows
 
@@ -286,6 +292,8 @@ def main() -> None:
     parser.add_argument("--env-set", nargs="*", default=["obs_mode=local"], metavar="KEY=VALUE",
                         help="AeBSConfig fields (default: obs_mode=local)")
     parser.add_argument("--label", default=None, help="name of this setting in the summary (default: from the options)")
+    parser.add_argument("--n-envs", type=int, default=1,
+                        help="environment copies in one batched AeBSVecEnv (env steps count all copies)")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--out", type=Path, help="JSON-lines file to append the checkpoints to")
     parser.add_argument("--summarize", type=Path, nargs="*", help="print the summary table of these files and exit")
@@ -307,8 +315,12 @@ def main() -> None:
         return
     hyper, env_set = parse_assignments(args.set), parse_assignments(args.env_set)
     label = args.label or " ".join([args.algo, *args.set, *args.env_set])
+    if args.n_envs < 1:
+        parser.error(f"--n-envs must be a positive integer, got {args.n_envs}")
+    if args.n_envs > 1:
+        label = args.label or f"{label} n_envs={args.n_envs}"
     jobs = [dict(algo=args.algo, seed=s, timesteps=args.timesteps, every=args.eval_every, n_eval=args.eval_episodes,
-                 set=hyper, env_set=env_set, label=label) for s in args.seeds]
+                 set=hyper, env_set=env_set, label=label, n_envs=args.n_envs) for s in args.seeds]
     out = args.out
     if out is not None:
         out.parent.mkdir(parents=True, exist_ok=True)
