@@ -98,8 +98,8 @@ def critic_diagnostics(model: HCMIXDDPG, batch_size: int = 256) -> dict[str, flo
         "q_tot_mean": float(q_tot.detach().mean()),
         "target_mean": float(target.mean()),
         "td_loss": float(loss.detach()),
-        "agent_q_mean": float(agent_qs.mean()),
-        "agent_q_std": float(agent_qs.std()),
+        "agent_q_mean": float(agent_qs.detach().mean()),
+        "agent_q_std": float(agent_qs.detach().std()),
         "slope_mean": float(slopes.mean()),
         "slope_min": float(slopes.min()),
         "slope_max": float(slopes.max()),
@@ -117,14 +117,21 @@ class _Diagnostics(BaseCallback):
         super().__init__()
         self.every, self.config, self.refs, self.n_eval, self.record, self.sink = every, config, refs, n_eval, record, sink
         self.next_at = every
-        self.t0 = time.perf_counter()
+        self.t0, self.cpu0 = time.perf_counter(), time.process_time()
+        self.checkpoint_wall_s = self.checkpoint_cpu_s = 0.0  # spent in earlier checkpoints: not training
 
     def _on_step(self) -> bool:
         # with n copies num_timesteps grows by n per call: checkpoint at the first call at or past each multiple
         if self.num_timesteps >= self.next_at:
             self.next_at += self.every * (1 + (self.num_timesteps - self.next_at) // self.every)
             if self.num_timesteps > self.model.learning_starts:
-                self.sink.append(checkpoint(self.model, self.config, self.refs, self.n_eval, self.record, self.t0))
+                w0, c0 = time.perf_counter(), time.process_time()
+                timing = {"train_wall_s": w0 - self.t0 - self.checkpoint_wall_s,
+                          "train_cpu_s": c0 - self.cpu0 - self.checkpoint_cpu_s}
+                self.sink.append(checkpoint(self.model, self.config, self.refs, self.n_eval, {**self.record, **timing},
+                                            self.t0))
+                self.checkpoint_wall_s += time.perf_counter() - w0
+                self.checkpoint_cpu_s += time.process_time() - c0
         return True
 
 
@@ -165,16 +172,19 @@ def _ci(values: list[float], pattern: str = "{:.2f}") -> str:
     return f"{pattern.format(s.mean)} ± {pattern.format(half)}"
 
 
-def time_to_quality(group: list[dict], threshold: float) -> tuple[list[float], list[float], int]:
-    """Env steps and wall seconds at which each seed's normalized score first reached ``threshold``."""
-    steps, walls, seeds = [], [], sorted({r["seed"] for r in group})
+def time_to_quality(group: list[dict], threshold: float) -> tuple[list[float], list[float], list[float], int]:
+    """Env steps, wall seconds and training CPU seconds (checkpoints excluded; rows of earlier versions have none) at
+    which each seed's normalized score first reached ``threshold``, and the number of seeds."""
+    steps, walls, cpus, seeds = [], [], [], sorted({r["seed"] for r in group})
     for seed in seeds:
         hit = [r for r in sorted(group, key=lambda r: r["step"]) if r["seed"] == seed and
                r["normalized_score"] >= threshold]
         if hit:
             steps.append(float(hit[0]["step"]))
             walls.append(float(hit[0]["wall_s"]))
-    return steps, walls, len(seeds)
+            if "train_cpu_s" in hit[0]:
+                cpus.append(float(hit[0]["train_cpu_s"]))
+    return steps, walls, cpus, len(seeds)
 
 
 def _iqm(values: list[float]) -> str:
@@ -194,16 +204,16 @@ def summarize(paths: list[Path], thresholds: tuple[float, ...] = (0.5, 1.0), opt
         by_label.setdefault(r["label"], []).append(r)
     print("| run | seeds | last step | normalized score | IQM [95% bootstrap] | deployment EE (Mbit/J) | "
           + ("fraction of optimized | " if optimized_ee else "") + "best checkpoint score | "
-          + " | ".join(f"steps to {t} (reached) | wall s to {t}" for t in thresholds) + " |")
-    print("|" + "---|" * (7 + bool(optimized_ee) + 2 * len(thresholds)))
+          + " | ".join(f"steps to {t} (reached) | wall s to {t} | training CPU s to {t}" for t in thresholds) + " |")
+    print("|" + "---|" * (7 + bool(optimized_ee) + 3 * len(thresholds)))
     for label, group in by_label.items():
         seeds = sorted({r["seed"] for r in group})
         last = [max((r for r in group if r["seed"] == s), key=lambda r: r["step"]) for s in seeds]
         best = [max(r["normalized_score"] for r in group if r["seed"] == s) for s in seeds]
         cells = []
         for t in thresholds:
-            steps, walls, n = time_to_quality(group, t)
-            cells += [f"{_ci(steps, '{:.0f}')} ({len(steps)}/{n})", _ci(walls, "{:.0f}")]
+            steps, walls, cpus, n = time_to_quality(group, t)
+            cells += [f"{_ci(steps, '{:.0f}')} ({len(steps)}/{n})", _ci(walls, "{:.0f}"), _ci(cpus, "{:.0f}")]
         ee = [r["deployment_ee"] for r in last]
         fraction = f"{_ci([e / optimized_ee for e in ee])} | " if optimized_ee else ""
         print(f"| {label} | {len(seeds)} | {last[0]['step']} | {_ci([r['normalized_score'] for r in last])} | "
