@@ -361,12 +361,18 @@ def _add_reproduce_parser(sub: Any) -> None:
 def _add_tune_parser(sub: Any) -> None:
     """``tune``: the tuning package's own options, or a stub that explains why it is unavailable."""
     try:
+        # the search spaces and the study import optuna (the [tune] extra); the README's main job installs only
+        # [experiments], so they are imported here, where a missing optuna leaves the stub, not a traceback
+        import tuning.spaces  # noqa: F401
+        import tuning.study  # noqa: F401
         from tuning.cli import add_tune_arguments
     except Exception as exc:  # ImportError, or a half-written module: keep the rest of the CLI usable
         p = sub.add_parser("tune", help="tune hyperparameters with Optuna (unavailable: see --help)",
                            description=f"unavailable: the tuning package could not be imported ({exc})")
         p.add_argument("rest", nargs=argparse.REMAINDER)
-        p.set_defaults(tune_unavailable=f"{type(exc).__name__}: {exc}")
+        from sb3_hcmix.utils import missing_extra_message
+
+        p.set_defaults(tune_unavailable=missing_extra_message(exc) or f"{type(exc).__name__}: {exc}")
         return
     p = sub.add_parser("tune", help="tune hyperparameters of one algorithm with Optuna (resumable, multi-machine)",
                        description="Run, resume or join an Optuna study; export the best trial as a preset for "
@@ -553,8 +559,8 @@ def cmd_reproduce(args: argparse.Namespace, parser: argparse.ArgumentParser) -> 
 def cmd_tune(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     reason = getattr(args, "tune_unavailable", None)
     if reason is not None:
-        print(f"{PROG} tune: error: hyperparameter tuning is not available in this installation "
-              f"(the 'tuning' package could not be imported: {reason})", file=sys.stderr)
+        print(f"{PROG} tune: error: hyperparameter tuning is not available in this installation: {reason}",
+              file=sys.stderr)
         return 2
     from tuning.cli import run_tune
 
@@ -574,7 +580,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     from sb3_hcmix.utils import exit_status
 
     parser = build_parser()
-    args = parser.parse_args(list(argv) if argv is not None else None)
+    args, unknown = parser.parse_known_args(list(argv) if argv is not None else None)
+    if unknown and getattr(args, "tune_unavailable", None) is None:  # the unavailable tune's stub takes anything
+        parser.error(f"unrecognized arguments: {' '.join(unknown)}")
     sub = parser._subparsers._group_actions[0].choices[args.command]  # type: ignore[union-attr]
     previous = sigterm_as_interrupt()  # `kill` cleans up like Ctrl-C: no half-written run under its final name
     try:

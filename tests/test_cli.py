@@ -472,6 +472,24 @@ def test_train_with_a_preset_tuned_on_another_configuration_warns(tmp_path: Path
     err = capsys.readouterr().err
     assert "was tuned on another configuration" in err and "obs_mode='paper' (this run: 'local')" in err
 
+
+def test_cli_without_the_tune_and_cluster_extras(tmp_path: Path) -> None:
+    """The README's main job installs only [experiments]: without optuna and ray every command but tune parses, and
+    tune says in one line what to install (this was a traceback when the tune parser imported optuna)."""
+    blocked = ("import sys; sys.modules['optuna'] = None; sys.modules['ray'] = None; "
+               "from experiments.cli import main; sys.exit(main(sys.argv[1:]))")
+    for command in ("train", "evaluate", "compare", "reproduce"):
+        res = subprocess.run([sys.executable, "-c", blocked, command, "--help"], capture_output=True, text=True,
+                             cwd=tmp_path)
+        assert res.returncode == 0 and "usage: sb3-hcmix" in res.stdout, res.stderr
+    res = subprocess.run([sys.executable, "-c", blocked, "tune", "--algo", "vdn", "--max-trials", "1"],
+                         capture_output=True, text=True, cwd=tmp_path)
+    assert res.returncode == 2 and "Traceback" not in res.stderr, res.stderr
+    assert res.stderr.strip().splitlines()[-1].endswith("pip install 'sb3-hcmix[tune]'"), res.stderr
+    res = subprocess.run([sys.executable, "-c", blocked, "train", "--algo", "vdn", "--out", "x", "--bogus", "1"],
+                         capture_output=True, text=True, cwd=tmp_path)
+    assert res.returncode == 2 and "unrecognized arguments: --bogus 1" in res.stderr
+
 def test_train_checkpoints_tensorboard_device_verbose(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     """--checkpoint-every saves models and replay buffers inside the run; --tensorboard-log writes event files."""
     run, logs = tmp_path / "run", tmp_path / "tb"
