@@ -21,6 +21,10 @@ Helpers :func:`sample_ues` and :func:`sample_tx_power` implement the env's sampl
 that references and env agree on the UE layout and the transmit powers of a seed.
 
 Units: m, W, bit/s, bit/J (Mbit/J only in printed output).
+
+Over 400 lines (~860): the four references share their input validation and the env's sampling rules, and the
+optimizer (the fast move evaluator and the local search, MODEL.md §5) is about half of it. Moving the optimizer and
+the heuristic into modules of their own is a known follow-up, not done yet.
 """
 
 from __future__ import annotations
