@@ -34,6 +34,9 @@ class Budget:
         eval: evaluation settings.
         references: reference-layout budget.
         compare_algos: default algorithms of ``compare``.
+        n_envs: env copies each ``compare`` run trains on, stepped in one batched simulation; ``timesteps`` counts
+            the steps of all copies, and with one gradient step per batched step a run makes one update per
+            ``n_envs`` env steps (docs/RESULTS.md measures what that costs and buys).
     """
 
     name: str
@@ -46,19 +49,21 @@ class Budget:
     eval: EvalSettings
     references: ReferenceSettings
     compare_algos: tuple[str, ...] = PAPER_ALGOS + ("ddpg",)
+    n_envs: int = 1
 
 
 BUDGETS: dict[str, Budget] = {
     "quick": Budget(
         name="quick",
-        description="small budget: compare ~5 min on 2 idle cores with --workers 2 (4000 steps/run, 3 seeds); "
-                    "reproduce all ~35 min",
+        description="small budget: compare ~10 min on 2 cores with --workers 2 (20000 steps/run on 4 copies, "
+                    "3 seeds); reproduce all ~35 min",
         config={},
-        timesteps=4_000,
+        timesteps=20_000,
+        n_envs=4,
         seeds=3,
         reproduce_seeds=1,
         reproduce_timesteps=3_000,
-        eval=EvalSettings(n_episodes=10, curve_every=500, curve_episodes=5),
+        eval=EvalSettings(n_episodes=10, curve_every=2_000, curve_episodes=5),
         references=ReferenceSettings(n_random_layouts=200, optimizer_budget=1),
     ),
     "paper": Budget(
@@ -88,8 +93,8 @@ def describe_budget(budget: Budget) -> str:
     ev, rf = budget.eval, budget.references
     cfg = AeBSConfig.from_dict(budget.config)
     return (
-        f"{budget.name} = {cfg.n_aebs} AeBSs, {cfg.n_ues} UEs, {cfg.scenario}; compare {budget.timesteps} steps x "
-        f"{budget.seeds} seeds, reproduce {budget.reproduce_timesteps} steps x {budget.reproduce_seeds} seed(s); "
+        f"{budget.name} = {cfg.n_aebs} AeBSs, {cfg.n_ues} UEs, {cfg.scenario}; compare {budget.timesteps} steps"
+        f"{f' on {budget.n_envs} copies' if budget.n_envs > 1 else ''} x {budget.seeds} seeds, reproduce {budget.reproduce_timesteps} steps x {budget.reproduce_seeds} seed(s); "
         f"{ev.n_episodes} eval episodes; optimizer {rf.optimizer_budget} start(s) "
         f"({budget.description})"
     )

@@ -225,9 +225,9 @@ def add_experiment_options(parser: argparse.ArgumentParser, command: str) -> Non
     g.add_argument("--out", default=None, metavar="DIR",
                    help=f"output directory (default results/{command}-<budget>)")
     if command == "compare":
-        g.add_argument("--n-envs", type=positive_int, default=1, metavar="N",
+        g.add_argument("--n-envs", type=positive_int, default=None, metavar="N",
                        help="env copies each run trains on at once, stepped in one batched simulation; --timesteps "
-                            "counts the steps of all copies (default 1)")
+                            "counts the steps of all copies (default: the budget's, 4 for quick, 1 for paper)")
         g.add_argument("--eval-layouts", choices=("training", "held-out"), default="training",
                        help="held-out: also score every run on held-out uniform and hotspot layouts it never saw "
                             "(a second table, compare_held_out.json) (default training: the runs' own layouts only)")
@@ -512,7 +512,7 @@ def _experiment_options(args: argparse.Namespace, parser: argparse.ArgumentParse
     return ExperimentOptions(budget=budget.name, algos=algos, seeds=args.seeds, timesteps=args.timesteps,
                              config=overrides, hyperparams=args.hyperparams, params=params, eval_episodes=args.eval_episodes,
                              optimizer=args.optimizer, workers=args.workers, ray_address=args.ray_address,
-                             out=args.out, progress=args.progress, n_envs=getattr(args, "n_envs", 1),
+                             out=args.out, progress=args.progress, n_envs=getattr(args, "n_envs", None),
                              eval_layouts=getattr(args, "eval_layouts", "training"))
 
 

@@ -55,7 +55,8 @@ class ExperimentOptions:
         progress: progress bars (None: only on a terminal).
         obs_modes: ``reproduce`` only: the observation modes each figure is run in (None: ``("paper", "local")``,
             the paper's observation for the figures and the local one beside it; an ``obs_mode`` in ``config`` wins).
-        n_envs: ``compare`` only: env copies each run trains on at once (one batched simulation).
+        n_envs: ``compare`` only: env copies each run trains on at once (one batched simulation; None: the
+            budget's).
         eval_layouts: ``compare`` only: ``"held-out"`` also scores every run on held-out layouts
             (:func:`experiments.evaluate.evaluate_run_dir`), printed as a second table.
     """
@@ -74,7 +75,7 @@ class ExperimentOptions:
     out: str | Path | None = None
     progress: bool | None = None
     obs_modes: Sequence[str] | None = None
-    n_envs: int = 1
+    n_envs: int | None = None
     eval_layouts: str = "training"
 
 
@@ -134,11 +135,12 @@ def build_compare_sweep(opts: ExperimentOptions) -> tuple[Sweep, dict[str, Any]]
     """The jobs of ``compare`` and the settings they were built from (for the run record)."""
     plan = plan_sweep(opts, get_budget(opts.budget).compare_algos, "seeds", "timesteps")
     sweep = Sweep(name=f"compare-{plan.budget.name}")
+    n_envs = opts.n_envs if opts.n_envs is not None else plan.budget.n_envs
     sweep.add_setting(plan.config, plan.algos, range(plan.n_seeds), plan.timesteps, plan.hyperparams, plan.source,
-                      plan.eval, plan.references, n_envs=opts.n_envs)
+                      plan.eval, plan.references, n_envs=n_envs)
     info = {"budget": plan.budget.name, "algos": list(plan.algos), "seeds": plan.n_seeds, "timesteps": plan.timesteps,
             "hyperparams": plan.source, "config": plan.config, "eval": dataclasses.asdict(plan.eval),
-            "references": dataclasses.asdict(plan.references), "n_envs": opts.n_envs,
+            "references": dataclasses.asdict(plan.references), "n_envs": n_envs,
             "eval_layouts": opts.eval_layouts}
     return sweep, info
 
