@@ -12,6 +12,7 @@ dimensions, which keeps them bit-identical by construction (tested); split apart
 from __future__ import annotations
 
 from dataclasses import dataclass, fields
+from typing import Any
 
 import numpy as np
 
@@ -290,17 +291,9 @@ class AeBSSimulator:
 
     def step(self, actions: np.ndarray) -> StepOutcome:
         """Advance one Δt with ``actions`` (M, 2) in [-1, 1] (already validated and clipped by the caller)."""
-        cfg = self.config
-        previous = self.aebs_xy
-        proposed, dist, collisions, clipped_m = _move(previous, actions, cfg, self._tables)
-        speed_mps = _speed_mps(previous, proposed, cfg)
-        metrics = physics._evaluate(proposed, self.ue_xy, self.tx_power_w, cfg, speed_mps)
-        self.aebs_xy = proposed
-        self._dist_m = dist
-        self.metrics = metrics
-        self.t += 1
+        metrics, collisions, speed_mps, clipped_m = _advance(self, actions)
         collisions, clipped_m = int(collisions), float(clipped_m)
-        reward = float(_reward(cfg, metrics, collisions, clipped_m))
+        reward = float(_reward(self.config, metrics, collisions, clipped_m))
         return StepOutcome(reward, metrics, collisions, speed_mps, clipped_m)
 
     @property
@@ -442,16 +435,8 @@ class BatchedAeBSSimulator:
 
     def step(self, actions: np.ndarray) -> BatchedStepOutcome:
         """Advance every copy one Δt with ``actions`` (n, M, 2) in [-1, 1] (already validated and clipped)."""
-        cfg = self.config
-        previous = self.aebs_xy
-        proposed, dist, collisions, clipped_m = _move(previous, actions, cfg, self._tables)
-        speed_mps = _speed_mps(previous, proposed, cfg)
-        metrics = physics._evaluate(proposed, self.ue_xy, self.tx_power_w, cfg, speed_mps)
-        self.aebs_xy = proposed
-        self._dist_m = dist
-        self.metrics = metrics
-        self.t += 1
-        return BatchedStepOutcome(_reward(cfg, metrics, collisions, clipped_m), collisions, speed_mps, clipped_m)
+        metrics, collisions, speed_mps, clipped_m = _advance(self, actions)
+        return BatchedStepOutcome(_reward(self.config, metrics, collisions, clipped_m), collisions, speed_mps, clipped_m)
 
     @property
     def truncated(self) -> np.ndarray:
@@ -521,6 +506,20 @@ def reset_ue_layout(config: AeBSConfig, options: object) -> np.ndarray | None:
         raise TypeError(f"options must be a dict or None, got {type(options).__name__}")
     ue_xy = options.get("ue_xy")
     return None if ue_xy is None else check_ue_layout(config, ue_xy, name='options["ue_xy"]')
+
+
+def _advance(sim: AeBSSimulator | BatchedAeBSSimulator, actions: np.ndarray) -> tuple[
+        physics.DeploymentMetrics, Any, np.ndarray, Any]:
+    """One Δt of §6 for either simulator (leading copy dimensions or none): move with C4, evaluate at the realised
+    speed, store the new state; returns (metrics, collisions, speed_mps, clipped_m)."""
+    cfg = sim.config
+    previous = sim.aebs_xy
+    proposed, dist, collisions, clipped_m = _move(previous, actions, cfg, sim._tables)
+    speed_mps = _speed_mps(previous, proposed, cfg)
+    metrics = physics._evaluate(proposed, sim.ue_xy, sim.tx_power_w, cfg, speed_mps)
+    sim.aebs_xy, sim._dist_m, sim.metrics = proposed, dist, metrics
+    sim.t += 1
+    return metrics, collisions, speed_mps, clipped_m
 
 
 def validate_actions(actions: object, n_aebs: int, name: str = "actions") -> np.ndarray:

@@ -36,7 +36,7 @@ from experiments.runs import (
     tmp_name,
     write_json_atomic,
 )
-from sb3_hcmix.cluster import connect
+from sb3_hcmix.cluster import cancel_tasks, connected, task_error
 from sb3_hcmix.interrupts import as_received
 
 #: Ray re-runs a task whose worker process or node died up to this many times (Ray's own default for tasks).
@@ -143,15 +143,6 @@ def publish_result(root: Path, job: Job, result: dict[str, Any]) -> None:
             shutil.rmtree(tmp, ignore_errors=True)
 
 
-def _task_error(ray: Any, exc: BaseException) -> str:
-    """One line for a failed task: the run's own exception, or what happened to its worker."""
-    if isinstance(exc, ray.exceptions.RayTaskError):
-        cause = exc.cause
-        return f"{type(cause).__name__}: {cause}" if cause is not None else str(exc).splitlines()[0]
-    first = (str(exc).strip().splitlines() or [""])[0]
-    return f"{type(exc).__name__}: {first}"
-
-
 def _submit(ray: Any, jobs: Sequence[Job], root: Path, on_done: Callable[[Job, str | None], None]) -> dict[Any, Job]:
     """One task per job (a job whose directory is not ours fails here, before any work)."""
     remote = ray.remote(num_cpus=1, max_retries=RAY_TASK_RETRIES, retry_exceptions=False)(run_job_task)
@@ -176,8 +167,7 @@ def run_on_ray(jobs: Sequence[Job], root: Path, address: str, on_done: Callable[
     Raises:
         sb3_hcmix.cluster.ClusterError: the cluster cannot be used (before any job ran).
     """
-    ray = connect(address)
-    try:
+    with connected(address) as ray:
         cpus = int(ray.cluster_resources().get("CPU", 0))
         log(f"Ray cluster at {address}: {len(ray.nodes())} node(s), {cpus} CPU(s); {len(jobs)} run(s) to do")
         refs = _submit(ray, jobs, root, on_done)
@@ -189,14 +179,9 @@ def run_on_ray(jobs: Sequence[Job], root: Path, address: str, on_done: Callable[
                     try:
                         publish_result(root, job, ray.get(ref))
                     except (ray.exceptions.RayError, OSError, ValueError) as exc:
-                        on_done(job, _task_error(ray, exc))
+                        on_done(job, task_error(ray, exc))
                         continue
                     on_done(job, None)
         except KeyboardInterrupt as exc:
-            for ref in refs:  # not force: a KeyboardInterrupt inside the task, whose cleanup then runs
-                with contextlib.suppress(Exception):
-                    ray.cancel(ref)
+            cancel_tasks(ray, refs)
             raise as_received(exc) from None
-    finally:
-        with contextlib.suppress(Exception):
-            ray.shutdown()

@@ -6,10 +6,12 @@ Ray is imported only when a connection is made, so nothing here needs it install
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import signal
 import socket
 import threading
+from collections.abc import Iterable, Iterator
 from typing import Any
 
 #: Seconds to wait for the cluster's address to accept a connection before the command gives up.
@@ -87,3 +89,30 @@ def connect(address: str) -> Any:
             raise ClusterError(f"cannot connect to the Ray cluster at {address}: {type(exc).__name__}: {first}") \
                 from None
     return ray
+
+
+@contextlib.contextmanager
+def connected(address: str) -> Iterator[Any]:
+    """:func:`connect` for the length of a ``with`` block, then ``ray.shutdown()`` whatever happened inside."""
+    ray = connect(address)
+    try:
+        yield ray
+    finally:
+        with contextlib.suppress(Exception):
+            ray.shutdown()
+
+
+def cancel_tasks(ray: Any, refs: Iterable[Any]) -> None:
+    """Cancel every task of ``refs`` that is still running (not forced: the task sees a KeyboardInterrupt, so its own
+    cleanup runs); a task that already ended is skipped."""
+    for ref in refs:
+        with contextlib.suppress(Exception):
+            ray.cancel(ref)
+
+
+def task_error(ray: Any, exc: BaseException) -> str:
+    """One line for a failed task: the task's own exception (a ``RayTaskError``'s cause), or what happened to its
+    worker or node."""
+    cause = exc.cause if isinstance(exc, ray.exceptions.RayTaskError) and exc.cause is not None else exc
+    first = (str(cause).strip().splitlines() or [""])[0]
+    return f"{type(cause).__name__}: {first}"

@@ -9,12 +9,11 @@ queued again (:func:`tuning.storage.retry_stale_trial`). Ctrl-C / SIGTERM on the
 
 from __future__ import annotations
 
-import contextlib
 import os
 from collections.abc import Callable, Sequence
 from typing import Any
 
-from sb3_hcmix.cluster import connect
+from sb3_hcmix.cluster import cancel_tasks, connected, task_error
 from sb3_hcmix.interrupts import as_received
 
 #: Ray re-runs a worker task whose process or node died up to this many times.
@@ -44,8 +43,7 @@ def run_workers_on_ray(entry: Callable[[dict[str, Any]], Any], worker_kwargs: Se
     Raises:
         sb3_hcmix.cluster.ClusterError: the cluster cannot be used. RuntimeError: some workers failed.
     """
-    ray = connect(address)
-    try:
+    with connected(address) as ray:
         remote = ray.remote(num_cpus=1, max_retries=RAY_TASK_RETRIES, retry_exceptions=False)(entry)
         refs = [remote.options(name=f"sb3-hcmix tune worker {i}").remote(kw) for i, kw in enumerate(worker_kwargs)]
         errors = []
@@ -57,16 +55,10 @@ def run_workers_on_ray(entry: Callable[[dict[str, Any]], Any], worker_kwargs: Se
                     try:
                         ray.get(ref)
                     except ray.exceptions.RayError as exc:  # the worker's own exception, or its death
-                        cause = getattr(exc, "cause", None) or exc
-                        errors.append(f"{type(cause).__name__}: {(str(cause).strip().splitlines() or [''])[0]}")
+                        errors.append(task_error(ray, exc))
                 refresh()
         except KeyboardInterrupt as exc:
-            for ref in refs:
-                with contextlib.suppress(Exception):
-                    ray.cancel(ref)
+            cancel_tasks(ray, refs)
             raise as_received(exc) from None
-    finally:
-        with contextlib.suppress(Exception):
-            ray.shutdown()
     if errors:
         raise RuntimeError(f"{len(errors)} of {len(worker_kwargs)} tuning workers failed on the cluster: {errors[0]}")

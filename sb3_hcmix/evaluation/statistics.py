@@ -31,6 +31,16 @@ class MetricSummary:
         return f"{self.mean:.4g} ± {self.half_width:.2g} ({self.confidence:.0%} CI, n={self.n})"
 
 
+def _sample(values: Any, confidence: float) -> np.ndarray:
+    """``values`` as a flat float array of at least one number, after checking ``confidence`` is in (0, 1)."""
+    if not 0.0 < confidence < 1.0:
+        raise ValueError(f"confidence must be in (0, 1), got {confidence!r}")
+    x = np.asarray(values, dtype=np.float64).ravel()
+    if x.size == 0:
+        raise ValueError("values must hold at least one number")
+    return x
+
+
 def mean_confidence_interval(values: Any, confidence: float = 0.95) -> MetricSummary:
     """Mean of ``values`` and its ``confidence`` interval from the t-distribution with n - 1 degrees of freedom.
 
@@ -41,12 +51,8 @@ def mean_confidence_interval(values: Any, confidence: float = 0.95) -> MetricSum
     Returns:
         :class:`MetricSummary`; with a single value the interval is undefined (NaN half-width).
     """
-    if not 0.0 < confidence < 1.0:
-        raise ValueError(f"confidence must be in (0, 1), got {confidence!r}")
-    x = np.asarray(values, dtype=np.float64).ravel()
+    x = _sample(values, confidence)
     n = int(x.size)
-    if n == 0:
-        raise ValueError("values must hold at least one number")
     mean = float(x.mean())
     if n < 2:
         std = half = math.nan
@@ -54,7 +60,6 @@ def mean_confidence_interval(values: Any, confidence: float = 0.95) -> MetricSum
         std = float(x.std(ddof=1))
         half = float(stats.t.ppf(0.5 + confidence / 2.0, df=n - 1) * std / math.sqrt(n))
     return MetricSummary(mean, std, half, mean - half, mean + half, n, confidence)
-
 
 
 @dataclass(frozen=True)
@@ -89,13 +94,9 @@ def iqm_bootstrap_interval(values: Any, confidence: float = 0.95, n_resamples: i
     Returns:
         :class:`IQMSummary`; with a single value the interval is that value.
     """
-    if not 0.0 < confidence < 1.0:
-        raise ValueError(f"confidence must be in (0, 1), got {confidence!r}")
+    x = _sample(values, confidence)
     if isinstance(n_resamples, bool) or not isinstance(n_resamples, int) or n_resamples < 100:
         raise ValueError(f"n_resamples must be an int >= 100, got {n_resamples!r}")
-    x = np.asarray(values, dtype=np.float64).ravel()
-    if x.size == 0:
-        raise ValueError("values must hold at least one number")
     if not np.all(np.isfinite(x)):
         raise ValueError(f"values must be finite, got {x.tolist()!r}")
     x = np.sort(x)  # the interval must not depend on the order the seeds are listed in
