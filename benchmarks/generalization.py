@@ -86,6 +86,8 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=30_000, help="environment steps of training, all copies")
     parser.add_argument("--n-envs", type=int, default=16)
     parser.add_argument("--set", nargs="*", default=[], metavar="KEY=JSON", help="preset overrides")
+    parser.add_argument("--config", nargs="*", default=[], metavar="KEY=JSON",
+                        help="AeBSConfig overrides (e.g. sensing_range_m=2000), for training and every evaluation")
     parser.add_argument("--episodes", type=int, default=10)
     parser.add_argument("--curve-every", type=int, default=5_000)
     parser.add_argument("--curve-episodes", type=int, default=5)
@@ -97,10 +99,12 @@ def main() -> None:
     parser.add_argument("--json", default=None, help="write the per-seed numbers here")
     args = parser.parse_args()
     th.set_num_threads(1)
-    config = AeBSConfig(resample_ues=not args.fixed_layout, ue_distribution=args.train_distribution)
+    config = AeBSConfig(resample_ues=not args.fixed_layout, ue_distribution=args.train_distribution,
+                        **parse_set(args.config))
     hp = merge_hyperparams(resolve_preset(args.algo), parse_set(args.set))
     print(f"# {args.algo}, {args.steps} env steps, n_envs {args.n_envs}, preset default + {parse_set(args.set)}, "
-          f"resample_ues={config.resample_ues}, ue_distribution={config.ue_distribution}, seeds {args.seeds}",
+          f"resample_ues={config.resample_ues}, ue_distribution={config.ue_distribution}, config overrides "
+          f"{parse_set(args.config)}, seeds {args.seeds}",
           flush=True)
     training = f"training ({config.ue_distribution}, {'fixed layout' if args.fixed_layout else 'resampled'})"
     sets = {training: None, "held-out uniform": "uniform", "held-out hotspots": "hotspots"}
