@@ -304,6 +304,25 @@ def test_every_search_space_builds_a_model(algo):
     assert set(SEARCH_SPACES) >= set(ALGOS)
 
 
+def test_copies_space_samples_updates_per_round_beyond_train_freq():
+    """The many-copies space keeps train_freq at the default 1 and samples gradient_steps up to 8 updates per round."""
+    space = get_space("hcmix", "copies")
+    study = optuna.create_study(sampler=optuna.samplers.RandomSampler(seed=0))
+    sampled = []
+    for _ in range(12):
+        trial = study.ask()
+        hp = space.sample(trial, base=preset_files.get_preset("default"))
+        assert hp["train_freq"] == 1 and 1 <= hp["gradient_steps"] <= 8
+        assert hp["max_grad_norm"] in (0.25, 0.5, 1.0, 2.0) and 5e-4 <= hp["tau"] <= 1e-2
+        assert trial.params["train_freq"] == 1  # recorded, so best_params is the whole scalar set
+        sampled.append(hp["gradient_steps"])
+        study.tell(trial, 0.0)
+    assert max(sampled) > 1
+    build_model("hcmix", TINY, hp, seed=0, n_envs=2)
+    with pytest.raises(ValueError, match="applies to"):
+        get_space("iddpg", "copies")
+
+
 def test_export_best_writes_a_preset_build_model_accepts(tmp_path, capsys):
     study = run_study("vdn", TINY, n_trials=2, run_dir=tmp_path, study_name="exp", pruner="none",
                       timesteps=100, eval_freq=0, eval_episodes=1, fixed=FAST)

@@ -141,6 +141,18 @@ TD3_EXTRA = (
     Param("policy_delay", "categorical", choices=(1, 2)),
     Param("target_policy_noise", "categorical", choices=(0.1, 0.2, 0.3)),
 )
+#: Many env copies (``--n-envs``): ``train_freq`` stays the default preset's 1 (one round of updates per step of
+#: every copy) and ``gradient_steps`` is the number of updates per round, so it is not capped by ``train_freq``; the
+#: ranges surround the stabilised defaults (clipping 0.5, tau 0.001; docs/ALGORITHMS.md), not Table 2's.
+COPIES = (
+    Param("learning_rate", "float", 1e-4, 3e-3, log=True),
+    Param("tau", "float", 5e-4, 1e-2, log=True),
+    Param("gamma", "categorical", choices=(0.95, 0.98, 0.99)),
+    Param("batch_size", "categorical", choices=(128, 256)),
+    Param("gradient_steps", "int", 1, 8, log=True),
+    Param("max_grad_norm", "categorical", choices=(0.25, 0.5, 1.0, 2.0)),
+    Param("action_noise_sigma", "float", 0.05, 0.3, log=True),
+)
 SAC_EXTRA = (Param("ent_coef", "categorical", choices=("auto", "0.1", "0.01", "0.001")),)
 
 #: Parameters of earlier versions' spaces that were ``policy_kwargs`` entries (a pinned value is still read).
@@ -228,6 +240,7 @@ SEARCH_SPACES: dict[str, SearchSpace] = {
     "hcmix": SearchSpace("hcmix", (*COMMON, NOISE, EPSILON), ("hcmix",)),
     "qmix": SearchSpace("qmix", (*COMMON, NOISE, EPSILON), ("qmix", "hcmix")),
     "vdn": SearchSpace("vdn", (*COMMON, NOISE, EPSILON), ("vdn", "qmix", "hcmix")),
+    "copies": SearchSpace("copies", COPIES, ("hcmix", "qmix", "vdn")),
     "iddpg": SearchSpace("iddpg", (*COMMON, NOISE), ("iddpg",)),
     "ddpg": SearchSpace("ddpg", (*COMMON, NOISE), ("ddpg", "td3")),
     "td3": SearchSpace("td3", (*COMMON, NOISE, *TD3_EXTRA), ("td3",)),
