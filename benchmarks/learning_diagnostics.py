@@ -34,7 +34,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from env import AeBSConfig, MultiAeBSJointEnv
 from sb3_hcmix import HCMIXDDPG
 from sb3_hcmix.aebs_vec_env import make_aebs_vec_env
-from sb3_hcmix.algorithms import MIXER_OF
+from sb3_hcmix.algorithms import MIXER_OF, build_model, merge_hyperparams, resolve_preset, sb3_budget
 from sb3_hcmix.evaluation import (
     evaluate_deployment_policy,
     iqm_bootstrap_interval,
@@ -61,8 +61,36 @@ def parse_assignments(items: list[str]) -> dict[str, Any]:
     return out
 
 
+def ddpg_critic_diagnostics(model: Any, batch_size: int = 256) -> dict[str, float]:
+    """IDDPG (stock SB3 DDPG on one slot per agent): the shared critic's Q on one replay minibatch of single-agent
+    transitions, its TD target and loss, the (unclipped: SB3's DDPG does not clip) gradient norms and the actions."""
+    data = model.replay_buffer.sample(batch_size)
+    critic, actor = model.critic, model.actor
+    with th.no_grad():
+        next_q = model.critic_target(data.next_observations, model.actor_target(data.next_observations))[0]
+        target = data.rewards + (1 - data.dones) * model.gamma * next_q
+    critic.optimizer.zero_grad()
+    q = critic(data.observations, data.actions)[0]
+    loss = th.nn.functional.mse_loss(q, target)
+    loss.backward()
+    critic_grad = th.sqrt(sum((p.grad.detach() ** 2).sum() for p in critic.parameters() if p.grad is not None))
+    critic.optimizer.zero_grad()
+    actor.optimizer.zero_grad()
+    policy_actions = actor(data.observations)
+    (-critic.q1_forward(data.observations, policy_actions).mean()).backward(inputs=list(actor.parameters()))
+    actor_grad = th.sqrt(sum((p.grad.detach() ** 2).sum() for p in actor.parameters() if p.grad is not None))
+    actor.optimizer.zero_grad()
+    a = policy_actions.detach().abs()
+    return {"q_tot_mean": float(q.detach().mean()), "agent_q_mean": float(q.detach().mean()),
+            "target_mean": float(target.mean()), "td_loss": float(loss.detach()),
+            "critic_grad_norm": float(critic_grad), "actor_grad_norm": float(actor_grad),
+            "action_abs_mean": float(a.mean()), "action_saturated_frac": float((a > 0.95).float().mean())}
+
+
 def critic_diagnostics(model: HCMIXDDPG, batch_size: int = 256) -> dict[str, float]:
     """Q scale, mixer slopes, gradient norms and action statistics on one replay minibatch (no parameter update)."""
+    if not isinstance(model, HCMIXDDPG):
+        return ddpg_critic_diagnostics(model, batch_size)
     data = model.replay_buffer.sample(batch_size)
     critic, actor = model.critic, model.actor
     with th.no_grad():
@@ -113,10 +141,14 @@ def critic_diagnostics(model: HCMIXDDPG, batch_size: int = 256) -> dict[str, flo
 
 
 class _Diagnostics(BaseCallback):
-    def __init__(self, every: int, config: AeBSConfig, refs: Any, n_eval: int, record: dict, sink: list) -> None:
+    """``every`` counts environment steps (all copies); SB3's counters run in ``slots`` per env step (IDDPG: M)."""
+
+    def __init__(self, every: int, config: AeBSConfig, refs: Any, n_eval: int, record: dict, sink: list,
+                 slots: int = 1) -> None:
         super().__init__()
-        self.every, self.config, self.refs, self.n_eval, self.record, self.sink = every, config, refs, n_eval, record, sink
-        self.next_at = every
+        self.config, self.refs, self.n_eval, self.record, self.sink = config, refs, n_eval, record, sink
+        self.every, self.slots = every * slots, slots
+        self.next_at = self.every
         self.t0, self.cpu0 = time.perf_counter(), time.process_time()
         self.checkpoint_wall_s = self.checkpoint_cpu_s = 0.0  # spent in earlier checkpoints: not training
 
@@ -129,18 +161,19 @@ class _Diagnostics(BaseCallback):
                 timing = {"train_wall_s": w0 - self.t0 - self.checkpoint_wall_s,
                           "train_cpu_s": c0 - self.cpu0 - self.checkpoint_cpu_s}
                 self.sink.append(checkpoint(self.model, self.config, self.refs, self.n_eval, {**self.record, **timing},
-                                            self.t0))
+                                            self.t0, self.slots))
                 self.checkpoint_wall_s += time.perf_counter() - w0
                 self.checkpoint_cpu_s += time.process_time() - c0
         return True
 
 
-def checkpoint(model: HCMIXDDPG, config: AeBSConfig, refs: Any, n_eval: int, record: dict, t0: float) -> dict:
+def checkpoint(model: HCMIXDDPG, config: AeBSConfig, refs: Any, n_eval: int, record: dict, t0: float,
+               slots: int = 1) -> dict:
     wall_s = time.perf_counter() - t0
     result = evaluate_deployment_policy(model, config, n_episodes=n_eval, seed=EVAL_SEED)
     ee = result.deployment_ee_mbit_per_j
     score = score_deployment(result, refs).normalized_score  # per episode, against that episode's references
-    row = dict(record, step=int(model.num_timesteps), wall_s=wall_s, deployment_ee=float(ee.mean()),
+    row = dict(record, step=int(model.num_timesteps) // slots, wall_s=wall_s, deployment_ee=float(ee.mean()),
                episode_ee=float(result.episode_ee_mbit_per_j.mean()), normalized_score=float(score.mean()),
                kmeans_ee=float(refs.kmeans_ee_mbit_per_j.mean()), random_ee=float(refs.random_ee_mbit_per_j.mean()))
     row.update(critic_diagnostics(model))
@@ -153,14 +186,22 @@ def run_one(job: dict) -> list[dict]:
     hyper = dict(job["set"])
     policy_kwargs = {k.split(".", 1)[1]: hyper.pop(k) for k in list(hyper) if k.startswith("policy_kwargs.")}
     n_envs = job.get("n_envs", 1)
-    env = MultiAeBSJointEnv(config) if n_envs == 1 else make_aebs_vec_env(config, n_envs=n_envs, seed=job["seed"])
-    model = HCMIXDDPG("MlpPolicy", env, mixer=MIXER_OF[job["algo"]], seed=job["seed"], policy_kwargs=policy_kwargs,
-                      **hyper)
+    slots, timesteps = 1, job["timesteps"]
+    if job["algo"] == "iddpg":  # build_model's default preset, counters in agent slots as in compare
+        if policy_kwargs:
+            hyper["policy_kwargs"] = policy_kwargs
+        steps, hyper = sb3_budget("iddpg", config, timesteps, merge_hyperparams(resolve_preset("iddpg"), hyper))
+        slots, timesteps = config.n_aebs, steps
+        model = build_model("iddpg", config, hyper, seed=job["seed"], n_envs=n_envs, device="cpu")
+    else:
+        env = MultiAeBSJointEnv(config) if n_envs == 1 else make_aebs_vec_env(config, n_envs=n_envs, seed=job["seed"])
+        model = HCMIXDDPG("MlpPolicy", env, mixer=MIXER_OF[job["algo"]], seed=job["seed"],
+                          policy_kwargs=policy_kwargs, **hyper)
     refs = reference_scores(config, seed=EVAL_SEED, n_episodes=job["n_eval"], optimizer_budget=None)
     rows: list[dict] = []
     record = {"label": job["label"], "algo": job["algo"], "seed": job["seed"], "set": job["set"],
               "env_set": job["env_set"], "n_envs": n_envs}
-    model.learn(job["timesteps"], callback=_Diagnostics(job["every"], config, refs, job["n_eval"], record, rows))
+    model.learn(timesteps, callback=_Diagnostics(job["every"], config, refs, job["n_eval"], record, rows, slots))
     return rows
 
 
@@ -293,7 +334,9 @@ def plot_curves(paths: list[Path], out: Path, optimized_ee: float | None = None)
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--algo", choices=sorted(MIXER_OF), default="hcmix")
+    parser.add_argument("--algo", choices=[*sorted(MIXER_OF), "iddpg"], default="hcmix",
+                        help="a mixing learner (HCMIXDDPG with --set on its constructor defaults), or IDDPG (stock SB3 "
+                             "DDPG, one slot per agent, with --set on build_model's default preset)")
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
     parser.add_argument("--timesteps", type=int, default=20_000)
     parser.add_argument("--eval-every", type=int, default=2_000)
