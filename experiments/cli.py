@@ -224,10 +224,12 @@ def add_experiment_options(parser: argparse.ArgumentParser, command: str) -> Non
                    help="skip the (slow) optimized-layout reference; 'fraction of optimized' is then blank")
     g.add_argument("--out", default=None, metavar="DIR",
                    help=f"output directory (default results/{command}-<budget>)")
-    if command == "compare":
+    if command in ("compare", "reproduce"):
+        default_copies = "the budget's, 4 for quick, 1 for paper" if command == "compare" else "1"
         g.add_argument("--n-envs", type=positive_int, default=None, metavar="N",
                        help="env copies each run trains on at once, stepped in one batched simulation; --timesteps "
-                            "counts the steps of all copies (default: the budget's, 4 for quick, 1 for paper)")
+                            f"counts the steps of all copies (default: {default_copies})")
+    if command == "compare":
         g.add_argument("--eval-layouts", choices=("training", "held-out"), default="training",
                        help="held-out: also score every run on held-out uniform and hotspot layouts it never saw "
                             "(a second table, compare_held_out.json) (default training: the runs' own layouts only)")

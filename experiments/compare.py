@@ -55,8 +55,8 @@ class ExperimentOptions:
         progress: progress bars (None: only on a terminal).
         obs_modes: ``reproduce`` only: the observation modes each figure is run in (None: ``("paper", "local")``,
             the paper's observation for the figures and the local one beside it; an ``obs_mode`` in ``config`` wins).
-        n_envs: ``compare`` only: env copies each run trains on at once (one batched simulation; None: the
-            budget's).
+        n_envs: env copies each run trains on at once (one batched simulation; None: the budget's for ``compare``,
+            1 for ``reproduce``, whose budgets are for one copy).
         eval_layouts: ``compare`` only: ``"held-out"`` also scores every run on held-out layouts
             (:func:`experiments.evaluate.evaluate_run_dir`), printed as a second table.
     """

@@ -68,6 +68,8 @@ def build_reproduce_sweep(figures: Sequence[str], opts: ExperimentOptions) -> tu
     """One sweep over the settings of all requested figures (shared settings once), in every observation mode."""
     plan = plan_sweep(opts, PAPER_ALGOS, "reproduce_seeds", "reproduce_timesteps")
     modes = obs_modes_of(opts)
+    # 1 unless asked: the budgets' reproduce_timesteps (and the figures in docs/RESULTS.md) are for one copy
+    n_envs = 1 if opts.n_envs is None else opts.n_envs
     sweep = Sweep(name=f"reproduce-{'-'.join(figures)}-{plan.budget.name}")
     points: dict[str, list[tuple[dict[str, Any], Any, Any]]] = {}
     for name in figures:
@@ -76,13 +78,13 @@ def build_reproduce_sweep(figures: Sequence[str], opts: ExperimentOptions) -> tu
         for mode in modes:
             for cfg in fig.settings({**plan.config, "obs_mode": mode}):
                 sweep.add_setting(cfg, plan.algos, range(plan.n_seeds), plan.timesteps, plan.hyperparams,
-                                  plan.source, plan.eval, plan.references)
+                                  plan.source, plan.eval, plan.references, n_envs=n_envs)
                 full = AeBSConfig.from_dict(cfg).to_dict()
                 pts.append((full, cfg[fig.x_field], cfg.get(fig.series_field) if fig.series_field else None))
         points[name] = pts
     info = {"budget": plan.budget.name, "figures": list(figures), "algos": list(plan.algos), "seeds": plan.n_seeds,
             "timesteps": plan.timesteps, "hyperparams": plan.source, "base_config": plan.config,
-            "obs_modes": list(modes), "points": points}
+            "obs_modes": list(modes), "points": points, "n_envs": n_envs}
     return sweep, info
 
 

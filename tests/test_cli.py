@@ -168,6 +168,19 @@ def test_reproduce_smoke(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> 
     assert "VDN-DDPG (local obs)" in out
 
 
+def test_reproduce_trains_on_n_envs_copies(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """``reproduce --n-envs 2``: every run's spec says 2 copies, and its model trained on them."""
+    out_dir = tmp_path / "rep"
+    assert main(["reproduce", "fig6", "--algos", "vdn", "--seeds", "1", "--timesteps", "20", "--eval-episodes", "1",
+                 "--no-optimizer", "--out", str(out_dir), "--no-progress", "--n-aebs", "3", "--n-ues", "20",
+                 "--max-steps", "5", "--obs-mode", "local", "--n-envs", "2"]) == 0
+    capsys.readouterr()
+    specs = [read_json(p) for p in out_dir.glob("runs/**/spec.json")]
+    assert specs and all(s["n_envs"] == 2 for s in specs)
+    assert _exit_code(["reproduce", "fig6", "--n-envs", "0"]) == 2
+    assert "--n-envs" in capsys.readouterr().err
+
+
 def test_tune_subcommand_is_wired(capsys: pytest.CaptureFixture[str]) -> None:
     """``tune`` calls the tuning package (here: list the search spaces), or explains why it cannot."""
     code = main(["tune", "--list-spaces"])
