@@ -175,7 +175,13 @@ def checkpoint(model: HCMIXDDPG, config: AeBSConfig, refs: Any, n_eval: int, rec
     score = score_deployment(result, refs).normalized_score  # per episode, against that episode's references
     row = dict(record, step=int(model.num_timesteps) // slots, wall_s=wall_s, deployment_ee=float(ee.mean()),
                episode_ee=float(result.episode_ee_mbit_per_j.mean()), normalized_score=float(score.mean()),
-               kmeans_ee=float(refs.kmeans_ee_mbit_per_j.mean()), random_ee=float(refs.random_ee_mbit_per_j.mean()))
+               kmeans_ee=float(refs.kmeans_ee_mbit_per_j.mean()), random_ee=float(refs.random_ee_mbit_per_j.mean()),
+               # what the evaluation episodes did: colliding pairs per step (each costs collision_penalty of
+               # reward), the team return, and the share of AeBSs that end within 1 m of the area's edge
+               collisions_per_step=float((result.collisions / result.episode_length).mean()),
+               episode_return=float(result.episode_return.mean()),
+               border_frac=float(np.any((result.final_layouts < 1.0) | (result.final_layouts > config.area_m - 1.0),
+                                        axis=-1).mean()))
     row.update(critic_diagnostics(model))
     return row
 
@@ -262,7 +268,7 @@ def summarize(paths: list[Path], thresholds: tuple[float, ...] = (0.5, 1.0), opt
               + " | ".join(cells) + " |")
     print()
     keys = ("q_tot_mean", "agent_q_mean", "slope_max", "dead_slope_frac", "hgcn_dead_column_frac", "critic_grad_norm",
-            "td_loss", "action_abs_mean", "action_saturated_frac")
+            "td_loss", "action_abs_mean", "action_saturated_frac", "collisions_per_step", "border_frac")
     print("Critic internals at the last checkpoint (mean over seeds; the maximum over seeds in brackets):")
     print("| run | " + " | ".join(keys) + " |")
     print("|" + "---|" * (1 + len(keys)))
