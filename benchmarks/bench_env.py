@@ -42,8 +42,9 @@ TARGET_BATCH_PER_S = 30_000.0
 
 
 # ============================================================================================== baseline
-def baseline_evaluate(aebs_xy, ue_xy, tx_power_w, config: AeBSConfig, speed_mps=None) -> DeploymentMetrics:
-    """docs/MODEL.md §1, Eqs. (1)–(12), written plainly: one numpy expression per equation, no folding."""
+def baseline_evaluate(aebs_xy, ue_xy, tx_power_w, config: AeBSConfig, speed_mps=None, pairs=None) -> DeploymentMetrics:
+    """docs/MODEL.md §1, Eqs. (1)–(12), written plainly: one numpy expression per equation, no folding (``pairs``,
+    the env's shared (AeBS, UE) arrays, is ignored: the baseline computes its own geometry)."""
     aebs_xy, ue_xy = np.asarray(aebs_xy, float), np.asarray(ue_xy, float)
     tx = np.asarray(tx_power_w, float)
     alpha, beta, eta_los_db, eta_nlos_db = config.los_params

@@ -18,8 +18,6 @@ import numpy as np
 
 from env.config import SCENARIOS, AeBSConfig
 
-#: From this many (layouts x M x U) entries on, the association is found as "first index equal to the maximum".
-_EQ_ARGMAX_MIN_SIZE = 20_000
 #: Entries (layouts x M x U) per block of a large batch: ~1 MiB per float64 temporary, so the block stays in cache.
 _BLOCK_ENTRIES = 1 << 17
 _DB_TO_NEPER = math.log(10.0) / 10.0  # 10^(-x/10) == exp(-_DB_TO_NEPER * x)
@@ -67,11 +65,12 @@ def _config_cache(fn):
 class _Constants:
     """Config-derived constants, folded so the hot path does as few array operations as possible."""
 
-    altitude_sq_m2: float
-    height_diff_m: float
+    inv_height_sq_m2: float  # 1 / h^2, so that t^2 = (r / h)^2 = r^2 / h^2 and d^2 = h^2 (1 + t^2)
     los_exp_scale: float  # b * 180/pi, so that exp(-b*theta_deg) = exp(-los_exp_scale * theta_rad)
     los_prefactor: float  # a * exp(a*b) * exp(-b * 90 deg)
+    inv_los_prefactor: float  # 1 / los_prefactor
     excess_delta_np: float  # (eta_los - eta_nlos) in nepers of power
+    excess_over_prefactor: float  # -excess_delta_np / los_prefactor: -delta P_LoS = this / (1 / prefactor + E)
     gain_const: float  # G_T G_R (c / 4 pi f)^2 10^(-eta_nlos/10): R = P * gain_const * exp(-delta*P_los) / d^2
     noise_w: float
     rate_scale_bps: float  # (1 - tau/T) * B / ln 2, so that rate = eta * rate_scale * ln(1 + sinr)
@@ -83,12 +82,15 @@ def _constants(config: AeBSConfig) -> _Constants:
     wavelength_term = (config.speed_of_light_mps / (4.0 * math.pi * config.carrier_freq_hz)) ** 2
     gains = 10.0 ** ((config.gain_tx_dbi + config.gain_rx_dbi) / 10.0)
     height = config.altitude_m - config.ue_height_m
+    los_prefactor = alpha * math.exp(alpha * beta - beta * 90.0)
+    excess_delta_np = _DB_TO_NEPER * (eta_los_db - eta_nlos_db)
     return _Constants(
-        altitude_sq_m2=height**2,
-        height_diff_m=height,
+        inv_height_sq_m2=1.0 / height**2,
         los_exp_scale=beta * _RAD_TO_DEG,
-        los_prefactor=alpha * math.exp(alpha * beta - beta * 90.0),
-        excess_delta_np=_DB_TO_NEPER * (eta_los_db - eta_nlos_db),
+        los_prefactor=los_prefactor,
+        inv_los_prefactor=1.0 / los_prefactor,
+        excess_delta_np=excess_delta_np,
+        excess_over_prefactor=-excess_delta_np / los_prefactor,
         gain_const=gains * wavelength_term * 10.0 ** (-eta_nlos_db / 10.0),
         noise_w=config.noise_power_w,
         rate_scale_bps=(1.0 - config.pilot_ratio) * config.bandwidth_hz / math.log(2.0),
@@ -168,33 +170,113 @@ _DEFAULT_CONFIG = AeBSConfig()
 
 
 # ---------------------------------------------------------------------------------------------- Eqs. (5)–(12)
-def received_power_w(aebs_xy: np.ndarray, ue_xy: np.ndarray, tx_power_w: np.ndarray, config: AeBSConfig) -> np.ndarray:
-    """R_{m,u} = P_m G_T G_R 10^(-L_{m,u}/10) [W], shape (..., M, U)."""
-    c = _constants(config)
+@dataclass
+class PairArrays:
+    """The (..., M, U) arrays of one layout batch, per (AeBS, UE) pair: what the physics and the local observation
+    (``env.simulator``) share, computed once per step from the positions ``aebs_xy`` and ``ue_xy`` (kept, so that a
+    reader can tell whether they are still those of its simulator).
+
+    ``dx_m``, ``dy_m``: the UE's horizontal offset from the AeBS (UE minus AeBS, m); ``dx2_m2``, ``dy2_m2``: their
+    squares; ``r2_m2`` = dx^2 + dy^2, the squared horizontal distance. ``work``: two scratch arrays of the physics.
+    """
+
+    aebs_xy: np.ndarray
+    ue_xy: np.ndarray
+    dx_m: np.ndarray
+    dy_m: np.ndarray
+    dx2_m2: np.ndarray
+    dy2_m2: np.ndarray
+    r2_m2: np.ndarray
+    work: tuple[np.ndarray, np.ndarray]
+
+
+def pair_arrays(aebs_xy: np.ndarray, ue_xy: np.ndarray, reuse: PairArrays | None = None) -> PairArrays:
+    """:class:`PairArrays` of AeBSs (..., M, 2) and UEs (..., U, 2) (m); the arrays of ``reuse`` are overwritten when
+    the shape is the same (a step then allocates no new (..., M, U) arrays: at 64 copies those are 0.5 MB each, and
+    returning that memory to the OS and faulting it back in every step cost as much as the arithmetic)."""
     aebs = np.asarray(aebs_xy, dtype=np.float64)
     ue = np.asarray(ue_xy, dtype=np.float64)
-    # Two (..., M, U) temporaries in all (r2, then d2 in dy's buffer): fewer large allocations on the batch path.
-    r2 = np.subtract(aebs[..., :, None, 0], ue[..., None, :, 0])
+    shape = np.broadcast_shapes(aebs.shape[:-2], ue.shape[:-2]) + (aebs.shape[-2], ue.shape[-2])
+    if reuse is not None and reuse.dx_m.shape == shape:
+        dx, dy, dx2, dy2, r2 = reuse.dx_m, reuse.dy_m, reuse.dx2_m2, reuse.dy2_m2, reuse.r2_m2
+        work = reuse.work
+    else:
+        dx, dy, dx2, dy2, r2 = (np.empty(shape) for _ in range(5))
+        work = (np.empty(shape), np.empty(shape))
+    _offsets_m(aebs, ue, dx, dy)
+    np.multiply(dx, dx, out=dx2)
+    np.multiply(dy, dy, out=dy2)
+    np.add(dx2, dy2, out=r2)
+    return PairArrays(aebs, ue, dx, dy, dx2, dy2, r2, work)
+
+
+def _offsets_m(
+    aebs: np.ndarray, ue: np.ndarray, dx: np.ndarray | None = None, dy: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """(dx, dy) (..., M, U): UE minus AeBS per coordinate, into ``dx``, ``dy`` when given."""
+    # From contiguous copies of the columns: broadcasting the strided (..., 2) columns is several times slower.
+    dx = np.subtract(np.ascontiguousarray(ue[..., 0])[..., None, :], np.ascontiguousarray(aebs[..., 0])[..., :, None],
+                     out=dx)
+    dy = np.subtract(np.ascontiguousarray(ue[..., 1])[..., None, :], np.ascontiguousarray(aebs[..., 1])[..., :, None],
+                     out=dy)
+    return dx, dy
+
+
+def _squared_distance_m2(aebs: np.ndarray, ue: np.ndarray) -> np.ndarray:
+    """(..., M, U) squared horizontal AeBS-UE distances, in two new arrays (without the rest of :class:`PairArrays`)."""
+    r2, dy = _offsets_m(aebs, ue)
     r2 *= r2
-    dy = np.subtract(aebs[..., :, None, 1], ue[..., None, :, 1])
     dy *= dy
     r2 += dy
-    d2 = np.add(r2, c.altitude_sq_m2, out=dy)
-    # theta = atan2(h, r) = pi/2 - atan(r/h); atan is 2.5x cheaper than atan2 and r/h never divides by zero.
-    # exp(-b theta_deg) = exp(-b pi/2 [deg]) * exp(b atan(r/h) [deg]); the first factor is folded into a constant.
-    t = np.sqrt(r2, out=r2)
-    t *= 1.0 / c.height_diff_m
+    return r2
+
+
+def received_power_w(aebs_xy: np.ndarray, ue_xy: np.ndarray, tx_power_w: np.ndarray, config: AeBSConfig) -> np.ndarray:
+    """R_{m,u} = P_m G_T G_R 10^(-L_{m,u}/10) [W], shape (..., M, U)."""
+    r2 = _squared_distance_m2(np.asarray(aebs_xy, dtype=np.float64), np.asarray(ue_xy, dtype=np.float64))
+    return _received_power_w(r2, np.asarray(tx_power_w, dtype=np.float64), _constants(config), (r2, None))
+
+
+def _received_power_w(
+    r2_m2: np.ndarray, tx_power_w: np.ndarray, c: _Constants, work: tuple[np.ndarray | None, np.ndarray | None]
+) -> np.ndarray:
+    """R (..., M, U) [W] from the squared horizontal distances ``r2_m2`` and ``tx_power_w`` (..., M), written into
+    ``work[0]`` (which may be ``r2_m2`` itself) with ``work[1]`` as scratch; new arrays where those are None.
+
+    Eq. (4) folded into as few passes over the (..., M, U) arrays as possible, with t = r / h:
+    theta = atan2(h, r) = pi/2 - atan(t) (atan is 2.5x cheaper than atan2, and t never divides by zero), so
+    exp(-b theta_deg) = exp(-b 90) exp(b' atan(t)) with the first factor folded into the prefactor a';
+    -delta P_LoS = -delta / (1 + a' E) = (-delta / a') / (1 / a' + E); d^2 = h^2 (1 + t^2).
+    """
+    t, den = work
+    t = np.multiply(r2_m2, c.inv_height_sq_m2, out=t)  # t^2
+    den = np.add(t, 1.0, out=den)  # d^2 / h^2
+    np.sqrt(t, out=t)
     np.arctan(t, out=t)
     t *= c.los_exp_scale
-    np.exp(t, out=t)
-    t *= c.los_prefactor
-    t += 1.0
-    np.reciprocal(t, out=t)  # P_LoS
-    t *= -c.excess_delta_np
-    np.exp(t, out=t)
-    t /= d2
-    t *= np.asarray(tx_power_w, dtype=np.float64)[..., :, None] * c.gain_const
+    np.exp(t, out=t)  # E
+    t += c.inv_los_prefactor
+    np.divide(c.excess_over_prefactor, t, out=t)  # -delta P_LoS
+    np.exp(t, out=t)  # 10^(-(eta_LoS - eta_NLoS) P_LoS / 10)
+    scale = tx_power_w * (c.gain_const * c.inv_height_sq_m2)  # (..., M): P G (c / 4 pi f)^2 10^(-eta_NLoS/10) / h^2
+    np.divide(scale[..., None], den, out=den)
+    t *= den
     return t
+
+
+def _first_argmax(values: np.ndarray, maximum: np.ndarray) -> np.ndarray:
+    """(..., U) intp: the first index along axis -2 of ``values`` (..., M, U) where it equals ``maximum`` (..., U),
+    its maximum there, i.e. ``values.argmax(axis=-2)`` (ties to the lowest index).
+
+    argmax along a middle axis is slow in numpy; this is one comparison, one small-integer product and one max:
+    weight M - m where equal (0 elsewhere), and the largest weight is M - (first such m).
+    """
+    n = values.shape[-2]
+    small = np.uint8 if n < 256 else np.uint16  # n_aebs <= 1000
+    weights = np.arange(n, 0, -1, dtype=small)[:, None]
+    equal = np.equal(values, maximum[..., None, :])
+    weighted = np.multiply(equal.view(np.uint8) if small is np.uint8 else equal, weights, dtype=small)
+    return np.subtract(n, np.maximum.reduce(weighted, axis=-2), dtype=np.intp)
 
 
 def _evaluate(
@@ -203,8 +285,10 @@ def _evaluate(
     tx_power_w: np.ndarray,
     config: AeBSConfig,
     speed_mps: np.ndarray | None,
+    pairs: PairArrays | None = None,
 ) -> DeploymentMetrics:
-    """Unvalidated core of :func:`evaluate_deployment` (the env's hot path calls this).
+    """Unvalidated core of :func:`evaluate_deployment` (the env's hot path calls this, with the step's ``pairs``:
+    :func:`pair_arrays` of these positions, whose distances it reads and whose scratch arrays it writes).
 
     Large batches are evaluated in blocks of about ``_BLOCK_ENTRIES`` (layout, AeBS, UE) entries, so that the
     (..., M, U) temporaries stay in cache; every layout's numbers are the same as when it is evaluated alone.
@@ -212,7 +296,7 @@ def _evaluate(
     aebs = np.asarray(aebs_xy, dtype=np.float64)
     ue = np.asarray(ue_xy, dtype=np.float64)
     if aebs.ndim == 2 and ue.ndim == 2:  # one layout: the env's step
-        return _evaluate_block(aebs, ue, tx_power_w, config, speed_mps)
+        return _evaluate_block(aebs, ue, tx_power_w, config, speed_mps, pairs)
     tx = np.asarray(tx_power_w, dtype=np.float64)
     n_aebs, n_ues = aebs.shape[-2], ue.shape[-2]
     lead = np.broadcast_shapes(aebs.shape[:-2], ue.shape[:-2], tx.shape[:-1])
@@ -221,7 +305,7 @@ def _evaluate(
     n_layouts = math.prod(lead)
     per_block = max(1, _BLOCK_ENTRIES // max(1, n_aebs * n_ues))
     if n_layouts <= per_block:
-        return _evaluate_block(aebs, ue, tx, config, speed_mps)
+        return _evaluate_block(aebs, ue, tx, config, speed_mps, pairs)
 
     def flat(a: np.ndarray, core: tuple[int, ...]) -> np.ndarray:
         return np.broadcast_to(a, lead + core).reshape((n_layouts,) + core)
@@ -230,13 +314,19 @@ def _evaluate(
     ue_f = ue if ue.ndim == 2 else flat(ue, (n_ues, 2))
     tx_f = flat(tx, (n_aebs,))
     speed_f = None if speed_mps is None else flat(np.asarray(speed_mps, dtype=np.float64), (n_aebs,))
+    if pairs is not None:  # the block's views of the step's arrays
+        pair_f = [a.reshape((n_layouts, n_aebs, n_ues)) for a in (pairs.r2_m2, *pairs.work)]
     blocks = []
     for start in range(0, n_layouts, per_block):
         part = slice(start, start + per_block)
+        part_pairs = None
+        if pairs is not None:
+            r2, w0, w1 = (a[part] for a in pair_f)
+            part_pairs = PairArrays(aebs_f[part], ue_f, r2, r2, r2, r2, r2, (w0, w1))  # only r2 and work are read
         blocks.append(
             _evaluate_block(
                 aebs_f[part], ue_f if ue_f.ndim == 2 else ue_f[part], tx_f[part], config,
-                None if speed_f is None else speed_f[part],
+                None if speed_f is None else speed_f[part], part_pairs,
             )
         )
     fields = {}
@@ -252,22 +342,22 @@ def _evaluate_block(
     tx_power_w: np.ndarray,
     config: AeBSConfig,
     speed_mps: np.ndarray | None,
+    pairs: PairArrays | None = None,
 ) -> DeploymentMetrics:
-    """Eqs. (5)–(12) on one block of layouts, all at once."""
+    """Eqs. (5)–(12) on one block of layouts, all at once (``pairs``: as in :func:`_evaluate`)."""
     c = _constants(config)
     tx = np.asarray(tx_power_w, dtype=np.float64)
-    rx = received_power_w(aebs_xy, ue_xy, tx, config)  # (..., M, U)
+    if pairs is None:
+        r2 = _squared_distance_m2(np.asarray(aebs_xy, dtype=np.float64), np.asarray(ue_xy, dtype=np.float64))
+        rx = _received_power_w(r2, tx, c, (r2, None))  # (..., M, U)
+    else:
+        rx = _received_power_w(pairs.r2_m2, tx, c, pairs.work)
     lead = rx.shape[:-2]
     n_aebs, n_ues = rx.shape[-2], rx.shape[-1]
 
     # ufunc.reduce instead of the ndarray methods: same reduction, without the Python-level method wrapper.
     signal = np.maximum.reduce(rx, axis=-2)  # (..., U), the serving power
-    if rx.size >= _EQ_ARGMAX_MIN_SIZE:
-        # argmax along a middle axis is slow on big arrays; the first index equal to the maximum is the same
-        # answer (ties -> lowest index) and ~3x cheaper there.
-        association = (rx == signal[..., None, :]).argmax(axis=-2)
-    else:  # (the method is cheaper than the np.argmax wrapper on small arrays)
-        association = rx.argmax(axis=-2)  # (..., U); ties -> lowest index
+    association = _first_argmax(rx, signal)  # (..., U); ties -> lowest index
 
     if lead:
         # One bincount for all layouts: offset each layout's association into its own block of M bins.

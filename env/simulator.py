@@ -11,7 +11,8 @@ dimensions, which keeps them bit-identical by construction (tested); split apart
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+import math
+from dataclasses import dataclass, field, fields
 from typing import Any
 
 import numpy as np
@@ -49,9 +50,19 @@ class _Tables:
     not_diag: np.ndarray  #: (M, M) bool
     diag_close: int  #: diagonal entries of "distance < d_min" (M unless d_min == 0), subtracted from the count
     self_inf: np.ndarray  #: (M, M) inf on the diagonal: pushes self last when sorting neighbours ("local")
-    ring_edges_m: np.ndarray  #: (R,) outer radii of the sensing rings
-    aebs_base: np.ndarray  #: (M, 1) AeBS index, to offset each AeBS's cells
+    ring_edges_sq_m2: tuple[float, ...]  #: squared outer radii of the sensing rings
+    per_aebs_cells: int  #: sectors x (rings + the spill ring beyond sensing_range_m)
     hover_power_w: float
+    cell_bases: dict = field(default_factory=dict)  #: lead shape -> (..., M, 1) first bin of each (copy, AeBS)
+
+    def cell_base(self, lead: tuple[int, ...]) -> np.ndarray:
+        """(*lead, M, 1) intp: the first of each (copy, AeBS)'s ``per_aebs_cells`` bins in one bincount."""
+        base = self.cell_bases.get(lead)
+        if base is None:
+            n = self.not_diag.shape[0] * math.prod(lead)
+            base = self.cell_bases[lead] = (np.arange(n, dtype=np.intp) * self.per_aebs_cells).reshape(
+                lead + (-1, 1))
+        return base
 
 
 def _tables(config: AeBSConfig) -> _Tables:
@@ -68,8 +79,8 @@ def _tables(config: AeBSConfig) -> _Tables:
         not_diag=~diag,
         diag_close=m if config.min_separation_m > 0.0 else 0,
         self_inf=np.where(diag, np.inf, 0.0),
-        ring_edges_m=np.array(config.sensing_ring_edges_m),
-        aebs_base=rows,
+        ring_edges_sq_m2=tuple(edge * edge for edge in config.sensing_ring_edges_m),
+        per_aebs_cells=config.sensing_sectors * (config.sensing_rings + 1),
         hover_power_w=float(physics.propulsion_power(0.0, config)),
     )
 
@@ -133,81 +144,131 @@ def _offset_bincount(index: np.ndarray, n_bins: int, weights: np.ndarray | None 
 
 
 def _agent_observations(
-    cfg: AeBSConfig, tables: _Tables, aebs_xy: np.ndarray, ue_xy: np.ndarray, dist_m: np.ndarray,
-    metrics: physics.DeploymentMetrics, pos: np.ndarray,
-) -> np.ndarray:
-    """(..., M, obs_dim) float64 observations; ``pos`` (..., 2M) are the flattened positions / area."""
+    cfg: AeBSConfig, tables: _Tables, sim: AeBSSimulator | BatchedAeBSSimulator, pos: np.ndarray, out: np.ndarray
+) -> None:
+    """Write the (..., M, obs_dim) observations of ``sim``'s present state into ``out`` (any float dtype: computed
+    in float64, rounded once on writing); ``pos`` (..., 2M) are the flattened positions / area."""
+    assert sim.metrics is not None, "call reset() first"
     if cfg.obs_mode == "local":
-        return _local_observations(cfg, tables, aebs_xy, ue_xy, dist_m, metrics, pos)
-    lead = aebs_xy.shape[:-2]
+        _local_observations(cfg, tables, sim.aebs_xy, _current_pairs(sim), sim._dist_m, sim.metrics, pos, out)
+        return
+    lead = sim.aebs_xy.shape[:-2]
     m = cfg.n_aebs
-    visible = (dist_m <= cfg.obs_range_m).reshape(lead + (m * m,))  # entry i * M + j = "i sees j"
-    obs = np.where(visible[..., tables.obs_vis_idx], pos[..., tables.obs_pos_idx], 0.0)
+    visible = (sim._dist_m <= cfg.obs_range_m).reshape(lead + (m * m,))  # entry i * M + j = "i sees j"
+    out[..., : 2 * m] = np.where(visible[..., tables.obs_vis_idx], pos[..., tables.obs_pos_idx], 0.0)
     if cfg.obs_visibility_bits:
-        obs = np.concatenate([obs, visible[..., tables.bits_idx]], axis=-1)
-    return obs
+        out[..., 2 * m :] = visible[..., tables.bits_idx]
+
+
+def _joint_observation(sim: AeBSSimulator | BatchedAeBSSimulator) -> np.ndarray:
+    """(..., M * obs_dim + state_dim) float32 ``[o_0, ..., o_{M-1}, s]`` of either simulator, each part written
+    into its slice of the result."""
+    assert sim.metrics is not None, "call reset() first"
+    cfg = sim.config
+    lead = sim.aebs_xy.shape[:-2]
+    m, dim = cfg.n_aebs, cfg.agent_obs_dim
+    pos = (sim.aebs_xy / cfg.area_m).reshape(lead + (2 * m,))
+    out = np.empty(lead + (m * dim + cfg.state_dim,), dtype=np.float32)
+    _agent_observations(cfg, sim._tables, sim, pos, out[..., : m * dim].reshape(lead + (m, dim)))
+    start = m * dim
+    for part in _state_parts(cfg, pos, sim.tx_power_w, sim.metrics, sim._ue_histogram):
+        out[..., start : start + part.shape[-1]] = part
+        start += part.shape[-1]
+    return out
+
+
+def _current_pairs(sim: AeBSSimulator | BatchedAeBSSimulator) -> physics.PairArrays:
+    """The (AeBS, UE) arrays of the last step if they are of ``sim``'s present positions (after a step they are:
+    the observation is of the positions the physics evaluated), else fresh ones, kept for the next call."""
+    pairs = sim._pairs
+    if pairs is None or pairs.aebs_xy is not sim.aebs_xy or pairs.ue_xy is not sim.ue_xy:
+        pairs = sim._pairs = physics.pair_arrays(sim.aebs_xy, sim.ue_xy, reuse=pairs)
+    return pairs
+
+
+def _sectors(cfg: AeBSConfig, pairs: physics.PairArrays) -> np.ndarray:
+    """(..., M, U) uint8 sector of each UE seen from each AeBS: [k 2pi/S, (k+1) 2pi/S) counter-clockwise from +x; a
+    UE right under the AeBS falls in sector 0.
+
+    For S in (1, 2, 4, 8) every boundary is an axis or a diagonal, so the sector is read off exactly from the signs
+    of dx, dy and from |dy| >= |dx| (as dy^2 >= dx^2): a dozen cheap passes instead of arctan2 and its float
+    fix-ups, several times the cost. Other S: arctan2.
+    """
+    n_sectors = cfg.sensing_sectors
+    dx, dy = pairs.dx_m, pairs.dy_m
+    if 8 % n_sectors:
+        # Adding 2pi to the negative angles is what `% 2pi` does there (the same bits), at a fraction of the cost of
+        # the float modulo; atan2(0, 0) = 0 puts a UE under the AeBS in sector 0.
+        angle = np.arctan2(dy, dx)
+        np.add(angle, 2.0 * np.pi, out=angle, where=angle < 0.0)
+        angle *= n_sectors / (2.0 * np.pi)
+        return np.minimum(angle.astype(np.intp), n_sectors - 1).astype(np.uint8)
+    y_neg, y_pos, x_nonneg = dy < 0.0, dy > 0.0, dx >= 0.0
+    # lower half [pi, 2pi): below the x axis, or on it left of the AeBS
+    lower = y_neg | ~(y_pos | x_nonneg)
+    sector = lower.view(np.uint8) * np.uint8(n_sectors // 2) if n_sectors > 1 else np.zeros(dx.shape, np.uint8)
+    if n_sectors >= 4:
+        # quadrants 1 and 3, [pi/2, pi) and [3pi/2, 2pi): x <= 0 < y, or y < 0 <= x
+        odd = (y_pos & (dx <= 0.0)) | (y_neg & x_nonneg)
+        sector += odd.view(np.uint8) * np.uint8(n_sectors // 4)
+        if n_sectors == 8:
+            # the second half of a quadrant: |y| >= |x| in quadrants 0 and 2 (not the UE under the AeBS, x = y = 0),
+            # |x| >= |y| in 1 and 3
+            dx2, dy2 = pairs.dx2_m2, pairs.dy2_m2
+            second = (odd & (dx2 >= dy2)) | (~odd & (dy2 >= dx2) & (dx != 0.0))
+            sector += second.view(np.uint8)
+    return sector
 
 
 def _local_observations(
-    cfg: AeBSConfig, tables: _Tables, aebs_xy: np.ndarray, ue_xy: np.ndarray, dist_m: np.ndarray,
-    metrics: physics.DeploymentMetrics, pos: np.ndarray,
-) -> np.ndarray:
-    """The "local" mode (docs/DESIGN.md), per agent i, all from what AeBS i can sense or knows of itself:
+    cfg: AeBSConfig, tables: _Tables, aebs_xy: np.ndarray, pairs: physics.PairArrays, dist_m: np.ndarray,
+    metrics: physics.DeploymentMetrics, pos: np.ndarray, out: np.ndarray,
+) -> None:
+    """The "local" mode (docs/DESIGN.md), per agent i, all from what AeBS i can sense or knows of itself, written
+    into ``out`` (..., M, obs_dim):
 
     own (x, y) / area; UE counts in sectors x rings within ``sensing_range_m`` (inclusive) divided by N_UE / M;
     own N_m / (N_UE / M); own served rate / (capacity / M); then the M - 1 other AeBSs sorted by distance
     (ties by index) as (dx, dy) / obs_range_m and a presence bit, zeros where farther than ``obs_range_m``.
+    ``pairs``: the (AeBS, UE) offsets and squared distances of these positions (:func:`env.physics.pair_arrays`).
     """
     m = cfg.n_aebs
     lead = aebs_xy.shape[:-2]
     n_sectors, n_rings = cfg.sensing_sectors, cfg.sensing_rings
-    ues_per_share = cfg.n_ues / m  # counts are relative to an equal share of the UEs
-    # per coordinate: broadcasting over a trailing axis of length 2 is several times slower in numpy
-    dx = np.subtract(ue_xy[..., None, :, 0], aebs_xy[..., :, None, 0])  # (..., M, U)
-    dy = np.subtract(ue_xy[..., None, :, 1], aebs_xy[..., :, None, 1])
-    dist = np.sqrt(dx * dx + dy * dy)
-    # sector of each UE: [k * 2pi/S, (k+1) * 2pi/S) counter-clockwise from +x; a UE right under the AeBS
-    # (atan2(0, 0) = 0) falls in sector 0 and ring 0. Adding 2pi to the negative angles is what `% 2pi` does
-    # there (the same bits), at a fraction of the cost of the float modulo.
-    angle = np.arctan2(dy, dx)
-    np.add(angle, 2.0 * np.pi, out=angle, where=angle < 0.0)
-    angle *= n_sectors / (2.0 * np.pi)
-    sector = np.minimum(angle.astype(np.intp), n_sectors - 1)
-    # ring k holds (edge_{k-1}, edge_k]: the number of edges below the distance (searchsorted's "left" index,
-    # by R comparisons, much cheaper than a search per UE for these few edges; uint8 sums of the bool masks
-    # avoid numpy's slow bool-to-int casting loop)
-    edges = tables.ring_edges_m.tolist()
-    ring = (dist > edges[0]).view(np.uint8)
-    for edge in edges[1:]:
-        ring = ring + (dist > edge).view(np.uint8)
-    # UEs beyond sensing_range_m (ring == n_rings) fall into an extra ring of spill cells, dropped below
     n_cells = n_rings * n_sectors
-    per_aebs = n_cells + n_sectors
-    cell = tables.aebs_base * per_aebs + sector
-    cell += np.multiply(ring, n_sectors, dtype=np.intp)  # in intp: R * S reaches 1024 at the bounds
-    counts = _offset_bincount(cell.reshape(lead + (-1,)), m * per_aebs).reshape(lead + (m, per_aebs))[..., :n_cells]
-    load = metrics.ues_per_aebs / ues_per_share
+    ues_per_share = cfg.n_ues / m  # counts are relative to an equal share of the UEs
+    out[..., :2] = pos.reshape(lead + (m, 2))
+    # cell = ring * S + sector; ring k holds (edge_{k-1}, edge_k]: the number of edges below the distance, by R
+    # comparisons of the squared distance (much cheaper than a search per UE for these few edges; uint8 sums of the
+    # bool masks avoid numpy's slow bool-to-int casting loop). UEs beyond sensing_range_m (ring == R) fall into an
+    # extra ring of spill cells, dropped below.
+    per_aebs = tables.per_aebs_cells
+    small = np.uint8 if per_aebs <= 256 else np.uint16  # R * S reaches 1024 at the bounds
+    cell = np.asarray(_sectors(cfg, pairs), dtype=small)
+    for edge_sq in tables.ring_edges_sq_m2:
+        cell += (pairs.r2_m2 > edge_sq).view(np.uint8) * small(n_sectors)
+    index = np.add(tables.cell_base(lead), cell)  # each (copy, AeBS) its own block of bins: one bincount for all
+    counts = np.bincount(index.ravel(), minlength=math.prod(lead) * m * per_aebs)
+    np.divide(counts.reshape(lead + (m, per_aebs))[..., :n_cells], ues_per_share, out=out[..., 2 : 2 + n_cells])
+    out[..., 2 + n_cells] = metrics.ues_per_aebs / ues_per_share
     capacity = np.asarray(metrics.capacity_bps, dtype=np.float64)
     rate = _offset_bincount(metrics.association, m, weights=metrics.ue_rate_bps)
     scale = np.divide(m, capacity, out=np.zeros_like(capacity), where=capacity > 0.0)
-    rate_share = rate * scale[..., None]
+    out[..., 3 + n_cells] = rate * scale[..., None]
     # neighbours nearest first; the stable sort keeps index order among equal distances
     order = np.argsort(dist_m + tables.self_inf, axis=-1, kind="stable")[..., : m - 1]  # (..., M, M - 1)
-    near_m = np.take_along_axis(dist_m, order, axis=-1)
+    n = math.prod(lead)
+    rows = np.arange(n * m).reshape(lead + (m, 1))  # flat (copy, AeBS) index
+    near_m = dist_m.reshape(-1)[rows * m + order]
     present = near_m <= cfg.obs_range_m
-    n = int(np.prod(lead))
-    flat_order = order.reshape(n, m, m - 1) + (np.arange(n) * m)[:, None, None]
-    flat_xy = aebs_xy.reshape(n * m, 2)
-    # per coordinate: gathering rows of 2 is several times slower than two flat gathers
-    neighbour_xy = np.stack([flat_xy[:, 0][flat_order], flat_xy[:, 1][flat_order]], axis=-1).reshape(
-        lead + (m, m - 1, 2)
-    )
-    offsets = (neighbour_xy - aebs_xy[..., :, None, :]) * (present[..., None] / cfg.obs_range_m)
-    neighbours = np.concatenate([offsets, present[..., None]], axis=-1).reshape(lead + (m, 3 * (m - 1)))
-    return np.concatenate(
-        [pos.reshape(lead + (m, 2)), counts / ues_per_share, load[..., None], rate_share[..., None], neighbours],
-        axis=-1,
-    )
+    weight = present / cfg.obs_range_m
+    neighbour = order + (rows - rows % m)  # flat index of the neighbour's row
+    neighbours = out[..., 4 + n_cells :].reshape(lead + (m, m - 1, 3))
+    # per coordinate: gathering and broadcasting rows of 2 is several times slower than flat gathers
+    for c in range(2):
+        coord = np.ascontiguousarray(aebs_xy[..., c])
+        np.multiply(coord.reshape(-1)[neighbour] - coord[..., None], weight, out=neighbours[..., c])
+    neighbours[..., 2] = present
 
 
 def _state_parts(
@@ -268,6 +329,7 @@ class AeBSSimulator:
         self.t = 0
         self.metrics: physics.DeploymentMetrics | None = None
         self._dist_m = np.zeros((m, m))
+        self._pairs: physics.PairArrays | None = None  #: of the last step (see _current_pairs)
 
     # ------------------------------------------------------------------ episode
     def reset(self, rng: np.random.Generator, ue_xy: np.ndarray | None = None) -> physics.DeploymentMetrics:
@@ -304,12 +366,9 @@ class AeBSSimulator:
     def observations(self) -> np.ndarray:
         """(M, obs_dim) float32: own position then the others within ``obs_range_m`` (else 0), all / area."""
         pos = (self.aebs_xy / self.config.area_m).ravel()
-        return self._agent_observations(pos).astype(np.float32)
-
-    def _agent_observations(self, pos: np.ndarray) -> np.ndarray:
-        """(M, obs_dim) float64 observations from the flattened positions / area ``pos`` (2M,)."""
-        assert self.metrics is not None, "call reset() first"
-        return _agent_observations(self.config, self._tables, self.aebs_xy, self.ue_xy, self._dist_m, self.metrics, pos)
+        out = np.empty((self.config.n_aebs, self.config.agent_obs_dim), dtype=np.float32)
+        _agent_observations(self.config, self._tables, self, pos, out)
+        return out
 
     def agent_observation_bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """(low, high) float32 bounds of one agent's observation, for the front ends' observation spaces."""
@@ -321,8 +380,7 @@ class AeBSSimulator:
 
     def joint_observation(self) -> np.ndarray:
         """``[o_0, ..., o_{M-1}, s]`` (float32): :meth:`observations` flattened, then :meth:`state`, in one pass."""
-        pos = (self.aebs_xy / self.config.area_m).ravel()
-        return np.concatenate([self._agent_observations(pos).ravel()] + self._state_parts(pos)).astype(np.float32)
+        return _joint_observation(self)
 
     def _state_parts(self, pos: np.ndarray | None = None) -> list[np.ndarray]:
         assert self.metrics is not None, "call reset() first"
@@ -397,6 +455,7 @@ class BatchedAeBSSimulator:
         self.t = np.zeros(n, dtype=np.int64)  #: (n,) steps taken in the current episode
         self.metrics: physics.DeploymentMetrics | None = None
         self._dist_m = np.zeros((n, m, m))
+        self._pairs: physics.PairArrays | None = None  #: of the last step (see _current_pairs)
 
     def reset(
         self,
@@ -422,6 +481,8 @@ class BatchedAeBSSimulator:
                 self.ue_xy[i] = self._fixed_ue_xy
                 self._ue_histogram[i] = self._fixed_histogram
         self.t[idx] = 0
+        if self._pairs is not None:  # the positions changed in place: the next observation recomputes the pairs
+            self._pairs.aebs_xy = None
         self._dist_m[idx] = pairwise_distance_m(self.aebs_xy[idx])
         fresh = physics._evaluate(self.aebs_xy[idx], self.ue_xy[idx], self.tx_power_w[idx], cfg, None)
         if self.metrics is None or idx.size == self.n_envs:
@@ -445,13 +506,7 @@ class BatchedAeBSSimulator:
 
     def joint_observation(self) -> np.ndarray:
         """(n, M * obs_dim + state_dim) float32: each copy's :meth:`AeBSSimulator.joint_observation`."""
-        assert self.metrics is not None, "call reset() first"
-        cfg = self.config
-        n = self.n_envs
-        pos = (self.aebs_xy / cfg.area_m).reshape(n, -1)
-        obs = _agent_observations(cfg, self._tables, self.aebs_xy, self.ue_xy, self._dist_m, self.metrics, pos)
-        parts = _state_parts(cfg, pos, self.tx_power_w, self.metrics, self._ue_histogram)
-        return np.concatenate([obs.reshape(n, -1)] + parts, axis=-1).astype(np.float32)
+        return _joint_observation(self)
 
     def infos(self, outcome: BatchedStepOutcome | None = None) -> list[dict[str, float]]:
         """Each copy's :meth:`AeBSSimulator.info` (the same keys and values)."""
@@ -516,8 +571,10 @@ def _advance(sim: AeBSSimulator | BatchedAeBSSimulator, actions: np.ndarray) -> 
     previous = sim.aebs_xy
     proposed, dist, collisions, clipped_m = _move(previous, actions, cfg, sim._tables)
     speed_mps = _speed_mps(previous, proposed, cfg)
-    metrics = physics._evaluate(proposed, sim.ue_xy, sim.tx_power_w, cfg, speed_mps)
-    sim.aebs_xy, sim._dist_m, sim.metrics = proposed, dist, metrics
+    # the (AeBS, UE) offsets and distances of the new positions, once for the physics and the local observation
+    pairs = physics.pair_arrays(proposed, sim.ue_xy, reuse=sim._pairs)
+    metrics = physics._evaluate(proposed, sim.ue_xy, sim.tx_power_w, cfg, speed_mps, pairs)
+    sim.aebs_xy, sim._dist_m, sim.metrics, sim._pairs = proposed, dist, metrics, pairs
     sim.t += 1
     return metrics, collisions, speed_mps, clipped_m
 
