@@ -198,28 +198,38 @@ def pair_arrays(aebs_xy: np.ndarray, ue_xy: np.ndarray, reuse: PairArrays | None
     ue = np.asarray(ue_xy, dtype=np.float64)
     shape = np.broadcast_shapes(aebs.shape[:-2], ue.shape[:-2]) + (aebs.shape[-2], ue.shape[-2])
     if reuse is not None and reuse.dx_m.shape == shape:
-        dx, dy, dx2, dy2, r2 = reuse.dx_m, reuse.dy_m, reuse.dx2_m2, reuse.dy2_m2, reuse.r2_m2
-        work = reuse.work
+        offsets, dx2, dy2, r2, work = reuse.dx_m.base, reuse.dx2_m2, reuse.dy2_m2, reuse.r2_m2, reuse.work
     else:
-        dx, dy, dx2, dy2, r2 = (np.empty(shape) for _ in range(5))
+        offsets = np.empty((2,) + shape)
+        dx2, dy2, r2 = (np.empty(shape) for _ in range(3))
         work = (np.empty(shape), np.empty(shape))
-    _offsets_m(aebs, ue, dx, dy)
+    dx, dy = _offsets_m(aebs, ue, offsets)
     np.multiply(dx, dx, out=dx2)
     np.multiply(dy, dy, out=dy2)
     np.add(dx2, dy2, out=r2)
     return PairArrays(aebs, ue, dx, dy, dx2, dy2, r2, work)
 
 
-def _offsets_m(
-    aebs: np.ndarray, ue: np.ndarray, dx: np.ndarray | None = None, dy: np.ndarray | None = None
-) -> tuple[np.ndarray, np.ndarray]:
-    """(dx, dy) (..., M, U): UE minus AeBS per coordinate, into ``dx``, ``dy`` when given."""
-    # From contiguous copies of the columns: broadcasting the strided (..., 2) columns is several times slower.
-    dx = np.subtract(np.ascontiguousarray(ue[..., 0])[..., None, :], np.ascontiguousarray(aebs[..., 0])[..., :, None],
-                     out=dx)
-    dy = np.subtract(np.ascontiguousarray(ue[..., 1])[..., None, :], np.ascontiguousarray(aebs[..., 1])[..., :, None],
-                     out=dy)
-    return dx, dy
+def _offsets_m(aebs: np.ndarray, ue: np.ndarray, out: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(dx, dy) (..., M, U): UE minus AeBS per coordinate, the views ``out[0]`` and ``out[1]`` of ``out`` (2, ..., M, U)
+    (new when None).
+
+    As one stacked matrix product [-a, 1] @ [1, u]^T per coordinate: each entry is 1 * u - a * 1, exactly the
+    rounded difference u - a (the products are exact), and numpy's broadcasting subtraction over the (..., M, 1)
+    and (..., 1, U) views is ~4x slower at these sizes.
+    """
+    ndim = max(aebs.ndim, ue.ndim)  # the lead dimensions of each, left-padded to the same number
+    aebs = aebs.reshape((1,) * (ndim - aebs.ndim) + aebs.shape)
+    ue = ue.reshape((1,) * (ndim - ue.ndim) + ue.shape)
+    left = np.empty((2,) + aebs.shape)  # (2, ..., M, 2): [-a_c, 1]
+    left[..., 0] = np.moveaxis(aebs, -1, 0)
+    np.negative(left[..., 0], out=left[..., 0])
+    left[..., 1] = 1.0
+    right = np.empty((2,) + ue.shape[:-2] + (2, ue.shape[-2]))  # (2, ..., 2, U): [1, u_c]
+    right[..., 0, :] = 1.0
+    right[..., 1, :] = np.moveaxis(ue, -1, 0)
+    out = np.matmul(left, right, out=out)  # (2, ..., M, U), the lead dimensions broadcast
+    return out[0], out[1]
 
 
 def _squared_distance_m2(aebs: np.ndarray, ue: np.ndarray) -> np.ndarray:

@@ -76,7 +76,9 @@ def test_sector_and_ring_boundaries_and_inclusive_sensing_radius():
     np.testing.assert_allclose(counts, expected, atol=1e-12)
 
 
-@pytest.mark.parametrize("cells", [{}, {"sensing_sectors": 64, "sensing_rings": 16}])  # the defaults, the bounds
+# the defaults, the bounds; sector counts read off signs (1, 2, 4, 8) and by arctan2 (6, 64)
+@pytest.mark.parametrize("cells", [{}, {"sensing_sectors": 64, "sensing_rings": 16}, {"sensing_sectors": 6},
+                                   {"sensing_sectors": 2, "sensing_rings": 1}, {"sensing_sectors": 1}])
 def test_empty_rings_are_zero_and_counts_match_a_direct_computation(cells):
     rng = np.random.default_rng(3)
     config = AeBSConfig(n_aebs=4, n_ues=60, obs_mode="local", sensing_range_m=500.0, **cells)
@@ -99,6 +101,43 @@ def test_empty_rings_are_zero_and_counts_match_a_direct_computation(cells):
     # nobody near the corner AeBS's empty side: its counts sum to the UEs within range
     within = (np.hypot(*(ues - aebs[3]).T) <= 500.0).sum()
     assert split(config, obs[3])["counts"].sum() * 15 == pytest.approx(within)
+
+
+@pytest.mark.parametrize("n_sectors", [1, 2, 4, 8])
+def test_sectors_on_the_axes_and_diagonals_start_their_sector(n_sectors):
+    # S in (1, 2, 4, 8) is read off the signs and |dy| >= |dx|: exact on every boundary, [k 2pi/S, (k+1) 2pi/S)
+    config = AeBSConfig(n_aebs=2, n_ues=9, obs_mode="local", sensing_range_m=100.0, sensing_sectors=n_sectors,
+                        sensing_rings=1, obs_range_m=300.0)
+    a = np.array([1000.0, 1000.0])
+    # at 0, 45, ..., 315 degrees, and right under the AeBS (sector 0)
+    unit = [(1, 0), (1, 1), (0, 1), (-1, 1), (-1, 0), (-1, -1), (0, -1), (1, -1)]
+    ues = np.concatenate([a + 30.0 * np.array(unit, dtype=float), a[None]])
+    counts = split(config, observe(config, [a, [300.0, 300.0]], ues)[0])["counts"][0] * (9 / 2)
+    expected = np.bincount([k * n_sectors // 8 for k in range(8)] + [0], minlength=n_sectors)
+    np.testing.assert_allclose(counts, expected, atol=1e-9)
+
+
+def test_a_partial_reset_of_the_batched_simulator_recomputes_its_observations():
+    # the (AeBS, UE) arrays of the last step serve the next observation only while the positions are still theirs
+    from env.simulator import AeBSSimulator, BatchedAeBSSimulator
+
+    config = AeBSConfig(n_aebs=4, n_ues=30, obs_mode="local", resample_ues=True, sensing_range_m=600.0)
+    batched, singles = BatchedAeBSSimulator(config, 3), [AeBSSimulator(config) for _ in range(3)]
+    rngs = [np.random.default_rng(s) for s in range(3)]
+    twins = [np.random.default_rng(s) for s in range(3)]
+    batched.reset(np.arange(3), rngs)
+    for sim, rng in zip(singles, twins, strict=True):
+        sim.reset(rng)
+    actions = np.random.default_rng(9).uniform(-1.0, 1.0, size=(6, 3, 4, 2))
+    for t in range(6):
+        if t == 3:  # copy 1 alone starts a new episode (new positions and UEs, in place)
+            batched.reset(np.array([1]), [rngs[1]])
+            singles[1].reset(twins[1])
+        else:
+            batched.step(actions[t])
+            for c, sim in enumerate(singles):
+                sim.step(actions[t, c])
+        np.testing.assert_array_equal(batched.joint_observation(), np.stack([s.joint_observation() for s in singles]))
 
 
 def test_load_and_rate_share_are_the_aebs_own():

@@ -16,10 +16,12 @@ from hypothesis import strategies as st
 
 from env import SCENARIOS, AeBSConfig
 from env.physics import (
+    _first_argmax,
     evaluate_deployment,
     free_space_path_loss_db,
     los_probability,
     mean_path_loss_db,
+    pair_arrays,
     propulsion_power,
     received_power_w,
 )
@@ -311,8 +313,8 @@ def test_batched_and_single_layout_evaluation_agree_exactly():
 
 
 def test_large_batches_are_blocked_without_changing_any_layout():
-    # 10 x 100 entries per layout: 300 layouts span three evaluation blocks and the "first index equal to
-    # the maximum" association path; coincident AeBSs with equal powers exercise its tie rule.
+    # 10 x 100 entries per layout: 300 layouts span three evaluation blocks; coincident AeBSs with equal powers
+    # exercise the association's tie rule.
     cfg = CFG
     rng = np.random.default_rng(8)
     aebs = rng.uniform(0.0, 2000.0, (20, 15, 10, 2))
@@ -531,3 +533,35 @@ def test_hypothesis_valid_inputs_give_finite_metrics(case):
     assert int(m.ues_per_aebs.sum()) == cfg.n_ues
     assert np.all((m.association >= 0) & (m.association < cfg.n_aebs))
     assert float(m.total_power_w) > 0.0
+
+
+# ============================================================================================== shared pair arrays
+def test_pair_arrays_are_the_exact_offsets_and_reuse_their_buffers():
+    # the offsets come from a matrix product [-a, 1] @ [1, u]^T: each entry must be exactly u - a
+    rng = np.random.default_rng(12)
+    aebs = rng.uniform(0.0, 2000.0, (5, 7, 2))
+    aebs[0, 0] = [0.0, 1e-9]
+    for ue in (rng.uniform(0.0, 2000.0, (5, 30, 2)), rng.uniform(0.0, 2000.0, (30, 2))):  # per layout, shared
+        pairs = pair_arrays(aebs, ue)
+        ue_b = np.broadcast_to(ue, (5, 30, 2))
+        dx = ue_b[:, None, :, 0] - aebs[:, :, None, 0]
+        dy = ue_b[:, None, :, 1] - aebs[:, :, None, 1]
+        np.testing.assert_array_equal(pairs.dx_m, dx)
+        np.testing.assert_array_equal(pairs.dy_m, dy)
+        np.testing.assert_array_equal(pairs.dx2_m2, dx * dx)
+        np.testing.assert_array_equal(pairs.r2_m2, dx * dx + dy * dy)
+    single = pair_arrays(aebs[2], ue[:, :])
+    np.testing.assert_array_equal(single.r2_m2, pairs.r2_m2[2])
+    moved = aebs + 1.5
+    again = pair_arrays(moved, ue, reuse=pairs)
+    assert again.r2_m2 is pairs.r2_m2 and again.work[0] is pairs.work[0]  # no new (..., M, U) arrays
+    np.testing.assert_array_equal(again.dx_m, ue[None, None, :, 0] - moved[:, :, None, 0])
+    assert pair_arrays(moved[:3], ue, reuse=pairs).r2_m2.shape == (3, 7, 30)  # another shape: new arrays
+
+
+@pytest.mark.parametrize("n_aebs", [1, 4, 300])  # 300: the uint16 weights
+def test_first_argmax_is_argmax_with_ties_to_the_lowest_index(n_aebs):
+    rng = np.random.default_rng(n_aebs)
+    values = rng.integers(0, 4, size=(3, n_aebs, 50)).astype(np.float64)  # many ties
+    np.testing.assert_array_equal(_first_argmax(values, values.max(axis=-2)), values.argmax(axis=-2))
+    assert _first_argmax(values, values.max(axis=-2)).dtype == np.intp
