@@ -186,6 +186,15 @@ def checkpoint(model: HCMIXDDPG, config: AeBSConfig, refs: Any, n_eval: int, rec
     return row
 
 
+def clip_gradients(model: Any, max_grad_norm: float) -> None:
+    """Probe for IDDPG (``--set max_grad_norm=...``): SB3's DDPG has no gradient clipping, so clip the actor's and the
+    critic's gradient norm in a pre-step hook of each optimizer, as HCMIXDDPG's ``max_grad_norm`` does in its train."""
+    for net in (model.actor, model.critic):
+        params = list(net.parameters())
+        net.optimizer.register_step_pre_hook(
+            lambda *_, params=params: th.nn.utils.clip_grad_norm_(params, max_grad_norm))
+
+
 def run_one(job: dict) -> list[dict]:
     set_torch_threads(1)
     config = AeBSConfig(**job["env_set"])
@@ -196,9 +205,12 @@ def run_one(job: dict) -> list[dict]:
     if job["algo"] == "iddpg":  # build_model's default preset, counters in agent slots as in compare
         if policy_kwargs:
             hyper["policy_kwargs"] = policy_kwargs
+        clip = hyper.pop("max_grad_norm", None)
         steps, hyper = sb3_budget("iddpg", config, timesteps, merge_hyperparams(resolve_preset("iddpg"), hyper))
         slots, timesteps = config.n_aebs, steps
         model = build_model("iddpg", config, hyper, seed=job["seed"], n_envs=n_envs, device="cpu")
+        if clip is not None:
+            clip_gradients(model, float(clip))
     else:
         env = MultiAeBSJointEnv(config) if n_envs == 1 else make_aebs_vec_env(config, n_envs=n_envs, seed=job["seed"])
         model = HCMIXDDPG("MlpPolicy", env, mixer=MIXER_OF[job["algo"]], seed=job["seed"],
