@@ -189,10 +189,13 @@ def checkpoint(model: HCMIXDDPG, config: AeBSConfig, refs: Any, n_eval: int, rec
 def clip_gradients(model: Any, max_grad_norm: float) -> None:
     """Probe for IDDPG (``--set max_grad_norm=...``): SB3's DDPG has no gradient clipping, so clip the actor's and the
     critic's gradient norm in a pre-step hook of each optimizer, as HCMIXDDPG's ``max_grad_norm`` does in its train."""
+    def hook_for(params: list[th.nn.Parameter]) -> Any:
+        def clip(*_: Any) -> None:  # a pre-step hook returning anything but None would replace step()'s arguments
+            th.nn.utils.clip_grad_norm_(params, max_grad_norm)
+        return clip
+
     for net in (model.actor, model.critic):
-        params = list(net.parameters())
-        net.optimizer.register_step_pre_hook(
-            lambda *_, params=params: th.nn.utils.clip_grad_norm_(params, max_grad_norm))
+        net.optimizer.register_step_pre_hook(hook_for(list(net.parameters())))
 
 
 def run_one(job: dict) -> list[dict]:
