@@ -176,8 +176,10 @@ class PairArrays:
     (``env.simulator``) share, computed once per step from the positions ``aebs_xy`` and ``ue_xy`` (kept, so that a
     reader can tell whether they are still those of its simulator).
 
-    ``dx_m``, ``dy_m``: the UE's horizontal offset from the AeBS (UE minus AeBS, m); ``dx2_m2``, ``dy2_m2``: their
-    squares; ``r2_m2`` = dx^2 + dy^2, the squared horizontal distance. ``work``: two scratch arrays of the physics.
+    ``dx_m``, ``dy_m``: the UE's horizontal offset from the AeBS (UE minus AeBS, m); ``r2_m2`` = dx^2 + dy^2, the
+    squared horizontal distance; ``dx2_m2``, ``dy2_m2``: the squares, which live in ``work``, the physics' two scratch
+    arrays: they hold only until :func:`_evaluate` runs on these pairs (so few arrays keep a 64-copy step's memory
+    small enough to stay in cache).
     """
 
     aebs_xy: np.ndarray
@@ -198,14 +200,13 @@ def pair_arrays(aebs_xy: np.ndarray, ue_xy: np.ndarray, reuse: PairArrays | None
     ue = np.asarray(ue_xy, dtype=np.float64)
     shape = np.broadcast_shapes(aebs.shape[:-2], ue.shape[:-2]) + (aebs.shape[-2], ue.shape[-2])
     if reuse is not None and reuse.dx_m.shape == shape:
-        offsets, dx2, dy2, r2, work = reuse.dx_m.base, reuse.dx2_m2, reuse.dy2_m2, reuse.r2_m2, reuse.work
+        offsets, r2, work = reuse.dx_m.base, reuse.r2_m2, reuse.work
     else:
-        offsets = np.empty((2,) + shape)
-        dx2, dy2, r2 = (np.empty(shape) for _ in range(3))
+        offsets, r2 = np.empty((2,) + shape), np.empty(shape)
         work = (np.empty(shape), np.empty(shape))
     dx, dy = _offsets_m(aebs, ue, offsets)
-    np.multiply(dx, dx, out=dx2)
-    np.multiply(dy, dy, out=dy2)
+    dx2 = np.multiply(dx, dx, out=work[0])
+    dy2 = np.multiply(dy, dy, out=work[1])
     np.add(dx2, dy2, out=r2)
     return PairArrays(aebs, ue, dx, dy, dx2, dy2, r2, work)
 

@@ -150,7 +150,7 @@ def _agent_observations(
     in float64, rounded once on writing); ``pos`` (..., 2M) are the flattened positions / area."""
     assert sim.metrics is not None, "call reset() first"
     if cfg.obs_mode == "local":
-        _local_observations(cfg, tables, sim.aebs_xy, _current_pairs(sim), sim._dist_m, sim.metrics, pos, out)
+        _local_observations(cfg, tables, sim.aebs_xy, _current_ue_counts(sim), sim._dist_m, sim.metrics, pos, out)
         return
     lead = sim.aebs_xy.shape[:-2]
     m = cfg.n_aebs
@@ -177,13 +177,15 @@ def _joint_observation(sim: AeBSSimulator | BatchedAeBSSimulator) -> np.ndarray:
     return out
 
 
-def _current_pairs(sim: AeBSSimulator | BatchedAeBSSimulator) -> physics.PairArrays:
-    """The (AeBS, UE) arrays of the last step if they are of ``sim``'s present positions (after a step they are:
-    the observation is of the positions the physics evaluated), else fresh ones, kept for the next call."""
+def _current_ue_counts(sim: AeBSSimulator | BatchedAeBSSimulator) -> np.ndarray:
+    """The local observation's UE counts (:func:`_ue_cell_counts`) of ``sim``'s present positions: those of the last
+    step if they are still of its positions (after a step they are: the observation is of the positions the physics
+    evaluated), else fresh ones from fresh (AeBS, UE) arrays, both kept for the next call."""
     pairs = sim._pairs
-    if pairs is None or pairs.aebs_xy is not sim.aebs_xy or pairs.ue_xy is not sim.ue_xy:
+    if sim._ue_counts is None or pairs is None or pairs.aebs_xy is not sim.aebs_xy or pairs.ue_xy is not sim.ue_xy:
         pairs = sim._pairs = physics.pair_arrays(sim.aebs_xy, sim.ue_xy, reuse=pairs)
-    return pairs
+        sim._ue_counts = _ue_cell_counts(sim.config, sim._tables, pairs)
+    return sim._ue_counts
 
 
 def _sectors(cfg: AeBSConfig, pairs: physics.PairArrays) -> np.ndarray:
@@ -220,8 +222,28 @@ def _sectors(cfg: AeBSConfig, pairs: physics.PairArrays) -> np.ndarray:
     return sector
 
 
+def _ue_cell_counts(cfg: AeBSConfig, tables: _Tables, pairs: physics.PairArrays) -> np.ndarray:
+    """(..., M, S * R) int: the UEs of each sensing cell (cell = ring * S + sector) of each AeBS, from ``pairs``
+    before the physics reuses its squares as scratch (:class:`env.physics.PairArrays`).
+
+    Ring k holds (edge_{k-1}, edge_k]: the number of edges below the distance, by R comparisons of the squared
+    distance (much cheaper than a search per UE for these few edges; uint8 sums of the bool masks avoid numpy's slow
+    bool-to-int casting loop). UEs beyond sensing_range_m (ring == R) fall into an extra ring of spill cells, dropped.
+    """
+    n_sectors = cfg.sensing_sectors
+    lead = pairs.r2_m2.shape[:-2]
+    per_aebs = tables.per_aebs_cells
+    small = np.uint8 if per_aebs <= 256 else np.uint16  # R * S reaches 1024 at the bounds
+    cell = np.asarray(_sectors(cfg, pairs), dtype=small)
+    for edge_sq in tables.ring_edges_sq_m2:
+        cell += (pairs.r2_m2 > edge_sq).view(np.uint8) * small(n_sectors)
+    index = np.add(tables.cell_base(lead), cell)  # each (copy, AeBS) its own block of bins: one bincount for all
+    counts = np.bincount(index.ravel(), minlength=math.prod(lead) * cfg.n_aebs * per_aebs)
+    return counts.reshape(lead + (cfg.n_aebs, per_aebs))[..., : n_sectors * cfg.sensing_rings]
+
+
 def _local_observations(
-    cfg: AeBSConfig, tables: _Tables, aebs_xy: np.ndarray, pairs: physics.PairArrays, dist_m: np.ndarray,
+    cfg: AeBSConfig, tables: _Tables, aebs_xy: np.ndarray, ue_counts: np.ndarray, dist_m: np.ndarray,
     metrics: physics.DeploymentMetrics, pos: np.ndarray, out: np.ndarray,
 ) -> None:
     """The "local" mode (docs/DESIGN.md), per agent i, all from what AeBS i can sense or knows of itself, written
@@ -230,26 +252,14 @@ def _local_observations(
     own (x, y) / area; UE counts in sectors x rings within ``sensing_range_m`` (inclusive) divided by N_UE / M;
     own N_m / (N_UE / M); own served rate / (capacity / M); then the M - 1 other AeBSs sorted by distance
     (ties by index) as (dx, dy) / obs_range_m and a presence bit, zeros where farther than ``obs_range_m``.
-    ``pairs``: the (AeBS, UE) offsets and squared distances of these positions (:func:`env.physics.pair_arrays`).
+    ``ue_counts``: :func:`_ue_cell_counts` of these positions.
     """
     m = cfg.n_aebs
     lead = aebs_xy.shape[:-2]
-    n_sectors, n_rings = cfg.sensing_sectors, cfg.sensing_rings
-    n_cells = n_rings * n_sectors
+    n_cells = cfg.sensing_rings * cfg.sensing_sectors
     ues_per_share = cfg.n_ues / m  # counts are relative to an equal share of the UEs
     out[..., :2] = pos.reshape(lead + (m, 2))
-    # cell = ring * S + sector; ring k holds (edge_{k-1}, edge_k]: the number of edges below the distance, by R
-    # comparisons of the squared distance (much cheaper than a search per UE for these few edges; uint8 sums of the
-    # bool masks avoid numpy's slow bool-to-int casting loop). UEs beyond sensing_range_m (ring == R) fall into an
-    # extra ring of spill cells, dropped below.
-    per_aebs = tables.per_aebs_cells
-    small = np.uint8 if per_aebs <= 256 else np.uint16  # R * S reaches 1024 at the bounds
-    cell = np.asarray(_sectors(cfg, pairs), dtype=small)
-    for edge_sq in tables.ring_edges_sq_m2:
-        cell += (pairs.r2_m2 > edge_sq).view(np.uint8) * small(n_sectors)
-    index = np.add(tables.cell_base(lead), cell)  # each (copy, AeBS) its own block of bins: one bincount for all
-    counts = np.bincount(index.ravel(), minlength=math.prod(lead) * m * per_aebs)
-    np.divide(counts.reshape(lead + (m, per_aebs))[..., :n_cells], ues_per_share, out=out[..., 2 : 2 + n_cells])
+    np.divide(ue_counts, ues_per_share, out=out[..., 2 : 2 + n_cells])
     out[..., 2 + n_cells] = metrics.ues_per_aebs / ues_per_share
     capacity = np.asarray(metrics.capacity_bps, dtype=np.float64)
     rate = _offset_bincount(metrics.association, m, weights=metrics.ue_rate_bps)
@@ -329,7 +339,8 @@ class AeBSSimulator:
         self.t = 0
         self.metrics: physics.DeploymentMetrics | None = None
         self._dist_m = np.zeros((m, m))
-        self._pairs: physics.PairArrays | None = None  #: of the last step (see _current_pairs)
+        self._pairs: physics.PairArrays | None = None  #: of the last step (see _current_ue_counts)
+        self._ue_counts: np.ndarray | None = None  #: the local observation's, of the last step
 
     # ------------------------------------------------------------------ episode
     def reset(self, rng: np.random.Generator, ue_xy: np.ndarray | None = None) -> physics.DeploymentMetrics:
@@ -455,7 +466,8 @@ class BatchedAeBSSimulator:
         self.t = np.zeros(n, dtype=np.int64)  #: (n,) steps taken in the current episode
         self.metrics: physics.DeploymentMetrics | None = None
         self._dist_m = np.zeros((n, m, m))
-        self._pairs: physics.PairArrays | None = None  #: of the last step (see _current_pairs)
+        self._pairs: physics.PairArrays | None = None  #: of the last step (see _current_ue_counts)
+        self._ue_counts: np.ndarray | None = None  #: the local observation's, of the last step
 
     def reset(
         self,
@@ -571,8 +583,10 @@ def _advance(sim: AeBSSimulator | BatchedAeBSSimulator, actions: np.ndarray) -> 
     previous = sim.aebs_xy
     proposed, dist, collisions, clipped_m = _move(previous, actions, cfg, sim._tables)
     speed_mps = _speed_mps(previous, proposed, cfg)
-    # the (AeBS, UE) offsets and distances of the new positions, once for the physics and the local observation
+    # the (AeBS, UE) offsets and distances of the new positions, once for the physics and the local observation;
+    # the observation's UE counts first, while its arrays are fresh (the physics then reuses some as scratch)
     pairs = physics.pair_arrays(proposed, sim.ue_xy, reuse=sim._pairs)
+    sim._ue_counts = _ue_cell_counts(cfg, sim._tables, pairs) if cfg.obs_mode == "local" else None
     metrics = physics._evaluate(proposed, sim.ue_xy, sim.tx_power_w, cfg, speed_mps, pairs)
     sim.aebs_xy, sim._dist_m, sim.metrics, sim._pairs = proposed, dist, metrics, pairs
     sim.t += 1
