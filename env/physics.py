@@ -18,6 +18,10 @@ import numpy as np
 
 from env.config import SCENARIOS, AeBSConfig
 
+#: From this many (layouts x M x U) entries on, the association is found without argmax (:func:`_first_argmax`).
+_FIRST_ARGMAX_MIN_SIZE = 8_000
+#: From this many (layouts x M x U) entries on, the (AeBS, UE) offsets are a matrix product (:func:`_offsets_m`).
+_MATMUL_OFFSETS_MIN_SIZE = 8_000
 #: Entries (layouts x M x U) per block of a large batch: ~1 MiB per float64 temporary, so the block stays in cache.
 _BLOCK_ENTRIES = 1 << 17
 _DB_TO_NEPER = math.log(10.0) / 10.0  # 10^(-x/10) == exp(-_DB_TO_NEPER * x)
@@ -215,10 +219,19 @@ def _offsets_m(aebs: np.ndarray, ue: np.ndarray, out: np.ndarray | None = None) 
     """(dx, dy) (..., M, U): UE minus AeBS per coordinate, the views ``out[0]`` and ``out[1]`` of ``out`` (2, ..., M, U)
     (new when None).
 
-    As one stacked matrix product [-a, 1] @ [1, u]^T per coordinate: each entry is 1 * u - a * 1, exactly the
-    rounded difference u - a (the products are exact), and numpy's broadcasting subtraction over the (..., M, 1)
-    and (..., 1, U) views is ~4x slower at these sizes.
+    From ``_MATMUL_OFFSETS_MIN_SIZE`` entries on as one stacked matrix product [-a, 1] @ [1, u]^T per coordinate:
+    each entry is 1 * u - a * 1, exactly the rounded difference u - a (the products are exact), and numpy's
+    broadcasting subtraction over the (..., M, 1) and (..., 1, U) views is ~4x slower at 64 copies (below, its
+    fewer calls make it the cheaper).
     """
+    shape = np.broadcast_shapes(aebs.shape[:-2], ue.shape[:-2]) + (aebs.shape[-2], ue.shape[-2])
+    if math.prod(shape) < _MATMUL_OFFSETS_MIN_SIZE:
+        if out is None:
+            out = np.empty((2,) + shape)
+        for c in range(2):  # per coordinate, from contiguous columns: the strided (..., 2) ones are slower
+            np.subtract(np.ascontiguousarray(ue[..., c])[..., None, :], np.ascontiguousarray(aebs[..., c])[..., :, None],
+                        out=out[c])
+        return out[0], out[1]
     ndim = max(aebs.ndim, ue.ndim)  # the lead dimensions of each, left-padded to the same number
     aebs = aebs.reshape((1,) * (ndim - aebs.ndim) + aebs.shape)
     ue = ue.reshape((1,) * (ndim - ue.ndim) + ue.shape)
@@ -279,9 +292,12 @@ def _first_argmax(values: np.ndarray, maximum: np.ndarray) -> np.ndarray:
     """(..., U) intp: the first index along axis -2 of ``values`` (..., M, U) where it equals ``maximum`` (..., U),
     its maximum there, i.e. ``values.argmax(axis=-2)`` (ties to the lowest index).
 
-    argmax along a middle axis is slow in numpy; this is one comparison, one small-integer product and one max:
-    weight M - m where equal (0 elsewhere), and the largest weight is M - (first such m).
+    argmax along a middle axis is slow in numpy on big arrays; there this is one comparison, one small-integer
+    product and one max: weight M - m where equal (0 elsewhere), and the largest weight is M - (first such m). Below
+    ``_FIRST_ARGMAX_MIN_SIZE`` entries argmax itself is cheaper (fewer calls).
     """
+    if values.size < _FIRST_ARGMAX_MIN_SIZE:
+        return values.argmax(axis=-2)
     n = values.shape[-2]
     small = np.uint8 if n < 256 else np.uint16  # n_aebs <= 1000
     weights = np.arange(n, 0, -1, dtype=small)[:, None]

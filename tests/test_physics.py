@@ -537,21 +537,23 @@ def test_hypothesis_valid_inputs_give_finite_metrics(case):
 
 # ============================================================================================== shared pair arrays
 def test_pair_arrays_are_the_exact_offsets_and_reuse_their_buffers():
-    # the offsets come from a matrix product [-a, 1] @ [1, u]^T: each entry must be exactly u - a
+    # from 8,000 entries on the offsets come from a matrix product [-a, 1] @ [1, u]^T (50 layouts here), below from
+    # a broadcasting subtraction (5): each entry must be exactly u - a either way
     rng = np.random.default_rng(12)
-    aebs = rng.uniform(0.0, 2000.0, (5, 7, 2))
-    aebs[0, 0] = [0.0, 1e-9]
-    for ue in (rng.uniform(0.0, 2000.0, (5, 30, 2)), rng.uniform(0.0, 2000.0, (30, 2))):  # per layout, shared
-        pairs = pair_arrays(aebs, ue)
-        ue_b = np.broadcast_to(ue, (5, 30, 2))
-        dx = ue_b[:, None, :, 0] - aebs[:, :, None, 0]
-        dy = ue_b[:, None, :, 1] - aebs[:, :, None, 1]
-        np.testing.assert_array_equal(pairs.dx_m, dx)
-        np.testing.assert_array_equal(pairs.dy_m, dy)
-        np.testing.assert_array_equal(pairs.dx2_m2, dx * dx)
-        np.testing.assert_array_equal(pairs.r2_m2, dx * dx + dy * dy)
-    single = pair_arrays(aebs[2], ue[:, :])
-    np.testing.assert_array_equal(single.r2_m2, pairs.r2_m2[2])
+    for n in (50, 5):
+        aebs = rng.uniform(0.0, 2000.0, (n, 7, 2))
+        aebs[0, 0] = [0.0, 1e-9]
+        for ue in (rng.uniform(0.0, 2000.0, (n, 30, 2)), rng.uniform(0.0, 2000.0, (30, 2))):  # per layout, shared
+            pairs = pair_arrays(aebs, ue)
+            ue_b = np.broadcast_to(ue, (n, 30, 2))
+            dx = ue_b[:, None, :, 0] - aebs[:, :, None, 0]
+            dy = ue_b[:, None, :, 1] - aebs[:, :, None, 1]
+            np.testing.assert_array_equal(pairs.dx_m, dx)
+            np.testing.assert_array_equal(pairs.dy_m, dy)
+            np.testing.assert_array_equal(pairs.dx2_m2, dx * dx)
+            np.testing.assert_array_equal(pairs.r2_m2, dx * dx + dy * dy)
+        single = pair_arrays(aebs[2], ue)
+        np.testing.assert_array_equal(single.r2_m2, pairs.r2_m2[2])
     moved = aebs + 1.5
     again = pair_arrays(moved, ue, reuse=pairs)
     assert again.r2_m2 is pairs.r2_m2 and again.work[0] is pairs.work[0]  # no new (..., M, U) arrays
@@ -562,6 +564,7 @@ def test_pair_arrays_are_the_exact_offsets_and_reuse_their_buffers():
 @pytest.mark.parametrize("n_aebs", [1, 4, 300])  # 300: the uint16 weights
 def test_first_argmax_is_argmax_with_ties_to_the_lowest_index(n_aebs):
     rng = np.random.default_rng(n_aebs)
-    values = rng.integers(0, 4, size=(3, n_aebs, 50)).astype(np.float64)  # many ties
-    np.testing.assert_array_equal(_first_argmax(values, values.max(axis=-2)), values.argmax(axis=-2))
-    assert _first_argmax(values, values.max(axis=-2)).dtype == np.intp
+    for n in (1, 60):  # below and above the size from which it does without argmax
+        values = rng.integers(0, 4, size=(n, n_aebs, 50)).astype(np.float64)  # many ties
+        np.testing.assert_array_equal(_first_argmax(values, values.max(axis=-2)), values.argmax(axis=-2))
+        assert _first_argmax(values, values.max(axis=-2)).dtype == np.intp
