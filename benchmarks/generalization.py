@@ -126,15 +126,18 @@ def main() -> None:
         held = evaluate_held_out(model, config, n_episodes=args.episodes, optimizer_budget=None)
         scores["held-out uniform"] = float(np.mean(held["uniform"].scores.normalized_score))
         scores["held-out hotspots"] = float(np.mean(held["hotspots"].scores.normalized_score))
+        coverage = layout_coverage(held["hotspots"].result, held_out_config(config, "hotspots"))
         for name, value in scores.items():
             rows[name].append(value)
         inference.append(float(np.mean(np.concatenate([res.inference_wall_s] +
                                                       [h.result.inference_wall_s for h in held.values()]))))
         per_seed.append({"seed": seed, "train_wall_s": wall, "train_cpu_s": cpu, "scores": scores,
-                         "curve": curve.points, "first_score_1_wall_s": hit, "updates": model._n_updates})
+                         "curve": curve.points, "first_score_1_wall_s": hit, "updates": model._n_updates,
+                         "hotspot_coverage": coverage})
         print(f"seed {seed}: train {wall:.0f} s wall ({cpu:.0f} s CPU), {model._n_updates} gradient steps, "
               f"scores {json.dumps({k: round(v, 3) for k, v in scores.items()})}, curve "
               f"{[(p[0], round(p[1]), round(p[2], 2)) for p in curve.points]}", flush=True)
+        print(f"  held-out hotspots, where the AeBSs end: {json.dumps(coverage)}", flush=True)
 
     print("\n| layouts | normalized score (mean ± 95% CI over seeds) | per seed |")
     print("|---|---|---|")
@@ -168,6 +171,23 @@ def main() -> None:
         with open(args.json, "w") as fh:
             json.dump({"args": vars(args), "per_seed": per_seed, "inference_s": inference, "kmeans_s": kmeans_s,
                        "optimizer_s": opt_s}, fh, indent=1)
+
+
+def layout_coverage(result, config: AeBSConfig, idle_radius_m: float = 200.0) -> dict[str, dict[str, float]]:
+    """Where the AeBSs end against where the UEs are, for the policy's final layouts, the initial (random) ones and
+    the k-means layouts of the same episodes: the mean horizontal distance from a UE to its nearest AeBS (m) and the
+    share of AeBSs with no UE within ``idle_radius_m``."""
+    def stats(layouts: list[np.ndarray]) -> dict[str, float]:
+        near, idle = [], []
+        for aebs, ue in zip(layouts, result.ue_xy):
+            d = np.linalg.norm(ue[:, None, :] - aebs[None, :, :], axis=-1)  # (U, M)
+            near.append(d.min(axis=1).mean())
+            idle.append((d.min(axis=0) > idle_radius_m).mean())
+        return {"ue_to_nearest_aebs_m": round(float(np.mean(near)), 1), "idle_aebs_frac": round(float(np.mean(idle)), 3)}
+
+    kmeans = [refs.kmeans_layout(ue, config, 0) for ue in result.ue_xy]
+    return {"policy": stats(list(result.final_layouts)), "initial": stats(list(result.initial_layouts)),
+            "k-means": stats(kmeans)}
 
 
 def _episode_state(config: AeBSConfig, seed: int):
