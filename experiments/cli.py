@@ -98,7 +98,7 @@ def parse_params(args: argparse.Namespace, parser: argparse.ArgumentParser) -> d
 
 def resolve_and_check_hyperparams(algo: str, config: AeBSConfig, source: str, params: dict[str, Any],
                                   parser: argparse.ArgumentParser, timesteps: int | None = None,
-                                  config_note: bool = True) -> dict[str, Any]:
+                                  config_note: bool = True, n_envs: int | None = None) -> dict[str, Any]:
     """``--hyperparams`` with ``--params`` on top, built once (a bad set is one argparse error naming its option);
     prints a warning to stderr when ``timesteps`` leave no gradient step and, with ``config_note``, when a tuned
     preset was tuned on another configuration than ``config``."""
@@ -115,7 +115,7 @@ def resolve_and_check_hyperparams(algo: str, config: AeBSConfig, source: str, pa
     except (ValueError, TypeError) as exc:
         blame = "--params" if any(f"hyperparameter {k}=" in str(exc) for k in params) else "--hyperparams"
         parser.error(f"argument {blame} ({algo}): {exc}")
-    note = tuned_config_note(source, algo, dataclasses.asdict(config)) if config_note else None
+    note = tuned_config_note(source, algo, dataclasses.asdict(config), n_envs=n_envs) if config_note else None
     if note:
         print(f"{PROG}: warning: {note}", file=sys.stderr)
     if timesteps is not None:
@@ -407,7 +407,7 @@ def cmd_train(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     validate_config(overrides, parser, named_fields=_named_config_fields(args))
     params = parse_params(args, parser)
     hp = resolve_and_check_hyperparams(args.algo, AeBSConfig.from_dict(overrides), args.hyperparams, params, parser,
-                                       timesteps=args.timesteps)
+                                       timesteps=args.timesteps, n_envs=args.n_envs)
     source = args.hyperparams + "".join(f" {k}={json.dumps(v)}" for k, v in params.items())
     curve_every = args.curve_every if args.curve_every is not None else max(1, args.timesteps // 10)
     ev = EvalSettings(n_episodes=args.eval_episodes,
@@ -508,7 +508,8 @@ def _experiment_options(args: argparse.Namespace, parser: argparse.ArgumentParse
         for algo in used:  # one model built per algorithm: a bad set fails here, not in every run of the sweep
             # reproduce runs each figure on its own configurations, not on this base one
             resolve_and_check_hyperparams(algo, config, args.hyperparams or "default", params, parser,
-                                          timesteps=args.timesteps, config_note=args.command != "reproduce")
+                                          timesteps=args.timesteps, config_note=args.command != "reproduce",
+                                          n_envs=getattr(args, "n_envs", None) or budget.n_envs)
     if args.ray_address is not None:
         _check_ray_address(args.ray_address, parser)
     return ExperimentOptions(budget=budget.name, algos=algos, seeds=args.seeds, timesteps=args.timesteps,

@@ -389,6 +389,11 @@ def test_tuned_config_note_names_the_fields_the_preset_was_not_tuned_on(tmp_path
     doc.write_text(json.dumps({"algo": "vdn", "config": {**paper, "n_aebs": 4, "n_ues": 30}, "hyperparams": {}}))
     note = preset_files.tuned_config_note(str(doc), "vdn", local)
     assert "n_aebs=4 (this run: 10)" in note and "n_ues=30 (this run: 100)" in note and "obs_mode" in note
+    # gradient_steps count updates per step of all copies: another number of copies is named too
+    doc.write_text(json.dumps({"algo": "vdn", "config": local, "hyperparams": {}, "budget": {"n_envs": 16}}))
+    assert preset_files.tuned_config_note(str(doc), "vdn", local) is None  # the run's copies not given
+    assert preset_files.tuned_config_note(str(doc), "vdn", local, n_envs=16) is None
+    assert "n_envs=16 (this run: 4)" in preset_files.tuned_config_note(str(doc), "vdn", local, n_envs=4)
     bare = tmp_path / "bare.json"
     bare.write_text(json.dumps({"learning_rate": 1e-3}))  # a bare preset records no configuration
     assert preset_files.tuned_config_note(str(bare), "vdn", local) is None

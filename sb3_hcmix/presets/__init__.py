@@ -235,7 +235,7 @@ def load_tuned_preset(algo: str) -> dict[str, Any]:
 
 
 
-def tuned_config_note(source: str, algo: str, config: Mapping[str, Any]) -> str | None:
+def tuned_config_note(source: str, algo: str, config: Mapping[str, Any], n_envs: int | None = None) -> str | None:
     """A warning when a tuned preset is used on a configuration other than the one it was tuned on, else ``None``.
 
     A preset file records the configuration of its study (``"config"``); hyperparameters tuned with the paper's
@@ -249,6 +249,9 @@ def tuned_config_note(source: str, algo: str, config: Mapping[str, Any]) -> str 
             presets record no configuration, so they give ``None``).
         algo: the algorithm whose tuned preset ``"tuned"`` means.
         config: the run's environment configuration, field -> value.
+        n_envs: the run's env copies, compared with the study's (``budget.n_envs``, 1 in files of earlier versions)
+            when given: ``train_freq`` and ``gradient_steps`` count steps of all copies at once, so the same preset on
+            another number of copies makes another number of updates per env step.
     """
     if source == "tuned":
         path = tuned_preset_path(algo)
@@ -258,11 +261,16 @@ def tuned_config_note(source: str, algo: str, config: Mapping[str, Any]) -> str 
         path = Path(source)
     if not path.is_file():
         return None
-    recorded = read_preset_file(path).get("config")
+    doc = read_preset_file(path)
+    recorded = doc.get("config")
     if not isinstance(recorded, Mapping):
         return None
     first = sorted(recorded, key=lambda k: (k != "obs_mode", k))  # the observation matters most: named first
     differ = [f"{k}={recorded[k]!r} (this run: {config[k]!r})" for k in first if k in config and recorded[k] != config[k]]
+    budget = doc.get("budget")
+    tuned_n_envs = budget.get("n_envs", 1) if isinstance(budget, Mapping) else None
+    if n_envs is not None and tuned_n_envs is not None and tuned_n_envs != n_envs:
+        differ.insert(0, f"n_envs={tuned_n_envs!r} (this run: {n_envs!r})")
     if not differ:
         return None
     shown = ", ".join(differ[:4]) + (f" and {len(differ) - 4} more" if len(differ) > 4 else "")
