@@ -247,9 +247,9 @@ def _offsets_m(aebs: np.ndarray, ue: np.ndarray, out: np.ndarray | None = None) 
 
 
 def _squared_distance_m2(aebs: np.ndarray, ue: np.ndarray) -> np.ndarray:
-    """(..., M, U) squared horizontal AeBS-UE distances, in two new arrays (without the rest of :class:`PairArrays`)."""
-    r2, dy = _offsets_m(aebs, ue)
-    r2 *= r2
+    """(..., M, U) squared horizontal AeBS-UE distances, a new array (without the rest of :class:`PairArrays`)."""
+    dx, dy = _offsets_m(aebs, ue)
+    r2 = np.multiply(dx, dx)  # its own array, not a view of the stacked offsets (which are freed)
     dy *= dy
     r2 += dy
     return r2
