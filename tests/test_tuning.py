@@ -424,6 +424,20 @@ def test_export_best_never_overwrites_a_file_it_did_not_write(tmp_path):
     assert export_best(study, out) == out  # its own preset is replaced
 
 
+def test_export_and_report_read_a_study_with_its_own_settings(tmp_path, capsys):
+    """--export-best / --report only read: a study made with other budget options is exported without repeating
+    them; another algorithm is still refused."""
+    run_study("vdn", TINY, n_trials=1, run_dir=tmp_path, study_name="mine", pruner="none",
+              timesteps=100, eval_freq=0, eval_episodes=1, fixed=FAST)
+    base = ["--study", "mine", "--run-dir", str(tmp_path), "--n-aebs", str(TINY.n_aebs), "--n-ues", str(TINY.n_ues),
+            "--max-steps", str(TINY.max_steps)]
+    out = tmp_path / "best.json"
+    assert tune_main(["--algo", "vdn", *base, "--export-best", "--out", str(out)]) == 0, capsys.readouterr().err
+    assert json.loads(out.read_text())["budget"]["timesteps"] == 100  # the study's own, not the default 3000
+    assert tune_main(["--algo", "qmix", *base, "--export-best", "--out", str(tmp_path / "q.json")]) == 2
+    assert "different settings" in capsys.readouterr().err and not (tmp_path / "q.json").exists()
+
+
 def test_export_best_of_a_missing_study_leaves_no_journal(tmp_path, capsys):
     code = tune_main(["--algo", "vdn", "--study", "nothing", "--run-dir", str(tmp_path), "--export-best"])
     assert code == 2 and "no study 'nothing'" in capsys.readouterr().err

@@ -245,6 +245,10 @@ def open_study(
         study.set_user_attr("settings", wanted)
         study.set_user_attr("created", _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"))
         _set_readable_attrs(study, wanted)
+    elif stored != wanted and not create and stored.get("algo") == wanted.get("algo"):
+        # only read (--export-best / --report): what the study holds does not depend on the budget options, so
+        # its own settings stand instead of requiring the command that created it to be repeated
+        log.info("study %r: reading it with its stored settings", name)
     elif stored != wanted:
         diff = sorted(k for k in set(stored) | set(wanted) if stored.get(k) != wanted.get(k))
         raise ValueError(
