@@ -231,9 +231,9 @@ def test_resolve_preset_sources(tmp_path: Path) -> None:
 #: ``noise_std`` and a top-level ``net_arch``), for timesteps 4000 and the quick budget's evaluation settings.
 LEGACY_RUN_HASHES = {
     ("default", "hcmix"): "hcmix-1b096999", ("default", "ddpg"): "ddpg-f764c324", ("default", "sac"): "sac-25c3508a",
-    ("paper", "vdn"): "vdn-afa295b0", ("paper", "td3"): "td3-0b551064", ("tuned", "hcmix"): "hcmix-236872bb",
+    ("paper", "vdn"): "vdn-afa295b0", ("paper", "td3"): "td3-0b551064",
     ("tuned", "qmix"): "qmix-cffb9d70", ("tuned", "ddpg"): "ddpg-e0a910f3",
-}
+}  # ("tuned", "hcmix") left: that preset was retuned (in the local mode), so its runs have new keys by design
 
 
 @pytest.mark.parametrize(("source", "algo"), sorted(LEGACY_RUN_HASHES))
