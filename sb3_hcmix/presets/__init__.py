@@ -240,7 +240,7 @@ def tuned_config_note(source: str, algo: str, config: Mapping[str, Any], n_envs:
 
     A preset file records the configuration of its study (``"config"``); hyperparameters tuned with the paper's
     observation (``obs_mode="paper"``, positions only) are not known to suit the local observation, and the shipped
-    tuned presets were tuned that way (docs/RESULTS.md). Only the fields the file records and ``config`` holds are
+    QMIX and DDPG presets were tuned that way (the HCMIX one in the local mode on 16 copies; docs/TUNING.md). Only the fields the file records and ``config`` holds are
     compared (``config`` as a mapping, e.g. ``dataclasses.asdict(AeBSConfig(...))``: the plugin core never imports
     the environment package).
 
