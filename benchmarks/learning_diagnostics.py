@@ -2,6 +2,7 @@
 
     python benchmarks/learning_diagnostics.py --algo hcmix --seeds 0 1 2 3 4 --timesteps 20000 --out diag/hcmix.jsonl
     python benchmarks/learning_diagnostics.py --algo qmix --set gamma=0.95 --env-set obs_mode=paper --out diag/q.jsonl
+    python benchmarks/learning_diagnostics.py --algo iddpg --n-envs 4 --set gradient_steps=10 --out diag/iddpg.jsonl
     python benchmarks/learning_diagnostics.py --summarize diag/*.jsonl
     python benchmarks/learning_diagnostics.py --summarize diag/long.jsonl --curve --optimized-ee 8.88 --plot curves.png
 
@@ -11,6 +12,11 @@ whose slope is ~0, the critic's and actor's gradient norms, the policy's mean |a
 deployment EE of the deterministic policy on fixed evaluation episodes with its normalized score
 (EE - random) / (k-means - random). One JSON line per (run, checkpoint); ``--summarize`` prints the table of
 docs/ALGORITHMS.md (mean and 95% t-interval over seeds at the last checkpoint, and the best checkpoint).
+
+For ``--algo iddpg`` (stock SB3 DDPG on one slot per agent, built as ``compare`` builds it) the same checkpoints hold
+its shared critic's Q, TD loss and gradient norms (no mixer columns), and ``--set max_grad_norm=X`` probes gradient
+clipping, which SB3's DDPG does not have. Every run also records, on the evaluation episodes, the colliding pairs per
+step, the team return and the share of AeBSs ending at the area's edge.
 
 ``--set`` takes HCMIXDDPG keyword arguments (``policy_kwargs.<key>=...`` for the policy's), ``--env-set`` AeBSConfig
 fields; values are parsed as JSON where they can be. Runs go to a process pool of ``--workers`` (one torch thread each).
