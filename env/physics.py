@@ -306,6 +306,11 @@ def _first_argmax(values: np.ndarray, maximum: np.ndarray) -> np.ndarray:
     return np.subtract(n, np.maximum.reduce(weighted, axis=-2), dtype=np.intp)
 
 
+def _geometry(pairs: PairArrays | None) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray]] | None:
+    """What the physics reads of a step's :class:`PairArrays`: r^2 and the two scratch arrays."""
+    return None if pairs is None else (pairs.r2_m2, pairs.work)
+
+
 def _evaluate(
     aebs_xy: np.ndarray,
     ue_xy: np.ndarray,
@@ -323,7 +328,7 @@ def _evaluate(
     aebs = np.asarray(aebs_xy, dtype=np.float64)
     ue = np.asarray(ue_xy, dtype=np.float64)
     if aebs.ndim == 2 and ue.ndim == 2:  # one layout: the env's step
-        return _evaluate_block(aebs, ue, tx_power_w, config, speed_mps, pairs)
+        return _evaluate_block(aebs, ue, tx_power_w, config, speed_mps, _geometry(pairs))
     tx = np.asarray(tx_power_w, dtype=np.float64)
     n_aebs, n_ues = aebs.shape[-2], ue.shape[-2]
     lead = np.broadcast_shapes(aebs.shape[:-2], ue.shape[:-2], tx.shape[:-1])
@@ -332,7 +337,7 @@ def _evaluate(
     n_layouts = math.prod(lead)
     per_block = max(1, _BLOCK_ENTRIES // max(1, n_aebs * n_ues))
     if n_layouts <= per_block:
-        return _evaluate_block(aebs, ue, tx, config, speed_mps, pairs)
+        return _evaluate_block(aebs, ue, tx, config, speed_mps, _geometry(pairs))
 
     def flat(a: np.ndarray, core: tuple[int, ...]) -> np.ndarray:
         return np.broadcast_to(a, lead + core).reshape((n_layouts,) + core)
@@ -346,14 +351,14 @@ def _evaluate(
     blocks = []
     for start in range(0, n_layouts, per_block):
         part = slice(start, start + per_block)
-        part_pairs = None
+        part_geometry = None
         if pairs is not None:
             r2, w0, w1 = (a[part] for a in pair_f)
-            part_pairs = PairArrays(aebs_f[part], ue_f, r2, r2, r2, r2, r2, (w0, w1))  # only r2 and work are read
+            part_geometry = (r2, (w0, w1))
         blocks.append(
             _evaluate_block(
                 aebs_f[part], ue_f if ue_f.ndim == 2 else ue_f[part], tx_f[part], config,
-                None if speed_f is None else speed_f[part], part_pairs,
+                None if speed_f is None else speed_f[part], part_geometry,
             )
         )
     fields = {}
@@ -369,16 +374,17 @@ def _evaluate_block(
     tx_power_w: np.ndarray,
     config: AeBSConfig,
     speed_mps: np.ndarray | None,
-    pairs: PairArrays | None = None,
+    geometry: tuple[np.ndarray, tuple[np.ndarray, np.ndarray]] | None = None,
 ) -> DeploymentMetrics:
-    """Eqs. (5)–(12) on one block of layouts, all at once (``pairs``: as in :func:`_evaluate`)."""
+    """Eqs. (5)–(12) on one block of layouts, all at once; ``geometry``: the squared horizontal distances and the
+    two scratch arrays of the step's :class:`PairArrays` (:func:`_geometry`), else computed here."""
     c = _constants(config)
     tx = np.asarray(tx_power_w, dtype=np.float64)
-    if pairs is None:
+    if geometry is None:
         r2 = _squared_distance_m2(np.asarray(aebs_xy, dtype=np.float64), np.asarray(ue_xy, dtype=np.float64))
         rx = _received_power_w(r2, tx, c, (r2, None))  # (..., M, U)
     else:
-        rx = _received_power_w(pairs.r2_m2, tx, c, pairs.work)
+        rx = _received_power_w(geometry[0], tx, c, geometry[1])
     lead = rx.shape[:-2]
     n_aebs, n_ues = rx.shape[-2], rx.shape[-1]
 
