@@ -18,8 +18,9 @@ its shared critic's Q, TD loss and gradient norms (no mixer columns), and ``--se
 clipping, which SB3's DDPG does not have. Every run also records, on the evaluation episodes, the colliding pairs per
 step, the team return and the share of AeBSs ending at the area's edge.
 
-``--set`` takes HCMIXDDPG keyword arguments (``policy_kwargs.<key>=...`` for the policy's), ``--env-set`` AeBSConfig
-fields; values are parsed as JSON where they can be. Runs go to a process pool of ``--workers`` (one torch thread each).
+``--set`` takes HCMIXDDPG keyword arguments (``policy_kwargs.<key>=...`` for the policy's; ``learning_rate=lin_<rate>``
+for a rate decaying linearly to 0, as in a preset), ``--env-set`` AeBSConfig fields; values are parsed as JSON where
+they can be. Runs go to a process pool of ``--workers`` (one torch thread each).
 """
 
 from __future__ import annotations

@@ -7,8 +7,9 @@ A preset (:mod:`sb3_hcmix.presets`) is the keyword arguments of the algorithm's 
 ``VDNDDPG("MlpPolicy", env, **resolve_preset("vdn", "tuned"))`` is the model ``build_model("vdn", ...)`` builds. The
 classes: HCMIX/QMIX/VDN-DDPG (``sb3_hcmix.hcmix``), ``sb3_hcmix.iddpg.make_iddpg``, SB3's ``DDPG`` / ``TD3`` /
 ``SAC``; for DDPG and TD3 ``action_noise_sigma`` stands for ``NormalActionNoise`` of that scale (their constructors
-take an object). A key the preset leaves out takes the class's default. :func:`resolve_preset` is the one place
-where a preset name or file becomes such a set.
+take an object), and a ``learning_rate`` spelled ``"lin_<float>"`` (rl-baselines3-zoo's spelling) stands for a rate
+decaying linearly from that value to 0 over ``learn()`` (:func:`learning_rate_schedule`). A key the preset leaves out
+takes the class's default. :func:`resolve_preset` is the one place where a preset name or file becomes such a set.
 """
 
 from __future__ import annotations
@@ -25,8 +26,14 @@ from stable_baselines3.common.noise import NormalActionNoise
 
 from env import AeBSConfig
 from sb3_hcmix.aebs_vec_env import make_aebs_vec_env
+from sb3_hcmix.presets import (
+    LINEAR_PREFIX,
+    learning_rate_schedule,
+    load_tuned_preset,
+    normalize_preset,
+    read_preset_file,
+)
 from sb3_hcmix.presets import get_preset as get_hcmix_preset
-from sb3_hcmix.presets import load_tuned_preset, normalize_preset, read_preset_file
 
 #: The paper's four multi-agent algorithms (Figs. 3–7 compare these).
 PAPER_ALGOS = ("hcmix", "qmix", "vdn", "iddpg")
@@ -169,6 +176,8 @@ def build_model(
     for key in ("action_noise", "mixer", "mixer_class"):
         if key in kwargs:
             raise ValueError(f"hyperparameter {key}={kwargs[key]!r}: not a preset key (set by {_RESERVED_KEYS[key]})")
+    if "learning_rate" in kwargs:
+        kwargs["learning_rate"] = learning_rate_schedule(kwargs["learning_rate"])
     common = dict(seed=seed, device=device, tensorboard_log=tensorboard_log, verbose=verbose)
 
     if algo == "iddpg":
@@ -220,6 +229,9 @@ _RANGES: dict[str, tuple[type, float | None, float | None, bool]] = {
 
 
 def _check_range(key: str, value: Any) -> None:
+    if key == "learning_rate" and isinstance(value, str) and value.startswith(LINEAR_PREFIX):
+        learning_rate_schedule(value)  # validates
+        return
     kind, low, high, open_low = _RANGES[key]
     ok = not isinstance(value, bool) and isinstance(value, (int, float, np.integer, np.floating)) \
         and np.isfinite(value) and (kind is float or float(value).is_integer())

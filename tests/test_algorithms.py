@@ -121,3 +121,34 @@ def test_a_model_saved_by_the_earlier_build_model_loads(tmp_path) -> None:
         loaded = load_model("qmix", str(tmp_path / name), device="cpu")
         assert loaded.policy_kwargs["mixer"] == "qmix"
         assert np.array_equal(loaded.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0])
+
+
+@pytest.mark.parametrize("algo", ["hcmix", "ddpg", "iddpg"])
+def test_a_lin_learning_rate_decays_linearly_to_zero_over_learn(algo: str) -> None:
+    """rl-baselines3-zoo's ``"lin_<rate>"``: the rate at the start of learn(), half of it half-way, 0 at the end."""
+    hp = {**resolve_preset(algo), "learning_rate": "lin_2e-3"}
+    model = build_model(algo, TINY, hp, seed=0, device="cpu")
+    assert model.lr_schedule(1.0) == pytest.approx(2e-3)
+    assert model.lr_schedule(0.5) == pytest.approx(1e-3)
+    assert model.lr_schedule(0.0) == pytest.approx(0.0)
+    if algo == "hcmix":  # the class takes the preset's spelling too, so that a preset is its keyword arguments
+        from stable_baselines3.common.env_util import make_vec_env
+
+        from env import MultiAeBSJointEnv
+
+        env = make_vec_env(MultiAeBSJointEnv, n_envs=1, seed=0, env_kwargs={"config": TINY})
+        direct = HCMIXDDPG("MlpPolicy", env, learning_rate="lin_2e-3", learning_starts=5, batch_size=4, device="cpu")
+        direct.learn(20)  # SB3 sets the optimizers' rate from the schedule at each train call
+        rate = direct.actor.optimizer.param_groups[0]["lr"]
+        assert rate == pytest.approx(direct.lr_schedule(direct._current_progress_remaining))
+        assert rate < 0.1 * 2e-3  # decayed: the last update is in the last tenth of the run
+
+
+@pytest.mark.parametrize("bad", ["lin_", "lin_fast", "lin_-1e-3", "lin_0", "lin_nan", "lin_inf"])
+def test_a_bad_lin_learning_rate_is_refused_naming_the_key(bad: str) -> None:
+    from sb3_hcmix.algorithms import check_hyperparams
+
+    with pytest.raises(ValueError, match=f"learning_rate='{bad}'.*'lin_<rate>'"):
+        check_hyperparams("vdn", TINY, {"learning_rate": bad})
+    with pytest.raises(ValueError, match="learning_rate"):
+        build_model("ddpg", TINY, {"learning_rate": bad})

@@ -38,6 +38,7 @@ from sb3_hcmix.hcmix import export
 from sb3_hcmix.hcmix.policies import HCMIXPolicy, MlpPolicy
 from sb3_hcmix.layout import JointLayout, as_joint_layout
 from sb3_hcmix.mixers import HGCN_DEFAULT_INCIDENCE, Mixer, check_mixer_class, check_mixer_name
+from sb3_hcmix.presets import learning_rate_schedule
 from sb3_hcmix.utils import warn_torch_threads_deprecated
 
 SelfHCMIXDDPG = TypeVar("SelfHCMIXDDPG", bound="HCMIXDDPG")
@@ -54,7 +55,8 @@ class HCMIXDDPG(DDPG):
     :param policy: The policy model to use (``"MlpPolicy"`` or an :class:`HCMIXPolicy` subclass).
     :param env: The joint multi-agent environment (a ``gymnasium.Env`` or ``VecEnv``, with its ``joint_layout``),
         or ``None`` when loading a trained model.
-    :param learning_rate: Adam learning rate of actors and critic/mixer (a float or a schedule of the progress).
+    :param learning_rate: Adam learning rate of actors and critic/mixer (a float, a schedule of the progress, or
+        ``"lin_<rate>"`` for a rate decaying linearly to 0 over ``learn()``, as in a preset).
     :param buffer_size: Size of the replay buffer.
     :param learning_starts: Number of uniform random warm-up steps before learning starts.
     :param batch_size: Minibatch size of each gradient update.
@@ -149,7 +151,7 @@ class HCMIXDDPG(DDPG):
         super().__init__(
             policy=policy,
             env=env,  # type: ignore[arg-type]
-            learning_rate=learning_rate,
+            learning_rate=learning_rate_schedule(learning_rate),
             buffer_size=buffer_size,
             learning_starts=learning_starts,
             batch_size=batch_size,

@@ -28,6 +28,10 @@ Tuned presets are data files shipped in ``sb3_hcmix/presets/tuned/<algo>.json`` 
 A bare JSON object (without ``hyperparams``) is a preset file too; ``.yml`` / ``.yaml`` files are read as YAML
 (rl-baselines3-zoo's hyperparameter files).
 
+A ``learning_rate`` spelled ``"lin_<rate>"`` (rl-baselines3-zoo's spelling) decays linearly from that rate to 0 over
+``learn()``: :func:`learning_rate_schedule` turns it into SB3's ``LinearSchedule``, and HCMIX/QMIX/VDN-DDPG and
+:func:`sb3_hcmix.algorithms.build_model` (for every algorithm) take it so.
+
 Earlier versions spelled two keys differently (``net_arch`` at the top level, ``noise_std`` for the noise scale);
 :func:`normalize_preset` reads them, so preset files, run directories and studies written before still load.
 
@@ -40,6 +44,7 @@ from __future__ import annotations
 
 import copy
 import json
+import math
 import os
 from collections.abc import Mapping
 from pathlib import Path
@@ -77,6 +82,33 @@ PRESETS: dict[str, dict[str, Any]] = {
 TUNED_DIR = Path(__file__).resolve().parent / "tuned"
 #: Suffixes read as YAML (rl-baselines3-zoo's hyperparameter files); anything else is JSON.
 YAML_SUFFIXES = (".yml", ".yaml")
+
+
+#: Prefix of a linearly decaying learning rate in a preset (rl-baselines3-zoo's spelling: ``"lin_1e-3"``).
+LINEAR_PREFIX = "lin_"
+
+
+def learning_rate_schedule(value: Any) -> Any:
+    """A preset's ``learning_rate`` as the algorithm's constructor takes it.
+
+    ``"lin_<float>"`` becomes SB3's :class:`~stable_baselines3.common.utils.LinearSchedule` from that rate at the start
+    of ``learn()`` to 0 at its end (what rl-baselines3-zoo's ``lin_`` does); anything else is returned as it is.
+
+    Raises:
+        ValueError: a ``lin_`` string whose rate is not a finite number > 0.
+    """
+    if not (isinstance(value, str) and value.startswith(LINEAR_PREFIX)):
+        return value
+    try:
+        start = float(value[len(LINEAR_PREFIX):])
+    except ValueError:
+        start = float("nan")
+    if not (math.isfinite(start) and start > 0):
+        raise ValueError(f"hyperparameter learning_rate={value!r}: a linear schedule must be 'lin_<rate>' with a "
+                         "finite rate > 0, e.g. 'lin_1e-3'")
+    from stable_baselines3.common.utils import LinearSchedule  # presets stay readable without SB3 loaded
+
+    return LinearSchedule(start, 0.0, 1.0)
 
 
 def get_preset(name: str) -> dict[str, Any]:
