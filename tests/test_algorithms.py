@@ -124,7 +124,7 @@ def test_a_model_saved_by_the_earlier_build_model_loads(tmp_path) -> None:
 
 
 @pytest.mark.parametrize("algo", ["hcmix", "ddpg", "iddpg"])
-def test_a_lin_learning_rate_decays_linearly_to_zero_over_learn(algo: str) -> None:
+def test_a_lin_learning_rate_decays_linearly_to_zero_over_learn(algo: str, tmp_path) -> None:
     """rl-baselines3-zoo's ``"lin_<rate>"``: the rate at the start of learn(), half of it half-way, 0 at the end."""
     hp = {**resolve_preset(algo), "learning_rate": "lin_2e-3"}
     model = build_model(algo, TINY, hp, seed=0, device="cpu")
@@ -142,6 +142,8 @@ def test_a_lin_learning_rate_decays_linearly_to_zero_over_learn(algo: str) -> No
         rate = direct.actor.optimizer.param_groups[0]["lr"]
         assert rate == pytest.approx(direct.lr_schedule(direct._current_progress_remaining))
         assert rate < 0.1 * 2e-3  # decayed: the last update is in the last tenth of the run
+        direct.save(tmp_path / "lin.zip")  # the schedule is saved with the model
+        assert HCMIXDDPG.load(tmp_path / "lin.zip", device="cpu").lr_schedule(0.5) == pytest.approx(1e-3)
 
 
 @pytest.mark.parametrize("bad", ["lin_", "lin_fast", "lin_-1e-3", "lin_0", "lin_nan", "lin_inf"])
