@@ -478,9 +478,9 @@ def test_train_below_learning_starts_warns_with_both_numbers(tmp_path: Path,
 
 def test_train_with_a_preset_tuned_on_another_configuration_warns(tmp_path: Path,
                                                                   capsys: pytest.CaptureFixture[str]) -> None:
-    """The shipped QMIX preset was tuned in the paper mode: using it in the local mode says so (and still runs)."""
+    """The shipped joint-DDPG preset was tuned in the paper mode: using it in the local mode says so (and still runs)."""
     run = tmp_path / "run"
-    assert main(["train", "--algo", "qmix", "--hyperparams", "tuned", "--timesteps", "30", "--out", str(run),
+    assert main(["train", "--algo", "ddpg", "--hyperparams", "tuned", "--timesteps", "30", "--out", str(run),
                  "--eval-episodes", "1", "--no-progress", *TINY]) == 0
     err = capsys.readouterr().err
     assert "was tuned on another configuration" in err and "obs_mode='paper' (this run: 'local')" in err

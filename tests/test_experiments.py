@@ -232,8 +232,9 @@ def test_resolve_preset_sources(tmp_path: Path) -> None:
 LEGACY_RUN_HASHES = {
     ("default", "hcmix"): "hcmix-1b096999", ("default", "ddpg"): "ddpg-f764c324", ("default", "sac"): "sac-25c3508a",
     ("paper", "vdn"): "vdn-afa295b0", ("paper", "td3"): "td3-0b551064",
-    ("tuned", "qmix"): "qmix-cffb9d70", ("tuned", "ddpg"): "ddpg-e0a910f3",
-}  # ("tuned", "hcmix") left: that preset was retuned (in the local mode), so its runs have new keys by design
+    ("tuned", "ddpg"): "ddpg-e0a910f3",
+}  # ("tuned", "hcmix") and ("tuned", "qmix") left: those presets were retuned (in the local mode), so their runs have
+#    new keys by design
 
 
 @pytest.mark.parametrize(("source", "algo"), sorted(LEGACY_RUN_HASHES))

@@ -357,11 +357,12 @@ def test_export_without_completed_trials_is_an_error(tmp_path):
 def test_shipped_tuned_presets_build(algo):
     assert algo in preset_files.available_tuned_presets()
     doc = preset_files.read_preset_file(preset_files.tuned_preset_path(algo))
-    # tuned on the default scenario: HCMIX-DDPG in the local mode on 16 copies (docs/RESULTS.md), the others in the
-    # paper's observation mode (before the local mode existed)
-    tuned_on = AeBSConfig() if algo == "hcmix" else AeBSConfig(obs_mode="paper")
+    # tuned on the default scenario: HCMIX-DDPG and QMIX-DDPG in the local mode on 16 copies (docs/TUNING.md), joint
+    # DDPG in the paper's observation mode (before the local mode existed)
+    local = algo in ("hcmix", "qmix")
+    tuned_on = AeBSConfig() if local else AeBSConfig(obs_mode="paper")
     assert doc["algo"] == algo and AeBSConfig.from_dict(doc["config"]) == tuned_on
-    assert doc["budget"].get("n_envs", 1) == (16 if algo == "hcmix" else 1)
+    assert doc["budget"].get("n_envs", 1) == (16 if local else 1)
     hp = resolve_preset(algo, "tuned")
     assert hp == doc["hyperparams"]
     build_model(algo, TINY, hp, seed=0)
@@ -382,10 +383,10 @@ def test_tuned_config_note_names_the_fields_the_preset_was_not_tuned_on(tmp_path
     import dataclasses
 
     local, paper = dataclasses.asdict(AeBSConfig()), dataclasses.asdict(AeBSConfig(obs_mode="paper"))
-    # the shipped QMIX preset was tuned in the paper mode: the local mode (the default) is named, the paper mode is not
-    note = preset_files.tuned_config_note("tuned", "qmix", local)
+    # the shipped joint-DDPG preset was tuned in the paper mode: the local mode (the default) is named, the paper not
+    note = preset_files.tuned_config_note("tuned", "ddpg", local)
     assert note is not None and "obs_mode='paper' (this run: 'local')" in note
-    assert preset_files.tuned_config_note("tuned", "qmix", paper) is None
+    assert preset_files.tuned_config_note("tuned", "ddpg", paper) is None
     # the HCMIX one in the local mode, on 16 copies: only another number of copies is named
     assert preset_files.tuned_config_note("tuned", "hcmix", local, n_envs=16) is None
     assert "n_envs=16 (this run: 1)" in preset_files.tuned_config_note("tuned", "hcmix", local, n_envs=1)
