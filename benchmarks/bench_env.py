@@ -3,6 +3,7 @@
 Run on one pinned core (the numbers are per core; numpy does not thread these element-wise ops anyway):
 
     taskset -c 0 python benchmarks/bench_env.py            # or: python benchmarks/bench_env.py --cpu 0
+    taskset -c 0 python benchmarks/bench_env.py --obs-mode paper   # the env rows with the paper's observation
 
 It prints a markdown table for M = 10 AeBSs / 100 UEs and M = 14 / 200:
 
@@ -209,6 +210,9 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--steps", type=int, default=5000, help="timed env steps per case")
     parser.add_argument("--calls", type=int, default=3000, help="timed single-layout evaluations per case")
     parser.add_argument("--batches", type=int, default=30, help="timed 1,024-layout batches per case")
+    parser.add_argument("--obs-mode", choices=("local", "paper"), default="local",
+                        help="observation of the env rows (default: local, AeBSConfig's default; the paper mode "
+                             "has no sensing counts)")
     args = parser.parse_args(argv)
     if args.cpu is not None:
         os.sched_setaffinity(0, {args.cpu})
@@ -216,7 +220,7 @@ def main(argv: list[str] | None = None) -> dict:
 
     results: dict[tuple[int, int], dict[str, tuple[float, float]]] = {}
     for m, u in CASES:
-        cfg = AeBSConfig(n_aebs=m, n_ues=u)
+        cfg = AeBSConfig(n_aebs=m, n_ues=u, obs_mode=args.obs_mode)
         xy, ue, tx = layouts(cfg, BATCH)
         row: dict[str, tuple[float, float]] = {}
         row["rel_diff"] = (check_agreement(cfg), 0.0)
@@ -232,7 +236,7 @@ def main(argv: list[str] | None = None) -> dict:
         results[(m, u)] = row
 
     print(f"python {platform.python_version()}, numpy {np.__version__}, {platform.machine()}, "
-          f"CPU affinity {affinity}, load average {', '.join(f'{x:.2f}' for x in os.getloadavg())}")
+          f"obs_mode={args.obs_mode}, CPU affinity {affinity}, load average {', '.join(f'{x:.2f}' for x in os.getloadavg())}")
     print()
     print("| case | measure | env | baseline | speed-up | env (CPU time) | baseline (CPU time) |")
     print("|---|---|---:|---:|---:|---:|---:|")
