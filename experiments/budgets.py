@@ -5,8 +5,10 @@ A budget is not a preset: a preset is the hyperparameters of an algorithm (:mod:
 
 - ``quick``: a small budget that shows the ordering the algorithms reach on the paper's default configuration;
   ``compare --budget quick`` is sized to finish within 10 minutes on 2 cores with ``--workers 2``.
-- ``paper``: the paper's sizes (M = 10 AeBSs, 100 UEs, urban; the sweeps of Figs. 3–7), 5 seeds, tens of thousands
-  of environment steps per run, the full reference budget of docs/MODEL.md §5.
+- ``paper``: the paper's sizes (M = 10 AeBSs, 100 UEs, urban; the sweeps of Figs. 3–7), 5 seeds, the full reference
+  budget of docs/MODEL.md §5. ``compare`` trains 100,000 steps on 16 copies with the ``long`` preset (the tuned
+  keywords with a decaying rate), where the mixing learners' curves flatten (docs/RESULTS.md, "Long runs");
+  ``reproduce`` 30,000 steps on one copy per point of the figures' sweeps.
 """
 
 from __future__ import annotations
@@ -37,6 +39,8 @@ class Budget:
         n_envs: env copies each ``compare`` run trains on, stepped in one batched simulation; ``timesteps`` counts
             the steps of all copies, and with one gradient step per batched step a run makes one update per
             ``n_envs`` env steps (docs/RESULTS.md measures what that costs and buys).
+        compare_preset: the preset ``compare`` uses when ``--hyperparams`` is not given (``reproduce`` uses
+            ``default``).
     """
 
     name: str
@@ -50,6 +54,7 @@ class Budget:
     references: ReferenceSettings
     compare_algos: tuple[str, ...] = PAPER_ALGOS + ("ddpg",)
     n_envs: int = 1
+    compare_preset: str = "default"
 
 
 BUDGETS: dict[str, Budget] = {
@@ -68,14 +73,17 @@ BUDGETS: dict[str, Budget] = {
     ),
     "paper": Budget(
         name="paper",
-        description="the paper's sizes (M=10, 100 UEs, urban; Figs. 3-7 sweeps), 5 seeds, 30k steps/run: compare "
-                    "~1 h on 2 cores, reproduce all ~50 CPU-hours (spread it over machines)",
+        description="the paper's sizes (M=10, 100 UEs, urban; Figs. 3-7 sweeps), 5 seeds: compare 100k steps/run "
+                    "on 16 copies with the long preset, ~1.5 h on 2 cores with --workers 2; reproduce 30k "
+                    "steps/run, all ~50 CPU-hours (spread it over machines)",
         config={},
-        timesteps=30_000,
+        timesteps=100_000,
+        n_envs=16,
+        compare_preset="long",
         seeds=5,
         reproduce_seeds=5,
         reproduce_timesteps=30_000,
-        eval=EvalSettings(n_episodes=10, curve_every=2_000, curve_episodes=5),
+        eval=EvalSettings(n_episodes=10, curve_every=5_000, curve_episodes=5),
         references=ReferenceSettings(n_random_layouts=500, optimizer_budget=8),
     ),
 }

@@ -214,9 +214,11 @@ def add_experiment_options(parser: argparse.ArgumentParser, command: str) -> Non
                    help="training seeds per algorithm and setting (default: the budget's)")
     g.add_argument("--timesteps", type=positive_int, default=None, metavar="N",
                    help="environment steps per run (default: the budget's)")
-    g.add_argument("--hyperparams", default=None, metavar="default|paper|tuned|FILE",
+    g.add_argument("--hyperparams", default=None, metavar="default|paper|long|tuned|FILE",
                    help="the preset (constructor keywords of each algorithm): built-in default, the paper's Table 2, "
-                        "the tuned presets, or a JSON / YAML file (one dict for every algorithm, or {algo: dict})")
+                        "long (the tuned keywords with a decaying rate, for ~100k-step runs), the tuned presets, or "
+                        "a JSON / YAML file (one dict for every algorithm, or {algo: dict}) (default: long for "
+                        "compare --budget paper, default otherwise)")
     add_params_option(g)
     g.add_argument("--eval-episodes", type=positive_int, default=None, metavar="N",
                    help="deterministic evaluation episodes per run (default 10, docs/MODEL.md §9)")
@@ -225,7 +227,7 @@ def add_experiment_options(parser: argparse.ArgumentParser, command: str) -> Non
     g.add_argument("--out", default=None, metavar="DIR",
                    help=f"output directory (default results/{command}-<budget>)")
     if command in ("compare", "reproduce"):
-        default_copies = "the budget's, 4 for quick, 1 for paper" if command == "compare" else "1"
+        default_copies = "the budget's, 4 for quick, 16 for paper" if command == "compare" else "1"
         g.add_argument("--n-envs", type=positive_int, default=None, metavar="N",
                        help="env copies each run trains on at once, stepped in one batched simulation; --timesteps "
                             f"counts the steps of all copies (default: {default_copies})")
@@ -275,9 +277,10 @@ def _add_train_parser(sub: Any) -> None:
                    help="env copies trained on at once, stepped in one batched simulation; --timesteps counts the "
                         "steps of all copies (default 1)")
     p.add_argument("--out", required=True, metavar="DIR", help="run directory to create")
-    p.add_argument("--hyperparams", default="default", metavar="default|paper|tuned|FILE",
+    p.add_argument("--hyperparams", default="default", metavar="default|paper|long|tuned|FILE",
                    help="the preset (constructor keywords of the algorithm): built-in default, the paper's Table 2, "
-                        "the tuned preset, or a JSON / YAML file, e.g. an --export-best preset (default: default)")
+                        "long (the tuned keywords with a decaying rate, for ~100k-step runs), the tuned preset, or a "
+                        "JSON / YAML file, e.g. an --export-best preset (default: default)")
     add_params_option(p)
     p.add_argument("--device", type=torch_device, default="cpu",
                    help="torch device (default cpu: far faster than a GPU for these small networks; auto, cuda, ...)")
@@ -507,7 +510,8 @@ def _experiment_options(args: argparse.Namespace, parser: argparse.ArgumentParse
         config = AeBSConfig.from_dict({**budget.config, **overrides})
         for algo in used:  # one model built per algorithm: a bad set fails here, not in every run of the sweep
             # reproduce runs each figure on its own configurations, not on this base one
-            resolve_and_check_hyperparams(algo, config, args.hyperparams or "default", params, parser,
+            default_preset = budget.compare_preset if args.command == "compare" else "default"
+            resolve_and_check_hyperparams(algo, config, args.hyperparams or default_preset, params, parser,
                                           timesteps=args.timesteps, config_note=args.command != "reproduce",
                                           n_envs=getattr(args, "n_envs", None) or budget.n_envs)
     if args.ray_address is not None:

@@ -45,7 +45,8 @@ class ExperimentOptions:
         seeds: number of training seeds.
         timesteps: environment steps per run.
         config: AeBSConfig overrides on top of the budget's config.
-        hyperparams: the preset: ``default`` / ``paper`` / ``tuned`` / a JSON or YAML file (None: ``default``).
+        hyperparams: the preset: ``default`` / ``paper`` / ``long`` / ``tuned`` / a JSON or YAML file (None: the
+            budget's ``compare_preset`` for ``compare``, ``default`` for ``reproduce``).
         params: hyperparameters set on top of ``hyperparams`` for every algorithm (``--params KEY=VALUE``).
         eval_episodes: evaluation episodes per run.
         optimizer: whether to compute the optimized-layout reference (slow).
@@ -110,11 +111,13 @@ class SweepPlan:
     config: dict[str, Any]
 
 
-def plan_sweep(opts: ExperimentOptions, default_algos: Sequence[str], seeds_field: str, timesteps_field: str) -> SweepPlan:
-    """Options over budget: ``seeds_field`` / ``timesteps_field`` name the budget's defaults for this command."""
+def plan_sweep(opts: ExperimentOptions, default_algos: Sequence[str], seeds_field: str, timesteps_field: str,
+               default_preset: str = "default") -> SweepPlan:
+    """Options over budget: ``seeds_field`` / ``timesteps_field`` name the budget's defaults for this command,
+    ``default_preset`` the preset when ``opts.hyperparams`` is ``None``."""
     budget = get_budget(opts.budget)
     algos = tuple(opts.algos) if opts.algos else tuple(default_algos)
-    source = opts.hyperparams or "default"
+    source = opts.hyperparams or default_preset
     params = dict(opts.params or {})
     ev, refs = resolved_settings(opts, budget)
     return SweepPlan(
@@ -133,7 +136,8 @@ def plan_sweep(opts: ExperimentOptions, default_algos: Sequence[str], seeds_fiel
 
 def build_compare_sweep(opts: ExperimentOptions) -> tuple[Sweep, dict[str, Any]]:
     """The jobs of ``compare`` and the settings they were built from (for the run record)."""
-    plan = plan_sweep(opts, get_budget(opts.budget).compare_algos, "seeds", "timesteps")
+    budget = get_budget(opts.budget)
+    plan = plan_sweep(opts, budget.compare_algos, "seeds", "timesteps", default_preset=budget.compare_preset)
     sweep = Sweep(name=f"compare-{plan.budget.name}")
     n_envs = opts.n_envs if opts.n_envs is not None else plan.budget.n_envs
     sweep.add_setting(plan.config, plan.algos, range(plan.n_seeds), plan.timesteps, plan.hyperparams, plan.source,

@@ -51,7 +51,8 @@ DISPLAY_NAMES = {
     "sac": "SAC (joint)",
 }
 #: Names of the built-in presets; ``"tuned"`` and a file name are the other sources :func:`resolve_preset` reads.
-BUILTIN_PRESETS = ("default", "paper")
+#: ``"long"`` is derived from the tuned presets (:func:`long_run_preset`), the others are :data:`_BUILTIN`.
+BUILTIN_PRESETS = ("default", "paper", "long")
 
 #: One source of defaults: the mixing learners' "default" is HCMIXDDPG's constructor defaults
 #: (:data:`sb3_hcmix.presets.PRESETS`), and every other algorithm takes the same values of the arguments it shares.
@@ -91,6 +92,28 @@ _BUILTIN: dict[str, dict[str, dict[str, Any]]] = {
 }
 
 
+#: ``"long"``: the tuned keywords whose learning rate decays (:func:`long_run_preset`). VDN-DDPG takes HCMIX-DDPG's
+#: tuned keywords (it has no study of its own), IDDPG ten updates per vector step (docs/ALGORITHMS.md, "Why IDDPG
+#: ends below random").
+_LONG_BASE = {"hcmix": "hcmix", "qmix": "qmix", "vdn": "hcmix"}
+_LONG_EXTRA: dict[str, dict[str, Any]] = {"iddpg": {"gradient_steps": 10}}
+
+
+def long_run_preset(algo: str) -> dict[str, Any]:
+    """The ``"long"`` preset of ``algo``: for runs of ~100,000 steps on 16 copies (``compare --budget paper``).
+
+    A constant rate tuned over 20,000 steps loses seeds later on, and a rate decaying linearly to 0 over the run
+    keeps them (docs/RESULTS.md, "Long runs"); so ``"long"`` is the tuned keywords of HCMIX-DDPG (also for VDN-DDPG)
+    and QMIX-DDPG, and the defaults of every other algorithm (their tuned presets do not learn in the local mode), with
+    the learning rate spelled ``lin_<rate>``. IDDPG also makes ten updates per vector step.
+    """
+    check_algo(algo)
+    base = load_tuned_preset(_LONG_BASE[algo]) if algo in _LONG_BASE else copy.deepcopy(_BUILTIN["default"][algo])
+    base.update(copy.deepcopy(_LONG_EXTRA.get(algo, {})))
+    base["learning_rate"] = f"{LINEAR_PREFIX}{base['learning_rate']!r}"
+    return base
+
+
 def display_name(name: str) -> str:
     """The readable name of an algorithm, or of a variant ``"<algo>+<obs_mode>"`` (e.g. ``"HCMIX-DDPG (local obs)"``)."""
     algo, _, mode = name.partition("+")
@@ -107,7 +130,7 @@ def check_algo(algo: str) -> str:
 def resolve_preset(algo: str, source: str = "default") -> dict[str, Any]:
     """The preset of ``algo`` from ``source`` (a fresh copy, in the preset format of the module docstring).
 
-    ``source`` is a built-in name (``default``, ``paper``), ``tuned`` (the shipped
+    ``source`` is a built-in name (``default``, ``paper``, ``long``: :func:`long_run_preset`), ``tuned`` (the shipped
     ``sb3_hcmix/presets/tuned/<algo>.json``) or a JSON / YAML file: an export of ``sb3-hcmix tune --export-best``
     (complete, for one algorithm), a bare hyperparameter dict (applied to every algorithm, over ``default``), or
     ``{"<algo>": {...}, ...}`` (per algorithm, each over ``default``; algorithms the file does not name get
@@ -119,6 +142,8 @@ def resolve_preset(algo: str, source: str = "default") -> dict[str, Any]:
     check_algo(algo)
     if source in _BUILTIN:
         return copy.deepcopy(_BUILTIN[source][algo])
+    if source == "long":
+        return long_run_preset(algo)
     if source == "tuned":
         return load_tuned_preset(algo)
     path = Path(source)

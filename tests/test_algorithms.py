@@ -35,6 +35,24 @@ def test_paper_preset_is_table_2() -> None:
     assert "epsilon" not in resolve_preset("ddpg", "paper")
 
 
+@pytest.mark.parametrize("algo", ALGOS)
+def test_long_preset_is_the_tuned_keywords_with_a_decaying_rate(algo: str) -> None:
+    """``"long"`` (compare --budget paper): what docs/RESULTS.md "Long runs" measured, rate spelled ``lin_``."""
+    from sb3_hcmix.presets import load_tuned_preset
+
+    long = resolve_preset(algo, "long")
+    base = {"hcmix": load_tuned_preset("hcmix"), "qmix": load_tuned_preset("qmix"),
+            "vdn": load_tuned_preset("hcmix")}.get(algo, resolve_preset(algo, "default"))
+    assert long["learning_rate"] == f"lin_{base['learning_rate']!r}"
+    assert float(long["learning_rate"][len("lin_"):]) == base["learning_rate"]
+    assert long["gradient_steps"] == (10 if algo == "iddpg" else base["gradient_steps"])
+    rest = {k for k in base if k not in ("learning_rate", "gradient_steps")}
+    assert {k: long[k] for k in rest} == {k: base[k] for k in rest}
+    assert resolve_preset(algo, "long") is not long  # a fresh copy each time
+    long["policy_kwargs"]["net_arch"].append(1)
+    assert resolve_preset(algo, "long")["policy_kwargs"] == base["policy_kwargs"]
+
+
 @pytest.mark.parametrize("algo", ["hcmix", "iddpg", "ddpg"])
 def test_noise_sigma_zero_disables_exploration_noise(algo: str) -> None:
     hp = resolve_preset(algo)
@@ -59,7 +77,7 @@ def test_bad_input_errors_name_the_parameter() -> None:
         resolve_preset("ddpg", "fast")
 
 
-@pytest.mark.parametrize("source", ["default", "paper", "tuned"])
+@pytest.mark.parametrize("source", ["default", "paper", "long", "tuned"])
 @pytest.mark.parametrize("algo", ["hcmix", "qmix", "vdn"])
 def test_a_preset_is_the_constructor_keywords_of_the_algorithms_class(algo: str, source: str) -> None:
     """One format: ``VDNDDPG("MlpPolicy", env, **preset)`` is the model build_model builds from that preset."""
@@ -77,9 +95,11 @@ def test_a_preset_is_the_constructor_keywords_of_the_algorithms_class(algo: str,
     direct = cls("MlpPolicy", env, seed=0, device="cpu", **preset)
     built = build_model(algo, TINY, preset, seed=0, device="cpu")
     assert type(built) is cls
-    for attr in ("learning_rate", "tau", "gamma", "batch_size", "buffer_size", "learning_starts", "epsilon",
+    for attr in ("tau", "gamma", "batch_size", "buffer_size", "learning_starts", "epsilon",
                  "action_noise_sigma", "max_grad_norm", "gradient_steps", "train_freq"):
         assert getattr(built, attr) == getattr(direct, attr), attr
+    for progress_remaining in (1.0, 0.5):  # a lin_ rate is a schedule object: compare its values
+        assert built.lr_schedule(progress_remaining) == direct.lr_schedule(progress_remaining)
     assert built.policy_kwargs == direct.policy_kwargs
     for a, b in zip(built.policy.parameters(), direct.policy.parameters(), strict=True):
         assert a.shape == b.shape and bool((a == b).all())  # same seed, same networks

@@ -203,6 +203,25 @@ def test_reproduce_sweeps_share_settings_and_follow_the_paper() -> None:
         build_reproduce_sweep(["fig4"], ExperimentOptions(budget="quick", obs_modes=["global"]))
 
 
+def test_compare_paper_budget_trains_long_runs_with_the_long_preset() -> None:
+    """compare --budget paper: 100k steps on 16 copies with ``long``; --hyperparams still wins; reproduce: default."""
+    from experiments.compare import ExperimentOptions, build_compare_sweep
+    from experiments.reproduce import build_reproduce_sweep
+
+    sweep, info = build_compare_sweep(ExperimentOptions(budget="paper", algos=["hcmix", "iddpg"]))
+    assert info["hyperparams"] == "long" and len(sweep.train) == 2 * 5
+    for spec in sweep.train:
+        assert spec.timesteps == 100_000 and spec.n_envs == 16
+        assert spec.hyperparams == resolve_preset(spec.algo, "long")
+    chosen, info = build_compare_sweep(ExperimentOptions(budget="paper", algos=["vdn"], hyperparams="default"))
+    assert info["hyperparams"] == "default" and chosen.train[0].hyperparams == resolve_preset("vdn")
+    quick, _ = build_compare_sweep(ExperimentOptions(budget="quick", algos=["vdn"]))
+    assert quick.train[0].hyperparams == resolve_preset("vdn") and quick.train[0].n_envs == 4
+    figure, _ = build_reproduce_sweep(["fig4"], ExperimentOptions(budget="paper", algos=["vdn"], obs_modes=["paper"]))
+    assert {spec.timesteps for spec in figure.train} == {30_000}
+    assert all(spec.hyperparams == resolve_preset("vdn") for spec in figure.train)
+
+
 def test_resolve_preset_sources(tmp_path: Path) -> None:
     assert resolve_preset("hcmix", "paper")["learning_rate"] == 0.01
     flat = tmp_path / "flat.json"
