@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -51,16 +50,6 @@ BOUNDS: dict[str, tuple[float | None, float | None]] = {
 }
 #: Bound on n_aebs * n_ues: the (AeBS, UE) arrays of one step stay a few MB.
 MAX_AEBS_X_UES = 1_000_000
-#: Fields added after run directories and tuning studies were first named by a hash of the config, each with the
-#: value that gives the model from before it existed: :func:`config_key` leaves them out at that value, so that the
-#: runs and studies of earlier versions keep their names (a rerun finds them instead of redoing them).
-KEY_NEUTRAL_FIELDS: dict[str, Any] = {"sensing_nearest_ues": 0}
-
-
-def config_key(config: Mapping[str, Any]) -> dict[str, Any]:
-    """``config`` (``AeBSConfig.to_dict()``) as what names it: without the :data:`KEY_NEUTRAL_FIELDS` at their
-    neutral value."""
-    return {k: v for k, v in config.items() if k not in KEY_NEUTRAL_FIELDS or KEY_NEUTRAL_FIELDS[k] != v}
 
 
 @dataclass(frozen=True)
@@ -129,8 +118,6 @@ class AeBSConfig:
     sensing_range_m: float = 1000.0  #: "local": UEs within this horizontal distance are counted (inclusive)
     sensing_sectors: int = 8  #: "local": angular sectors of the UE counts
     sensing_rings: int = 3  #: "local": rings of the UE counts, outer radii sensing_range_m * (k / rings)^2
-    #: "local": (dx, dy) / sensing_range_m and a presence bit of the K nearest UEs within sensing_range_m (0: none)
-    sensing_nearest_ues: int = 0
 
     def __post_init__(self) -> None:
         self._check_choice("scenario", SCENARIOS)
@@ -141,7 +128,6 @@ class AeBSConfig:
         for name in ("n_aebs", "n_ues", "n_beams", "max_steps", "sensing_sectors", "sensing_rings", "n_hotspots"):
             self._check_int(name, minimum=1)
         self._check_int("ue_seed", minimum=0)
-        self._check_int("sensing_nearest_ues", minimum=0)
         for name in ("resample_ues", "idle_aebs_transmit", "obs_visibility_bits"):
             if not isinstance(getattr(self, name), bool):
                 raise TypeError(f"{name} must be a bool, got {getattr(self, name)!r}")
@@ -197,8 +183,6 @@ class AeBSConfig:
                 f"sensing_sectors must be <= 64 and sensing_rings <= 16, got {self.sensing_sectors} and "
                 f"{self.sensing_rings}"
             )
-        if self.sensing_nearest_ues > 16:
-            raise ValueError(f"sensing_nearest_ues must be an int in [0, 16], got {self.sensing_nearest_ues!r}")
         if self.obs_mode == "local" and self.obs_visibility_bits:
             raise ValueError(
                 "obs_visibility_bits applies to obs_mode='paper' only (obs_mode='local' always carries a presence "
@@ -262,12 +246,10 @@ class AeBSConfig:
         """Length of one agent's observation.
 
         "paper" (docs/MODEL.md §6): 2M, plus M - 1 visibility bits if enabled. "local": own position (2), UE counts
-        (sectors x rings), own N_m and rate share (2), M - 1 neighbour slots of (dx, dy, present) (3 each), and
-        ``sensing_nearest_ues`` nearest-UE slots of (dx, dy, present) (3 each).
+        (sectors x rings), own N_m and rate share (2), and M - 1 neighbour slots of (dx, dy, present) (3 each).
         """
         if self.obs_mode == "local":
-            slots = self.n_aebs - 1 + self.sensing_nearest_ues
-            return 2 + self.sensing_sectors * self.sensing_rings + 2 + 3 * slots
+            return 2 + self.sensing_sectors * self.sensing_rings + 2 + 3 * (self.n_aebs - 1)
         return 2 * self.n_aebs + (self.n_aebs - 1 if self.obs_visibility_bits else 0)
 
     @property

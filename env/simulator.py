@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, fields
-from typing import Any, NamedTuple
+from typing import Any
 
 import numpy as np
 
@@ -150,7 +150,7 @@ def _agent_observations(
     in float64, rounded once on writing); ``pos`` (..., 2M) are the flattened positions / area."""
     assert sim.metrics is not None, "call reset() first"
     if cfg.obs_mode == "local":
-        _local_observations(cfg, tables, sim.aebs_xy, _current_sensing(sim), sim._dist_m, sim.metrics, pos, out)
+        _local_observations(cfg, tables, sim.aebs_xy, _current_ue_counts(sim), sim._dist_m, sim.metrics, pos, out)
         return
     lead = sim.aebs_xy.shape[:-2]
     m = cfg.n_aebs
@@ -177,55 +177,15 @@ def _joint_observation(sim: AeBSSimulator | BatchedAeBSSimulator) -> np.ndarray:
     return out
 
 
-def _current_sensing(sim: AeBSSimulator | BatchedAeBSSimulator) -> Sensed:
-    """What the local observation senses of the UEs (:func:`_sense`) at ``sim``'s present positions: that of the last
-    step if it is still of its positions (after a step it is: the observation is of the positions the physics
-    evaluated), else fresh from fresh (AeBS, UE) arrays, both kept for the next call."""
+def _current_ue_counts(sim: AeBSSimulator | BatchedAeBSSimulator) -> np.ndarray:
+    """The local observation's UE counts (:func:`_ue_cell_counts`) of ``sim``'s present positions: those of the last
+    step if they are still of its positions (after a step they are: the observation is of the positions the physics
+    evaluated), else fresh ones from fresh (AeBS, UE) arrays, both kept for the next call."""
     pairs = sim._pairs
-    if sim._sensed is None or pairs is None or pairs.aebs_xy is not sim.aebs_xy or pairs.ue_xy is not sim.ue_xy:
+    if sim._ue_counts is None or pairs is None or pairs.aebs_xy is not sim.aebs_xy or pairs.ue_xy is not sim.ue_xy:
         pairs = sim._pairs = physics.pair_arrays(sim.aebs_xy, sim.ue_xy, reuse=pairs)
-        sim._sensed = _sense(sim.config, sim._tables, pairs)
-    return sim._sensed
-
-
-class Sensed(NamedTuple):
-    """What each AeBS senses of the UEs around it ("local" mode), from the (AeBS, UE) pairs of one step."""
-
-    counts: np.ndarray  #: (..., M, S * R) int: :func:`_ue_cell_counts`
-    nearest: np.ndarray | None  #: (..., M, K, 3): :func:`_nearest_ues` (None when K = sensing_nearest_ues = 0)
-
-
-def _sense(cfg: AeBSConfig, tables: _Tables, pairs: physics.PairArrays) -> Sensed:
-    """:class:`Sensed` of ``pairs``, taken before the physics reuses their squares as scratch."""
-    nearest = _nearest_ues(cfg, pairs) if cfg.sensing_nearest_ues else None
-    return Sensed(_ue_cell_counts(cfg, tables, pairs), nearest)
-
-
-def _nearest_ues(cfg: AeBSConfig, pairs: physics.PairArrays) -> np.ndarray:
-    """(..., M, K, 3) float64: per AeBS its K = ``sensing_nearest_ues`` nearest UEs (ties by UE index) as (dx, dy) /
-    sensing_range_m (UE minus AeBS) and a presence bit, zeros for a slot whose UE is beyond ``sensing_range_m`` (the
-    range inclusive, as for the counts) or that has no UE (K > N_UE).
-
-    K rounds of argmin (the first index among equal distances) on a copy of r^2; for the few slots asked for this is
-    cheaper than sorting every (AeBS, row) of N_UE distances.
-    """
-    k = cfg.sensing_nearest_ues
-    n_ues = pairs.r2_m2.shape[-1]
-    lead = pairs.r2_m2.shape[:-1]  # (..., M)
-    r2 = pairs.r2_m2.reshape(-1, n_ues).copy()
-    dx, dy = pairs.dx_m.reshape(-1, n_ues), pairs.dy_m.reshape(-1, n_ues)
-    rows = np.arange(r2.shape[0])
-    out = np.zeros((r2.shape[0], k, 3))
-    range_sq = cfg.sensing_range_m * cfg.sensing_range_m
-    for slot in range(min(k, n_ues)):
-        j = r2.argmin(axis=-1)
-        present = r2[rows, j] <= range_sq
-        weight = present / cfg.sensing_range_m
-        out[:, slot, 0] = dx[rows, j] * weight
-        out[:, slot, 1] = dy[rows, j] * weight
-        out[:, slot, 2] = present
-        r2[rows, j] = np.inf
-    return out.reshape(lead + (k, 3))
+        sim._ue_counts = _ue_cell_counts(sim.config, sim._tables, pairs)
+    return sim._ue_counts
 
 
 def _sectors(cfg: AeBSConfig, pairs: physics.PairArrays) -> np.ndarray:
@@ -283,7 +243,7 @@ def _ue_cell_counts(cfg: AeBSConfig, tables: _Tables, pairs: physics.PairArrays)
 
 
 def _local_observations(
-    cfg: AeBSConfig, tables: _Tables, aebs_xy: np.ndarray, sensed: Sensed, dist_m: np.ndarray,
+    cfg: AeBSConfig, tables: _Tables, aebs_xy: np.ndarray, ue_counts: np.ndarray, dist_m: np.ndarray,
     metrics: physics.DeploymentMetrics, pos: np.ndarray, out: np.ndarray,
 ) -> None:
     """The "local" mode (docs/DESIGN.md), per agent i, all from what AeBS i can sense or knows of itself, written
@@ -291,16 +251,15 @@ def _local_observations(
 
     own (x, y) / area; UE counts in sectors x rings within ``sensing_range_m`` (inclusive) divided by N_UE / M;
     own N_m / (N_UE / M); own served rate / (capacity / M); then the M - 1 other AeBSs sorted by distance
-    (ties by index) as (dx, dy) / obs_range_m and a presence bit, zeros where farther than ``obs_range_m``; then,
-    if ``sensing_nearest_ues`` = K > 0, the K nearest UEs (:func:`_nearest_ues`). ``sensed``: :func:`_sense` of
-    these positions.
+    (ties by index) as (dx, dy) / obs_range_m and a presence bit, zeros where farther than ``obs_range_m``.
+    ``ue_counts``: :func:`_ue_cell_counts` of these positions.
     """
     m = cfg.n_aebs
     lead = aebs_xy.shape[:-2]
     n_cells = cfg.sensing_rings * cfg.sensing_sectors
     ues_per_share = cfg.n_ues / m  # counts are relative to an equal share of the UEs
     out[..., :2] = pos.reshape(lead + (m, 2))
-    np.divide(sensed.counts, ues_per_share, out=out[..., 2 : 2 + n_cells])
+    np.divide(ue_counts, ues_per_share, out=out[..., 2 : 2 + n_cells])
     out[..., 2 + n_cells] = metrics.ues_per_aebs / ues_per_share
     capacity = np.asarray(metrics.capacity_bps, dtype=np.float64)
     rate = _offset_bincount(metrics.association, m, weights=metrics.ue_rate_bps)
@@ -314,15 +273,12 @@ def _local_observations(
     present = near_m <= cfg.obs_range_m
     weight = present / cfg.obs_range_m
     neighbour = order + (rows - rows % m)  # flat index of the neighbour's row
-    neighbours_end = 4 + n_cells + 3 * (m - 1)
-    neighbours = out[..., 4 + n_cells : neighbours_end].reshape(lead + (m, m - 1, 3))
+    neighbours = out[..., 4 + n_cells :].reshape(lead + (m, m - 1, 3))
     # per coordinate: gathering and broadcasting rows of 2 is several times slower than flat gathers
     for c in range(2):
         coord = np.ascontiguousarray(aebs_xy[..., c])
         np.multiply(coord.reshape(-1)[neighbour] - coord[..., None], weight, out=neighbours[..., c])
     neighbours[..., 2] = present
-    if sensed.nearest is not None:
-        out[..., neighbours_end:] = sensed.nearest.reshape(lead + (m, -1))
 
 
 def _state_parts(
@@ -383,8 +339,8 @@ class AeBSSimulator:
         self.t = 0
         self.metrics: physics.DeploymentMetrics | None = None
         self._dist_m = np.zeros((m, m))
-        self._pairs: physics.PairArrays | None = None  #: of the last step (see _current_sensing)
-        self._sensed: Sensed | None = None  #: the local observation's, of the last step
+        self._pairs: physics.PairArrays | None = None  #: of the last step (see _current_ue_counts)
+        self._ue_counts: np.ndarray | None = None  #: the local observation's, of the last step
 
     # ------------------------------------------------------------------ episode
     def reset(self, rng: np.random.Generator, ue_xy: np.ndarray | None = None) -> physics.DeploymentMetrics:
@@ -510,8 +466,8 @@ class BatchedAeBSSimulator:
         self.t = np.zeros(n, dtype=np.int64)  #: (n,) steps taken in the current episode
         self.metrics: physics.DeploymentMetrics | None = None
         self._dist_m = np.zeros((n, m, m))
-        self._pairs: physics.PairArrays | None = None  #: of the last step (see _current_sensing)
-        self._sensed: Sensed | None = None  #: the local observation's, of the last step
+        self._pairs: physics.PairArrays | None = None  #: of the last step (see _current_ue_counts)
+        self._ue_counts: np.ndarray | None = None  #: the local observation's, of the last step
 
     def reset(
         self,
@@ -599,9 +555,8 @@ def agent_observation_bounds(cfg: AeBSConfig) -> tuple[np.ndarray, np.ndarray]:
     m = cfg.n_aebs
     n_cells = cfg.sensing_sectors * cfg.sensing_rings
     # a count, the load and the rate share are each at most all UEs (all capacity) against an equal share: M
-    slots = (m - 1) + cfg.sensing_nearest_ues  # neighbour slots, then nearest-UE slots: (dx, dy, present) each
-    low = np.concatenate([np.zeros(2 + n_cells + 2), np.tile([-1.0, -1.0, 0.0], slots)])
-    high = np.concatenate([np.ones(2), np.full(n_cells + 2, float(m)), np.ones(3 * slots)])
+    low = np.concatenate([np.zeros(2 + n_cells + 2), np.tile([-1.0, -1.0, 0.0], m - 1)])
+    high = np.concatenate([np.ones(2), np.full(n_cells + 2, float(m)), np.ones(3 * (m - 1))])
     return low.astype(np.float32), high.astype(np.float32)
 
 
@@ -631,7 +586,7 @@ def _advance(sim: AeBSSimulator | BatchedAeBSSimulator, actions: np.ndarray) -> 
     # the (AeBS, UE) offsets and distances of the new positions, once for the physics and the local observation;
     # the observation's UE counts first, while its arrays are fresh (the physics then reuses some as scratch)
     pairs = physics.pair_arrays(proposed, sim.ue_xy, reuse=sim._pairs)
-    sim._sensed = _sense(cfg, sim._tables, pairs) if cfg.obs_mode == "local" else None
+    sim._ue_counts = _ue_cell_counts(cfg, sim._tables, pairs) if cfg.obs_mode == "local" else None
     metrics = physics._evaluate(proposed, sim.ue_xy, sim.tx_power_w, cfg, speed_mps, pairs)
     sim.aebs_xy, sim._dist_m, sim.metrics, sim._pairs = proposed, dist, metrics, pairs
     sim.t += 1

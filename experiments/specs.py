@@ -15,7 +15,6 @@ from dataclasses import dataclass
 from typing import Any
 
 from env import AeBSConfig
-from env.config import config_key
 from env.references import OPTIMIZER_TIME_LIMIT_S
 from sb3_hcmix.presets import legacy_spelling, normalize_preset
 from sb3_hcmix.serialization import content_hash
@@ -88,7 +87,7 @@ def setting_slug(config: Mapping[str, Any]) -> str:
     diff = [f"{k}={config[k]}" for k in sorted(config) if _DEFAULT_CONFIG.get(k, object()) != config[k]]
     readable = ",".join(diff) if diff else "default"
     readable = re.sub(r"[^A-Za-z0-9_.,=+-]", "_", readable)[:80]
-    return f"{readable}-{content_hash(config_key(config))}"
+    return f"{readable}-{content_hash(config)}"
 
 
 def describe_config(config: Mapping[str, Any]) -> str:

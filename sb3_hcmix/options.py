@@ -35,7 +35,6 @@ CONFIG_OPTIONS: tuple[tuple[str, type, str], ...] = (
     ("obs_range_m", float, "observation range, m"),
     ("obs_mode", str, f"what an AeBS observes ({', '.join(OBS_MODES)}): the paper's positions, or local sensing"),
     ("sensing_range_m", float, "local mode: UEs within this distance are counted, m"),
-    ("sensing_nearest_ues", int, "local mode: also observe the offsets of this many nearest UEs within the range"),
     ("altitude_m", float, "AeBS altitude, m"),
     ("gain_tx_dbi", float, "transmit antenna gain, dBi"),
     ("gain_rx_dbi", float, "receive antenna gain, dBi"),

@@ -35,15 +35,12 @@ def observe(config: AeBSConfig, aebs_xy, ue_xy) -> np.ndarray:
 
 def split(config: AeBSConfig, obs_row: np.ndarray) -> dict[str, np.ndarray]:
     cells = config.sensing_sectors * config.sensing_rings
-    neighbours_end = 4 + cells + 3 * (config.n_aebs - 1)
-    assert obs_row.shape == (neighbours_end + 3 * config.sensing_nearest_ues,)
     return {
         "pos": obs_row[:2],
         "counts": obs_row[2 : 2 + cells].reshape(config.sensing_rings, config.sensing_sectors),
         "load": obs_row[2 + cells],
         "rate_share": obs_row[3 + cells],
-        "neighbours": obs_row[4 + cells : neighbours_end].reshape(config.n_aebs - 1, 3),
-        "nearest": obs_row[neighbours_end:].reshape(config.sensing_nearest_ues, 3),
+        "neighbours": obs_row[4 + cells :].reshape(config.n_aebs - 1, 3),
     }
 
 
@@ -172,38 +169,8 @@ def test_neighbours_are_relative_offsets_nearest_first_within_range():
     np.testing.assert_allclose(nb3, [[-0.5, 0.0, 1.0], [-1.0, 0.0, 1.0], [0.0, 0.0, 0.0]], atol=1e-6)
 
 
-def test_nearest_ues_are_offsets_nearest_first_ties_by_index_within_the_inclusive_radius():
-    config = LOCAL.replace(sensing_nearest_ues=4)  # sensing_range_m = 100
-    assert config.agent_obs_dim == LOCAL.agent_obs_dim + 4 * 3
-    a = np.array([1000.0, 1000.0])
-    ues = a + np.array([
-        [100.0, 0.0],  # exactly at the sensing radius: sensed (inclusive)
-        [0.0, -30.0],  # 30 m, tied with the next one: the lower UE index first
-        [30.0, 0.0],
-        [0.0, 0.0],  # right under the AeBS: nearest, offset (0, 0), present
-        [-100.5, 0.0],  # just beyond the radius: not sensed
-        [700.0, 700.0], [800.0, 800.0], [900.0, 900.0],
-    ])
-    obs = observe(config, [a, [1500.0, 1500.0]], ues)
-    np.testing.assert_allclose(split(config, obs[0])["nearest"],
-                               [[0.0, 0.0, 1.0], [0.0, -0.3, 1.0], [0.3, 0.0, 1.0], [1.0, 0.0, 1.0]], atol=1e-6)
-    # the second AeBS at (1500, 1500): UE 5 at (1700, 1700) is 283 m away, beyond 100 m: every slot empty
-    np.testing.assert_array_equal(split(config, obs[1])["nearest"], np.zeros((4, 3)))
-    # the other features are those of the same layout without the nearest-UE slots
-    plain = observe(LOCAL, [a, [1500.0, 1500.0]], ues)
-    np.testing.assert_array_equal(obs[:, : LOCAL.agent_obs_dim], plain)
-
-
-def test_more_nearest_ue_slots_than_ues_leave_the_extra_slots_empty():
-    config = LOCAL.replace(n_ues=2, sensing_nearest_ues=3)
-    obs = observe(config, [[1000.0, 1000.0], [1500.0, 1500.0]], [[1010.0, 1000.0], [1000.0, 1050.0]])
-    np.testing.assert_allclose(split(config, obs[0])["nearest"], [[0.1, 0.0, 1.0], [0.0, 0.5, 1.0], [0.0, 0.0, 0.0]],
-                               atol=1e-6)
-
-
-@pytest.mark.parametrize("nearest", [0, 2])
-def test_observations_lie_in_the_declared_spaces_and_checkers_pass(nearest):
-    config = AeBSConfig(n_aebs=4, n_ues=40, obs_mode="local", sensing_nearest_ues=nearest)
+def test_observations_lie_in_the_declared_spaces_and_checkers_pass():
+    config = AeBSConfig(n_aebs=4, n_ues=40, obs_mode="local")
     par = MultiAeBSParallelEnv(config)
     parallel_api_test(par, num_cycles=60)
     check_env(MultiAeBSJointEnv(config), skip_render_check=True)
@@ -222,9 +189,8 @@ def test_observations_lie_in_the_declared_spaces_and_checkers_pass(nearest):
     assert split(config, crowded[0])["load"] == pytest.approx(4.0)
 
 
-@pytest.mark.parametrize("nearest", [0, 2])
-def test_joint_and_parallel_local_observations_agree(nearest):
-    config = AeBSConfig(n_aebs=3, n_ues=20, obs_mode="local", sensing_nearest_ues=nearest)
+def test_joint_and_parallel_local_observations_agree():
+    config = AeBSConfig(n_aebs=3, n_ues=20, obs_mode="local")
     joint, par = MultiAeBSJointEnv(config), MultiAeBSParallelEnv(config)
     jo, _ = joint.reset(seed=4)
     po, _ = par.reset(seed=4)
@@ -245,10 +211,6 @@ def test_joint_and_parallel_local_observations_agree(nearest):
         ("sensing_sectors", 0, ValueError),
         ("sensing_sectors", 65, ValueError),
         ("sensing_rings", 2.5, TypeError),
-        ("sensing_nearest_ues", -1, ValueError),
-        ("sensing_nearest_ues", 17, ValueError),
-        ("sensing_nearest_ues", 1.5, TypeError),
-        ("sensing_nearest_ues", True, TypeError),
     ],
 )
 def test_bad_local_fields_name_the_field(field, value, error):
@@ -259,16 +221,3 @@ def test_bad_local_fields_name_the_field(field, value, error):
 def test_visibility_bits_belong_to_the_paper_mode():
     with pytest.raises(ValueError, match="obs_visibility_bits"):
         AeBSConfig(obs_mode="local", obs_visibility_bits=True)
-
-
-def test_the_nearest_ue_field_at_zero_keeps_the_names_of_earlier_runs_and_studies():
-    """Run directories and studies are named by a hash of the config; a field added later leaves the hash of configs
-    that do not use it unchanged (they describe the same model), and changes it for those that do."""
-    from env.config import config_key
-    from experiments.specs import setting_slug
-
-    default = AeBSConfig().to_dict()
-    earlier = {k: v for k, v in default.items() if k != "sensing_nearest_ues"}  # a config before the field existed
-    assert config_key(default) == earlier
-    assert setting_slug(default) == setting_slug(earlier)
-    assert setting_slug(AeBSConfig(sensing_nearest_ues=2).to_dict()) != setting_slug(default)

@@ -41,7 +41,6 @@ import optuna
 from optuna.trial import FrozenTrial, TrialState
 
 from env import AeBSConfig
-from env.config import config_key
 from sb3_hcmix.presets import normalize_preset
 from sb3_hcmix.serialization import DEFAULT_SEPARATORS, content_hash
 from tuning.objective import TuneSettings
@@ -74,7 +73,7 @@ def finished_trials(study: optuna.Study) -> list[FrozenTrial]:
 # ============================================================================================== study
 def _config_digest(config: AeBSConfig) -> str:
     # json's default separators: the names of studies created by earlier versions must not change
-    return content_hash(config_key(config.to_dict()), 8, separators=DEFAULT_SEPARATORS)
+    return content_hash(config.to_dict(), 8, separators=DEFAULT_SEPARATORS)
 
 
 def config_summary(config: AeBSConfig, max_len: int = 48) -> str:
