@@ -387,6 +387,9 @@ def main() -> None:
     if args.optimized_ee is not None and not (math.isfinite(args.optimized_ee) and args.optimized_ee > 0):
         parser.error(f"--optimized-ee must be a positive number of Mbit/J, got {args.optimized_ee!r}")
     if args.summarize:
+        missing = [str(path) for path in args.summarize if not path.is_file()]
+        if missing:
+            parser.error(f"--summarize: no such file: {', '.join(missing)}")
         summarize(args.summarize, optimized_ee=args.optimized_ee)
         if args.curve:
             print()
