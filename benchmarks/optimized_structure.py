@@ -1,0 +1,129 @@
+"""Where the optimized layout's EE comes from: how its AeBSs sit relative to the UEs, against k-means.
+
+For each evaluation episode (the UE layout and transmit powers a learner is scored on) it takes the k-means and
+optimized layouts the learners are scored against (``sb3_hcmix.evaluation.reference_scores``, optimizer budget 8),
+50 random layouts, and two snapped
+layouts: every k-means (or random) site moved onto its nearest UE. It prints their hover EE, and for k-means and
+the optimized layout how close each AeBS is to a UE, how many UEs it serves and which share of the capacity the 10
+best-served UEs carry. ``--run-dirs`` adds the final layouts of trained runs (``sb3-hcmix train`` / ``compare``
+run directories; deterministic episodes on the same episode seeds), one row per algorithm over its runs.
+
+    python benchmarks/optimized_structure.py                      # the 5 episodes of learning_diagnostics.py
+    python benchmarks/optimized_structure.py --seed 100000 --episodes 10
+    python benchmarks/optimized_structure.py --run-dirs results/compare-paper/runs/*/hcmix-*/seed*
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+from env import AeBSConfig, MultiAeBSJointEnv
+from env import references as refs
+from env.physics import evaluate_deployment
+from sb3_hcmix.algorithms import display_name, load_model
+from sb3_hcmix.evaluation import reference_scores
+from sb3_hcmix.evaluation.statistics import mean_confidence_interval
+
+
+def snap_to_nearest_ue(aebs_xy: np.ndarray, ue_xy: np.ndarray) -> np.ndarray:
+    """Each AeBS moved onto its nearest UE (two AeBSs may share one: the layout is a probe, not a deployment)."""
+    d = np.linalg.norm(aebs_xy[:, None] - ue_xy[None], axis=-1)
+    return ue_xy[d.argmin(axis=1)].copy()
+
+
+def structure(aebs_xy: np.ndarray, ue_xy: np.ndarray, tx_w: np.ndarray, config: AeBSConfig) -> dict[str, float]:
+    m = evaluate_deployment(aebs_xy, ue_xy, tx_w, config)
+    d = np.linalg.norm(aebs_xy[:, None] - ue_xy[None], axis=-1)
+    rates = np.sort(m.ue_rate_bps)[::-1]
+    return {
+        "ee": float(m.energy_efficiency) / 1e6,
+        "nearest_ue_m": float(np.median(d.min(axis=1))),
+        "within_30m": float((d.min(axis=1) <= 30.0).mean()),
+        "median_n_m": float(np.median(m.ues_per_aebs)),
+        "top10_share": float(rates[:10].sum() / rates.sum()),
+    }
+
+
+def final_layout(model, config: AeBSConfig, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(AeBS layout after a deterministic episode, UE layout, transmit powers) of ``model`` from reset ``seed``."""
+    env = MultiAeBSJointEnv(config)
+    obs, _ = env.reset(seed=seed)
+    for _ in range(config.max_steps):
+        obs, _, _, _, _ = env.step(model.predict(obs, deterministic=True)[0])
+    return env.sim.aebs_xy.copy(), env.sim.ue_xy, env.sim.tx_power_w
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seed", type=int, default=10_000, help="reset seed of the first episode (default 10000)")
+    parser.add_argument("--episodes", type=int, default=5)
+    parser.add_argument("--optimizer-budget", type=int, default=8)
+    parser.add_argument("--run-dirs", type=Path, nargs="*", default=[], metavar="DIR",
+                        help="run directories (model.zip, spec.json) of a joint-observation learner on the default "
+                             "configuration (not IDDPG, whose policy acts per agent)")
+    args = parser.parse_args()
+    config = AeBSConfig()
+    models = []
+    for run in args.run_dirs:
+        spec_path = run / "spec.json"
+        if not spec_path.is_file() or not (run / "model.zip").is_file():
+            parser.error(f"--run-dirs: {run} is not a finished run directory (no spec.json / model.zip)")
+        spec = json.loads(spec_path.read_text())
+        if spec["algo"] == "iddpg" or AeBSConfig.from_dict(spec["config"]) != config:
+            parser.error(f"--run-dirs: {run} is {spec['algo']} on another configuration or acts per agent")
+        models.append((f"learned: {display_name(spec['algo'])}", load_model(spec["algo"], str(run / "model.zip"), "cpu")))
+    env = MultiAeBSJointEnv(config)
+    scores = reference_scores(config, seed=args.seed, n_episodes=args.episodes, optimizer_budget=args.optimizer_budget)
+    # name -> per episode -> per layout (random layouts, or one per run for the learners) -> the structure's numbers
+    stats: dict[str, list[list[dict[str, float]]]] = {}
+    for i in range(args.episodes):
+        seed = args.seed + i
+        env.reset(seed=seed)
+        ue, tx = env.sim.ue_xy, env.sim.tx_power_w
+        km, opt = scores.kmeans_layouts[i], scores.optimized_layouts[i]
+        rand = refs.random_layouts(config, np.random.default_rng(seed), 50)
+        layouts: dict[str, list[np.ndarray]] = {
+            "random (50 layouts)": list(rand),
+            "random, snapped to the nearest UE": [snap_to_nearest_ue(r, ue) for r in rand],
+            "k-means": [km],
+            "k-means, snapped to the nearest UE": [snap_to_nearest_ue(km, ue)],
+            "optimized": [opt],
+        }
+        for name, model in models:
+            learned = final_layout(model, config, seed)[0]
+            layouts.setdefault(name, []).append(learned)
+            layouts.setdefault(f"{name}, snapped to the nearest UE", []).append(snap_to_nearest_ue(learned, ue))
+        for name, batch in layouts.items():
+            stats.setdefault(name, []).append([structure(lay, ue, tx, config) for lay in batch])
+    opt_ee = np.mean([episode[0]["ee"] for episode in stats["optimized"]])
+    print(f"{args.episodes} episodes from reset seed {args.seed}, M = {config.n_aebs}, {config.n_ues} UEs, "
+          f"optimizer budget {args.optimizer_budget}; means over episodes, for the learners mean ± 95% t-interval "
+          "over runs (each run averaged over the episodes)")
+    print("| layout | runs | EE (Mbit/J) | fraction of optimized | median distance AeBS to nearest UE (m) "
+          "| AeBSs within 30 m of a UE | median UEs per AeBS | capacity share of the 10 best-served UEs |")
+    print("|---|---|---|---|---|---|---|---|")
+    formats = {"ee": ".2f", "fraction": ".2f", "nearest_ue_m": ".0f", "within_30m": ".0%", "median_n_m": ".1f",
+               "top10_share": ".0%"}
+    for name, per_episode in stats.items():
+        learned = name.startswith("learned")
+        cells = []
+        for key, fmt in formats.items():
+            field = "ee" if key == "fraction" else key
+            # (episodes, layouts) -> one value per layout, averaged over the episodes
+            values = np.array([[item[field] for item in episode] for episode in per_episode]).mean(axis=0)
+            if key == "fraction":
+                values = values / opt_ee
+            if learned and len(values) > 1:
+                summary = mean_confidence_interval(values)
+                cells.append(f"{summary.mean:{fmt}} ± {summary.half_width:{fmt}}")
+            else:
+                cells.append(f"{values.mean():{fmt}}")
+        runs = len(per_episode[0]) if learned else "-"
+        print(f"| {name} | {runs} | " + " | ".join(cells) + " |")
+
+if __name__ == "__main__":
+    main()
