@@ -74,7 +74,7 @@ BUDGETS: dict[str, Budget] = {
     "paper": Budget(
         name="paper",
         description="the paper's sizes (M=10, 100 UEs, urban; Figs. 3-7 sweeps), 5 seeds: compare 100k steps/run "
-                    "on 16 copies with the long preset, ~1.5 h on 2 cores with --workers 2; reproduce 30k "
+                    "on 16 copies with the long preset, ~80 min on 2 cores with --workers 2; reproduce 30k "
                     "steps/run, all ~50 CPU-hours (spread it over machines)",
         config={},
         timesteps=100_000,
