@@ -110,7 +110,9 @@ def long_run_preset(algo: str) -> dict[str, Any]:
     check_algo(algo)
     base = load_tuned_preset(_LONG_BASE[algo]) if algo in _LONG_BASE else copy.deepcopy(_BUILTIN["default"][algo])
     base.update(copy.deepcopy(_LONG_EXTRA.get(algo, {})))
-    base["learning_rate"] = f"{LINEAR_PREFIX}{base['learning_rate']!r}"
+    rate = base["learning_rate"]
+    if not (isinstance(rate, str) and rate.startswith(LINEAR_PREFIX)):  # a tuned file may decay its rate already
+        base["learning_rate"] = f"{LINEAR_PREFIX}{rate!r}"
     return base
 
 

@@ -53,6 +53,13 @@ def test_long_preset_is_the_tuned_keywords_with_a_decaying_rate(algo: str) -> No
     assert resolve_preset(algo, "long")["policy_kwargs"] == base["policy_kwargs"]
 
 
+def test_long_preset_keeps_a_rate_that_decays_already(monkeypatch) -> None:
+    import sb3_hcmix.algorithms as algorithms
+
+    monkeypatch.setattr(algorithms, "load_tuned_preset", lambda algo: {"learning_rate": "lin_3e-4", "tau": 0.01})
+    assert resolve_preset("qmix", "long") == {"learning_rate": "lin_3e-4", "tau": 0.01}
+
+
 @pytest.mark.parametrize("algo", ["hcmix", "iddpg", "ddpg"])
 def test_noise_sigma_zero_disables_exploration_noise(algo: str) -> None:
     hp = resolve_preset(algo)
