@@ -2,11 +2,11 @@
 
 For each evaluation episode (the UE layout and transmit powers a learner is scored on) it takes the k-means and
 optimized layouts the learners are scored against (``sb3_hcmix.evaluation.reference_scores``, optimizer budget 8),
-50 random layouts, and two snapped
-layouts: every k-means (or random) site moved onto its nearest UE. It prints their hover EE, and for k-means and
-the optimized layout how close each AeBS is to a UE, how many UEs it serves and which share of the capacity the 10
-best-served UEs carry. ``--run-dirs`` adds the final layouts of trained runs (``sb3-hcmix train`` / ``compare``
-run directories; deterministic episodes on the same episode seeds), one row per algorithm over its runs.
+50 random layouts, and two snapped layouts: every k-means (or random) site moved onto its nearest UE. It prints their
+hover EE, how close each AeBS is to a UE, how many UEs it serves, which share of the UEs the 3 busiest AeBSs serve
+and which share of the capacity the 10 best-served UEs carry. ``--run-dirs`` adds the final layouts of trained runs
+(``sb3-hcmix train`` / ``compare`` run directories; deterministic episodes on the same episode seeds), one row per
+algorithm over its runs.
 
     python benchmarks/optimized_structure.py                      # the 5 episodes of learning_diagnostics.py
     python benchmarks/optimized_structure.py --seed 100000 --episodes 10
@@ -44,6 +44,7 @@ def structure(aebs_xy: np.ndarray, ue_xy: np.ndarray, tx_w: np.ndarray, config: 
         "nearest_ue_m": float(np.median(d.min(axis=1))),
         "within_30m": float((d.min(axis=1) <= 30.0).mean()),
         "median_n_m": float(np.median(m.ues_per_aebs)),
+        "busiest3_share": float(np.sort(m.ues_per_aebs)[-3:].sum() / config.n_ues),
         "top10_share": float(rates[:10].sum() / rates.sum()),
     }
 
@@ -104,10 +105,11 @@ def main() -> None:
           f"optimizer budget {args.optimizer_budget}; means over episodes, for the learners mean ± 95% t-interval "
           "over runs (each run averaged over the episodes)")
     print("| layout | runs | EE (Mbit/J) | fraction of optimized | median distance AeBS to nearest UE (m) "
-          "| AeBSs within 30 m of a UE | median UEs per AeBS | capacity share of the 10 best-served UEs |")
-    print("|---|---|---|---|---|---|---|---|")
+          "| AeBSs within 30 m of a UE | median UEs per AeBS | UEs on the 3 busiest AeBSs "
+          "| capacity share of the 10 best-served UEs |")
+    print("|---|---|---|---|---|---|---|---|---|")
     formats = {"ee": ".2f", "fraction": ".2f", "nearest_ue_m": ".0f", "within_30m": ".0%", "median_n_m": ".1f",
-               "top10_share": ".0%"}
+               "busiest3_share": ".0%", "top10_share": ".0%"}
     for name, per_episode in stats.items():
         learned = name.startswith("learned")
         cells = []
