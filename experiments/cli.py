@@ -101,8 +101,14 @@ def resolve_and_check_hyperparams(algo: str, config: AeBSConfig, source: str, pa
                                   config_note: bool = True, n_envs: int | None = None) -> dict[str, Any]:
     """``--hyperparams`` with ``--params`` on top, built once (a bad set is one argparse error naming its option);
     prints a warning to stderr when ``timesteps`` leave no gradient step and, with ``config_note``, when a tuned
-    preset was tuned on another configuration than ``config``."""
-    from sb3_hcmix.algorithms import check_hyperparams, merge_hyperparams, no_learning_warning, resolve_preset
+    preset (or ``long``, made of one) was tuned on another configuration than ``config``."""
+    from sb3_hcmix.algorithms import (
+        check_hyperparams,
+        merge_hyperparams,
+        no_learning_warning,
+        preset_origin,
+        resolve_preset,
+    )
     from sb3_hcmix.presets import tuned_config_note
 
     try:
@@ -115,7 +121,8 @@ def resolve_and_check_hyperparams(algo: str, config: AeBSConfig, source: str, pa
     except (ValueError, TypeError) as exc:
         blame = "--params" if any(f"hyperparameter {k}=" in str(exc) for k in params) else "--hyperparams"
         parser.error(f"argument {blame} ({algo}): {exc}")
-    note = tuned_config_note(source, algo, dataclasses.asdict(config), n_envs=n_envs) if config_note else None
+    origin, origin_algo = preset_origin(algo, source)
+    note = tuned_config_note(origin, origin_algo, dataclasses.asdict(config), n_envs=n_envs) if config_note else None
     if note:
         print(f"{PROG}: warning: {note}", file=sys.stderr)
     if timesteps is not None:

@@ -116,6 +116,15 @@ def long_run_preset(algo: str) -> dict[str, Any]:
     return base
 
 
+def preset_origin(algo: str, source: str) -> tuple[str, str]:
+    """(source, algorithm) of the preset file that ``source`` takes ``algo``'s keywords from, for
+    :func:`sb3_hcmix.presets.tuned_config_note`: ``long`` is a tuned preset with its rate decaying, so it was tuned
+    where that preset was (VDN-DDPG's ``long`` is HCMIX-DDPG's tuned file); any other source is its own origin."""
+    if source == "long" and algo in _LONG_BASE:
+        return "tuned", _LONG_BASE[algo]
+    return source, algo
+
+
 def display_name(name: str) -> str:
     """The readable name of an algorithm, or of a variant ``"<algo>+<obs_mode>"`` (e.g. ``"HCMIX-DDPG (local obs)"``)."""
     algo, _, mode = name.partition("+")

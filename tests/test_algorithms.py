@@ -53,6 +53,22 @@ def test_long_preset_is_the_tuned_keywords_with_a_decaying_rate(algo: str) -> No
     assert resolve_preset(algo, "long")["policy_kwargs"] == base["policy_kwargs"]
 
 
+def test_long_preset_warns_on_another_number_of_copies_as_its_tuned_file_does() -> None:
+    import dataclasses
+
+    from sb3_hcmix.algorithms import preset_origin
+    from sb3_hcmix.presets import tuned_config_note
+
+    assert preset_origin("vdn", "long") == ("tuned", "hcmix")
+    assert preset_origin("qmix", "long") == ("tuned", "qmix")
+    assert preset_origin("ddpg", "long") == ("long", "ddpg")  # the defaults with a decaying rate: nothing tuned
+    assert preset_origin("vdn", "tuned") == ("tuned", "vdn")
+    local = dataclasses.asdict(AeBSConfig())
+    assert "n_envs=16 (this run: 1)" in tuned_config_note(*preset_origin("vdn", "long"), local, n_envs=1)
+    assert tuned_config_note(*preset_origin("vdn", "long"), local, n_envs=16) is None
+    assert tuned_config_note(*preset_origin("ddpg", "long"), local, n_envs=1) is None
+
+
 def test_long_preset_keeps_a_rate_that_decays_already(monkeypatch) -> None:
     import sb3_hcmix.algorithms as algorithms
 
