@@ -136,7 +136,11 @@ def test_tuning_workers_on_ray_share_one_postgresql_study(tmp_path: Path, ray_cl
         assert proc.returncode == 0, stderr[-3000:]
         study = optuna.load_study(study_name=name, storage=storage)
         trials = study.get_trials()
-        assert [t.state.name for t in trials] == ["COMPLETE"] * 3
+        # exactly the target finished; a trial two workers started at the same instant gives its slot up (FAIL,
+        # "surplus", tuning/study.py) and is the only other state allowed
+        assert [t.state.name for t in trials if t.state.name == "COMPLETE"] == ["COMPLETE"] * 3
+        others = [t for t in trials if t.state.name != "COMPLETE"]
+        assert all(t.state.name == "FAIL" and t.user_attrs.get("surplus") for t in others), others
         pids = {t.user_attrs["pid"] for t in trials}
         assert seen and pids <= seen, (pids, seen)  # every trial ran in a Ray task, none in the command itself
     finally:

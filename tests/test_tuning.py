@@ -73,9 +73,11 @@ def test_two_workers_share_one_journal_study(tmp_path):
     storage = str(tmp_path / "study.journal")
     _run(_cli(storage, "two", 4, "--workers", "2"), tmp_path)
     study = _load(storage, "two", tmp_path)
-    trials = study.get_trials()
+    # a trial both workers started at the same instant gives its slot up (FAIL, "surplus"): the only other state
+    trials = [t for t in study.get_trials() if not t.user_attrs.get("surplus")]
     assert [t.state for t in trials] == [TrialState.COMPLETE] * 4
     assert sorted(t.number for t in trials) == [0, 1, 2, 3]
+    assert all(t.state == TrialState.FAIL for t in study.get_trials() if t.user_attrs.get("surplus"))
     assert len({t.user_attrs["pid"] for t in trials}) == 2, "both worker processes must have run trials"
     assert len({json.dumps(t.params, sort_keys=True) for t in trials}) == 4, "workers must sample distinct trials"
     for t in trials:
