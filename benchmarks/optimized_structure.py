@@ -25,7 +25,7 @@ from env import AeBSConfig, MultiAeBSJointEnv
 from env import references as refs
 from env.physics import evaluate_deployment
 from sb3_hcmix.algorithms import display_name, load_model
-from sb3_hcmix.evaluation import reference_scores
+from sb3_hcmix.evaluation import evaluate_deployment_policy, reference_scores
 from sb3_hcmix.evaluation.statistics import mean_confidence_interval
 
 
@@ -49,23 +49,13 @@ def structure(aebs_xy: np.ndarray, ue_xy: np.ndarray, tx_w: np.ndarray, config: 
     }
 
 
-def final_layout(model, config: AeBSConfig, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(AeBS layout after a deterministic episode, UE layout, transmit powers) of ``model`` from reset ``seed``."""
-    env = MultiAeBSJointEnv(config)
-    obs, _ = env.reset(seed=seed)
-    for _ in range(config.max_steps):
-        obs, _, _, _, _ = env.step(model.predict(obs, deterministic=True)[0])
-    return env.sim.aebs_xy.copy(), env.sim.ue_xy, env.sim.tx_power_w
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seed", type=int, default=10_000, help="reset seed of the first episode (default 10000)")
     parser.add_argument("--episodes", type=int, default=5)
     parser.add_argument("--optimizer-budget", type=int, default=8)
     parser.add_argument("--run-dirs", type=Path, nargs="*", default=[], metavar="DIR",
-                        help="run directories (model.zip, spec.json) of a joint-observation learner on the default "
-                             "configuration (not IDDPG, whose policy acts per agent)")
+                        help="run directories (model.zip, spec.json) of any learner on the default configuration")
     args = parser.parse_args()
     config = AeBSConfig()
     models = []
@@ -74,9 +64,12 @@ def main() -> None:
         if not spec_path.is_file() or not (run / "model.zip").is_file():
             parser.error(f"--run-dirs: {run} is not a finished run directory (no spec.json / model.zip)")
         spec = json.loads(spec_path.read_text())
-        if spec["algo"] == "iddpg" or AeBSConfig.from_dict(spec["config"]) != config:
-            parser.error(f"--run-dirs: {run} is {spec['algo']} on another configuration or acts per agent")
-        models.append((f"learned: {display_name(spec['algo'])}", load_model(spec["algo"], str(run / "model.zip"), "cpu")))
+        if AeBSConfig.from_dict(spec["config"]) != config:
+            parser.error(f"--run-dirs: {run} was trained on another configuration than the default one")
+        model = load_model(spec["algo"], str(run / "model.zip"), "cpu")
+        # the final layouts of deterministic episodes on the reference episodes' seeds
+        final = evaluate_deployment_policy(model, config, n_episodes=args.episodes, seed=args.seed).final_layouts
+        models.append((f"learned: {display_name(spec['algo'])}", final))
     env = MultiAeBSJointEnv(config)
     scores = reference_scores(config, seed=args.seed, n_episodes=args.episodes, optimizer_budget=args.optimizer_budget)
     # name -> per episode -> per layout (random layouts, or one per run for the learners) -> the structure's numbers
@@ -94,8 +87,8 @@ def main() -> None:
             "k-means, snapped to the nearest UE": [snap_to_nearest_ue(km, ue)],
             "optimized": [opt],
         }
-        for name, model in models:
-            learned = final_layout(model, config, seed)[0]
+        for name, final in models:
+            learned = final[i]
             layouts.setdefault(name, []).append(learned)
             layouts.setdefault(f"{name}, snapped to the nearest UE", []).append(snap_to_nearest_ue(learned, ue))
         for name, batch in layouts.items():
@@ -126,6 +119,7 @@ def main() -> None:
                 cells.append(f"{values.mean():{fmt}}")
         runs = len(per_episode[0]) if learned else "-"
         print(f"| {name} | {runs} | " + " | ".join(cells) + " |")
+
 
 if __name__ == "__main__":
     main()

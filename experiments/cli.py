@@ -515,10 +515,10 @@ def _experiment_options(args: argparse.Namespace, parser: argparse.ArgumentParse
     if args.hyperparams is not None or params:
         used = algos or (budget.compare_algos if args.command == "compare" else PAPER_ALGOS)
         config = AeBSConfig.from_dict({**budget.config, **overrides})
+        source = args.hyperparams or (budget.compare_preset if args.command == "compare" else "default")
         for algo in used:  # one model built per algorithm: a bad set fails here, not in every run of the sweep
             # reproduce runs each figure on its own configurations, not on this base one
-            default_preset = budget.compare_preset if args.command == "compare" else "default"
-            resolve_and_check_hyperparams(algo, config, args.hyperparams or default_preset, params, parser,
+            resolve_and_check_hyperparams(algo, config, source, params, parser,
                                           timesteps=args.timesteps, config_note=args.command != "reproduce",
                                           n_envs=getattr(args, "n_envs", None) or budget.n_envs)
     if args.ray_address is not None:
