@@ -127,23 +127,30 @@ def main() -> None:
         scores["held-out uniform"] = float(np.mean(held["uniform"].scores.normalized_score))
         scores["held-out hotspots"] = float(np.mean(held["hotspots"].scores.normalized_score))
         coverage = layout_coverage(held["hotspots"].result, held_out_config(config, "hotspots"))
+        # the collapse of docs/ALGORITHMS.md ("Learners that do not collapse"): actors at their bounds park the
+        # AeBSs on the area's edge (within 1 m of it)
+        edge = {dist: edge_fraction(held[dist].result.final_layouts, config) for dist in ("uniform", "hotspots")}
         for name, value in scores.items():
             rows[name].append(value)
         inference.append(float(np.mean(np.concatenate([res.inference_wall_s] +
                                                       [h.result.inference_wall_s for h in held.values()]))))
         per_seed.append({"seed": seed, "train_wall_s": wall, "train_cpu_s": cpu, "scores": scores,
                          "curve": curve.points, "first_score_1_wall_s": hit, "updates": model._n_updates,
-                         "hotspot_coverage": coverage})
+                         "hotspot_coverage": coverage, "edge_frac": edge})
         print(f"seed {seed}: train {wall:.0f} s wall ({cpu:.0f} s CPU), {model._n_updates} gradient steps, "
               f"scores {json.dumps({k: round(v, 3) for k, v in scores.items()})}, curve "
               f"{[(p[0], round(p[1]), round(p[2], 2)) for p in curve.points]}", flush=True)
-        print(f"  held-out hotspots, where the AeBSs end: {json.dumps(coverage)}", flush=True)
+        print(f"  held-out hotspots, where the AeBSs end: {json.dumps(coverage)}; AeBSs at the edge {json.dumps(edge)}",
+              flush=True)
 
-    print("\n| layouts | normalized score (mean ± 95% CI over seeds) | per seed |")
-    print("|---|---|---|")
+    print("\n| layouts | normalized score (mean ± 95% CI over seeds) | per seed | AeBSs at the edge (mean, max) |")
+    print("|---|---|---|---|")
     for name, values in rows.items():
         s = mean_confidence_interval(values)
-        print(f"| {name} | {s.mean:.2f} ± {s.half_width:.2f} | {', '.join(f'{v:.2f}' for v in values)} |")
+        dist = sets[name]
+        at_edge = [p["edge_frac"][dist] for p in per_seed] if dist else []
+        edge_cell = f"{np.mean(at_edge):.0%}, {np.max(at_edge):.0%}" if at_edge else "-"
+        print(f"| {name} | {s.mean:.2f} ± {s.half_width:.2f} | {', '.join(f'{v:.2f}' for v in values)} | {edge_cell} |")
     hits = [h for h in first_hit if h is not None]
     print(f"\nnormalized score >= 1.0 on the training distribution ({args.curve_episodes} episodes) first reached "
           f"by {len(hits)}/{len(first_hit)} seeds" + (f", after {np.median(hits):.0f} s training wall time (median)"
@@ -171,6 +178,12 @@ def main() -> None:
         with open(args.json, "w") as fh:
             json.dump({"args": vars(args), "per_seed": per_seed, "inference_s": inference, "kmeans_s": kmeans_s,
                        "optimizer_s": opt_s}, fh, indent=1)
+
+
+def edge_fraction(final_layouts: np.ndarray, config: AeBSConfig, margin_m: float = 1.0) -> float:
+    """Share of the AeBSs whose final position is within ``margin_m`` of the area's edge."""
+    xy = np.asarray(final_layouts)
+    return float(np.any((xy < margin_m) | (xy > config.area_m - margin_m), axis=-1).mean())
 
 
 def layout_coverage(result, config: AeBSConfig, idle_radius_m: float = 200.0) -> dict[str, dict[str, float]]:

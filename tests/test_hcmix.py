@@ -526,13 +526,99 @@ def test_layout_not_matching_spaces_is_a_clear_error() -> None:
 
 def test_other_bad_arguments() -> None:
     with pytest.raises(ValueError, match="n_critics"):
-        fast_model(policy_kwargs=dict(n_critics=2))
+        fast_model(policy_kwargs=dict(n_critics=3))
     with pytest.raises(ValueError, match="epsilon"):
         fast_model(epsilon=1.5)
     with pytest.raises(TypeError, match="HCMIXPolicy"):
         from stable_baselines3.td3.policies import TD3Policy
 
         HCMIXDDPG(TD3Policy, make_env())
+
+
+# ---------------------------------------------------------------------------------------------- TD3's options
+@pytest.mark.parametrize("kwargs, name", [
+    (dict(policy_kwargs=dict(n_critics=0)), "n_critics"),
+    (dict(policy_kwargs=dict(n_critics=True)), "n_critics"),
+    (dict(policy_kwargs=dict(n_critics=2.0)), "n_critics"),
+    (dict(policy_delay=0), "policy_delay"),
+    (dict(policy_delay=1.5), "policy_delay"),
+    (dict(target_policy_noise=-0.1), "target_policy_noise"),
+    (dict(target_policy_noise=float("nan")), "target_policy_noise"),
+    (dict(target_noise_clip=float("inf")), "target_noise_clip"),
+    (dict(target_noise_clip="0.5"), "target_noise_clip"),
+])
+def test_td3_options_are_validated(kwargs: dict, name: str) -> None:
+    with pytest.raises(ValueError, match=name):
+        fast_model(**kwargs)
+
+
+def test_twin_critics_are_two_independent_factorisations() -> None:
+    model = fast_model(policy_kwargs=dict(n_critics=2))
+    critic = model.critic
+    assert critic.n_critics == 2 and len(critic.twin_q_nets) == 1 and len(critic.twin_mixers) == 1
+    first = {id(p) for p in [*critic.q_net.parameters(), *critic.mixer.parameters()]}
+    second = [*critic.twin_q_nets[0].parameters(), *critic.twin_mixers[0].parameters()]
+    assert second and not first & {id(p) for p in second}
+    # the critic optimizer and the Polyak update cover the twin too
+    optimised = {id(p) for group in critic.optimizer.param_groups for p in group["params"]}
+    assert {id(p) for p in second} <= optimised
+    obs = th.as_tensor(joint_obs(4))
+    actions = model.actor(obs)
+    q1, q2 = critic(obs, actions)
+    assert th.equal(q1, critic.q_tot(obs, actions)) and not th.allclose(q1, q2)
+
+
+def test_twin_target_is_the_smaller_q_tot_and_smoothing_perturbs_the_target_actions() -> None:
+    model = fast_model(policy_kwargs=dict(n_critics=2))
+    obs = th.as_tensor(joint_obs(6))
+    rewards, dones = th.full((6, 1), 0.5), th.tensor([[0.0], [1.0], [0.0], [0.0], [1.0], [0.0]])
+    with th.no_grad():
+        model.critic_target.twin_q_nets[0].net[-1].bias.add_(-3.0)  # the twin now under-estimates
+        q1, q2 = model.critic_target(obs, model.actor_target(obs))
+    assert (q2 < q1).all()
+    target = model.td_target(obs, rewards, dones, 0.9)
+    assert th.allclose(target, rewards + (1 - dones) * 0.9 * th.minimum(q1, q2))
+    # one critic: the first factorisation's value, as DDPG
+    model.critic_target.n_critics = 1
+    assert th.allclose(model.td_target(obs, rewards, dones, 0.9), rewards + (1 - dones) * 0.9 * q1)
+    model.critic_target.n_critics = 2
+    model.target_policy_noise, model.target_noise_clip = 0.3, 0.5
+    th.manual_seed(0)
+    assert not th.allclose(model.td_target(obs, rewards, dones, 0.9), target)
+    model.target_noise_clip = 0.0  # the clip bounds the noise: a zero clip is no smoothing
+    assert th.allclose(model.td_target(obs, rewards, dones, 0.9), target)
+
+
+def test_policy_delay_updates_actor_and_targets_every_other_step() -> None:
+    model = fast_model(cls=VDNDDPG, policy_delay=2, policy_kwargs=dict(n_critics=2), target_policy_noise=0.2)
+    model.learn(60)  # fills the buffer past learning_starts
+    steps = lambda opt: int(next(iter(opt.state.values()))["step"])  # noqa: E731
+    actor0, critic0 = steps(model.actor.optimizer), steps(model.critic.optimizer)
+    target_before = [p.clone() for p in model.actor_target.parameters()]
+    model.train(gradient_steps=4, batch_size=16)
+    assert steps(model.critic.optimizer) - critic0 == 4
+    assert steps(model.actor.optimizer) - actor0 == 2
+    assert any(not th.equal(a, b) for a, b in zip(target_before, model.actor_target.parameters()))
+
+
+@pytest.mark.parametrize("mixer", ["hgcn", "qmix", "vdn"])
+def test_td3_options_round_trip_through_save_load(tmp_path, mixer: str) -> None:
+    model = fast_model(mixer=mixer, policy_kwargs=dict(n_critics=2), policy_delay=2, target_policy_noise=0.2,
+                       target_noise_clip=0.3)
+    model.learn(80)
+    model.save(tmp_path / "m")
+    loaded = HCMIXDDPG.load(tmp_path / "m", env=make_env())
+    assert (loaded.policy_delay, loaded.target_policy_noise, loaded.target_noise_clip) == (2, 0.2, 0.3)
+    assert loaded.critic.n_critics == 2
+    state_dicts_equal(model.policy.state_dict(), loaded.policy.state_dict())
+    assert any("twin_mixers" in k or "twin_q_nets" in k for k in loaded.policy.state_dict())
+    loaded.learn(20, reset_num_timesteps=False)  # and it trains on
+
+
+def test_twin_critics_with_several_copies() -> None:
+    model = fast_model(env=make_vec_env(2), policy_kwargs=dict(n_critics=2), target_policy_noise=0.2)
+    model.learn(100)
+    assert model.num_timesteps == 100 and model.critic.n_critics == 2
 
 
 # ---------------------------------------------------------------------------------------------- presets / utils

@@ -13,7 +13,7 @@ from pettingzoo import ParallelEnv
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 from env import AeBSConfig, MultiAeBSJointEnv, MultiAeBSParallelEnv
-from sb3_hcmix import HCMIXDDPG, VDNDDPG, JointLayout
+from sb3_hcmix import HCMIXDDPG, VDNDDPG, JointLayout, get_preset
 from sb3_hcmix.wrappers import ParallelJointEnv
 
 REPO = Path(__file__).resolve().parents[1]
@@ -271,6 +271,39 @@ def test_short_learn_on_simple_spread(cls) -> None:
     obs, _ = env.reset(seed=0)
     action, _ = model.predict(obs, deterministic=True)
     assert action.shape == (15,) and np.all(np.abs(action) <= 1)
+
+
+def _spread_return(env: ParallelJointEnv, policy, n_episodes: int = 10) -> float:
+    """Mean per-agent return of ``policy(obs)`` on episodes reset with seeds 1000, 1001, ... (never trained on)."""
+    returns = []
+    for k in range(n_episodes):
+        obs, _ = env.reset(seed=1_000 + k)
+        total, done = 0.0, False
+        while not done:
+            obs, reward, terminated, truncated, _ = env.step(policy(obs))
+            total, done = total + reward, terminated or truncated
+        returns.append(total)
+    return float(np.mean(returns))
+
+
+@pytest.mark.parametrize("cls", [VDNDDPG, HCMIXDDPG])
+def test_the_mpe_preset_learns_to_beat_the_zero_action_on_a_tiny_simple_spread(cls) -> None:
+    """Regression for "Learners that do not collapse" (docs/ALGORITHMS.md): 2 agents, 4,000 steps of the ``mpe``
+    preset with a faster rate and target and smaller networks (a tiny configuration; ~10 s each). The learned
+    deterministic policy must beat doing nothing (the zero action) on 10 held-out episodes by 2 per agent."""
+    simple_spread_v4 = pytest.importorskip("mpe2.simple_spread_v4", reason="mpe2 is a test extra (Python >= 3.11)")
+
+    def make() -> ParallelJointEnv:
+        return ParallelJointEnv(simple_spread_v4.parallel_env(N=2, local_ratio=0.5, max_cycles=25,
+                                                              continuous_actions=True))
+
+    hyper = {**get_preset("mpe"), "tau": 0.01, "learning_rate": 3e-3, "learning_starts": 500, "batch_size": 64,
+             "policy_kwargs": {"net_arch": [32, 32]}}
+    model = cls("MlpPolicy", make(), seed=0, **hyper).learn(4_000)
+    env = make()
+    zero = _spread_return(env, lambda obs: np.zeros(env.action_space.shape))
+    learned = _spread_return(env, lambda obs: model.predict(obs, deterministic=True)[0])
+    assert learned > zero + 2.0, (learned, zero)
 
 
 @pytest.mark.slow

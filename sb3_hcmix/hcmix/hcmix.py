@@ -78,6 +78,11 @@ class HCMIXDDPG(DDPG):
     :param mixer_kwargs: Keyword arguments of the mixer class (for a built-in: over the policy's ``mixer_embed_dim``,
         ``hypernet_embed``, ``hgcn_*`` arguments); stored in ``policy_kwargs["mixer_kwargs"]``.
     :param actor_reg_coef: Weight of FACMAC's mean squared pre-tanh action penalty in the actor loss.
+    :param policy_delay: Update the actors and the targets once every ``policy_delay`` critic updates (TD3's delayed
+        policy update; 1: every update, as DDPG).
+    :param target_policy_noise: Standard deviation of the Gaussian noise added to the target actions in the TD
+        target (TD3's target policy smoothing, in [-1, 1] action units); 0 disables it (DDPG).
+    :param target_noise_clip: Limit of the absolute value of the target policy smoothing noise.
     :param max_grad_norm: Clip the gradient norm of the critic (with the mixer) and of the actors to this value before
         each step (FACMAC's 0.5); ``None`` disables clipping. With ``tau=0.001`` it is what keeps the QMIX/HGCN
         mixing weights bounded and the critic from diverging (docs/ALGORITHMS.md).
@@ -96,8 +101,9 @@ class HCMIXDDPG(DDPG):
         cores; the ``sb3-hcmix`` command line does it.
     :param stats_window_size: Episodes averaged by the rollout logs.
     :param tensorboard_log: The log location for tensorboard (if None, no logging).
-    :param policy_kwargs: Keyword arguments of the policy (see :class:`HCMIXPolicy`: ``net_arch``,
-        ``share_actor_params``, ``share_critic_params``, ``hgcn_self_loops``, ``hgcn_n_edges``, ...).
+    :param policy_kwargs: Keyword arguments of the policy (see :class:`HCMIXPolicy`: ``net_arch``, ``n_critics``
+        (2: TD3's twin critics, the TD target takes the smaller Q_tot), ``share_actor_params``,
+        ``share_critic_params``, ``hgcn_self_loops``, ``hgcn_n_edges``, ...).
     :param verbose: Verbosity level: 0 none, 1 info, 2 debug.
     :param seed: Seed for the pseudo random generators.
     :param device: Device (``"cpu"``, ``"cuda"``, ``"auto"``).
@@ -128,6 +134,9 @@ class HCMIXDDPG(DDPG):
         mixer_class: type[Mixer] | None = None,
         mixer_kwargs: dict[str, Any] | None = None,
         actor_reg_coef: float = 1e-3,
+        policy_delay: int = 1,
+        target_policy_noise: float = 0.0,
+        target_noise_clip: float = 0.5,
         max_grad_norm: float | None = 0.5,
         reward_centering: float = 0.0,
         replay_buffer_class: type[ReplayBuffer] | None = None,
@@ -147,6 +156,7 @@ class HCMIXDDPG(DDPG):
         # SB3 would only assert; say what is wrong before it does
         _check_action_space(env)
         _check_exploration_and_stabilizers(epsilon, action_noise_sigma, max_grad_norm, reward_centering)
+        _check_td3_options(policy_delay, target_policy_noise, target_noise_clip)
         policy_kwargs = _mixer_in_policy_kwargs(policy_kwargs, mixer, mixer_class, mixer_kwargs, self.default_mixer)
         super().__init__(
             policy=policy,
@@ -172,6 +182,10 @@ class HCMIXDDPG(DDPG):
             _init_setup_model=False,
         )
         self._stats_window_size = stats_window_size
+        # DDPG's constructor fixed TD3's three options; these are HCMIX-DDPG's own
+        self.policy_delay = int(policy_delay)
+        self.target_policy_noise = float(target_policy_noise)
+        self.target_noise_clip = float(target_noise_clip)
         self.epsilon = float(epsilon)
         self.actor_reg_coef = float(actor_reg_coef)
         self.max_grad_norm = None if max_grad_norm is None else float(max_grad_norm)
@@ -340,20 +354,20 @@ class HCMIXDDPG(DDPG):
                     self.reward_offset += self.reward_centering * (batch_mean - self.reward_offset)
                 rewards = rewards - self.reward_offset
 
-            with th.no_grad():
-                # DDPG: no target policy smoothing. ``dones`` is 0 at time-limit truncations (timeout handling).
-                next_actions = self.actor_target(replay_data.next_observations)
-                next_q = self.critic_target.q_tot(replay_data.next_observations, next_actions)
-                target_q = rewards + (1 - replay_data.dones) * discounts * next_q
-
-            current_q = self.critic.q_tot(replay_data.observations, replay_data.actions)
-            critic_loss = F.mse_loss(current_q, target_q)
+            target_q = self.td_target(replay_data.next_observations, rewards, replay_data.dones, discounts)
+            if self.critic.n_critics > 1:
+                current_qs = self.critic.q_tots(replay_data.observations, replay_data.actions)
+                critic_loss = sum(F.mse_loss(q, target_q) for q in current_qs)
+            else:
+                critic_loss = F.mse_loss(self.critic.q_tot(replay_data.observations, replay_data.actions), target_q)
             critic_losses.append(critic_loss.detach())  # no .item() per step: one device sync per train() call
             self.critic.optimizer.zero_grad()
             critic_loss.backward()
             if self.max_grad_norm is not None:
                 th.nn.utils.clip_grad_norm_(self._critic_params, self.max_grad_norm, foreach=True)
             self.critic.optimizer.step()
+            if self._n_updates % self.policy_delay != 0:  # TD3's delayed actor and target updates
+                continue
 
             # FACMAC: every agent's action from the current actors, the gradient reaches each actor through the mixer
             pre_tanh = self.actor.forward_preactivation(replay_data.observations)
@@ -382,6 +396,29 @@ class HCMIXDDPG(DDPG):
             self.logger.record("train/critic_loss", th.stack(critic_losses).mean().item())
         if self.reward_offset is not None:
             self.logger.record("train/reward_offset", self.reward_offset)
+
+    @th.no_grad()
+    def td_target(self, next_observations: th.Tensor, rewards: th.Tensor, dones: th.Tensor,
+                  discounts: th.Tensor | float) -> th.Tensor:
+        """The one-step TD target r + discount (1 - done) Q_tot^target(s', mu^target(o') [+ clipped noise]).
+
+        ``dones`` is 0 at time-limit truncations (timeout handling), so those bootstrap. With ``n_critics=2`` the
+        target is the smaller of the two target factorisations' Q_tot (TD3's clipped double Q); with
+        ``target_policy_noise > 0`` the target actions are smoothed by clipped Gaussian noise (TD3).
+
+        :return: (B, 1) targets.
+        """
+        next_actions = self.actor_target(next_observations)
+        if self.target_policy_noise > 0:
+            noise = next_actions.new_empty(next_actions.shape).normal_(0.0, self.target_policy_noise)
+            noise = noise.clamp(-self.target_noise_clip, self.target_noise_clip)
+            next_actions = (next_actions + noise).clamp(-1.0, 1.0)
+        if self.critic_target.n_critics > 1:
+            next_qs = self.critic_target.q_tots(next_observations, next_actions)
+            next_q = th.min(th.cat(next_qs, dim=1), dim=1, keepdim=True).values
+        else:
+            next_q = self.critic_target.q_tot(next_observations, next_actions)
+        return rewards + (1 - dones) * discounts * next_q
 
     def _sample_action(
         self,
@@ -468,6 +505,15 @@ def _check_exploration_and_stabilizers(epsilon: float, action_noise_sigma: float
         0.0 <= reward_centering <= 1.0
     ):
         raise ValueError(f"reward_centering must be a step size in [0, 1] (0: off), got {reward_centering!r}")
+
+
+def _check_td3_options(policy_delay: int, target_policy_noise: float, target_noise_clip: float) -> None:
+    """ValueError naming the argument for TD3's options out of range (SB3 takes them unchecked)."""
+    if isinstance(policy_delay, bool) or not isinstance(policy_delay, int) or policy_delay < 1:
+        raise ValueError(f"policy_delay must be an integer >= 1, got {policy_delay!r}")
+    for name, value in (("target_policy_noise", target_policy_noise), ("target_noise_clip", target_noise_clip)):
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not (np.isfinite(value) and value >= 0):
+            raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
 
 
 def _mixer_in_policy_kwargs(policy_kwargs: dict[str, Any] | None, mixer: str | None, mixer_class: type[Mixer] | None,

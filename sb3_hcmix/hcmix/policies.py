@@ -223,6 +223,10 @@ class FactoredActor(BasePolicy):
 class FactoredCritic(BaseModel):
     """Per-agent critics Q_i(o_i, a_i), batched over agents, and the mixer that turns them into Q_tot(s, a).
 
+    With ``n_critics=2`` (TD3's twin critics) it holds two independent value factorisations, each its own per-agent
+    critics and its own mixer; the TD target takes the smaller of their Q_tot, the actor follows the first. The first
+    factorisation is ``q_net`` / ``mixer``, the others ``twin_q_nets`` / ``twin_mixers``.
+
     :param observation_space: Joint observation space.
     :param action_space: Joint action space.
     :param joint_layout: Block sizes of the joint vectors.
@@ -234,6 +238,7 @@ class FactoredCritic(BaseModel):
     :param agent_id: Append the agent-id one-hot to the shared critic's input (FACMAC gives it none).
     :param mixer_kwargs: Keyword arguments of the mixer class (besides the three sizes, see
         :func:`sb3_hcmix.mixers.build_mixer`).
+    :param n_critics: Number of independent value factorisations (1, or 2 for TD3's twin critics).
     :param normalize_images: Unused (SB3 signature compatibility).
     """
 
@@ -248,6 +253,7 @@ class FactoredCritic(BaseModel):
         share_params: bool = True,
         agent_id: bool = False,
         mixer_kwargs: dict[str, Any] | None = None,
+        n_critics: int = 1,
         normalize_images: bool = True,
     ) -> None:
         super().__init__(observation_space, action_space, normalize_images=normalize_images)
@@ -256,12 +262,25 @@ class FactoredCritic(BaseModel):
         self.agent_id = agent_id and share_params
         # SB3's ContinuousCritic attribute, read by some callers; nothing is shared with the actor here
         self.share_features_extractor = False
-        self.n_critics = 1
+        self.n_critics = n_critics
         n = joint_layout.n_agents
         in_dim = joint_layout.agent_obs_dim + joint_layout.agent_action_dim
-        self.q_net = AgentMLP(n, in_dim, 1, list(net_arch), activation_fn, shared=share_params, agent_id=self.agent_id)
         mixer_class = MIXERS[check_mixer_name(mixer)] if isinstance(mixer, str) else mixer
-        self.mixer = build_mixer(mixer_class, n, joint_layout.state_dim, joint_layout.agent_obs_dim, mixer_kwargs)
+
+        def q_net() -> AgentMLP:
+            return AgentMLP(n, in_dim, 1, list(net_arch), activation_fn, shared=share_params, agent_id=self.agent_id)
+
+        def build() -> Mixer:
+            return build_mixer(mixer_class, n, joint_layout.state_dim, joint_layout.agent_obs_dim, mixer_kwargs)
+
+        self.q_net = q_net()
+        self.mixer = build()
+        # empty for one critic: no state_dict keys, no random draws, the single-critic model is unchanged
+        self.twin_q_nets = nn.ModuleList()
+        self.twin_mixers = nn.ModuleList()
+        for _ in range(n_critics - 1):
+            self.twin_q_nets.append(q_net())
+            self.twin_mixers.append(build())
 
     def split(self, obs: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
         """(B, obs_dim) -> agent observations (B, n, agent_obs_dim) and state (B, state_dim)."""
@@ -285,9 +304,16 @@ class FactoredCritic(BaseModel):
             return self.mixer.frozen_forward(agent_qs, state, agent_obs)
         return self.mixer(agent_qs, state, agent_obs)
 
+    def q_tots(self, obs: th.Tensor, actions: th.Tensor) -> tuple[th.Tensor, ...]:
+        """(B, obs_dim), (B, action_dim) -> every factorisation's Q_tot (B, 1), the first one first."""
+        agent_obs, state = self.split(obs)
+        inputs = th.cat([agent_obs, self.joint_layout.split_actions(actions)], dim=-1)
+        nets = [(self.q_net, self.mixer), *zip(self.twin_q_nets, self.twin_mixers)]
+        return tuple(mixer(q_net(inputs).squeeze(-1), state, agent_obs) for q_net, mixer in nets)
+
     def forward(self, obs: th.Tensor, actions: th.Tensor) -> tuple[th.Tensor, ...]:
-        """SB3's ContinuousCritic interface: a one-tuple holding Q_tot (B, 1)."""
-        return (self.q_tot(obs, actions),)
+        """SB3's ContinuousCritic interface: a tuple of ``n_critics`` Q_tot values (B, 1)."""
+        return self.q_tots(obs, actions)
 
     def q1_forward(self, obs: th.Tensor, actions: th.Tensor) -> th.Tensor:
         """SB3's ContinuousCritic interface: Q_tot (B, 1)."""
@@ -327,7 +353,8 @@ class HCMIXPolicy(BasePolicy):
     :param optimizer_class: The optimizer, ``th.optim.Adam`` by default.
     :param optimizer_kwargs: Extra keyword arguments of the optimizer (not the learning rate); default for Adam:
         ``{"fused": True}``.
-    :param n_critics: Number of critics; DDPG injects 1 and only 1 is supported.
+    :param n_critics: Number of independent value factorisations (per-agent critics and mixer each): 1 (DDPG), or
+        2 for TD3's clipped double-Q target (the smaller of the two Q_tot).
     :param share_features_extractor: Must be False (there is no features extractor to share).
     """
 
@@ -374,8 +401,8 @@ class HCMIXPolicy(BasePolicy):
         )
         layout = _checked_layout(observation_space, action_space, joint_layout)
         mixer = _checked_mixer(mixer, mixer_class, mixer_kwargs)
-        if isinstance(n_critics, bool) or n_critics != 1:
-            raise ValueError(f"n_critics must be 1 for HCMIX/QMIX/VDN-DDPG (one mixed Q_tot), got {n_critics!r}")
+        if isinstance(n_critics, bool) or not isinstance(n_critics, int) or n_critics not in (1, 2):
+            raise ValueError(f"n_critics must be 1 or 2 (twin critics) for HCMIX/QMIX/VDN-DDPG, got {n_critics!r}")
         if share_features_extractor:
             raise ValueError("share_features_extractor=True is not supported: the factored networks have no extractor")
         for name, value in (
@@ -416,7 +443,7 @@ class HCMIXPolicy(BasePolicy):
         self.actor_kwargs = dict(**common, net_arch=actor_arch, share_params=share_actor_params)
         self.critic_kwargs = dict(**common, net_arch=critic_arch, mixer=mixer_class if mixer_class is not None else mixer,
                                   share_params=share_critic_params, agent_id=critic_agent_id,
-                                  mixer_kwargs=built_mixer_kwargs)
+                                  mixer_kwargs=built_mixer_kwargs, n_critics=n_critics)
         self._build(lr_schedule)
 
     def _build(self, lr_schedule: Schedule) -> None:
