@@ -256,7 +256,9 @@ def summarize(paths: list[Path]) -> None:
           "last within 10% of best | landmark→agent | agent from centre | saturated | Q_tot(s0) | realised |")
     print("|" + "---|" * 14)
     for (task, label), group in groups.items():
-        seeds = sorted({r["seed"] for r in group})
+        final = max(r["step"] for r in group)
+        # a run still going (or stopped early) is left out: every seed of a row is read at the same last step
+        seeds = sorted({r["seed"] for r in group if r["step"] == final})
         per = {s: sorted((r for r in group if r["seed"] == s), key=lambda r: r["step"]) for s in seeds}
         last = [per[s][-1] for s in seeds]
         best = [max(r["return"] for r in per[s]) for s in seeds]

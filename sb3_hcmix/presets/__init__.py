@@ -16,11 +16,13 @@ Built in (:data:`PRESETS`, for :class:`sb3_hcmix.HCMIXDDPG` and QMIX/VDN-DDPG):
   noise 0.1, 1,000 warm-up steps, a gradient step per env step. :func:`sb3_hcmix.algorithms.resolve_preset` derives
   every other algorithm's built-in presets from these (docs/ALGORITHMS.md says why these values).
 
-- ``"mpe"``: the defaults with one gradient step every 4 env steps (``train_freq=4``), for PettingZoo tasks of your
-  own (measured on mpe2's ``simple_spread_v4`` and ``simple_reference_v3``): with a gradient step every env step the
-  defaults lose what they learned on simple_spread by 120,000 steps, with one every 4 they do not, at a quarter of
-  the compute (docs/ALGORITHMS.md, "Learners that do not collapse"). On a VecEnv of n copies ``train_freq`` counts
-  steps of all copies at once (SB3's convention): ``train_freq=1, gradient_steps=n // 4`` keeps the same ratio.
+- ``"mpe"``: for PettingZoo tasks of your own (measured on mpe2's ``simple_spread_v4`` and ``simple_reference_v3``):
+  the defaults with one gradient step every 4 env steps (``train_freq=4``) and TD3's clipped double Q, target
+  smoothing and delayed policy updates (``n_critics=2``, ``target_policy_noise=0.2``, ``policy_delay=2``). With the
+  defaults VDN-DDPG lost what it learned on simple_spread by 120,000 steps; the fewer updates keep VDN-DDPG, and the
+  TD3 options HCMIX-DDPG, from collapsing there (docs/ALGORITHMS.md, "Learners that do not collapse"). On a VecEnv
+  of n copies ``train_freq`` counts steps of all copies at once (SB3's convention): ``train_freq=1,
+  gradient_steps=n // 4`` keeps the same ratio.
 
 The paper's preset leaves what Table 2 does not name (gradient clipping among them) at these defaults. ReLU is the
 policies' default activation, so no preset names it (a class is not JSON).
@@ -83,7 +85,13 @@ PRESETS: dict[str, dict[str, Any]] = {
         "policy_kwargs": {"net_arch": [64, 64]},
     },
 }
-PRESETS["mpe"] = {**copy.deepcopy(PRESETS["default"]), "train_freq": 4}
+PRESETS["mpe"] = {
+    **copy.deepcopy(PRESETS["default"]),
+    "train_freq": 4,
+    "policy_delay": 2,
+    "target_policy_noise": 0.2,
+    "policy_kwargs": {"net_arch": [64, 64], "n_critics": 2},
+}
 
 #: Directory of the shipped tuned presets (package data).
 TUNED_DIR = Path(__file__).resolve().parent / "tuned"
