@@ -27,6 +27,7 @@ import time
 
 import numpy as np
 import torch as th
+from learning_diagnostics import edge_fraction  # benchmarks/ is the script's own folder, first on sys.path
 from stable_baselines3.common.callbacks import BaseCallback
 
 from env import AeBSConfig
@@ -178,12 +179,6 @@ def main() -> None:
         with open(args.json, "w") as fh:
             json.dump({"args": vars(args), "per_seed": per_seed, "inference_s": inference, "kmeans_s": kmeans_s,
                        "optimizer_s": opt_s}, fh, indent=1)
-
-
-def edge_fraction(final_layouts: np.ndarray, config: AeBSConfig, margin_m: float = 1.0) -> float:
-    """Share of the AeBSs whose final position is within ``margin_m`` of the area's edge."""
-    xy = np.asarray(final_layouts)
-    return float(np.any((xy < margin_m) | (xy > config.area_m - margin_m), axis=-1).mean())
 
 
 def layout_coverage(result, config: AeBSConfig, idle_radius_m: float = 200.0) -> dict[str, dict[str, float]]:

@@ -187,10 +187,16 @@ def checkpoint(model: HCMIXDDPG, config: AeBSConfig, refs: Any, n_eval: int, rec
                # reward), the team return, and the share of AeBSs that end within 1 m of the area's edge
                collisions_per_step=float((result.collisions / result.episode_length).mean()),
                episode_return=float(result.episode_return.mean()),
-               border_frac=float(np.any((result.final_layouts < 1.0) | (result.final_layouts > config.area_m - 1.0),
-                                        axis=-1).mean()))
+               border_frac=edge_fraction(result.final_layouts, config))
     row.update(critic_diagnostics(model))
     return row
+
+
+def edge_fraction(final_layouts: np.ndarray, config: AeBSConfig, margin_m: float = 1.0) -> float:
+    """Share of the AeBSs whose final position is within ``margin_m`` of the area's edge (where saturated actors
+    park them)."""
+    xy = np.asarray(final_layouts)
+    return float(np.any((xy < margin_m) | (xy > config.area_m - margin_m), axis=-1).mean())
 
 
 def clip_gradients(model: Any, max_grad_norm: float) -> None:

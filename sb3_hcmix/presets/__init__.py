@@ -16,10 +16,11 @@ Built in (:data:`PRESETS`, for :class:`sb3_hcmix.HCMIXDDPG` and QMIX/VDN-DDPG):
   noise 0.1, 1,000 warm-up steps, a gradient step per env step. :func:`sb3_hcmix.algorithms.resolve_preset` derives
   every other algorithm's built-in presets from these (docs/ALGORITHMS.md says why these values).
 
-- ``"mpe"``: for PettingZoo tasks of your own (measured on mpe2's ``simple_spread_v4`` and ``simple_reference_v3``):
+- ``"mpe"``: for PettingZoo tasks of your own (measured over 5 seeds on mpe2's ``simple_spread_v4``; one seed on
+  ``simple_reference_v3``):
   the defaults with one gradient step every 4 env steps (``train_freq=4``) and TD3's clipped double Q, target
   smoothing and delayed policy updates (``n_critics=2``, ``target_policy_noise=0.2``, ``policy_delay=2``). With the
-  defaults VDN-DDPG lost what it learned on simple_spread by 120,000 steps; the fewer updates keep VDN-DDPG, and the
+  defaults VDN-DDPG lost what it learned on simple_spread by 120,000 steps (one seed, the issue's run); the fewer updates keep VDN-DDPG, and the
   TD3 options HCMIX-DDPG, from collapsing there (docs/ALGORITHMS.md, "Learners that do not collapse"). On a VecEnv
   of n copies ``train_freq`` counts steps of all copies at once (SB3's convention): ``train_freq=1,
   gradient_steps=n // 4`` keeps the same ratio.
