@@ -3,8 +3,8 @@
 Prints the min-energy speed of the config, then per reference the mean over ``--episodes`` evaluation episodes
 (reset seeds ``--seed`` ...; the CLI's default evaluation episodes) of the episode EE (mean per-step EE, flight
 included) and the deployment EE (hover EE of the final layout), all through
-:func:`sb3_hcmix.evaluation.evaluate_deployment_policy` on the same UE layout and transmit powers. Also the same
-straight-line flight at other cruise speeds, and :func:`~sb3_hcmix.evaluation.fly_to_layout_policy` (full speed per
+:func:`env.evaluation.evaluate_deployment_policy` on the same UE layout and transmit powers. Also the same
+straight-line flight at other cruise speeds, and :func:`~env.evaluation.fly_to_layout_policy` (full speed per
 axis) to the sites in index order and to the assigned sites, to separate what the assignment and what the speed do.
 
 Usage::
@@ -20,16 +20,16 @@ import argparse
 import numpy as np
 
 from env import AeBSConfig, MultiAeBSJointEnv
-from env.physics import propulsion_power
-from env.references import assign_sites, max_speed_mps, min_energy_speed_mps
-from experiments.runs import DEFAULT_EVAL_SEED
-from sb3_hcmix.evaluation import (
+from env.evaluation import (
     energy_aware_policy,
     evaluate_deployment_policy,
     fly_to_layout_policy,
     hover_policy,
     reference_scores,
 )
+from env.physics import propulsion_power
+from env.references import assign_sites, max_speed_mps, min_energy_speed_mps
+from experiments.runs import DEFAULT_EVAL_SEED
 
 
 def _parse_args(argv: list[str] | None = None) -> argparse.Namespace:

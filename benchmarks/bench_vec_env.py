@@ -36,7 +36,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 from env import AeBSConfig, MultiAeBSJointEnv, physics
 from env import simulator as sim_mod
 from env.simulator import BatchedAeBSSimulator
-from sb3_hcmix.aebs_vec_env import AeBSVecEnv
+from env.vec_env import AeBSVecEnv
 from sb3_hcmix.algorithms import build_model, merge_hyperparams, resolve_preset
 
 

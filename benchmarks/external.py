@@ -44,8 +44,8 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from learning_diagnostics import critic_diagnostics, parse_assignments  # noqa: E402
 
+from env.evaluation import mean_confidence_interval  # noqa: E402
 from sb3_hcmix import HCMIXDDPG, QMIXDDPG, VDNDDPG  # noqa: E402
-from sb3_hcmix.evaluation import mean_confidence_interval  # noqa: E402
 from sb3_hcmix.utils import set_torch_threads  # noqa: E402
 from sb3_hcmix.wrappers import ParallelJointEnv  # noqa: E402
 

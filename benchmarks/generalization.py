@@ -8,7 +8,7 @@ so the table can say when the normalised score (EE - EE_random) / (EE_kmeans - E
 
 * the training distribution (``--train-distribution``, resampled per episode, or with ``--fixed-layout`` the one
   layout of the default configuration; seeds 100000..),
-* held-out uniform and held-out hotspot layouts (:func:`sb3_hcmix.evaluation.evaluate_held_out`, seeds 9,000,000..),
+* held-out uniform and held-out hotspot layouts (:func:`env.evaluation.evaluate_held_out`, seeds 9,000,000..),
 
 and the wall time to deploy (the policy's decisions over one episode) is set against computing the k-means layout
 (every episode) and the optimized layout (``--optimizer-episodes`` episodes of each set, budget 8).
@@ -32,8 +32,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 
 from env import AeBSConfig
 from env import references as refs
-from sb3_hcmix.algorithms import build_model, merge_hyperparams, resolve_preset
-from sb3_hcmix.evaluation import (
+from env.evaluation import (
     evaluate_deployment_policy,
     evaluate_held_out,
     held_out_config,
@@ -41,6 +40,7 @@ from sb3_hcmix.evaluation import (
     reference_scores,
     score_deployment,
 )
+from sb3_hcmix.algorithms import build_model, merge_hyperparams, resolve_preset
 
 TRAIN_EVAL_SEED = 100_000
 
@@ -199,7 +199,7 @@ def layout_coverage(result, config: AeBSConfig, idle_radius_m: float = 200.0) ->
 
 
 def _episode_state(config: AeBSConfig, seed: int):
-    from sb3_hcmix.evaluation import _episode_state as state
+    from env.evaluation import _episode_state as state
 
     return state(config, seed)
 

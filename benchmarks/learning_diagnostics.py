@@ -39,16 +39,16 @@ import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 
 from env import AeBSConfig, MultiAeBSJointEnv
-from sb3_hcmix import HCMIXDDPG
-from sb3_hcmix.aebs_vec_env import make_aebs_vec_env
-from sb3_hcmix.algorithms import MIXER_OF, build_model, merge_hyperparams, resolve_preset, sb3_budget
-from sb3_hcmix.evaluation import (
+from env.evaluation import (
     evaluate_deployment_policy,
     iqm_bootstrap_interval,
     mean_confidence_interval,
     reference_scores,
     score_deployment,
 )
+from env.vec_env import make_aebs_vec_env
+from sb3_hcmix import HCMIXDDPG
+from sb3_hcmix.algorithms import MIXER_OF, build_model, merge_hyperparams, resolve_preset, sb3_budget
 from sb3_hcmix.utils import set_torch_threads
 
 EVAL_SEED = 10_000  #: first reset seed of the evaluation episodes (disjoint from training resets)

@@ -1,7 +1,7 @@
 """Where the optimized layout's EE comes from: how its AeBSs sit relative to the UEs, against k-means.
 
 For each evaluation episode (the UE layout and transmit powers a learner is scored on) it takes the k-means and
-optimized layouts the learners are scored against (``sb3_hcmix.evaluation.reference_scores``, optimizer budget 8),
+optimized layouts the learners are scored against (``env.evaluation.reference_scores``, optimizer budget 8),
 50 random layouts, and two snapped layouts: every k-means (or random) site moved onto its nearest UE. It prints their
 hover EE, how close each AeBS is to a UE, how many UEs it serves, which share of the UEs the 3 busiest AeBSs serve
 and which share of the capacity the 10 best-served UEs carry. ``--run-dirs`` adds the final layouts of trained runs
@@ -23,10 +23,10 @@ import numpy as np
 
 from env import AeBSConfig, MultiAeBSJointEnv
 from env import references as refs
+from env.evaluation import evaluate_deployment_policy, reference_scores
+from env.evaluation.statistics import mean_confidence_interval
 from env.physics import evaluate_deployment
 from sb3_hcmix.algorithms import display_name, load_model
-from sb3_hcmix.evaluation import evaluate_deployment_policy, reference_scores
-from sb3_hcmix.evaluation.statistics import mean_confidence_interval
 
 
 def snap_to_nearest_ue(aebs_xy: np.ndarray, ue_xy: np.ndarray) -> np.ndarray:

@@ -3,7 +3,7 @@
 One :class:`AeBSSimulator` holds the state of one episode (AeBS positions, transmit powers, UE layout) and
 advances it by one Δt step: move with clipping, resolve collisions (C4), evaluate Eqs. (1)–(12), build the
 observations, the global state and the shared reward. :class:`BatchedAeBSSimulator` does the same for n copies at
-once (the training env of ``sb3_hcmix.aebs_vec_env``).
+once (the training env of ``env.vec_env``).
 
 Over 400 lines on purpose: the single and the batched simulator run the same step functions over leading copy
 dimensions, which keeps them bit-identical by construction (tested); split apart they would be two copies of §6.

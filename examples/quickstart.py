@@ -13,8 +13,8 @@ import argparse
 import time
 
 from env import AeBSConfig, MultiAeBSJointEnv
+from env.evaluation import evaluate_deployment_policy, reference_scores, score_deployment
 from sb3_hcmix.algorithms import build_model, resolve_preset
-from sb3_hcmix.evaluation import evaluate_deployment_policy, reference_scores, score_deployment
 from sb3_hcmix.utils import set_torch_threads
 
 

@@ -200,10 +200,10 @@ def compare_held_out(sweep: Sweep, results: Mapping[str, Any], out: Path, *, opt
     held-out``, the runs' number of evaluation episodes): per algorithm the normalised score (mean and 95 % CI over
     seeds of the per-seed means) and the wall time to deploy against k-means and the optimizer on the same layouts.
     Prints the table and writes ``compare_held_out.json``."""
+    from env.evaluation import HELD_OUT_DISTRIBUTIONS, mean_confidence_interval
     from experiments.evaluate import evaluate_run_dir
     from experiments.tables import fmt, plain_table
     from sb3_hcmix.algorithms import display_name
-    from sb3_hcmix.evaluation import HELD_OUT_DISTRIBUTIONS, mean_confidence_interval
 
     per_algo: dict[str, dict[str, list[float]]] = {}
     deploy: dict[str, list[float]] = {"policy_episode": [], "kmeans_layout": [], "optimized_layout": []}

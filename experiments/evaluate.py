@@ -15,6 +15,15 @@ from typing import Any
 import numpy as np
 
 from env import AeBSConfig
+from env.evaluation import (
+    HELD_OUT_DISTRIBUTIONS,
+    HELD_OUT_SEED,
+    evaluate_deployment_policy,
+    fraction_of_optimized,
+    held_out_config,
+    mean_confidence_interval,
+    normalized_score,
+)
 from env.references import OPTIMIZER_TIME_LIMIT_S
 from experiments.runs import (
     EvalSettings,
@@ -30,15 +39,6 @@ from experiments.runs import (
 )
 from experiments.tables import fmt
 from sb3_hcmix.algorithms import DISPLAY_NAMES, load_model
-from sb3_hcmix.evaluation import (
-    HELD_OUT_DISTRIBUTIONS,
-    HELD_OUT_SEED,
-    evaluate_deployment_policy,
-    fraction_of_optimized,
-    held_out_config,
-    mean_confidence_interval,
-    normalized_score,
-)
 
 _ROWS = (
     ("deployment_ee_mbit_per_j", "Deployment EE (hover, final layout)", "Mbit/J", "{:.3f}"),
@@ -49,7 +49,7 @@ _ROWS = (
     ("final_power_w", "Energy, final step", "J/step", "{:,.0f}"),
     ("collisions", "Collisions per episode", "", "{:.1f}"),
 )
-#: The energy-aware heuristic references (``sb3_hcmix.evaluation.energy_aware_policy``): key, label.
+#: The energy-aware heuristic references (``env.evaluation.energy_aware_policy``): key, label.
 _HEURISTIC_ROWS = (
     ("heuristic_kmeans_episode_ee_mbit_per_j", "Energy-aware flight to k-means: episode EE (reference)"),
     ("heuristic_kmeans_deployment_ee_mbit_per_j", "Energy-aware flight to k-means: deployment EE (reference)"),
@@ -88,8 +88,8 @@ def evaluate_run_dir(
     cached reference file is read at once).
 
     ``eval_layouts="held-out"``: instead of the run's own UE layouts, the held-out ones of each distribution
-    (:func:`sb3_hcmix.evaluation.held_out_config`, reset seeds from ``eval_seed`` or
-    :data:`sb3_hcmix.evaluation.HELD_OUT_SEED`, a fresh layout per episode); written to
+    (:func:`env.evaluation.held_out_config`, reset seeds from ``eval_seed`` or
+    :data:`env.evaluation.HELD_OUT_SEED`, a fresh layout per episode); written to
     ``evaluation_held_out.json`` (``evaluation.json`` is left as it is) and returned as ``{"held_out": {dist: doc}}``.
 
     Raises:

@@ -9,7 +9,7 @@ from sb3_hcmix.serialization import to_jsonable
 
 
 def evaluation_payload(result: Any) -> dict[str, Any]:
-    """The JSON part of an :class:`~sb3_hcmix.evaluation.EvaluationResult` kept in metrics.json.
+    """The JSON part of an :class:`~env.evaluation.EvaluationResult` kept in metrics.json.
 
     The UE positions are dropped: they follow from ``config.ue_seed`` (and would dominate the file's size).
     """
@@ -20,7 +20,7 @@ def evaluation_payload(result: Any) -> dict[str, Any]:
 
 
 def references_payload(refs: Any) -> dict[str, Any]:
-    """JSON form of a :class:`~sb3_hcmix.evaluation.ReferenceScores` (per-episode fields are lists)."""
+    """JSON form of a :class:`~env.evaluation.ReferenceScores` (per-episode fields are lists)."""
     out: dict[str, Any] = {}
     for f in dataclasses.fields(refs):
         if f.name == "config":

@@ -21,7 +21,7 @@ def execute_reference(spec: ReferenceSpec, path: str | os.PathLike[str], *,
 
     Episodes are computed one at a time so that a progress bar can follow the slow optimizer.
     """
-    from sb3_hcmix.evaluation import reference_scores
+    from env.evaluation import reference_scores
 
     path = Path(path)
     if is_done(path):

@@ -52,7 +52,7 @@ class EvalSettings:
 
 @dataclass(frozen=True)
 class ReferenceSettings:
-    """Budget of the reference layouts (:func:`sb3_hcmix.evaluation.reference_scores`).
+    """Budget of the reference layouts (:func:`env.evaluation.reference_scores`).
 
     Attributes:
         n_random_layouts: random layouts averaged per episode (docs/MODEL.md §5: 500).
@@ -108,7 +108,7 @@ class TrainSpec:
         timesteps: environment steps of training.
         seed: training seed.
         eval: evaluation settings.
-        n_envs: env copies trained on at once (one batched simulation, ``sb3_hcmix.aebs_vec_env``); ``timesteps``
+        n_envs: env copies trained on at once (one batched simulation, ``env.vec_env``); ``timesteps``
             counts the steps of all copies together. Part of :attr:`key` only when > 1 (earlier runs keep theirs).
     """
 

@@ -20,9 +20,9 @@ from typing import Any
 
 import numpy as np
 
+from env.evaluation import fraction_of_optimized, mean_confidence_interval, normalized_score
 from experiments.runs import ReferenceSpec, TrainSpec, describe_config, write_json_atomic
 from sb3_hcmix.algorithms import display_name
-from sb3_hcmix.evaluation import fraction_of_optimized, mean_confidence_interval, normalized_score
 
 #: (column, metrics.json evaluation key or derived name, header, format) of the per-algorithm metrics.
 METRICS: tuple[tuple[str, str, str], ...] = (
@@ -48,7 +48,7 @@ _EVAL_KEYS = {
     "final_capacity": "final_capacity_mbps",
     "final_energy": "final_power_w",
 }
-#: The energy-aware heuristic references (``sb3_hcmix.evaluation.energy_aware_policy``): reference name -> prefix of
+#: The energy-aware heuristic references (``env.evaluation.energy_aware_policy``): reference name -> prefix of
 #: its ``*_episode_ee_mbit_per_j`` / ``*_deployment_ee_mbit_per_j`` fields in a reference file.
 HEURISTIC_REFERENCES = {"heuristic_kmeans": "heuristic_kmeans", "heuristic_optimized": "heuristic_optimized"}
 #: How the console names a reference (default: its name).

@@ -29,6 +29,7 @@ import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 
 from env import AeBSConfig
+from env.evaluation import AEBS_EPISODE_MEAN_INFO_KEYS, AEBS_FINAL_INFO_KEYS
 from experiments.payloads import evaluation_payload
 from experiments.rundir import (
     CHECKPOINT_DIR,
@@ -44,6 +45,7 @@ from experiments.rundir import (
     write_json_atomic,
 )
 from experiments.specs import EvalSettings, TrainSpec
+from sb3_hcmix.callbacks import EpisodeInfoLogger
 
 
 class LearningCurveCallback(BaseCallback):
@@ -72,7 +74,7 @@ class LearningCurveCallback(BaseCallback):
         return self.num_timesteps // self.per_env_step
 
     def record(self) -> None:
-        from sb3_hcmix.evaluation import evaluate_deployment_policy
+        from env.evaluation import evaluate_deployment_policy
 
         t0, c0 = time.perf_counter(), time.process_time()
         res = evaluate_deployment_policy(self.model, self.config, n_episodes=self.eval_settings.curve_episodes,
@@ -116,12 +118,21 @@ def _write_spec_files(tmp: Path, spec: TrainSpec, sb3_hp: dict[str, Any], total_
                                                   "sb3_kwargs": sb3_hp, "sb3_total_timesteps": total_timesteps})
 
 
+def aebs_info_logger(stats_window_size: int = 100) -> EpisodeInfoLogger:
+    """The training callback of the AeBS experiments: :class:`sb3_hcmix.callbacks.EpisodeInfoLogger` with the env's
+    :data:`~env.evaluation.AEBS_EPISODE_MEAN_INFO_KEYS` and :data:`~env.evaluation.AEBS_FINAL_INFO_KEYS`.
+
+    :param stats_window_size: Number of last episodes averaged in each logged value.
+    :return: The callback, e.g. ``model.learn(n, callback=aebs_info_logger())``.
+    """
+    return EpisodeInfoLogger(AEBS_EPISODE_MEAN_INFO_KEYS, AEBS_FINAL_INFO_KEYS, stats_window_size=stats_window_size)
+
+
 def _train(spec: TrainSpec, cfg: AeBSConfig, sb3_hp: dict[str, Any], total_timesteps: int, tmp: Path,
            advance: Callable[[int], None], *, device: str, tensorboard_log: str | None, verbose: int,
            checkpoint_every: int) -> _Trained:
     """Build and train the model; save it as ``tmp/model.zip`` (never partial: saved under a temp name, renamed)."""
     from sb3_hcmix.algorithms import build_model, steps_per_env_step
-    from sb3_hcmix.evaluation import aebs_info_logger
 
     model = build_model(spec.algo, cfg, sb3_hp, seed=spec.seed, device=device, tensorboard_log=tensorboard_log,
                         verbose=verbose, n_envs=spec.n_envs)
@@ -145,7 +156,7 @@ def _train(spec: TrainSpec, cfg: AeBSConfig, sb3_hp: dict[str, Any], total_times
 
 def _evaluate(spec: TrainSpec, cfg: AeBSConfig, trained: _Trained, t_start: float, cpu_start: float) -> dict[str, Any]:
     """The final evaluation (the learning curve's last point comes from it) and the run's metrics."""
-    from sb3_hcmix.evaluation import evaluate_deployment_policy
+    from env.evaluation import evaluate_deployment_policy
 
     t_eval = time.perf_counter()
     result = evaluate_deployment_policy(trained.model, cfg, n_episodes=spec.eval.n_episodes, seed=spec.eval.seed)

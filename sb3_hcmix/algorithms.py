@@ -25,7 +25,7 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.noise import NormalActionNoise
 
 from env import AeBSConfig
-from sb3_hcmix.aebs_vec_env import make_aebs_vec_env
+from env.vec_env import make_aebs_vec_env
 from sb3_hcmix.presets import (
     LINEAR_PREFIX,
     learning_rate_schedule,

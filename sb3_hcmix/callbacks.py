@@ -3,7 +3,7 @@
 :class:`EpisodeInfoLogger` logs chosen keys of the envs' per-step ``info`` dicts: their mean over each finished
 episode (``rollout/<key>``) and their value at the episode's last step (``rollout/final_<key>``), averaged over the
 last ``stats_window_size`` episodes, like SB3's own ``rollout/ep_rew_mean``. The AeBS experiments pass one with the
-env's metrics (:func:`sb3_hcmix.evaluation.aebs_info_logger`).
+env's metrics (:func:`experiments.training.aebs_info_logger`).
 """
 
 from __future__ import annotations

@@ -12,7 +12,7 @@ Counting: SB3 counts one timestep per *slot*, so one environment step of ``n_env
 ``n_envs * M`` stored transitions.
 
 Evaluation: do not use SB3's ``evaluate_policy`` / ``VecMonitor`` (they count each agent slot as an episode); use
-:func:`sb3_hcmix.evaluation.evaluate_deployment_policy`, which accepts the IDDPG model directly.
+:func:`env.evaluation.evaluate_deployment_policy`, which accepts the IDDPG model directly.
 """
 
 from __future__ import annotations

@@ -24,7 +24,7 @@ SuperSuit's ``terminal_observation``, and the reset infos are kept apart (in :at
 
 Caveat: SB3's ``evaluate_policy`` and ``VecMonitor`` treat every *slot* as an environment, so one episode of M agents
 counts as M episodes (each with the same team return). Do not use them to evaluate IDDPG; use
-:func:`sb3_hcmix.evaluation.evaluate_deployment_policy`, which runs whole episodes of the PettingZoo env.
+:func:`env.evaluation.evaluate_deployment_policy`, which runs whole episodes of the PettingZoo env.
 """
 
 from __future__ import annotations

@@ -8,7 +8,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 
 from env import AeBSConfig, MultiAeBSJointEnv
 from env.sampling import sample_ues
-from sb3_hcmix.aebs_vec_env import AeBSVecEnv
+from env.vec_env import AeBSVecEnv
 
 CONFIGS = {
     "local": AeBSConfig(n_aebs=4, n_ues=30, max_steps=6),
@@ -125,8 +125,8 @@ def test_training_on_it_is_training_on_the_joint_envs() -> None:
     import torch as th
     from stable_baselines3.common.env_util import make_vec_env
 
+    from env.vec_env import make_aebs_vec_env
     from sb3_hcmix import HCMIXDDPG
-    from sb3_hcmix.aebs_vec_env import make_aebs_vec_env
 
     cfg = AeBSConfig(n_aebs=3, n_ues=20, max_steps=8)
     for n in (1, 2):

@@ -12,9 +12,7 @@ import torch
 from stable_baselines3 import DDPG
 
 from env import AeBSConfig, MultiAeBSJointEnv, MultiAeBSParallelEnv
-from env.physics import evaluate_deployment
-from env.references import assign_sites, min_energy_speed_mps
-from sb3_hcmix.evaluation import (
+from env.evaluation import (
     METRIC_NAMES,
     EvaluationResult,
     _episode_references,
@@ -29,6 +27,8 @@ from sb3_hcmix.evaluation import (
     reference_scores,
     score_deployment,
 )
+from env.physics import evaluate_deployment
+from env.references import assign_sites, min_energy_speed_mps
 from sb3_hcmix.iddpg import make_iddpg
 
 # Small networks on 2 cores: one torch thread is ~10x faster than the default (ALGORITHMS.md).

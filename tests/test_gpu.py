@@ -7,8 +7,8 @@ import pytest
 import torch as th
 
 from env import AeBSConfig
+from env.evaluation import evaluate_deployment_policy
 from sb3_hcmix.algorithms import ALGOS, build_model
-from sb3_hcmix.evaluation import evaluate_deployment_policy
 
 pytestmark = pytest.mark.skipif(not th.cuda.is_available(), reason="needs a CUDA device")
 

@@ -22,8 +22,8 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 from env import AeBSConfig, MultiAeBSJointEnv
 from env import references as refs
 from env.physics import evaluate_deployment
+from experiments.training import aebs_info_logger
 from sb3_hcmix import HCMIXDDPG, QMIXDDPG, VDNDDPG, JointLayout, get_preset, set_torch_threads
-from sb3_hcmix.evaluation import aebs_info_logger
 from sb3_hcmix.hcmix import HCMIXPolicy
 from sb3_hcmix.hcmix.export import agent_actor, export_actor
 from sb3_hcmix.mixers import HGCNMixer, QMixer, VDNMixer

@@ -12,8 +12,8 @@ from __future__ import annotations
 import pytest
 
 from env import AeBSConfig, MultiAeBSJointEnv
+from env.evaluation import evaluate_deployment_policy, reference_scores
 from sb3_hcmix import HCMIXDDPG
-from sb3_hcmix.evaluation import evaluate_deployment_policy, reference_scores
 
 LOCAL_CONFIG = AeBSConfig(n_aebs=3, n_ues=30, max_steps=20, area_m=1000.0, max_step_m=50.0, obs_mode="local")
 KWARGS: dict = dict(learning_starts=500, batch_size=64, policy_kwargs=dict(net_arch=[32, 32]))

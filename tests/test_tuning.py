@@ -734,7 +734,7 @@ def test_n_new_trials_is_shared_by_the_workers_of_one_call(tmp_path):
 
 # ============================================================================================== held-out layouts
 def test_held_out_eval_layouts_are_the_objective_and_keep_old_studies_resumable(tmp_path):
-    from sb3_hcmix.evaluation import HELD_OUT_SEED, evaluate_deployment_policy, held_out_config
+    from env.evaluation import HELD_OUT_SEED, evaluate_deployment_policy, held_out_config
     from tuning.objective import deployment_ee, train_and_evaluate
 
     default = TuneSettings(algo="vdn", config=TINY, timesteps=100)

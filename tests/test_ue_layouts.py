@@ -180,7 +180,7 @@ def test_references_accept_any_layout(kind) -> None:
 
 # ============================================================================================== held-out layouts
 def test_held_out_config_and_its_refusals() -> None:
-    from sb3_hcmix.evaluation import held_out_config
+    from env.evaluation import held_out_config
 
     cfg = AeBSConfig(n_aebs=3, n_ues=20)
     held = held_out_config(cfg, "hotspots")
@@ -193,7 +193,7 @@ def test_held_out_config_and_its_refusals() -> None:
 
 
 def test_evaluate_held_out_scores_fresh_layouts_of_each_distribution() -> None:
-    from sb3_hcmix.evaluation import HELD_OUT_SEED, evaluate_held_out, hover_policy
+    from env.evaluation import HELD_OUT_SEED, evaluate_held_out, hover_policy
 
     cfg = AeBSConfig(n_aebs=3, n_ues=30, max_steps=4)
     out = evaluate_held_out(hover_policy, cfg, n_episodes=3, n_random_layouts=20, optimizer_budget=None)

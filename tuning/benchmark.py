@@ -33,8 +33,8 @@ def run_one(job: dict[str, Any]) -> dict[str, Any]:
     import torch
 
     torch.set_num_threads(1)
+    from env.evaluation import evaluate_deployment_policy
     from sb3_hcmix.algorithms import build_model
-    from sb3_hcmix.evaluation import evaluate_deployment_policy
 
     config = AeBSConfig.from_dict(job["config"])
     algo, preset, seed = job["algo"], job["preset"], job["seed"]
@@ -64,7 +64,7 @@ def run_one(job: dict[str, Any]) -> dict[str, Any]:
 def summarize(records: list[dict[str, Any]], config: AeBSConfig, eval_seed: int, eval_episodes: int,
               references: bool = True) -> list[dict[str, Any]]:
     """One row per (algo, preset): mean and 95 % CI over seeds of deployment EE, episode EE, normalised score."""
-    from sb3_hcmix.evaluation import mean_confidence_interval, normalized_score, reference_scores
+    from env.evaluation import mean_confidence_interval, normalized_score, reference_scores
 
     refs = None
     if references:
@@ -88,7 +88,7 @@ def summarize(records: list[dict[str, Any]], config: AeBSConfig, eval_seed: int,
                 row.update(normalized_score=sc.mean, normalized_score_ci=sc.half_width)
         rows.append(row)
     if refs is not None:
-        from sb3_hcmix.evaluation import evaluate_deployment_policy, hover_policy
+        from env.evaluation import evaluate_deployment_policy, hover_policy
 
         hover = evaluate_deployment_policy(hover_policy, config, n_episodes=eval_episodes, seed=eval_seed)
         rows.append({"algo": "references", "random_ee": float(np.mean(refs.random_ee_mbit_per_j)),

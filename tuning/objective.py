@@ -59,8 +59,8 @@ class TuneSettings:
         n_envs: parallel env copies per model.
         eval_layouts: UE layouts of the evaluations: ``"training"`` (the config's own, from reset seeds
             :data:`EVAL_SEED` ..) or ``"held-out"`` (layouts the training never saw: ``eval_episodes`` episodes of
-            each distribution of :data:`sb3_hcmix.evaluation.HELD_OUT_DISTRIBUTIONS`, a fresh layout each, from
-            :data:`sb3_hcmix.evaluation.HELD_OUT_SEED`; the objective is the mean over all of them).
+            each distribution of :data:`env.evaluation.HELD_OUT_DISTRIBUTIONS`, a fresh layout each, from
+            :data:`env.evaluation.HELD_OUT_SEED`; the objective is the mean over all of them).
     """
 
     algo: str
@@ -82,7 +82,7 @@ class TuneSettings:
         if self.eval_layouts not in EVAL_LAYOUTS:
             raise ValueError(f"eval_layouts must be one of {list(EVAL_LAYOUTS)}, got {self.eval_layouts!r}")
         if self.eval_layouts == "held-out":
-            from sb3_hcmix.evaluation import held_out_config
+            from env.evaluation import held_out_config
 
             held_out_config(self.config, "uniform")  # raises where a model of this config cannot run on them
         for name, minimum in (("timesteps", 1), ("eval_freq", 0), ("eval_episodes", 1), ("n_seeds", 1),
@@ -134,7 +134,7 @@ def deployment_ee(model: BaseAlgorithm, config: AeBSConfig, n_episodes: int, see
                   eval_layouts: str = "training") -> float:
     """Mean deployment EE (Mbit/J) of ``model`` over ``n_episodes`` deterministic episodes reset with ``seed + k``,
     or (``eval_layouts="held-out"``) over ``n_episodes`` held-out episodes of each UE distribution."""
-    from sb3_hcmix.evaluation import (
+    from env.evaluation import (
         HELD_OUT_DISTRIBUTIONS,
         HELD_OUT_SEED,
         evaluate_deployment_policy,

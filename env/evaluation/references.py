@@ -1,6 +1,6 @@
 """The references of every evaluation episode (random / k-means / optimized layouts, the energy-aware heuristic
 flying to the k-means and optimized sites) and the scores against them (fraction of optimized, normalised
-score). See :mod:`sb3_hcmix.evaluation`.
+score). See :mod:`env.evaluation`.
 """
 
 from __future__ import annotations
@@ -15,14 +15,14 @@ import numpy as np
 
 from env import AeBSConfig, MultiAeBSParallelEnv
 from env import references as refs
-from env.physics import evaluate_deployment
-from sb3_hcmix.evaluation.episodes import (
+from env.evaluation.episodes import (
     EvaluationResult,
     _check_episodes,
     energy_aware_policy,
     evaluate_deployment_policy,
 )
-from sb3_hcmix.evaluation.statistics import MetricSummary, mean_confidence_interval
+from env.evaluation.statistics import MetricSummary, mean_confidence_interval
+from env.physics import evaluate_deployment
 
 
 # ============================================================================================== references

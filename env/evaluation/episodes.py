@@ -1,5 +1,5 @@
 """The evaluation episodes (docs/MODEL.md §9): any policy, model or callable, on the same reset seeds; the scripted
-policies (hover, fly to a layout, the energy-aware heuristic). See :mod:`sb3_hcmix.evaluation`.
+policies (hover, fly to a layout, the energy-aware heuristic). See :mod:`env.evaluation`.
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ import numpy as np
 
 from env import AeBSConfig, MultiAeBSJointEnv, MultiAeBSParallelEnv
 from env import references as refs
-from sb3_hcmix.evaluation.statistics import MetricSummary, mean_confidence_interval
+from env.evaluation.statistics import MetricSummary, mean_confidence_interval
 
 Interface = Literal["auto", "joint", "per_agent"]
 
@@ -23,17 +23,6 @@ AEBS_EPISODE_MEAN_INFO_KEYS: tuple[str, ...] = ("capacity_mbps", "power_w", "ee_
 #: AeBS info keys logged with their value at the episode's last step, as ``rollout/final_<key>`` (the deployment).
 AEBS_FINAL_INFO_KEYS: tuple[str, ...] = ("ee_mbit_per_j", "hover_ee_mbit_per_j")
 
-
-def aebs_info_logger(stats_window_size: int = 100):
-    """The training callback of the AeBS experiments: :class:`sb3_hcmix.callbacks.EpisodeInfoLogger` with
-    :data:`AEBS_EPISODE_MEAN_INFO_KEYS` and :data:`AEBS_FINAL_INFO_KEYS` (any SB3 algorithm, any AeBS env).
-
-    :param stats_window_size: Number of last episodes averaged in each logged value.
-    :return: The callback, e.g. ``model.learn(n, callback=aebs_info_logger())``.
-    """
-    from sb3_hcmix.callbacks import EpisodeInfoLogger
-
-    return EpisodeInfoLogger(AEBS_EPISODE_MEAN_INFO_KEYS, AEBS_FINAL_INFO_KEYS, stats_window_size=stats_window_size)
 
 #: Per-episode metrics of :class:`EvaluationResult`, in reporting order.
 METRIC_NAMES: tuple[str, ...] = (

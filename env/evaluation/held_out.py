@@ -1,5 +1,5 @@
 """Evaluation on held-out UE layouts (seeds no training run or regular evaluation uses), scored against the
-references of the same episodes. See :mod:`sb3_hcmix.evaluation`.
+references of the same episodes. See :mod:`env.evaluation`.
 """
 
 from __future__ import annotations
@@ -9,8 +9,8 @@ from typing import Any
 
 from env import AeBSConfig
 from env import references as refs
-from sb3_hcmix.evaluation.episodes import EvaluationResult, evaluate_deployment_policy
-from sb3_hcmix.evaluation.references import DeploymentScores, ReferenceScores, reference_scores, score_deployment
+from env.evaluation.episodes import EvaluationResult, evaluate_deployment_policy
+from env.evaluation.references import DeploymentScores, ReferenceScores, reference_scores, score_deployment
 
 # ============================================================================================== held-out layouts
 #: Reset seed of the first held-out evaluation episode. Training envs are seeded with the run's seed (+ the copy

@@ -38,34 +38,33 @@ Statistics: ``mean_confidence_interval`` uses Student's t with n - 1 degrees of 
 >= 5 training seeds; pool the per-seed means (:func:`mean_confidence_interval` of them) for that level.
 :func:`iqm_bootstrap_interval` gives rliable's interquartile mean over seeds with a bootstrap interval.
 
-Modules, one job each (everything is importable from here): :mod:`~sb3_hcmix.evaluation.statistics` (intervals),
-:mod:`~sb3_hcmix.evaluation.episodes` (the episodes and the scripted policies),
-:mod:`~sb3_hcmix.evaluation.references` (the references and the scores against them),
-:mod:`~sb3_hcmix.evaluation.held_out` (held-out UE layouts).
+Modules, one job each (everything is importable from here): :mod:`~env.evaluation.statistics` (intervals),
+:mod:`~env.evaluation.episodes` (the episodes and the scripted policies),
+:mod:`~env.evaluation.references` (the references and the scores against them),
+:mod:`~env.evaluation.held_out` (held-out UE layouts).
 """
 
 
-from sb3_hcmix.evaluation.episodes import (
+from env.evaluation.episodes import (
     AEBS_EPISODE_MEAN_INFO_KEYS,
     AEBS_FINAL_INFO_KEYS,
     METRIC_NAMES,
     EvaluationResult,
     Interface,
-    aebs_info_logger,
     detect_interface,
     energy_aware_policy,
     evaluate_deployment_policy,
     fly_to_layout_policy,
     hover_policy,
 )
-from sb3_hcmix.evaluation.held_out import (
+from env.evaluation.held_out import (
     HELD_OUT_DISTRIBUTIONS,
     HELD_OUT_SEED,
     HeldOutEvaluation,
     evaluate_held_out,
     held_out_config,
 )
-from sb3_hcmix.evaluation.references import (
+from env.evaluation.references import (
     DeploymentScores,
     ReferenceScores,
     _episode_references,
@@ -76,7 +75,7 @@ from sb3_hcmix.evaluation.references import (
     reference_scores,
     score_deployment,
 )
-from sb3_hcmix.evaluation.statistics import IQMSummary, MetricSummary, iqm_bootstrap_interval, mean_confidence_interval
+from env.evaluation.statistics import IQMSummary, MetricSummary, iqm_bootstrap_interval, mean_confidence_interval
 
 __all__ = [
     "AEBS_EPISODE_MEAN_INFO_KEYS",
@@ -93,7 +92,6 @@ __all__ = [
     "ReferenceScores",
     "_episode_references",
     "_episode_state",
-    "aebs_info_logger",
     "clear_reference_cache",
     "detect_interface",
     "energy_aware_policy",
