@@ -33,7 +33,7 @@ from collections.abc import Callable
 import numpy as np
 
 import env.physics as physics
-from env import AeBSConfig, MultiAeBSJointEnv, MultiAeBSParallelEnv
+from env import AeBSConfig, MultiAeBSJointEnv, MultiAeBSParallelEnv, qos
 from env.physics import DeploymentMetrics, evaluate_deployment
 
 CASES = ((10, 100), (14, 200))
@@ -101,7 +101,9 @@ def baseline_evaluate(aebs_xy, ue_xy, tx_power_w, config: AeBSConfig, speed_mps=
     return DeploymentMetrics(
         capacity_bps=capacity, comm_power_w=comm, propulsion_power_w=propulsion, total_power_w=total,
         energy_efficiency=capacity / total, association=association, sinr=sinr, ues_per_aebs=ues_per_aebs,
-        ue_rate_bps=ue_rate,
+        ue_rate_bps=ue_rate, coverage=qos.coverage(ue_rate, config.min_rate_bps), jain_index=qos.jain_index(ue_rate),
+        median_rate_bps=np.quantile(ue_rate, 0.5, axis=-1), p5_rate_bps=np.quantile(ue_rate, 0.05, axis=-1),
+        rate_shortfall=qos.rate_shortfall(ue_rate, config.min_rate_bps),
     )
 
 

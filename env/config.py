@@ -28,6 +28,9 @@ ETA_MODES = ("corrected", "literal")
 #: What an agent observes: "paper" = docs/MODEL.md §6 exactly (positions only); "local" = what an AeBS senses itself
 #: (UE counts around it, its own load and rate share, its neighbours as relative offsets; docs/DESIGN.md).
 OBS_MODES = ("paper", "local")
+#: What the shared reward and the references maximise (docs/MODEL.md §10): "ee" = the paper's system energy
+#: efficiency (the default); "ee_qos" = EE with a penalty on every UE's shortfall below ``min_rate_bps``.
+OBJECTIVES = ("ee", "ee_qos")
 #: How UE layouts are drawn (docs/DESIGN.md "UE layouts"): "uniform" = i.i.d. on the square (docs/MODEL.md §2.4);
 #: "hotspots" = a Gaussian mixture, ``hotspot_fraction`` of the UEs around ``n_hotspots`` uniform centres.
 UE_DISTRIBUTIONS = ("uniform", "hotspots")
@@ -47,6 +50,7 @@ BOUNDS: dict[str, tuple[float | None, float | None]] = {
     "tip_speed_mps": (0.1, 1e4), "mean_induced_speed_mps": (1e-2, 1e3), "fuselage_drag_ratio": (None, 1e3),
     "air_density_kg_m3": (None, 1e3), "rotor_solidity": (None, 10.0), "rotor_disc_area_m2": (None, 1e4),
     "collision_penalty": (None, 1e6), "boundary_penalty": (None, 1e6),
+    "min_rate_bps": (None, 1e12), "qos_penalty_mbit_per_j": (None, 1e6),
 }
 #: Bound on n_aebs * n_ues: the (AeBS, UE) arrays of one step stay a few MB.
 MAX_AEBS_X_UES = 1_000_000
@@ -111,6 +115,10 @@ class AeBSConfig:
     # --- reward shaping [D]
     collision_penalty: float = 1.0
     boundary_penalty: float = 0.0
+    # --- objective and per-user quality of service [D] (docs/MODEL.md §10)
+    objective: str = "ee"  #: "ee" (the paper) or "ee_qos" (OBJECTIVES)
+    min_rate_bps: float = 10e6  #: the per-UE minimum rate: coverage counts UEs at or above it; "ee_qos" enforces it
+    qos_penalty_mbit_per_j: float = 100.0  #: "ee_qos": Mbit/J taken off per unit of mean relative rate shortfall
     # --- observation extension (off by default, docs/MODEL.md §6)
     obs_visibility_bits: bool = False
     # --- observation mode [D]: "paper" (docs/MODEL.md §6) or "local" (sensed UE counts, load, neighbour offsets)
@@ -125,6 +133,7 @@ class AeBSConfig:
         self._check_choice("eta_mode", ETA_MODES)
         self._check_choice("obs_mode", OBS_MODES)
         self._check_choice("ue_distribution", UE_DISTRIBUTIONS)
+        self._check_choice("objective", OBJECTIVES)
         for name in ("n_aebs", "n_ues", "n_beams", "max_steps", "sensing_sectors", "sensing_rings", "n_hotspots"):
             self._check_int(name, minimum=1)
         self._check_int("ue_seed", minimum=0)
@@ -141,7 +150,8 @@ class AeBSConfig:
             self._check_float(name, minimum=0.0, strict=True)
         non_negative = (
             "tx_power_std_w", "ue_height_m", "min_separation_m", "fuselage_drag_ratio",
-            "collision_penalty", "boundary_penalty", "noise_figure_db", "hotspot_fraction",
+            "collision_penalty", "boundary_penalty", "noise_figure_db", "hotspot_fraction", "min_rate_bps",
+            "qos_penalty_mbit_per_j",
         )
         for name in non_negative:
             self._check_float(name, minimum=0.0)
@@ -254,10 +264,12 @@ class AeBSConfig:
 
     @property
     def state_dim(self) -> int:
-        """Length of the global state: positions (2M), P_m / P_mean (M), N_m / N_UE (M), then the UE histogram
-        (UE_HISTOGRAM_BINS^2) in the "local" mode or with resampled UEs."""
+        """Length of the global state: positions (2M), P_m / P_mean (M), N_m / N_UE (M), under ``"ee_qos"`` the
+        share of the UEs each AeBS serves below ``min_rate_bps`` (M), then the UE histogram (UE_HISTOGRAM_BINS^2)
+        in the "local" mode or with resampled UEs."""
         with_histogram = self.resample_ues or self.obs_mode == "local"
-        return 4 * self.n_aebs + (UE_HISTOGRAM_BINS**2 if with_histogram else 0)
+        per_aebs = 5 if self.objective == "ee_qos" else 4
+        return per_aebs * self.n_aebs + (UE_HISTOGRAM_BINS**2 if with_histogram else 0)
 
     @property
     def sensing_ring_edges_m(self) -> tuple[float, ...]:

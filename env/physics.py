@@ -16,6 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from env import qos
 from env.config import SCENARIOS, AeBSConfig
 
 #: From this many (layouts x M x U) entries on, the association is found without argmax (:func:`_first_argmax`).
@@ -41,6 +42,12 @@ class DeploymentMetrics:
     sinr: np.ndarray  #: (..., U) linear SINR of each UE, Eq. (5)
     ues_per_aebs: np.ndarray  #: (..., M) int, N_m
     ue_rate_bps: np.ndarray  #: (..., U) per-UE capacity, Eq. (6), bit/s
+    # what the users get (env.qos, docs/MODEL.md §10), from ue_rate_bps
+    coverage: np.ndarray  #: fraction of UEs at or above config.min_rate_bps
+    jain_index: np.ndarray  #: Jain's fairness index of the UE rates, in [1/U, 1]
+    median_rate_bps: np.ndarray  #: median UE rate, bit/s
+    p5_rate_bps: np.ndarray  #: 5th-percentile UE rate, bit/s
+    rate_shortfall: np.ndarray  #: mean relative shortfall below config.min_rate_bps, in [0, 1]
 
 
 def _config_cache(fn):
@@ -438,6 +445,7 @@ def _evaluate_block(
             speed = np.broadcast_to(speed, lead + (n_aebs,))
         propulsion = np.add.reduce(propulsion_power(speed, config), axis=-1)
     total = comm_power + propulsion
+    p5_rate, median_rate = np.quantile(ue_rate, (qos.EDGE_QUANTILE, 0.5), axis=-1)
     return DeploymentMetrics(
         capacity_bps=capacity,
         comm_power_w=comm_power,
@@ -448,6 +456,11 @@ def _evaluate_block(
         sinr=sinr,
         ues_per_aebs=ues_per_aebs,
         ue_rate_bps=ue_rate,
+        coverage=qos.coverage(ue_rate, config.min_rate_bps),
+        jain_index=qos.jain_index(ue_rate),
+        median_rate_bps=median_rate,
+        p5_rate_bps=p5_rate,
+        rate_shortfall=qos.rate_shortfall(ue_rate, config.min_rate_bps),
     )
 
 

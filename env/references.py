@@ -38,7 +38,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.optimize import linear_sum_assignment, minimize_scalar
 
-from env import sampling
+from env import qos, sampling
 from env.config import AeBSConfig
 from env.physics import evaluate_deployment, propulsion_power, received_power_w
 
@@ -276,6 +276,27 @@ def kmeans_layout(
     return _separate(centers, cfg, gen)
 
 
+def kmeans_snapped_layout(
+    ue_xy: np.ndarray,
+    config: AeBSConfig,
+    rng: RngLike,
+    n_init: int = 10,
+    max_iter: int = 100,
+) -> np.ndarray:
+    """k-means, then each AeBS moved onto its nearest UE (M, 2) in m: the first heuristic a user writes.
+
+    A centroid serves its cluster from its middle; right above a UE the path loss to that UE vanishes, and the
+    energy efficiency rises well above k-means's (docs/MODEL.md §10) while the clusters stay served. Two AeBSs
+    that snap onto the same UE are nudged ``min_separation_m`` apart.
+    """
+    cfg = _check_config(config)
+    ue = _check_points("ue_xy", ue_xy)
+    gen = _as_rng(rng)
+    centres = kmeans_layout(ue, cfg, gen, n_init=n_init, max_iter=max_iter)
+    d2 = np.einsum("mui,mui->mu", centres[:, None] - ue[None], centres[:, None] - ue[None])
+    return _separate(ue[np.argmin(d2, axis=1)], cfg, gen)
+
+
 # ============================================================================================== fast move evaluator
 class _MoveEvaluator:
     """Hover EE of every layout that differs from a base layout in the position of ONE AeBS.
@@ -299,6 +320,7 @@ class _MoveEvaluator:
         self.hover_power_w = self.n_aebs * float(propulsion_power(0.0, config))
         self.n_evaluations = 0
         self._others = 1.0 - np.eye(self.n_aebs)  # row k sums every AeBS but k
+        self.qos = config.objective == "ee_qos"
         self.aebs_xy = np.array(aebs_xy, dtype=np.float64)
         self.rx_w = received_power_w(self.aebs_xy, ue_xy, tx_power_w, config)  # (M, U)
         self._refresh()
@@ -327,7 +349,7 @@ class _MoveEvaluator:
         self._count_other = np.bincount(flat, minlength=n * n).reshape(n, n)  # [k, m]: N_m without AeBS k
         # one-hot (M, U, M) of arg_other: turns per-UE sums into per-AeBS sums with one matmul
         self._onehot_other = (self._arg_other[:, :, None] == np.arange(n)).astype(np.float64)
-        self.ee = float(self.evaluate(np.array([0]), rx[:1], count=False)[0])
+        self.score = float(self.evaluate(np.array([0]), rx[:1], count=False)[0])  # the search's score (see _score)
 
     def move(self, k: int, xy: np.ndarray, row_w: np.ndarray) -> None:
         """Make the move (AeBS k to ``xy``, whose received-power row is ``row_w``) part of the base layout."""
@@ -372,7 +394,10 @@ class _MoveEvaluator:
             eta = np.minimum(1.0, cfg.n_beams / n_serving)
         else:
             eta = np.where(cfg.n_beams <= n_serving, 1.0, cfg.n_beams / n_serving)
-        capacity = (eta * np.log1p(sinr)).sum(axis=1) * self.rate_scale_bps
+        per_ue = eta * np.log1p(sinr)
+        capacity = per_ue.sum(axis=1) * self.rate_scale_bps
+        if self.qos:
+            self.last_rates_bps = per_ue * self.rate_scale_bps
 
         if cfg.pc_mode == "per_ue":
             comm = counts @ self.tx_power_w
@@ -418,6 +443,9 @@ class _MoveEvaluator:
         else:
             eta = np.where(cfg.n_beams <= n_serving, 1.0, cfg.n_beams / n_serving)
         capacity = np.einsum("cm,cm->c", eta, per_aebs) * self.rate_scale_bps
+        if self.qos:  # eta of each UE's server: k's for the captured UEs, their old server's for the others
+            eta_ue = captured_f * eta[:, k : k + 1] + (1.0 - captured_f) * (eta @ onehot.T)
+            self.last_rates_bps = eta_ue * log_rate * self.rate_scale_bps
 
         if cfg.pc_mode == "per_ue":
             comm = counts @ self.tx_power_w
@@ -427,18 +455,27 @@ class _MoveEvaluator:
             comm = np.full(rows_w.shape[0], self.tx_power_w.sum())
         return capacity, comm + self.hover_power_w
 
+    def _score(self, ee: np.ndarray) -> np.ndarray:
+        """What the search maximises: the hover EE under ``"ee"``; under ``"ee_qos"`` feasibility first, then EE:
+        the EE (> 0) of a layout whose every UE meets ``min_rate_bps``, else minus its rate shortfall (in (-1, 0)).
+        """
+        if not self.qos:
+            return ee
+        shortfall = qos.rate_shortfall(self.last_rates_bps, self.config.min_rate_bps)
+        return np.where(shortfall > 0.0, -shortfall, ee)
+
     def evaluate_one(self, k: int, rows_w: np.ndarray) -> np.ndarray:
-        """Hover EE (bit/J), shape (C,), of moving AeBS ``k`` to each of the rows ``rows_w`` (C, U)."""
+        """Score (:meth:`_score`), shape (C,), of moving AeBS ``k`` to each of the rows ``rows_w`` (C, U)."""
         capacity, power = self.metrics_one(k, rows_w)
         self.n_evaluations += rows_w.shape[0]
-        return capacity / power
+        return self._score(capacity / power)
 
     def evaluate(self, ks: np.ndarray, rows_w: np.ndarray, count: bool = True) -> np.ndarray:
-        """Hover EE (bit/J), shape (C,), of the candidate moves (see :meth:`metrics`)."""
+        """Score (:meth:`_score`), shape (C,), of the candidate moves (see :meth:`metrics`)."""
         capacity, power = self.metrics(ks, rows_w)
         if count:
             self.n_evaluations += ks.shape[0]
-        return capacity / power
+        return self._score(capacity / power)
 
 
 # ============================================================================================== local search
@@ -466,6 +503,14 @@ class _Deadline:
         return self.hit or self.capped
 
 
+def _improves(score: float, base: float) -> bool:
+    """Whether a move's score beats the base layout's by the relative margin (scores are negative only under
+    ``"ee_qos"`` before the constraint is met)."""
+    if base > 0.0:
+        return score > base * (1.0 + _REL_IMPROVEMENT)
+    return score > base + _REL_IMPROVEMENT * abs(base)
+
+
 def _feasible(candidates_xy: np.ndarray, ks: np.ndarray, aebs_xy: np.ndarray, min_sep_m: float) -> np.ndarray:
     """(C,) bool: candidate c keeps AeBS ks[c] >= min_sep_m from every OTHER AeBS."""
     if min_sep_m <= 0.0:
@@ -490,25 +535,25 @@ def _site_swap(
     """
     n = ev.n_aebs
     n_sites = sites_xy.shape[0]
-    start_ee = ev.ee
+    start_ee = ev.score
     for _ in range(_MAX_ROUNDS):
         moved = False
         for k in rng.permutation(n):
             if deadline.expired():
-                return ev.ee > start_ee
+                return ev.score > start_ee
             ks = np.full(n_sites, k)
             ok = np.flatnonzero(_feasible(sites_xy, ks, ev.aebs_xy, config.min_separation_m))
             if ok.size == 0:
                 continue
             ee = ev.evaluate_one(int(k), site_rows_w[k, ok])
             best = int(np.argmax(ee))
-            if ee[best] > ev.ee * (1.0 + _REL_IMPROVEMENT):
+            if _improves(ee[best], ev.score):
                 s = ok[best]
                 ev.move(int(k), sites_xy[s], site_rows_w[k, s])
                 moved = True
         if not moved:
             break
-    return ev.ee > start_ee
+    return ev.score > start_ee
 
 
 def _pattern_search(ev: _MoveEvaluator, config: AeBSConfig, deadline: _Deadline) -> bool:
@@ -520,7 +565,7 @@ def _pattern_search(ev: _MoveEvaluator, config: AeBSConfig, deadline: _Deadline)
     n = ev.n_aebs
     ks = np.repeat(np.arange(n), _DIRECTIONS.shape[0])
     dirs = np.tile(_DIRECTIONS, (n, 1))
-    start_ee = ev.ee
+    start_ee = ev.score
     step_m = _PATTERN_STEP_START_M
     while step_m >= _PATTERN_STEP_MIN_M and not deadline.expired():
         cand_xy = np.clip(ev.aebs_xy[ks] + step_m * dirs, 0.0, config.area_m)
@@ -530,13 +575,13 @@ def _pattern_search(ev: _MoveEvaluator, config: AeBSConfig, deadline: _Deadline)
             rows_w = ev.rows(ks[ok], cand_xy[ok])
             ee = ev.evaluate(ks[ok], rows_w)
             best = int(np.argmax(ee))
-            if ee[best] > ev.ee * (1.0 + _REL_IMPROVEMENT):
+            if _improves(ee[best], ev.score):
                 c = ok[best]
                 ev.move(int(ks[c]), cand_xy[c], rows_w[best])
                 improved = True
         if not improved:
             step_m *= 0.5
-    return ev.ee > start_ee
+    return ev.score > start_ee
 
 
 def _local_search(
@@ -569,7 +614,11 @@ def _candidate_sites(ue_xy: np.ndarray, config: AeBSConfig) -> np.ndarray:
 # ============================================================================================== optimized reference
 @dataclass(frozen=True)
 class OptimizationResult:
-    """What :func:`optimize_layout` found and what it cost."""
+    """What :func:`optimize_layout` found and what it cost.
+
+    The per-start numbers are the search's score: the hover EE under ``objective="ee"``; under ``"ee_qos"`` the
+    EE of a layout that meets ``min_rate_bps`` for every UE, else minus its rate shortfall.
+    """
 
     layout: np.ndarray  #: (M, 2) best layout found, m
     energy_efficiency: float  #: its hover EE, bit/J (re-evaluated with evaluate_deployment)
@@ -578,12 +627,20 @@ class OptimizationResult:
     cpu_time_s: float  #: CPU time of this process during the search, s (robust to a busy machine)
     n_starts: int  #: starts completed (== budget unless the time limit hit)
     timed_out: bool  #: True if the wall-clock safety net time_limit_s stopped the search (result depends on load)
-    start_kinds: tuple[str, ...] = field(default_factory=tuple)  #: "kmeans" | "random" | "ue_subset" | "kick"
-    start_initial_ee: tuple[float, ...] = field(default_factory=tuple)  #: EE (bit/J) of each start's initial layout
-    start_ee: tuple[float, ...] = field(default_factory=tuple)  #: EE (bit/J) after each start's local search
+    start_kinds: tuple[str, ...] = field(default_factory=tuple)  #: "kmeans" | "kmeans_snapped" | "random" | ...
+    start_initial_ee: tuple[float, ...] = field(default_factory=tuple)  #: score of each start's initial layout
+    start_ee: tuple[float, ...] = field(default_factory=tuple)  #: score after each start's local search
     history: tuple[tuple[float, int, float], ...] = field(default_factory=tuple)
-    """(elapsed s, evaluations so far, best EE so far in bit/J) after each start."""
+    """(elapsed s, evaluations so far, best score so far) after each start."""
     evaluations_capped: bool = False  #: True if max_evaluations stopped the search (deterministic)
+    coverage: float = 1.0  #: fraction of UEs of the layout at or above config.min_rate_bps
+    rate_shortfall: float = 0.0  #: its mean relative rate shortfall below config.min_rate_bps
+    objective_bit_per_j: float = 0.0  #: its configured objective (env.qos.objective_value), bit/J
+
+    @property
+    def feasible(self) -> bool:
+        """Whether every UE of the layout gets at least ``min_rate_bps`` (what ``"ee_qos"`` asks for first)."""
+        return self.rate_shortfall == 0.0
 
 
 def _start_layout(
@@ -592,6 +649,8 @@ def _start_layout(
     """The initial layout of one start of :func:`optimize_layout`."""
     if kind == "kmeans":
         return kmeans_layout(ue, config, rng)
+    if kind == "kmeans_snapped":
+        return kmeans_snapped_layout(ue, config, rng)
     if kind == "random":
         return random_layout(config, rng)
     if kind == "ue_subset":  # hover above M distinct UEs: the shape of the degenerate optimum (docs/MODEL.md §5)
@@ -611,10 +670,14 @@ def _start_layout(
     return _separate(xy, config, rng)
 
 
-def _start_kind(i: int) -> str:
-    """Start 0 is k-means, starts 1-7 alternate random layouts and random UE subsets, the rest are kicks."""
+def _start_kind(i: int, qos_first: bool = False) -> str:
+    """Start 0 is k-means, starts 1-7 alternate random layouts and random UE subsets, the rest are kicks. Under
+    ``"ee_qos"`` (``qos_first``) start 1 is k-means snapped: it serves every UE on the default scenario, so the
+    search climbs from a feasible layout of high EE."""
     if i == 0:
         return "kmeans"
+    if i == 1 and qos_first:
+        return "kmeans_snapped"
     if i < _N_DIVERSE_STARTS:
         return "random" if i % 2 == 1 else "ue_subset"
     return "kick"
@@ -644,6 +707,11 @@ def optimize_layout(
     3.125 m, all M x 8 moves in one batched call), then site-swap again; pattern + swap repeat while they
     still improve. Every move keeps all AeBSs inside the area and >= ``min_separation_m`` apart. The result is
     a lower bound on the true optimum (a local search).
+
+    Under ``config.objective == "ee_qos"`` it solves the constrained problem (docs/MODEL.md §10): maximise the hover
+    EE subject to every UE getting at least ``min_rate_bps``. A move is accepted if it lowers the rate shortfall
+    of an infeasible layout, or raises the EE of a feasible one while keeping it feasible; start 1 is k-means
+    snapped. The result reports the coverage it reached and whether it is ``feasible``.
 
     Args:
         ue_xy: (U, 2) UE positions, m.
@@ -706,24 +774,24 @@ def optimize_layout(
     for i in range(int(budget)):
         if i > 0 and deadline.expired():
             break
-        kind = _start_kind(i)
+        kind = _start_kind(i, cfg.objective == "ee_qos")
         ev = _MoveEvaluator(ue, tx, cfg, _start_layout(kind, ue, cfg, gen, best_xy))
         deadline.track(ev, n_evals + 1)
-        initial_ees.append(ev.ee)
+        initial_ees.append(ev.score)
         _local_search(ev, sites_xy, site_rows_w, cfg, gen, deadline)
         n_evals += ev.n_evaluations + 1  # + the start layout itself
         kinds.append(kind)
-        final_ees.append(ev.ee)
-        if ev.ee > best_ee:
-            best_ee, best_xy = ev.ee, ev.aebs_xy.copy()
+        final_ees.append(ev.score)
+        if ev.score > best_ee:
+            best_ee, best_xy = ev.score, ev.aebs_xy.copy()
         history.append((time.perf_counter() - t0, n_evals, best_ee))
 
     assert best_xy is not None
     # Report the reference physics' number, not the fast evaluator's (they agree to rounding).
-    ee = float(evaluate_deployment(best_xy, ue, tx, cfg).energy_efficiency)
+    final = evaluate_deployment(best_xy, ue, tx, cfg)
     return OptimizationResult(
         layout=best_xy,
-        energy_efficiency=ee,
+        energy_efficiency=float(final.energy_efficiency),
         n_evaluations=n_evals,
         wall_time_s=time.perf_counter() - t0,
         cpu_time_s=time.process_time() - cpu0,
@@ -734,6 +802,9 @@ def optimize_layout(
         start_ee=tuple(final_ees),
         history=tuple(history),
         evaluations_capped=deadline.capped,
+        coverage=float(final.coverage),
+        rate_shortfall=float(final.rate_shortfall),
+        objective_bit_per_j=float(qos.objective_value(final.energy_efficiency, final.rate_shortfall, cfg)),
     )
 
 

@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from env import physics
+from env import physics, qos
 from env.config import UE_HISTOGRAM_BINS, AeBSConfig
 from env.sampling import (
     check_ue_layout,
@@ -286,6 +286,9 @@ def _state_parts(
     ue_histogram: np.ndarray,
 ) -> list[np.ndarray]:
     parts = [pos, tx_power_w / cfg.tx_power_mean_w, metrics.ues_per_aebs / cfg.n_ues]
+    if cfg.objective == "ee_qos":  # what the objective penalises, where: the mixer sees who starves whom
+        below = qos.below_min_per_aebs(metrics.association, metrics.ue_rate_bps, cfg.n_aebs, cfg.min_rate_bps)
+        parts.append(below / cfg.n_ues)
     if cfg.resample_ues or cfg.obs_mode == "local":
         parts.append(ue_histogram)
     return parts
@@ -298,7 +301,11 @@ def _histogram(cfg: AeBSConfig, ue_xy: np.ndarray) -> np.ndarray:
 
 
 def _reward(cfg: AeBSConfig, metrics: physics.DeploymentMetrics, collisions, clipped_m):
-    reward = metrics.energy_efficiency * 1e-6 - cfg.collision_penalty * collisions
+    if cfg.objective == "ee":
+        reward = metrics.energy_efficiency * 1e-6 - cfg.collision_penalty * collisions
+    else:
+        objective = qos.objective_value(metrics.energy_efficiency, metrics.rate_shortfall, cfg)
+        reward = objective * 1e-6 - cfg.collision_penalty * collisions
     if cfg.boundary_penalty:
         reward = reward - cfg.boundary_penalty * clipped_m / 100.0
     return reward
@@ -414,6 +421,11 @@ class AeBSSimulator:
             "hover_ee_mbit_per_j": capacity_bps / hover_power_w * 1e-6,
             "comm_power_w": float(m.comm_power_w),
             "propulsion_power_w": float(m.propulsion_power_w),
+            "coverage": float(m.coverage),
+            "jain_index": float(m.jain_index),
+            "median_rate_mbps": float(m.median_rate_bps) * 1e-6,
+            "p5_rate_mbps": float(m.p5_rate_bps) * 1e-6,
+            "rate_shortfall": float(m.rate_shortfall),
             "collisions": 0 if outcome is None else outcome.collisions,
             "mean_speed_mps": 0.0 if outcome is None else float(outcome.speed_mps.mean()),
             "step": self.t,
@@ -536,6 +548,11 @@ class BatchedAeBSSimulator:
             "hover_ee_mbit_per_j": capacity_bps / hover_power_w * 1e-6,
             "comm_power_w": m.comm_power_w,
             "propulsion_power_w": m.propulsion_power_w,
+            "coverage": m.coverage,
+            "jain_index": m.jain_index,
+            "median_rate_mbps": m.median_rate_bps * 1e-6,
+            "p5_rate_mbps": m.p5_rate_bps * 1e-6,
+            "rate_shortfall": m.rate_shortfall,
             "collisions": np.zeros(self.n_envs, dtype=np.int64) if outcome is None else outcome.collisions,
             "mean_speed_mps": zeros if outcome is None else outcome.speed_mps.mean(axis=-1),
             "step": self.t,

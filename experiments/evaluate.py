@@ -42,6 +42,11 @@ from sb3_hcmix.algorithms import DISPLAY_NAMES, load_model
 
 _ROWS = (
     ("deployment_ee_mbit_per_j", "Deployment EE (hover, final layout)", "Mbit/J", "{:.3f}"),
+    ("deployment_objective_mbit_per_j", "Deployment objective (config.objective)", "Mbit/J", "{:.3f}"),
+    ("deployment_coverage", "Coverage (UEs at or above the minimum rate)", "", "{:.1%}"),
+    ("deployment_jain_index", "Jain's index of the UE rates", "", "{:.2f}"),
+    ("deployment_median_rate_mbps", "Median UE rate", "Mbit/s", "{:.1f}"),
+    ("deployment_p5_rate_mbps", "5th-percentile UE rate", "Mbit/s", "{:.1f}"),
     ("episode_ee_mbit_per_j", "Episode EE (with flight)", "Mbit/J", "{:.3f}"),
     ("episode_capacity_mbps", "Capacity, episode mean", "Mbit/s", "{:,.0f}"),
     ("final_capacity_mbps", "Capacity, final step", "Mbit/s", "{:,.0f}"),
@@ -53,8 +58,19 @@ _ROWS = (
 _HEURISTIC_ROWS = (
     ("heuristic_kmeans_episode_ee_mbit_per_j", "Energy-aware flight to k-means: episode EE (reference)"),
     ("heuristic_kmeans_deployment_ee_mbit_per_j", "Energy-aware flight to k-means: deployment EE (reference)"),
+    ("heuristic_kmeans_snapped_episode_ee_mbit_per_j", "Energy-aware flight to k-means snapped: episode EE (reference)"),
+    ("heuristic_kmeans_snapped_deployment_ee_mbit_per_j",
+     "Energy-aware flight to k-means snapped: deployment EE (reference)"),
     ("heuristic_optimized_episode_ee_mbit_per_j", "Energy-aware flight to optimized: episode EE (reference)"),
     ("heuristic_optimized_deployment_ee_mbit_per_j", "Energy-aware flight to optimized: deployment EE (reference)"),
+)
+#: What the reference layouts give their users: key, label, unit, format.
+_REFERENCE_PER_USER_ROWS = tuple(
+    (f"{ref}_{suffix}", f"{label}: {what} (reference)", unit, pattern)
+    for ref, label in (("kmeans", "k-means"), ("kmeans_snapped", "k-means snapped"), ("optimized", "Optimized"))
+    for suffix, what, unit, pattern in (("coverage", "coverage", "", "{:.1%}"),
+                                        ("p5_rate_mbps", "5th-percentile UE rate", "Mbit/s", "{:.1f}"),
+                                        ("objective_mbit_per_j", "objective", "Mbit/J", "{:.3f}"))
 )
 
 
@@ -142,15 +158,20 @@ def _evaluate_on(run_dir: Path, spec: TrainSpec, cfg: AeBSConfig, n: int, seed: 
     rnd, km, opt = arr("random_ee_mbit_per_j"), arr("kmeans_ee_mbit_per_j"), arr("optimized_ee_mbit_per_j")
     dep = result.deployment_ee_mbit_per_j
     frac, norm = fraction_of_optimized(dep, opt), normalized_score(dep, rnd, km)
+    opt_objective = arr("optimized_objective_mbit_per_j") if "optimized_objective_mbit_per_j" in refs else np.full(n, np.nan)
+    frac_objective = fraction_of_optimized(result.deployment_objective_mbit_per_j, opt_objective)
     summary: dict[str, Any] = {"algo": spec.algo, "name": DISPLAY_NAMES.get(spec.algo, spec.algo), "seed": spec.seed,
                                "n_episodes": n, "eval_seed": seed, "metrics": {}}
     for key, *_ in _ROWS:
         s = mean_confidence_interval(getattr(result, key))
         summary["metrics"][key] = {"mean": s.mean, "ci95": s.half_width}
+    later = ("kmeans_snapped_ee_mbit_per_j", *(key for key, _ in _HEURISTIC_ROWS),
+             *(key for key, *_ in _REFERENCE_PER_USER_ROWS))
     for key, values in (("random_ee_mbit_per_j", rnd), ("kmeans_ee_mbit_per_j", km), ("optimized_ee_mbit_per_j", opt),
                         ("fraction_of_optimized", frac), ("normalized_score", norm),
-                        # absent from a reference file written before the heuristic existed: NaN ("-")
-                        *((key, arr(key) if key in refs else np.full(n, np.nan)) for key, _ in _HEURISTIC_ROWS)):
+                        ("fraction_of_optimized_objective", frac_objective),
+                        # absent from a reference file written before these references existed: NaN ("-")
+                        *((key, arr(key) if key in refs else np.full(n, np.nan)) for key in later)):
         if np.all(np.isfinite(values)):
             s = mean_confidence_interval(values)
             summary["metrics"][key] = {"mean": s.mean, "ci95": s.half_width}
@@ -187,9 +208,12 @@ def print_evaluation(doc: dict[str, Any], file: Any = None) -> None:
     body += [
         ["Random layout EE (reference)", cell("random_ee_mbit_per_j", "{:.3f}"), "Mbit/J"],
         ["k-means layout EE (reference)", cell("kmeans_ee_mbit_per_j", "{:.3f}"), "Mbit/J"],
+        ["k-means snapped layout EE (reference)", cell("kmeans_snapped_ee_mbit_per_j", "{:.3f}"), "Mbit/J"],
         ["Optimized layout EE (reference)", cell("optimized_ee_mbit_per_j", "{:.3f}"), "Mbit/J"],
         *([label, cell(key, "{:.3f}"), "Mbit/J"] for key, label in _HEURISTIC_ROWS),
+        *([label, cell(key, pattern), unit] for key, label, unit, pattern in _REFERENCE_PER_USER_ROWS),
         ["Fraction of optimized", cell("fraction_of_optimized", "{:.1%}"), ""],
+        ["Fraction of optimized objective", cell("fraction_of_optimized_objective", "{:.1%}"), ""],
         ["Normalised score (0 random, 1 k-means)", cell("normalized_score", "{:.2f}"), ""],
     ]
     deploy = summary.get("deploy_wall_s") or {}  # absent from evaluation.json of earlier versions

@@ -20,10 +20,12 @@ def evaluation_payload(result: Any) -> dict[str, Any]:
 
 
 def references_payload(refs: Any) -> dict[str, Any]:
-    """JSON form of a :class:`~env.evaluation.ReferenceScores` (per-episode fields are lists)."""
+    """JSON form of a :class:`~env.evaluation.ReferenceScores` (per-episode fields are lists; the ``per_user``
+    entries become top-level ``<reference>_<metric>`` lists, so that episodes concatenate like the others)."""
     out: dict[str, Any] = {}
     for f in dataclasses.fields(refs):
-        if f.name == "config":
+        if f.name in ("config", "per_user"):
             continue
         out[f.name] = to_jsonable(getattr(refs, f.name))
+    out.update({name: to_jsonable(values) for name, values in refs.per_user.items()})
     return out

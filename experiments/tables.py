@@ -27,21 +27,34 @@ from sb3_hcmix.algorithms import display_name
 #: (column, metrics.json evaluation key or derived name, header, format) of the per-algorithm metrics.
 METRICS: tuple[tuple[str, str, str], ...] = (
     ("deployment_ee", "Deployment EE (Mbit/J)", "{:.3f}"),
+    ("objective", "Objective (Mbit/J)", "{:.3f}"),
+    ("coverage", "Coverage", "{:.1%}"),
+    ("jain_index", "Jain's index", "{:.2f}"),
+    ("median_rate", "Median rate (Mbit/s)", "{:.1f}"),
+    ("p5_rate", "5th pct rate (Mbit/s)", "{:.1f}"),
     ("episode_ee", "Episode EE (Mbit/J)", "{:.3f}"),
     ("capacity", "Capacity (Mbit/s)", "{:,.0f}"),
     ("energy", "Energy (J/step)", "{:,.0f}"),
     ("final_capacity", "Final capacity (Mbit/s)", "{:,.0f}"),
     ("final_energy", "Final energy (J/step)", "{:,.0f}"),
     ("fraction_of_optimized", "Fraction of optimized", "{:.1%}"),
+    ("fraction_of_optimized_objective", "Fraction of optimized objective", "{:.1%}"),
     ("normalized_score", "Normalised score", "{:.2f}"),
     ("train_wall_s", "Train time (s)", "{:.0f}"),
     ("train_cpu_s", "Train CPU time (s)", "{:.0f}"),
 )
-#: Columns shown on the console (the CSV has all of :data:`METRICS`).
-CONSOLE_COLUMNS = ("deployment_ee", "episode_ee", "capacity", "energy", "fraction_of_optimized", "normalized_score",
-                   "train_wall_s")
+#: Columns shown on the console (the CSV has all of :data:`METRICS`); what each user gets sits beside the EE.
+CONSOLE_COLUMNS = ("deployment_ee", "coverage", "jain_index", "p5_rate", "episode_ee", "fraction_of_optimized",
+                   "normalized_score", "train_wall_s")
+#: Console columns added when a row's setting has ``objective="ee_qos"`` (under "ee" they repeat the EE columns).
+QOS_OBJECTIVE_COLUMNS = ("objective", "fraction_of_optimized_objective")
+#: The per-user metrics of a result: column -> suffix of its key (``deployment_<suffix>`` in an evaluation,
+#: ``<reference>_<suffix>`` in a reference file).
+PER_USER_COLUMNS = {"objective": "objective_mbit_per_j", "coverage": "coverage", "jain_index": "jain_index",
+                    "median_rate": "median_rate_mbps", "p5_rate": "p5_rate_mbps"}
 _EVAL_KEYS = {
     "deployment_ee": "deployment_ee_mbit_per_j",
+    **{name: f"deployment_{suffix}" for name, suffix in PER_USER_COLUMNS.items()},
     "episode_ee": "episode_ee_mbit_per_j",
     "capacity": "episode_capacity_mbps",
     "energy": "episode_power_w",
@@ -50,9 +63,14 @@ _EVAL_KEYS = {
 }
 #: The energy-aware heuristic references (``env.evaluation.energy_aware_policy``): reference name -> prefix of
 #: its ``*_episode_ee_mbit_per_j`` / ``*_deployment_ee_mbit_per_j`` fields in a reference file.
-HEURISTIC_REFERENCES = {"heuristic_kmeans": "heuristic_kmeans", "heuristic_optimized": "heuristic_optimized"}
+HEURISTIC_REFERENCES = {"heuristic_kmeans": "heuristic_kmeans", "heuristic_kmeans_snapped": "heuristic_kmeans_snapped",
+                        "heuristic_optimized": "heuristic_optimized"}
+#: The reference layouts: reference name -> its EE key in a reference file.
+LAYOUT_REFERENCES = {"random": "random_ee_mbit_per_j", "kmeans": "kmeans_ee_mbit_per_j",
+                     "kmeans_snapped": "kmeans_snapped_ee_mbit_per_j", "optimized": "optimized_ee_mbit_per_j"}
 #: How the console names a reference (default: its name).
-REFERENCE_LABELS = {"heuristic_kmeans": "heuristic→kmeans", "heuristic_optimized": "heuristic→optimized"}
+REFERENCE_LABELS = {"kmeans_snapped": "k-means snapped", "heuristic_kmeans": "heuristic→kmeans",
+                    "heuristic_kmeans_snapped": "heuristic→k-means snapped", "heuristic_optimized": "heuristic→optimized"}
 
 
 def _arr(values: Any) -> np.ndarray:
@@ -71,15 +89,19 @@ def _ci(values: Sequence[float]) -> tuple[float, float]:
 def episode_metrics(metrics: Mapping[str, Any], refs: Mapping[str, Any] | None) -> dict[str, np.ndarray]:
     """Per-episode arrays of one run (the derived scores need the references of the same episodes)."""
     ev = metrics["evaluation"]
-    out = {name: _arr(ev[key]) for name, key in _EVAL_KEYS.items()}
-    n = out["deployment_ee"].size
+    n = len(ev["deployment_ee_mbit_per_j"])
+    # a run evaluated before the per-user metrics existed has NaN for them
+    out = {name: _arr(ev[key]) if key in ev else np.full(n, np.nan) for name, key in _EVAL_KEYS.items()}
     if refs is not None and _arr(refs["seeds"]).tolist() == _arr(ev["seeds"]).tolist():
         rnd, km, opt = (_arr(refs[k]) for k in ("random_ee_mbit_per_j", "kmeans_ee_mbit_per_j", "optimized_ee_mbit_per_j"))
         out["fraction_of_optimized"] = fraction_of_optimized(out["deployment_ee"], opt)
         out["normalized_score"] = normalized_score(out["deployment_ee"], rnd, km)
+        opt_objective = _arr(refs["optimized_objective_mbit_per_j"]) if "optimized_objective_mbit_per_j" in refs \
+            else np.full(n, np.nan)
+        out["fraction_of_optimized_objective"] = fraction_of_optimized(out["objective"], opt_objective)
     else:
-        out["fraction_of_optimized"] = np.full(n, np.nan)
-        out["normalized_score"] = np.full(n, np.nan)
+        for name in ("fraction_of_optimized", "normalized_score", "fraction_of_optimized_objective"):
+            out[name] = np.full(n, np.nan)
     for key in ("train_wall_s", "train_cpu_s"):
         out[key] = np.full(n, float(metrics.get(key, np.nan)))
     return out
@@ -100,9 +122,11 @@ def aggregate(
     Returns:
         (algorithm rows, reference rows). Each algorithm row has ``setting``, ``config`` (dict), ``algo``, ``name``,
         ``n_seeds``, ``seeds``, ``ci_over`` and ``<metric>_mean`` / ``<metric>_ci95`` for every metric of
-        :data:`METRICS`; reference rows have ``reference`` (random / kmeans / optimized) and ``deployment_ee_*``,
-        then, where the reference file has them, the heuristic flights of :data:`HEURISTIC_REFERENCES` with
-        ``deployment_ee_*`` and ``episode_ee_*`` (flight included, like the learners' episode EE).
+        :data:`METRICS`; reference rows have ``reference`` (those of :data:`LAYOUT_REFERENCES`) and
+        ``deployment_ee_*``, then, where the reference file has them, the heuristic flights of
+        :data:`HEURISTIC_REFERENCES` with ``deployment_ee_*`` and ``episode_ee_*`` (flight included, like the
+        learners' episode EE); every reference row has the per-user columns of :data:`PER_USER_COLUMNS` where the
+        file has them.
     """
     groups: dict[tuple[str, str], list[TrainSpec]] = {}
     for spec in train:
@@ -161,22 +185,33 @@ def _algorithm_row(setting: str, algo: str, specs: Sequence[TrainSpec], results:
 
 
 def _reference_rows(setting: str, ref_spec: ReferenceSpec, refs: Mapping[str, Any]) -> list[dict[str, Any]]:
-    """The reference rows of one setting: the three layouts, then the heuristic flights where the file has them."""
+    """The reference rows of one setting: the layouts, then the heuristic flights, each with what its users get,
+    where the file has them (a file written before a reference existed: delete it to recompute)."""
     base = {"setting": setting, "config": ref_spec.config, "config_desc": describe_config(ref_spec.config)}
     out = []
-    for ref_name, key in (("random", "random_ee_mbit_per_j"), ("kmeans", "kmeans_ee_mbit_per_j"),
-                          ("optimized", "optimized_ee_mbit_per_j")):
+
+    def per_user(ref_name: str) -> dict[str, float]:
+        cells = {}
+        for name, suffix in PER_USER_COLUMNS.items():
+            if f"{ref_name}_{suffix}" in refs:
+                cells[f"{name}_mean"], cells[f"{name}_ci95"] = _ci(_arr(refs[f"{ref_name}_{suffix}"]))
+        return cells
+
+    for ref_name, key in LAYOUT_REFERENCES.items():
+        if key not in refs:
+            continue
         mean, half = _ci(_arr(refs[key]))
         out.append({**base, "reference": ref_name, "deployment_ee_mean": mean, "deployment_ee_ci95": half,
-                    "n_episodes": len(refs[key])})
+                    **per_user(ref_name), "n_episodes": len(refs[key])})
     for ref_name, prefix in HEURISTIC_REFERENCES.items():
         dep_key, ep_key = f"{prefix}_deployment_ee_mbit_per_j", f"{prefix}_episode_ee_mbit_per_j"
         if dep_key not in refs or ep_key not in refs:
-            continue  # a reference file from before the heuristic existed: delete it to recompute
+            continue
         mean, half = _ci(_arr(refs[dep_key]))
         ep_mean, ep_half = _ci(_arr(refs[ep_key]))
         out.append({**base, "reference": ref_name, "deployment_ee_mean": mean, "deployment_ee_ci95": half,
-                    "episode_ee_mean": ep_mean, "episode_ee_ci95": ep_half, "n_episodes": len(refs[dep_key])})
+                    "episode_ee_mean": ep_mean, "episode_ee_ci95": ep_half, **per_user(ref_name),
+                    "n_episodes": len(refs[dep_key])})
     return out
 
 
@@ -246,18 +281,21 @@ def print_table(rows: Sequence[Mapping[str, Any]], ref_rows: Sequence[Mapping[st
     import sys
 
     file = file or sys.stdout
-    headers = ["Algorithm", "Seeds"] + [h for name, h, _ in METRICS if name in CONSOLE_COLUMNS]
+    shown = set(CONSOLE_COLUMNS)
+    if any((r.get("config") or {}).get("objective") == "ee_qos" for r in (*rows, *ref_rows)):
+        shown.update(QOS_OBJECTIVE_COLUMNS)
+    headers = ["Algorithm", "Seeds"] + [h for name, h, _ in METRICS if name in shown]
     body = []
     for r in sorted(rows, key=lambda r: -(r["deployment_ee_mean"] if math.isfinite(r["deployment_ee_mean"]) else -1e9)):
         cells = [r["name"], str(r["n_seeds"])]
         for name, _, pattern in METRICS:
-            if name in CONSOLE_COLUMNS:
+            if name in shown:
                 cells.append(fmt(r[f"{name}_mean"], r[f"{name}_ci95"], pattern))
         body.append(cells)
     for r in ref_rows:
         cells = [f"reference: {REFERENCE_LABELS.get(r['reference'], r['reference'])}", "-"]
-        for name, _, pattern in METRICS:  # the columns a reference row has (deployment EE; episode EE for flights)
-            if name in CONSOLE_COLUMNS:
+        for name, _, pattern in METRICS:  # the columns a reference row has (EEs and what its users get)
+            if name in shown:
                 cells.append(fmt(r[f"{name}_mean"], r.get(f"{name}_ci95"), pattern) if f"{name}_mean" in r else "-")
         body.append(cells)
     note = ("mean ± 95% CI over seeds" if all(r["ci_over"] == "seeds" for r in rows)

@@ -14,7 +14,7 @@ from collections.abc import Sequence
 from typing import Any
 
 from env import SCENARIOS, AeBSConfig
-from env.config import ETA_MODES, OBS_MODES, PC_MODES, UE_DISTRIBUTIONS
+from env.config import ETA_MODES, OBJECTIVES, OBS_MODES, PC_MODES, UE_DISTRIBUTIONS
 from sb3_hcmix.argtypes import integer, real
 
 #: AeBSConfig fields with their own option: (field, type, help). Any other field: ``--env-set FIELD=VALUE``.
@@ -43,6 +43,9 @@ CONFIG_OPTIONS: tuple[tuple[str, type, str], ...] = (
     ("eta_mode", str, f"resource share of Eq. (7) ({', '.join(ETA_MODES)})"),
     ("collision_penalty", float, "reward penalty per attempted colliding pair"),
     ("boundary_penalty", float, "reward penalty per 100 m clipped at the area boundary"),
+    ("objective", str, f"what the reward and the references maximise ({', '.join(OBJECTIVES)}; docs/MODEL.md §10)"),
+    ("min_rate_bps", float, "per-UE minimum rate, bit/s: coverage counts the UEs at or above it; ee_qos enforces it"),
+    ("qos_penalty_mbit_per_j", float, "ee_qos: Mbit/J taken off per unit of mean relative rate shortfall"),
 )
 
 

@@ -131,13 +131,20 @@ def test_train_evaluate_compare_end_to_end(tmp_path: Path, fast_hp: str, capsys:
         assert (out_dir / name).is_file() and (out_dir / name).stat().st_size > 0, name
     doc = read_json(out_dir / "compare.json")
     assert {r["algo"] for r in doc["rows"]} == {"vdn", "iddpg"}
-    assert {r["reference"] for r in doc["references"]} == {"random", "kmeans", "optimized", "heuristic_kmeans",
+    assert {r["reference"] for r in doc["references"]} == {"random", "kmeans", "kmeans_snapped", "optimized",
+                                                           "heuristic_kmeans", "heuristic_kmeans_snapped",
                                                            "heuristic_optimized"}
+    # what the users get, for learners and references alike (issue 20)
+    assert "Coverage" in out and "Jain's index" in out and "reference: k-means snapped" in out
+    for r in (*doc["rows"], *doc["references"]):
+        assert 0.0 <= r["coverage_mean"] <= 1.0 and 0.0 < r["jain_index_mean"] <= 1.0 and r["p5_rate_mean"] >= 0.0
     # the heuristic flights carry an episode EE (flight included), the reference the learners' episode EE needs
     assert all(r["episode_ee_mean"] > 0 for r in doc["references"] if r["reference"] == "heuristic_kmeans")
     header = (out_dir / "compare.csv").read_text().splitlines()[0]
     for col in ("deployment_ee_mean", "deployment_ee_ci95", "episode_ee_mean", "capacity_mean", "energy_mean",
-                "fraction_of_optimized_mean", "normalized_score_mean", "train_wall_s_mean"):
+                "fraction_of_optimized_mean", "normalized_score_mean", "train_wall_s_mean", "coverage_mean",
+                "jain_index_mean", "median_rate_mean", "p5_rate_mean", "objective_mean",
+                "fraction_of_optimized_objective_mean"):
         assert col in header, col
 
     # the same command again: everything finished, nothing retrained

@@ -200,7 +200,10 @@ def test_normalized_score_is_zero_at_random_and_one_at_kmeans():
     np.testing.assert_allclose(
         scores.fraction_of_optimized, result.deployment_ee_mbit_per_j / refs.optimized_ee_mbit_per_j
     )
-    assert set(scores.summary()) == {"deployment_ee_mbit_per_j", "fraction_of_optimized", "normalized_score"}
+    assert set(scores.summary()) == {"deployment_ee_mbit_per_j", "fraction_of_optimized", "normalized_score",
+                                     "fraction_of_optimized_objective"}
+    # under "ee" the objective is the EE: the two fractions agree
+    np.testing.assert_array_equal(scores.fraction_of_optimized_objective, scores.fraction_of_optimized)
 
 
 def test_flying_to_the_kmeans_layout_scores_one():

@@ -149,7 +149,7 @@ def test_fast_evaluator_agrees_with_evaluate_deployment(config: AeBSConfig) -> N
     ue, tx = _scenario(config, 5)
     base = kmeans_layout(ue, config, rng)  # a layout where most AeBSs serve someone (and some UEs sit close)
     ev = _MoveEvaluator(ue, tx, config, base)
-    np.testing.assert_allclose(ev.ee, _hover_ee(base, ue, tx, config), rtol=1e-9)
+    np.testing.assert_allclose(ev.score, _hover_ee(base, ue, tx, config), rtol=1e-9)
 
     n_cand = 256
     ks = rng.integers(0, config.n_aebs, n_cand)
@@ -174,7 +174,7 @@ def test_fast_evaluator_agrees_with_evaluate_deployment(config: AeBSConfig) -> N
 
     # after a move the base statistics are rebuilt: the evaluator keeps agreeing
     ev.move(k, xy[0], ev.rows(np.array([k]), xy[:1])[0])
-    np.testing.assert_allclose(ev.ee, ref.energy_efficiency[0], rtol=1e-9)
+    np.testing.assert_allclose(ev.score, ref.energy_efficiency[0], rtol=1e-9)
     np.testing.assert_allclose(ev.evaluate(ks, ev.rows(ks, xy)), evaluate_deployment(
         np.where((np.arange(config.n_aebs) == ks[:, None])[..., None], xy[:, None], ev.aebs_xy[None]), ue, tx, config
     ).energy_efficiency, rtol=1e-9)

@@ -735,7 +735,7 @@ def test_n_new_trials_is_shared_by_the_workers_of_one_call(tmp_path):
 # ============================================================================================== held-out layouts
 def test_held_out_eval_layouts_are_the_objective_and_keep_old_studies_resumable(tmp_path):
     from env.evaluation import HELD_OUT_SEED, evaluate_deployment_policy, held_out_config
-    from tuning.objective import deployment_ee, train_and_evaluate
+    from tuning.objective import deployment_objective, train_and_evaluate
 
     default = TuneSettings(algo="vdn", config=TINY, timesteps=100)
     assert "eval_layouts" not in default.to_dict()  # a study stored before the option resumes unchanged
@@ -752,4 +752,4 @@ def test_held_out_eval_layouts_are_the_objective_and_keep_old_studies_resumable(
                                            seed=HELD_OUT_SEED).deployment_ee_mbit_per_j.mean()
                 for d in ("uniform", "hotspots")]
     assert value == pytest.approx(sum(expected) / 2, rel=1e-12)
-    assert value != pytest.approx(deployment_ee(callback.model, TINY, 2), rel=1e-9)
+    assert value != pytest.approx(deployment_objective(callback.model, TINY, 2)[0], rel=1e-9)

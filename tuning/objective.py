@@ -1,4 +1,8 @@
-"""The objective of a tuning trial: train on ``n_seeds`` seeds, report periodic deployment EE, return the mean.
+"""The objective of a tuning trial: train on ``n_seeds`` seeds, report the periodic deployment objective, return
+the mean. The deployment objective is the configured one (``AeBSConfig.objective``): the deployment EE under the
+default ``"ee"``, so "deployment EE" below means it; the trial also records the final models' deployment EE,
+coverage, Jain's index and median / 5th-percentile rate (user attributes, means over the seeds, and
+``seed_per_user``).
 
 - Budget knobs (:class:`TuneSettings`): environment steps per seed, evaluation frequency and episodes, seeds.
 - Every ``eval_freq`` environment steps :class:`TrialEvalCallback` evaluates the deployment EE (hover EE of the
@@ -130,24 +134,32 @@ def check_trial_hyperparams(settings: TuneSettings) -> None:
 
 
 # ============================================================================================== evaluation
-def deployment_ee(model: BaseAlgorithm, config: AeBSConfig, n_episodes: int, seed: int = EVAL_SEED,
-                  eval_layouts: str = "training") -> float:
-    """Mean deployment EE (Mbit/J) of ``model`` over ``n_episodes`` deterministic episodes reset with ``seed + k``,
-    or (``eval_layouts="held-out"``) over ``n_episodes`` held-out episodes of each UE distribution."""
+def deployment_objective(model: BaseAlgorithm, config: AeBSConfig, n_episodes: int, seed: int = EVAL_SEED,
+                         eval_layouts: str = "training") -> tuple[float, dict[str, float]]:
+    """Mean deployment objective (Mbit/J; ``config.objective``: the deployment EE under ``"ee"``) of ``model`` over
+    ``n_episodes`` deterministic episodes reset with ``seed + k``, or (``eval_layouts="held-out"``) over
+    ``n_episodes`` held-out episodes of each UE distribution; with the means of the deployment EE and of what the
+    users get (``env.qos.PER_USER_METRICS``) over the same episodes."""
     from env.evaluation import (
         HELD_OUT_DISTRIBUTIONS,
         HELD_OUT_SEED,
         evaluate_deployment_policy,
         held_out_config,
     )
+    from env.qos import PER_USER_METRICS
 
     if eval_layouts == "held-out":
-        values = [evaluate_deployment_policy(model, held_out_config(config, d), n_episodes=n_episodes,
-                                             seed=HELD_OUT_SEED, deterministic=True).deployment_ee_mbit_per_j
-                  for d in HELD_OUT_DISTRIBUTIONS]
-        return float(np.mean(np.concatenate(values)))
-    result = evaluate_deployment_policy(model, config, n_episodes=n_episodes, seed=seed, deterministic=True)
-    return float(np.mean(result.deployment_ee_mbit_per_j))
+        results = [evaluate_deployment_policy(model, held_out_config(config, d), n_episodes=n_episodes,
+                                              seed=HELD_OUT_SEED, deterministic=True) for d in HELD_OUT_DISTRIBUTIONS]
+    else:
+        results = [evaluate_deployment_policy(model, config, n_episodes=n_episodes, seed=seed, deterministic=True)]
+
+    def mean(name: str) -> float:
+        return float(np.mean(np.concatenate([getattr(r, name) for r in results])))
+
+    per_user = {"deployment_ee_mbit_per_j": mean("deployment_ee_mbit_per_j"),
+                **{k: mean(f"deployment_{k}") for k in PER_USER_METRICS}}
+    return mean("deployment_objective_mbit_per_j"), per_user
 
 
 def _nonfinite_parameters(model: BaseAlgorithm) -> str | None:
@@ -188,7 +200,8 @@ class TrialEvalCallback(BaseCallback):
         self.eval_episodes = int(eval_episodes)
         self.steps_per_env_step = int(steps_per_env_step)
         self.step_offset = int(step_offset)
-        self.evaluations: list[tuple[int, float]] = []  # (env steps, deployment EE)
+        self.evaluations: list[tuple[int, float]] = []  # (env steps, deployment objective)
+        self.per_user: dict[str, float] = {}  # of the last evaluation: deployment EE and the per-user metrics
         self.pruned = False
         self._next_eval = self.eval_freq
 
@@ -205,11 +218,12 @@ class TrialEvalCallback(BaseCallback):
         bad = _nonfinite_parameters(self.model)
         if bad is not None:
             raise TrialDiverged(f"non-finite network parameter {bad!r} after {self.env_steps()} env steps")
-        ee = deployment_ee(self.model, self.config, self.eval_episodes, eval_layouts=self.eval_layouts)
-        if not math.isfinite(ee):
-            raise TrialDiverged(f"non-finite deployment EE ({ee}) after {self.env_steps()} env steps")
-        self.evaluations.append((self.env_steps(), ee))
-        return ee
+        value, self.per_user = deployment_objective(self.model, self.config, self.eval_episodes,
+                                                    eval_layouts=self.eval_layouts)
+        if not math.isfinite(value):
+            raise TrialDiverged(f"non-finite deployment objective ({value}) after {self.env_steps()} env steps")
+        self.evaluations.append((self.env_steps(), value))
+        return value
 
     def _on_step(self) -> bool:
         self._check_losses()
@@ -270,7 +284,7 @@ def train_and_evaluate(
 
 
 class Objective:
-    """``objective(trial)``: sample hyperparameters, train ``n_seeds`` models, return the mean deployment EE.
+    """``objective(trial)``: sample hyperparameters, train ``n_seeds`` models, return the mean deployment objective.
 
     The trial's parameters are the scalar constructor keywords (:meth:`tuning.spaces.SearchSpace.sample`). Records on
     the trial: ``hyperparams`` (the whole preset, ``policy_kwargs`` included), the derived ``utd_ratio``
@@ -289,13 +303,16 @@ class Objective:
             trial.set_user_attr(name, value)
         start = time.perf_counter()
         values: list[float] = []
+        per_user: list[dict[str, float]] = []
         curves: list[list[list[float]]] = []
         try:
             for i in range(s.n_seeds):
                 value, callback = train_and_evaluate(s, hp, s.seed + i, trial=trial, seed_index=i)
                 values.append(value)
+                per_user.append(callback.per_user)
                 curves.append([[float(t), float(v)] for t, v in callback.evaluations])
                 trial.set_user_attr("seed_values", values)
+                trial.set_user_attr("seed_per_user", per_user)
         except TrialDiverged as exc:
             trial.set_user_attr("fail_reason", f"diverged: {exc}")
             trial.set_user_attr("diverged", True)
@@ -308,6 +325,8 @@ class Objective:
         finally:
             trial.set_user_attr("evaluations", curves)
         trial.set_user_attr("train_time_s", time.perf_counter() - start)
+        for name in per_user[0]:  # what the final models give the users, mean over seeds
+            trial.set_user_attr(name, float(np.mean([p[name] for p in per_user])))
         return float(np.mean(values))
 
 

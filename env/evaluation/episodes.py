@@ -12,7 +12,7 @@ from typing import Any, Literal
 
 import numpy as np
 
-from env import AeBSConfig, MultiAeBSJointEnv, MultiAeBSParallelEnv
+from env import AeBSConfig, MultiAeBSJointEnv, MultiAeBSParallelEnv, qos
 from env import references as refs
 from env.evaluation.statistics import MetricSummary, mean_confidence_interval
 
@@ -21,12 +21,18 @@ Interface = Literal["auto", "joint", "per_agent"]
 #: Per-step info keys of the AeBS env logged during training as ``rollout/<key>`` (their episode means).
 AEBS_EPISODE_MEAN_INFO_KEYS: tuple[str, ...] = ("capacity_mbps", "power_w", "ee_mbit_per_j")
 #: AeBS info keys logged with their value at the episode's last step, as ``rollout/final_<key>`` (the deployment).
-AEBS_FINAL_INFO_KEYS: tuple[str, ...] = ("ee_mbit_per_j", "hover_ee_mbit_per_j")
+AEBS_FINAL_INFO_KEYS: tuple[str, ...] = ("ee_mbit_per_j", "hover_ee_mbit_per_j", "coverage", "jain_index",
+                                         "p5_rate_mbps")
 
 
 #: Per-episode metrics of :class:`EvaluationResult`, in reporting order.
 METRIC_NAMES: tuple[str, ...] = (
     "deployment_ee_mbit_per_j",
+    "deployment_objective_mbit_per_j",
+    "deployment_coverage",
+    "deployment_jain_index",
+    "deployment_median_rate_mbps",
+    "deployment_p5_rate_mbps",
     "episode_ee_mbit_per_j",
     "final_ee_mbit_per_j",
     "initial_ee_mbit_per_j",
@@ -56,6 +62,12 @@ class EvaluationResult:
     deterministic: bool
     seeds: np.ndarray  #: (n,) env reset seed of each episode
     deployment_ee_mbit_per_j: np.ndarray  #: (n,) hover EE of the final layout (V = 0)
+    #: (n,) the configured objective of the final layout, hovering (env.qos.objective_value; = the EE under "ee")
+    deployment_objective_mbit_per_j: np.ndarray
+    deployment_coverage: np.ndarray  #: (n,) fraction of UEs at or above config.min_rate_bps, final layout
+    deployment_jain_index: np.ndarray  #: (n,) Jain's index of the final layout's UE rates
+    deployment_median_rate_mbps: np.ndarray  #: (n,) median UE rate of the final layout
+    deployment_p5_rate_mbps: np.ndarray  #: (n,) 5th-percentile UE rate of the final layout
     episode_ee_mbit_per_j: np.ndarray  #: (n,) mean per-step EE, flight power included
     final_ee_mbit_per_j: np.ndarray  #: (n,) per-step EE of the last step, flight power included
     initial_ee_mbit_per_j: np.ndarray  #: (n,) hover EE of the initial (reset) layout
@@ -204,9 +216,14 @@ def _run_episode(env: Any, per_agent: bool, act: Callable, episode_seed: int) ->
         energy_j.append(info["energy_j"])
         collisions += int(info["collisions"])
         ret += float(reward)
+    # the rates do not depend on the speed: the last step's are the final layout's
+    shortfall = float(info["rate_shortfall"])
     record.update(
         final_layout=env.aebs_xy.copy(),
         deployment_ee=float(info["hover_ee_mbit_per_j"]),
+        deployment_objective=float(qos.objective_value(float(info["hover_ee_mbit_per_j"]), shortfall, cfg,
+                                                       ee_per_mbit_per_j=1.0)),
+        **{f"deployment_{k}": float(info[k]) for k in qos.PER_USER_METRICS},
         episode_ee=float(np.mean(ee)),
         final_ee=float(ee[-1]),
         episode_capacity=float(np.mean(cap)),
@@ -278,6 +295,8 @@ def evaluate_deployment_policy(
         deterministic=bool(deterministic),
         seeds=np.arange(seed, seed + n_episodes),
         deployment_ee_mbit_per_j=col("deployment_ee"),
+        deployment_objective_mbit_per_j=col("deployment_objective"),
+        **{f"deployment_{k}": col(f"deployment_{k}") for k in qos.PER_USER_METRICS},
         episode_ee_mbit_per_j=col("episode_ee"),
         final_ee_mbit_per_j=col("final_ee"),
         initial_ee_mbit_per_j=col("initial_ee"),

@@ -1,5 +1,5 @@
-"""The references of every evaluation episode (random / k-means / optimized layouts, the energy-aware heuristic
-flying to the k-means and optimized sites) and the scores against them (fraction of optimized, normalised
+"""The references of every evaluation episode (random / k-means / k-means snapped / optimized layouts, the
+energy-aware heuristic flying to the k-means, snapped and optimized sites, and what each gives every user) and the scores against them (fraction of optimized, normalised
 score). See :mod:`env.evaluation`.
 """
 
@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from env import AeBSConfig, MultiAeBSParallelEnv
+from env import AeBSConfig, MultiAeBSParallelEnv, qos
 from env import references as refs
 from env.evaluation.episodes import (
     EvaluationResult,
@@ -53,14 +53,27 @@ class ReferenceScores:
     #: process: the cache returns it afterwards), s; what a learned policy's ``inference_wall_s`` replaces
     kmeans_wall_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
     optimizer_wall_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    #: (n,) k-means with each AeBS moved onto its nearest UE (:func:`env.references.kmeans_snapped_layout`) ...
+    kmeans_snapped_ee_mbit_per_j: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    kmeans_snapped_layouts: np.ndarray = field(default_factory=lambda: np.zeros((0, 0, 2)))  #: (n, M, 2) m
+    #: (n,) ... and the energy-aware heuristic flying to its sites
+    heuristic_kmeans_snapped_episode_ee_mbit_per_j: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    heuristic_kmeans_snapped_deployment_ee_mbit_per_j: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    kmeans_snapped_wall_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    #: ``"<reference>_<metric>"`` -> (n,): for every reference of :data:`PER_USER_REFERENCES`, the per-user metrics
+    #: (``env.qos.PER_USER_METRICS``) and the configured objective ``objective_mbit_per_j`` of its layout, hovering
+    #: (random: the mean over its layouts); NaN for the optimized ones when the optimizer was skipped
+    per_user: dict[str, np.ndarray] = field(default_factory=dict)
 
     def summary(self, confidence: float = 0.95) -> dict[str, MetricSummary]:
-        return {
-            name: mean_confidence_interval(getattr(self, name), confidence)
-            for name in ("random_ee_mbit_per_j", "kmeans_ee_mbit_per_j", "optimized_ee_mbit_per_j",
-                         "heuristic_kmeans_episode_ee_mbit_per_j", "heuristic_kmeans_deployment_ee_mbit_per_j",
-                         "heuristic_optimized_episode_ee_mbit_per_j", "heuristic_optimized_deployment_ee_mbit_per_j")
-        }
+        names = ("random_ee_mbit_per_j", "kmeans_ee_mbit_per_j", "kmeans_snapped_ee_mbit_per_j",
+                 "optimized_ee_mbit_per_j", "heuristic_kmeans_episode_ee_mbit_per_j",
+                 "heuristic_kmeans_deployment_ee_mbit_per_j", "heuristic_kmeans_snapped_episode_ee_mbit_per_j",
+                 "heuristic_kmeans_snapped_deployment_ee_mbit_per_j", "heuristic_optimized_episode_ee_mbit_per_j",
+                 "heuristic_optimized_deployment_ee_mbit_per_j")
+        out = {name: mean_confidence_interval(getattr(self, name), confidence) for name in names}
+        out.update({name: mean_confidence_interval(v, confidence) for name, v in self.per_user.items()})
+        return out
 
 
 #: Salt of the references' RNG streams, so they never coincide with the env's stream of the same seed.
@@ -74,6 +87,22 @@ def _episode_state(config: AeBSConfig, episode_seed: int) -> tuple[np.ndarray, n
     return env.ue_xy.copy(), env.tx_power_w.copy()
 
 
+#: The reference layouts and flights whose per-user metrics :class:`ReferenceScores` keeps (``per_user``).
+PER_USER_REFERENCES: tuple[str, ...] = ("random", "kmeans", "kmeans_snapped", "optimized", "heuristic_kmeans",
+                                        "heuristic_kmeans_snapped", "heuristic_optimized")
+
+
+def _nan_per_user() -> dict[str, float]:
+    return {k: math.nan for k in (*qos.PER_USER_METRICS, "objective_mbit_per_j")}
+
+
+def _layout_per_user(xy: np.ndarray, ue_xy: np.ndarray, tx_power_w: np.ndarray, config: AeBSConfig
+                     ) -> dict[str, float]:
+    """The per-user metrics and the objective of one hovering layout, or their mean over a batch of layouts."""
+    found = qos.per_user_metrics(evaluate_deployment(xy, ue_xy, tx_power_w, config), config)
+    return {k: float(np.mean(v)) for k, v in found.items()}
+
+
 @functools.lru_cache(maxsize=4096)
 def _episode_references(
     config: AeBSConfig,
@@ -81,46 +110,64 @@ def _episode_references(
     n_random_layouts: int,
     optimizer_budget: int | None,
     optimizer_time_limit_s: float | None,
-) -> tuple[float, float, float, np.ndarray, np.ndarray, bool, float, float, float, float, float, float]:
-    """(random EE, k-means EE, optimized EE in bit/J, k-means layout, optimized layout, timed out, then the
-    heuristic's episode EE and deployment EE in Mbit/J to the k-means sites, then to the optimized sites, then the
-    wall time of computing the k-means and the optimized layout in s (NaN when skipped)) of one episode.
+) -> dict[str, Any]:
+    """The references of one episode: the EE (bit/J) and the layout of random (mean EE), k-means, k-means snapped
+    and optimized, whether the optimizer timed out, the heuristic's episode and deployment EE (Mbit/J) to the
+    k-means, snapped and optimized sites, the wall time of computing each layout (s; NaN when skipped), and the
+    per-user metrics of each (``per_user``: reference -> metric -> value).
 
     Cached per argument tuple (``AeBSConfig`` is frozen, hence hashable): the optimizer costs seconds per episode.
-    The three references draw from independent streams, so changing the optimizer budget leaves the random and
-    k-means numbers unchanged. The heuristic is deterministic (no stream): it flies the episode itself, through
+    The references draw from independent streams, so changing the optimizer budget leaves the random and k-means
+    numbers unchanged. The heuristic is deterministic (no stream): it flies the episode itself, through
     :func:`evaluate_deployment_policy` with the episode's seed, as the learners are scored.
     """
     ue_xy, tx_power_w = _episode_state(config, episode_seed)
-    rng_random, rng_kmeans, rng_opt = (
-        np.random.default_rng(s) for s in np.random.SeedSequence([_REFERENCE_SALT, episode_seed]).spawn(3)
+    rng_random, rng_kmeans, rng_opt, rng_snapped = (
+        np.random.default_rng(s) for s in np.random.SeedSequence([_REFERENCE_SALT, episode_seed]).spawn(4)
     )
-    random_ee = refs.mean_random_ee(ue_xy, tx_power_w, config, rng_random, n_layouts=n_random_layouts)
-    t0 = time.perf_counter()
-    kmeans_xy = refs.kmeans_layout(ue_xy, config, rng_kmeans)
-    kmeans_s = time.perf_counter() - t0
-    kmeans_ee = float(evaluate_deployment(kmeans_xy, ue_xy, tx_power_w, config).energy_efficiency)
+    random_xy = refs.random_layouts(config, rng_random, n_random_layouts)  # what refs.mean_random_ee draws
+    random_metrics = evaluate_deployment(random_xy, ue_xy, tx_power_w, config)
+    per_user = {"random": {k: float(np.mean(v)) for k, v in qos.per_user_metrics(random_metrics, config).items()}}
+    out: dict[str, Any] = {"random_ee": float(np.mean(random_metrics.energy_efficiency)), "per_user": per_user}
+    for name, make, rng in (("kmeans", refs.kmeans_layout, rng_kmeans),
+                            ("kmeans_snapped", refs.kmeans_snapped_layout, rng_snapped)):
+        t0 = time.perf_counter()
+        xy = make(ue_xy, config, rng)
+        out[f"{name}_s"] = time.perf_counter() - t0
+        out[f"{name}_ee"] = float(evaluate_deployment(xy, ue_xy, tx_power_w, config).energy_efficiency)
+        out[f"{name}_xy"] = xy
+        per_user[name] = _layout_per_user(xy, ue_xy, tx_power_w, config)
     if optimizer_budget is None:
-        opt_xy, opt_ee, timed_out, optimizer_s = np.full_like(kmeans_xy, np.nan), math.nan, False, math.nan
+        out.update(optimized_xy=np.full_like(out["kmeans_xy"], np.nan), optimized_ee=math.nan, timed_out=False,
+                   optimized_s=math.nan)
+        per_user["optimized"] = _nan_per_user()
     else:
         t0 = time.perf_counter()
         res = refs.optimize_layout(
             ue_xy, tx_power_w, config, rng_opt, budget=optimizer_budget, time_limit_s=optimizer_time_limit_s
         )
-        optimizer_s = time.perf_counter() - t0
-        opt_xy, opt_ee, timed_out = res.layout, float(res.energy_efficiency), bool(res.timed_out)
-    heuristic_kmeans = _heuristic_episode(config, episode_seed, kmeans_xy)
-    heuristic_opt = (math.nan, math.nan) if optimizer_budget is None else _heuristic_episode(config, episode_seed, opt_xy)
-    for arr in (kmeans_xy, opt_xy):
-        arr.setflags(write=False)  # cached: callers must not mutate
-    return ((float(random_ee), kmeans_ee, opt_ee, kmeans_xy, opt_xy, timed_out) + heuristic_kmeans + heuristic_opt
-            + (kmeans_s, optimizer_s))
+        out.update(optimized_s=time.perf_counter() - t0, optimized_xy=res.layout,
+                   optimized_ee=float(res.energy_efficiency), timed_out=bool(res.timed_out))
+        per_user["optimized"] = _layout_per_user(res.layout, ue_xy, tx_power_w, config)
+    for name in ("kmeans", "kmeans_snapped", "optimized"):
+        if name == "optimized" and optimizer_budget is None:
+            out["heuristic_optimized"], per_user["heuristic_optimized"] = (math.nan, math.nan), _nan_per_user()
+            continue
+        out[f"heuristic_{name}"], per_user[f"heuristic_{name}"] = _heuristic_episode(
+            config, episode_seed, out[f"{name}_xy"])
+    for name in ("kmeans", "kmeans_snapped", "optimized"):
+        out[f"{name}_xy"].setflags(write=False)  # cached: callers must not mutate
+    return out
 
 
-def _heuristic_episode(config: AeBSConfig, episode_seed: int, sites_xy: np.ndarray) -> tuple[float, float]:
-    """(episode EE, deployment EE) in Mbit/J of :func:`energy_aware_policy` to ``sites_xy`` in one episode."""
+def _heuristic_episode(config: AeBSConfig, episode_seed: int, sites_xy: np.ndarray
+                       ) -> tuple[tuple[float, float], dict[str, float]]:
+    """((episode EE, deployment EE) in Mbit/J, per-user metrics of where it ended) of :func:`energy_aware_policy`
+    to ``sites_xy`` in one episode."""
     result = evaluate_deployment_policy(energy_aware_policy(sites_xy), config, n_episodes=1, seed=episode_seed)
-    return float(result.episode_ee_mbit_per_j[0]), float(result.deployment_ee_mbit_per_j[0])
+    per_user = {k: float(getattr(result, f"deployment_{k}")[0]) for k in qos.PER_USER_METRICS}
+    per_user["objective_mbit_per_j"] = float(result.deployment_objective_mbit_per_j[0])
+    return (float(result.episode_ee_mbit_per_j[0]), float(result.deployment_ee_mbit_per_j[0])), per_user
 
 
 def reference_scores(
@@ -166,24 +213,36 @@ def reference_scores(
     limit = None if optimizer_time_limit_s is None else float(optimizer_time_limit_s)
     rows = [_episode_references(config, s, int(n_random_layouts), budget, limit) for s in range(seed, seed + n_episodes)]
     to_mbit = 1e-6
+
+    def col(key: str, scale: float = 1.0, index: int | None = None, dtype: Any = np.float64) -> np.ndarray:
+        values = [r[key] if index is None else r[key][index] for r in rows]
+        return np.array(values, dtype=dtype) * scale if scale != 1.0 else np.array(values, dtype=dtype)
+
     return ReferenceScores(
         config=config,
         seeds=np.arange(seed, seed + n_episodes),
-        random_ee_mbit_per_j=np.array([r[0] for r in rows]) * to_mbit,
-        kmeans_ee_mbit_per_j=np.array([r[1] for r in rows]) * to_mbit,
-        optimized_ee_mbit_per_j=np.array([r[2] for r in rows]) * to_mbit,
-        kmeans_layouts=np.stack([r[3] for r in rows]),
-        optimized_layouts=np.stack([r[4] for r in rows]),
+        random_ee_mbit_per_j=col("random_ee", to_mbit),
+        kmeans_ee_mbit_per_j=col("kmeans_ee", to_mbit),
+        optimized_ee_mbit_per_j=col("optimized_ee", to_mbit),
+        kmeans_layouts=np.stack([r["kmeans_xy"] for r in rows]),
+        optimized_layouts=np.stack([r["optimized_xy"] for r in rows]),
         n_random_layouts=int(n_random_layouts),
         optimizer_budget=budget,
         optimizer_time_limit_s=limit,
-        optimizer_timed_out=np.array([r[5] for r in rows], dtype=bool),
-        heuristic_kmeans_episode_ee_mbit_per_j=np.array([r[6] for r in rows]),
-        heuristic_kmeans_deployment_ee_mbit_per_j=np.array([r[7] for r in rows]),
-        heuristic_optimized_episode_ee_mbit_per_j=np.array([r[8] for r in rows]),
-        heuristic_optimized_deployment_ee_mbit_per_j=np.array([r[9] for r in rows]),
-        kmeans_wall_s=np.array([r[10] for r in rows]),
-        optimizer_wall_s=np.array([r[11] for r in rows]),
+        optimizer_timed_out=col("timed_out", dtype=bool),
+        heuristic_kmeans_episode_ee_mbit_per_j=col("heuristic_kmeans", index=0),
+        heuristic_kmeans_deployment_ee_mbit_per_j=col("heuristic_kmeans", index=1),
+        heuristic_optimized_episode_ee_mbit_per_j=col("heuristic_optimized", index=0),
+        heuristic_optimized_deployment_ee_mbit_per_j=col("heuristic_optimized", index=1),
+        kmeans_wall_s=col("kmeans_s"),
+        optimizer_wall_s=col("optimized_s"),
+        kmeans_snapped_ee_mbit_per_j=col("kmeans_snapped_ee", to_mbit),
+        kmeans_snapped_layouts=np.stack([r["kmeans_snapped_xy"] for r in rows]),
+        heuristic_kmeans_snapped_episode_ee_mbit_per_j=col("heuristic_kmeans_snapped", index=0),
+        heuristic_kmeans_snapped_deployment_ee_mbit_per_j=col("heuristic_kmeans_snapped", index=1),
+        kmeans_snapped_wall_s=col("kmeans_snapped_s"),
+        per_user={f"{ref}_{metric}": np.array([r["per_user"][ref][metric] for r in rows])
+                  for ref in PER_USER_REFERENCES for metric in (*qos.PER_USER_METRICS, "objective_mbit_per_j")},
     )
 
 
@@ -205,7 +264,8 @@ def normalized_score(ee: Any, random_ee: Any, kmeans_ee: Any) -> np.ndarray:
 
 
 def fraction_of_optimized(ee: Any, optimized_ee: Any) -> np.ndarray:
-    """EE / EE_optimized, elementwise (NaN where the optimizer did not run, without a warning)."""
+    """EE / EE_optimized (or objective / the optimized layout's objective), elementwise (NaN where the optimizer
+    did not run, without a warning)."""
     ee, opt = (np.asarray(a, dtype=np.float64) for a in (ee, optimized_ee))
     with np.errstate(divide="ignore", invalid="ignore"):
         return ee / opt
@@ -222,11 +282,15 @@ class DeploymentScores:
     optimized_ee_mbit_per_j: np.ndarray  #: (n,)
     fraction_of_optimized: np.ndarray  #: (n,) deployment EE / optimized EE
     normalized_score: np.ndarray  #: (n,) (EE - EE_random) / (EE_kmeans - EE_random)
+    #: (n,) deployment objective / the optimized layout's objective (config.objective; = fraction_of_optimized
+    #: under "ee")
+    fraction_of_optimized_objective: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
     def summary(self, confidence: float = 0.95) -> dict[str, MetricSummary]:
         return {
             name: mean_confidence_interval(getattr(self, name), confidence)
-            for name in ("deployment_ee_mbit_per_j", "fraction_of_optimized", "normalized_score")
+            for name in ("deployment_ee_mbit_per_j", "fraction_of_optimized", "normalized_score",
+                         "fraction_of_optimized_objective")
         }
 
 
@@ -252,4 +316,6 @@ def score_deployment(result: EvaluationResult, references: ReferenceScores) -> D
         optimized_ee_mbit_per_j=references.optimized_ee_mbit_per_j.copy(),
         fraction_of_optimized=fraction_of_optimized(ee, references.optimized_ee_mbit_per_j),
         normalized_score=normalized_score(ee, references.random_ee_mbit_per_j, references.kmeans_ee_mbit_per_j),
+        fraction_of_optimized_objective=fraction_of_optimized(
+            result.deployment_objective_mbit_per_j, references.per_user["optimized_objective_mbit_per_j"]),
     )
