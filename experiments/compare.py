@@ -264,4 +264,5 @@ def make_compare_plots(sweep: Sweep, results: Mapping[str, dict[str, Any]], rows
     refs = results.get(ref_spec.key)
     config = next(s.config for s in sweep.train if s.setting == setting)
     paths.append(plots.plot_deployment_maps(first, refs, config, out / "deployment_maps.png"))
+    paths.append(plots.plot_rate_cdf(first, refs, config, out / "ue_rate_cdf.png"))
     return paths

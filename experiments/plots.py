@@ -4,7 +4,9 @@
   random / k-means references as horizontal lines;
 - :func:`plot_bars`: final deployment EE per algorithm (95 % CI error bars) with the three references as lines;
 - :func:`plot_deployment_maps`: each algorithm's final layout on evaluation episode 0 (the same start for every
-  algorithm), UEs coloured by their serving AeBS, next to the k-means and optimized layouts;
+  algorithm), UEs coloured by their serving AeBS (a red x on those below the minimum rate), next to the k-means,
+  k-means snapped and optimized layouts;
+- :func:`plot_rate_cdf`: the CDF of the UE rates of the same layouts, with the minimum rate;
 - :func:`plot_figure`: the paper's Figs. 3–7 (fig3/fig4: (a) EE (b) capacity (c) energy; fig5: EE per channel
   scenario; fig6/fig7: EE).
 """
@@ -133,10 +135,14 @@ def plot_bars(rows: Sequence[Mapping[str, Any]], ref_rows: Sequence[Mapping[str,
     return _save(fig, path)
 
 
-def _ue_xy(config: Mapping[str, Any]) -> np.ndarray:
+def _ue_xy(config: Mapping[str, Any], seed: int | None = None) -> np.ndarray:
+    """The UEs of the evaluation episode reset with ``seed`` (a resampled layout is the episode's own), or the
+    config's fixed layout (``seed=None``)."""
     from env import AeBSConfig, MultiAeBSJointEnv
 
     env = MultiAeBSJointEnv(AeBSConfig.from_dict(dict(config)))
+    if seed is not None:
+        env.reset(seed=int(seed))
     return env.ue_xy.copy()
 
 
@@ -150,6 +156,9 @@ def _draw_layout(ax: Any, config: Mapping[str, Any], ue_xy: np.ndarray, final_xy
     assoc = np.asarray(metrics.association)
     cmap = plt.get_cmap("tab20")
     ax.scatter(ue_xy[:, 0], ue_xy[:, 1], s=6, c=[cmap(int(a) % 20) for a in assoc], alpha=0.8, linewidths=0)
+    below = np.asarray(metrics.ue_rate_bps) < cfg.min_rate_bps
+    if below.any():  # the users the layout leaves below the minimum rate
+        ax.scatter(ue_xy[below, 0], ue_xy[below, 1], s=22, c="red", marker="x", linewidths=0.9, zorder=2)
     if initial_xy is not None:
         for (x0, y0), (x1, y1) in zip(initial_xy, final_xy):
             ax.plot([x0, x1], [y0, y1], color="gray", linewidth=0.6, alpha=0.6)
@@ -157,7 +166,7 @@ def _draw_layout(ax: Any, config: Mapping[str, Any], ue_xy: np.ndarray, final_xy
     ax.scatter(final_xy[:, 0], final_xy[:, 1], s=46, c=color, marker="^", edgecolors="black", linewidths=0.6,
                zorder=3)
     ee = float(metrics.energy_efficiency) * 1e-6
-    ax.set_title(f"{title}\nEE {ee:.2f} Mbit/J", fontsize=9)
+    ax.set_title(f"{title}\nEE {ee:.2f} Mbit/J, coverage {float(metrics.coverage):.0%}", fontsize=9)
     ax.set_xlim(0, cfg.area_m)
     ax.set_ylim(0, cfg.area_m)
     ax.set_aspect("equal")
@@ -175,22 +184,7 @@ def plot_deployment_maps(results_by_algo: Mapping[str, Mapping[str, Any]], refer
         path: output PNG.
         episode: which evaluation episode to draw (all algorithms start from the same layout in it).
     """
-    ue_xy = _ue_xy(config)
-    panels: list[tuple[str, np.ndarray, np.ndarray, np.ndarray | None, str]] = []
-    for algo in _order(results_by_algo):
-        ev = results_by_algo[algo]["evaluation"]
-        panels.append((f"{display_name(algo)} (seed {results_by_algo[algo]['seed']})",
-                       np.asarray(ev["final_layouts"][episode], float), np.asarray(ev["tx_power_w"][episode], float),
-                       np.asarray(ev["initial_layouts"][episode], float), _style(algo)[0]))
-    if references is not None and results_by_algo:
-        tx = panels[0][2]
-        for name, key in (("k-means", "kmeans_layouts"), ("optimized", "optimized_layouts")):
-            layout = references.get(key)
-            if layout is None:
-                continue
-            arr = np.array([[np.nan if v is None else v for v in p] for p in layout[episode]], dtype=float)
-            if np.all(np.isfinite(arr)):
-                panels.append((f"{name} reference", arr, tx, None, "white"))
+    panels, ue_xy = _episode_panels(results_by_algo, references, config, episode)
     n = max(1, len(panels))
     cols = min(4, n)
     rows = math.ceil(n / cols)
@@ -199,8 +193,68 @@ def plot_deployment_maps(results_by_algo: Mapping[str, Mapping[str, Any]], refer
         _draw_layout(ax, config, ue_xy, final, tx, initial, title, color)
     for ax in list(axes.flat)[len(panels):]:
         ax.axis("off")
-    fig.suptitle(f"Final deployments (evaluation episode {episode}; grey: start -> end; UEs coloured by serving AeBS)",
-                 fontsize=10)
+    fig.suptitle(f"Final deployments (evaluation episode {episode}; grey: start -> end; UEs coloured by serving AeBS; "
+                 "red x: below the minimum rate)", fontsize=10)
+    return _save(fig, path)
+
+
+#: The reference layouts drawn beside the learners: label, key of the layouts in a reference file.
+_REFERENCE_LAYOUTS = (("k-means", "kmeans_layouts"), ("k-means snapped", "kmeans_snapped_layouts"),
+                      ("optimized", "optimized_layouts"))
+
+
+def _episode_panels(results_by_algo: Mapping[str, Mapping[str, Any]], references: Mapping[str, Any] | None,
+                    config: Mapping[str, Any], episode: int
+                    ) -> tuple[list[tuple[str, np.ndarray, np.ndarray, np.ndarray | None, str]], np.ndarray]:
+    """(title, final layout, transmit powers, initial layout, colour) of every algorithm's first seed and of the
+    reference layouts on one evaluation episode, and that episode's UE positions."""
+    panels: list[tuple[str, np.ndarray, np.ndarray, np.ndarray | None, str]] = []
+    seed = None
+    for algo in _order(results_by_algo):
+        ev = results_by_algo[algo]["evaluation"]
+        seed = ev["seeds"][episode] if "seeds" in ev else None
+        panels.append((f"{display_name(algo)} (seed {results_by_algo[algo]['seed']})",
+                       np.asarray(ev["final_layouts"][episode], float), np.asarray(ev["tx_power_w"][episode], float),
+                       np.asarray(ev["initial_layouts"][episode], float), _style(algo)[0]))
+    if references is not None and results_by_algo:
+        tx = panels[0][2]
+        for name, key in _REFERENCE_LAYOUTS:
+            layout = references.get(key)
+            if not layout:
+                continue
+            arr = np.array([[np.nan if v is None else v for v in p] for p in layout[episode]], dtype=float)
+            if np.all(np.isfinite(arr)):
+                panels.append((f"{name} reference", arr, tx, None, "white"))
+    return panels, _ue_xy(config, seed)
+
+
+def plot_rate_cdf(results_by_algo: Mapping[str, Mapping[str, Any]], references: Mapping[str, Any] | None,
+                  config: Mapping[str, Any], path: str | os.PathLike[str], episode: int = 0) -> Path:
+    """The CDF of the UE rates of every algorithm's final layout (first seed) and of the reference layouts on
+    evaluation episode ``episode``, with the minimum rate as a vertical line: who gets how much."""
+    from env import AeBSConfig
+    from env.physics import evaluate_deployment
+
+    cfg = AeBSConfig.from_dict(dict(config))
+    panels, ue_xy = _episode_panels(results_by_algo, references, config, episode)
+    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    ref_styles = {"k-means reference": ("black", "--"), "k-means snapped reference": ("dimgray", "-"),
+                  "optimized reference": ("black", "-.")}
+    for algo, (title, final, tx, _initial, color) in zip([*_order(results_by_algo), *([None] * len(panels))], panels):
+        rates = np.sort(np.asarray(evaluate_deployment(final, ue_xy, tx, cfg).ue_rate_bps)) * 1e-6
+        share = np.arange(1, rates.size + 1) / rates.size
+        if algo is not None:
+            ax.step(rates, share, where="post", color=color, label=title, linewidth=1.4)
+        else:
+            ref_color, ref_line = ref_styles.get(title, ("black", ":"))
+            ax.step(rates, share, where="post", color=ref_color, linestyle=ref_line, label=title, linewidth=1.1)
+    ax.axvline(cfg.min_rate_bps * 1e-6, color="red", linewidth=0.8, label=f"minimum {cfg.min_rate_bps * 1e-6:g} Mbit/s")
+    ax.set_xscale("log")
+    ax.set_xlabel("UE rate (Mbit/s)")
+    ax.set_ylabel("share of UEs at or below")
+    ax.set_title(f"UE rates on evaluation episode {episode}", fontsize=10)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
     return _save(fig, path)
 
 

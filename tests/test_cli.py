@@ -127,7 +127,8 @@ def test_train_evaluate_compare_end_to_end(tmp_path: Path, fast_hp: str, capsys:
                  "--no-progress", *TINY]) == 0
     out = capsys.readouterr().out
     assert "VDN-DDPG" in out and "IDDPG" in out and "Best deployment" in out
-    for name in ("compare.csv", "compare.json", "learning_curves.png", "deployment_ee.png", "deployment_maps.png"):
+    for name in ("compare.csv", "compare.json", "learning_curves.png", "deployment_ee.png", "deployment_maps.png",
+                 "ue_rate_cdf.png"):
         assert (out_dir / name).is_file() and (out_dir / name).stat().st_size > 0, name
     doc = read_json(out_dir / "compare.json")
     assert {r["algo"] for r in doc["rows"]} == {"vdn", "iddpg"}
