@@ -9,7 +9,7 @@ the UE layout and the transmit powers of an env reset with seed k, as ``referenc
   under ``objective="ee_qos"`` (every UE at or above the minimum first, then EE), ``--budget`` starts each,
 
 and prints one markdown table per minimum rate: EE, coverage, Jain's index, median and 5th-percentile rate, and the
-structure of the layout (sinks: AeBSs serving more UEs than they have beams; the largest load), mean ± 95 %
+structure of the layout (the AeBSs serving more UEs than they have beams, and the largest load), mean ± 95 %
 t-interval over the episodes.
 
 Usage::
@@ -32,7 +32,7 @@ from env.physics import evaluate_deployment
 
 COLUMNS = (("ee", "EE (Mbit/J)", "{:.2f}"), ("coverage", "coverage", "{:.1%}"), ("jain", "Jain", "{:.2f}"),
            ("median", "median (Mbit/s)", "{:.1f}"), ("p5", "5th pct (Mbit/s)", "{:.1f}"),
-           ("sinks", "sinks", "{:.1f}"), ("max_load", "largest N_m", "{:.1f}"), ("wall_s", "wall (s)", "{:.2f}"))
+           ("sinks", "AeBSs with N_m > N_b", "{:.1f}"), ("max_load", "largest N_m", "{:.1f}"), ("wall_s", "wall (s)", "{:.2f}"))
 
 
 def _row(metrics, config: AeBSConfig) -> dict[str, float]:

@@ -1,4 +1,4 @@
-"""Tests of env/references.py: the random, k-means and optimized reference layouts (docs/MODEL.md §3, §5, §8)."""
+"""Tests of env/references/: the random, k-means and optimized reference layouts (docs/MODEL.md §3, §5, §8)."""
 
 from __future__ import annotations
 
@@ -12,7 +12,6 @@ from env.physics import evaluate_deployment, propulsion_power
 from env.references import (
     EnergyAwareController,
     OptimizationResult,
-    _MoveEvaluator,
     assign_sites,
     kmeans_layout,
     max_speed_mps,
@@ -26,6 +25,7 @@ from env.references import (
     sample_tx_power,
     sample_ues,
 )
+from env.references.optimizer import _MoveEvaluator
 
 DEFAULT = AeBSConfig()
 #: A small setting for the optimizer tests: 4 AeBSs, 30 UEs on a 1 km square.
@@ -395,7 +395,7 @@ def test_heuristic_bad_inputs_raise_naming_the_parameter() -> None:
 # ============================================================================================== issue 12: determinism
 def _loaded_clock(monkeypatch, step_s: float) -> None:
     """A machine under load: every clock reading of the optimizer is ``step_s`` later than the previous one."""
-    import env.references as references
+    import env.references.optimizer as references
 
     ticks = itertools.count()
     monkeypatch.setattr(references.time, "perf_counter", lambda: next(ticks) * step_s)
