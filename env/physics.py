@@ -445,7 +445,7 @@ def _evaluate_block(
             speed = np.broadcast_to(speed, lead + (n_aebs,))
         propulsion = np.add.reduce(propulsion_power(speed, config), axis=-1)
     total = comm_power + propulsion
-    p5_rate, median_rate = np.quantile(ue_rate, (qos.EDGE_QUANTILE, 0.5), axis=-1)
+    p5_rate, median_rate = qos.sorted_quantiles(np.sort(ue_rate, axis=-1), (qos.EDGE_QUANTILE, 0.5))
     return DeploymentMetrics(
         capacity_bps=capacity,
         comm_power_w=comm_power,

@@ -32,24 +32,37 @@ EDGE_QUANTILE = 0.05
 def jain_index(rates_bps: np.ndarray) -> np.ndarray:
     """Jain's fairness index of the rates over the last axis, in [1/U, 1]; equal rates give 1 (all zero too)."""
     r = np.asarray(rates_bps, dtype=np.float64)
-    total = r.sum(axis=-1)
+    total = np.add.reduce(r, axis=-1)
     squares = np.einsum("...u,...u->...", r, r)
-    n = r.shape[-1]
-    with np.errstate(invalid="ignore", divide="ignore"):
-        index = total * total / (n * squares)
-    return np.where(squares > 0.0, index, 1.0)
+    # ufuncs with ``where`` instead of errstate + np.where: this runs on every env step
+    return np.divide(total * total, r.shape[-1] * squares, out=np.ones(np.shape(total)), where=squares > 0.0)
 
 
 def rate_quantile(rates_bps: np.ndarray, q: float) -> np.ndarray:
     """Quantile ``q`` in [0, 1] of the rates over the last axis (linear interpolation between order statistics)."""
     if not 0.0 <= q <= 1.0:
         raise ValueError(f"q must be in [0, 1], got {q!r}")
-    return np.quantile(np.asarray(rates_bps, dtype=np.float64), q, axis=-1)
+    return sorted_quantiles(np.sort(np.asarray(rates_bps, dtype=np.float64), axis=-1), (q,))[0]
+
+
+def sorted_quantiles(sorted_rates: np.ndarray, qs: tuple[float, ...]) -> list[np.ndarray]:
+    """Quantiles ``qs`` of rates already sorted along the last axis, numpy's default (linear) rule: one sort serves
+    every quantile (``np.quantile`` costs ~50x a sort of 100 values, on the env's hot path)."""
+    n = sorted_rates.shape[-1]
+    out = []
+    for q in qs:
+        position = q * (n - 1)
+        low = int(np.floor(position))
+        high = min(low + 1, n - 1)
+        a, b = sorted_rates[..., low], sorted_rates[..., high]
+        out.append(a + (b - a) * (position - low))
+    return out
 
 
 def coverage(rates_bps: np.ndarray, min_rate_bps: float) -> np.ndarray:
     """Fraction of UEs whose rate is at or above ``min_rate_bps`` (over the last axis)."""
-    return np.mean(np.asarray(rates_bps) >= min_rate_bps, axis=-1)
+    r = np.asarray(rates_bps)
+    return np.count_nonzero(r >= min_rate_bps, axis=-1) / r.shape[-1]
 
 
 def rate_shortfall(rates_bps: np.ndarray, min_rate_bps: float) -> np.ndarray:
@@ -57,8 +70,10 @@ def rate_shortfall(rates_bps: np.ndarray, min_rate_bps: float) -> np.ndarray:
     minimum, 1 when every UE gets nothing; 0 for ``min_rate_bps == 0``."""
     if min_rate_bps <= 0.0:
         return np.zeros(np.shape(rates_bps)[:-1])
-    gap = 1.0 - np.asarray(rates_bps, dtype=np.float64) / min_rate_bps
-    return np.maximum(gap, 0.0).mean(axis=-1)
+    r = np.asarray(rates_bps, dtype=np.float64)
+    gap = np.subtract(1.0, r / min_rate_bps)
+    np.maximum(gap, 0.0, out=gap)
+    return np.add.reduce(gap, axis=-1) / r.shape[-1]
 
 
 def below_min_per_aebs(association: np.ndarray, rates_bps: np.ndarray, n_aebs: int, min_rate_bps: float) -> np.ndarray:
