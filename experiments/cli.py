@@ -31,9 +31,9 @@ from typing import Any
 from env import AeBSConfig
 from env.references import OPTIMIZER_TIME_LIMIT_S
 from sb3_hcmix.algorithms import ALGOS, CENTRALIZED_ALGOS, DISPLAY_NAMES, PAPER_ALGOS
-from sb3_hcmix.argtypes import non_negative_int, positive_float, positive_int
-from sb3_hcmix.options import CONFIG_OPTIONS, config_flag, parse_assignments
-from sb3_hcmix.options import add_config_options as add_config_fields
+from tuning.argtypes import non_negative_int, positive_float, positive_int
+from tuning.options import CONFIG_OPTIONS, config_flag, parse_assignments
+from tuning.options import add_config_options as add_config_fields
 
 PROG = "sb3-hcmix"
 
@@ -532,7 +532,7 @@ def _experiment_options(args: argparse.Namespace, parser: argparse.ArgumentParse
 
 def _check_ray_address(address: str, parser: argparse.ArgumentParser) -> None:
     """Fail fast (exit 2) on a Ray cluster that cannot be used, before anything is written."""
-    from sb3_hcmix.cluster import ClusterError, check_reachable
+    from tuning.cluster import ClusterError, check_reachable
 
     try:
         check_reachable(address)
@@ -546,7 +546,7 @@ def _check_ray_address(address: str, parser: argparse.ArgumentParser) -> None:
 
 def cmd_compare(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     from experiments.compare import run_compare
-    from sb3_hcmix.cluster import ClusterError
+    from tuning.cluster import ClusterError
 
     opts = _experiment_options(args, parser)
     try:
@@ -559,7 +559,7 @@ def cmd_compare(args: argparse.Namespace, parser: argparse.ArgumentParser) -> in
 
 def cmd_reproduce(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     from experiments.reproduce import parse_figures, run_reproduce
-    from sb3_hcmix.cluster import ClusterError
+    from tuning.cluster import ClusterError
 
     opts = dataclasses.replace(_experiment_options(args, parser), obs_modes=args.obs_modes)
     try:
@@ -590,8 +590,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     from sb3_hcmix.utils import set_torch_threads
 
     set_torch_threads(None)  # one torch thread unless SB3_HCMIX_TORCH_THREADS says otherwise
-    from sb3_hcmix.interrupts import sigterm_as_interrupt
     from sb3_hcmix.utils import exit_status
+    from tuning.interrupts import sigterm_as_interrupt
 
     parser = build_parser()
     args, unknown = parser.parse_known_args(list(argv) if argv is not None else None)

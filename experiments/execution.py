@@ -68,7 +68,7 @@ def run_jobs(
         :class:`RunReport`; failed jobs are listed there (the others still ran).
 
     Raises:
-        sb3_hcmix.cluster.ClusterError: the Ray cluster cannot be used (nothing has run).
+        tuning.cluster.ClusterError: the Ray cluster cannot be used (nothing has run).
     """
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise ValueError(f"workers must be an int >= 1, got {workers!r}")

@@ -36,8 +36,8 @@ from experiments.runs import (
     tmp_name,
     write_json_atomic,
 )
-from sb3_hcmix.cluster import cancel_tasks, connected, task_error
-from sb3_hcmix.interrupts import as_received
+from tuning.cluster import cancel_tasks, connected, task_error
+from tuning.interrupts import as_received
 
 #: Ray re-runs a task whose worker process or node died up to this many times (Ray's own default for tasks).
 RAY_TASK_RETRIES = 3
@@ -165,7 +165,7 @@ def run_on_ray(jobs: Sequence[Job], root: Path, address: str, on_done: Callable[
     """Run ``jobs`` as Ray tasks on the cluster at ``address``; ``on_done(job, error or None)`` as each ends.
 
     Raises:
-        sb3_hcmix.cluster.ClusterError: the cluster cannot be used (before any job ran).
+        tuning.cluster.ClusterError: the cluster cannot be used (before any job ran).
     """
     with connected(address) as ray:
         cpus = int(ray.cluster_resources().get("CPU", 0))

@@ -133,3 +133,17 @@ def test_importing_a_layer_loads_no_higher_layer(layer: str) -> None:
     higher = set(LAYERS[LAYERS.index(layer) + 1:]) & set(report["loaded"])
     assert not higher, f"importing {layer}'s modules loaded {sorted(higher)}"
     assert len(report["skipped"]) < len(names), report  # most modules really were imported
+
+
+#: The plugin's modules that still hold AeBS code, until the generic tuner lets them move up (issue 22). The list
+#: only shrinks: a new plugin module that imports ``env`` fails the test below.
+PLUGIN_MODULES_WITH_AEBS_CODE = frozenset({"sb3_hcmix.algorithms", "sb3_hcmix.iddpg"})
+
+
+def test_the_plugin_imports_no_aebs_code_outside_the_listed_modules() -> None:
+    """``sb3_hcmix`` is the plugin: no module of it imports ``env`` (statically, lazy imports included), except the
+    ones listed, which the issue moves out."""
+    found = sorted({m for m in MODULES if m.split(".")[0] == "sb3_hcmix"
+                    for _line, target in _imports(MODULES[m]) if target.split(".")[0] == "env"})
+    assert set(found) <= PLUGIN_MODULES_WITH_AEBS_CODE, f"plugin modules importing env: {found}"
+    assert set(found) == PLUGIN_MODULES_WITH_AEBS_CODE, f"moved out: shorten the list to {found}"

@@ -18,10 +18,10 @@ from optuna.trial import TrialState
 from env import AeBSConfig
 from sb3_hcmix import presets as preset_files
 from sb3_hcmix.algorithms import ALGOS, build_model, resolve_preset
-from sb3_hcmix.options import parse_assignments
 from tuning.cli import main as tune_main
 from tuning.export import best_preset, export_best
 from tuning.objective import TuneSettings
+from tuning.options import parse_assignments
 from tuning.spaces import SEARCH_SPACES, get_space
 from tuning.storage import _with_driver, redact, resolve_storage
 from tuning.study import finished_trials, is_finished, open_study

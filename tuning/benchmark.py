@@ -143,7 +143,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.seeds < 2 or args.workers < 1 or args.timesteps < 1 or args.eval_episodes < 1:
         parser.error("--seeds must be >= 2 (a CI needs them); --workers, --timesteps, --eval-episodes >= 1")
-    from sb3_hcmix.options import parse_assignments
+    from tuning.options import parse_assignments
 
     config = AeBSConfig.from_dict(parse_assignments(args.env_set))
     for algo in args.algos:

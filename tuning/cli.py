@@ -24,8 +24,8 @@ from typing import Any
 
 from env import AeBSConfig
 from sb3_hcmix.algorithms import ALGOS
-from sb3_hcmix.argtypes import non_negative_int, positive_float, positive_int
-from sb3_hcmix.options import add_config_options, parse_assignments
+from tuning.argtypes import non_negative_int, positive_float, positive_int
+from tuning.options import add_config_options, parse_assignments
 
 
 def _add(parser: argparse.ArgumentParser, *flags: str, **kwargs: Any) -> None:
@@ -233,7 +233,7 @@ def _export_and_report(args: argparse.Namespace, study: Any) -> None:
 
 def run_tune(args: argparse.Namespace) -> int:
     """Run ``tune`` from parsed options; returns the exit status (0 ok, 2 invalid arguments, 1 failure)."""
-    from sb3_hcmix.cluster import ClusterError
+    from tuning.cluster import ClusterError
     from tuning.objective import TuneSettings
     from tuning.spaces import SEARCH_SPACES
     from tuning.study import open_study

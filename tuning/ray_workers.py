@@ -13,8 +13,8 @@ import os
 from collections.abc import Callable, Sequence
 from typing import Any
 
-from sb3_hcmix.cluster import cancel_tasks, connected, task_error
-from sb3_hcmix.interrupts import as_received
+from tuning.cluster import cancel_tasks, connected, task_error
+from tuning.interrupts import as_received
 
 #: Ray re-runs a worker task whose process or node died up to this many times.
 RAY_TASK_RETRIES = 3
@@ -41,7 +41,7 @@ def run_workers_on_ray(entry: Callable[[dict[str, Any]], Any], worker_kwargs: Se
     """Run ``entry(kwargs)`` as one Ray task per item of ``worker_kwargs``; ``refresh()`` every 2 s meanwhile.
 
     Raises:
-        sb3_hcmix.cluster.ClusterError: the cluster cannot be used. RuntimeError: some workers failed.
+        tuning.cluster.ClusterError: the cluster cannot be used. RuntimeError: some workers failed.
     """
     with connected(address) as ray:
         remote = ray.remote(num_cpus=1, max_retries=RAY_TASK_RETRIES, retry_exceptions=False)(entry)

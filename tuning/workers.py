@@ -290,7 +290,7 @@ def _check_run_arguments(*, n_trials: Any, n_new_trials: Any, n_startup_trials: 
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise ValueError(f"workers must be an int >= 1, got {workers!r}")
     if ray_address is not None:
-        from sb3_hcmix.cluster import check_reachable
+        from tuning.cluster import check_reachable
         from tuning.ray_workers import check_cluster_storage
 
         check_cluster_storage(storage)

@@ -15,7 +15,7 @@ from typing import Any
 
 from env import SCENARIOS, AeBSConfig
 from env.config import ETA_MODES, OBJECTIVES, OBS_MODES, PC_MODES, UE_DISTRIBUTIONS
-from sb3_hcmix.argtypes import integer, real
+from tuning.argtypes import integer, real
 
 #: AeBSConfig fields with their own option: (field, type, help). Any other field: ``--env-set FIELD=VALUE``.
 CONFIG_OPTIONS: tuple[tuple[str, type, str], ...] = (
