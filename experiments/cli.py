@@ -132,22 +132,6 @@ def resolve_and_check_hyperparams(algo: str, config: AeBSConfig, source: str, pa
     return hp
 
 
-#: Options of the Optuna-trial work queue that sweeps used before they ran on Ray (``--ray-address``).
-REMOVED_SWEEP_OPTIONS = ("--storage", "--storage-env", "--study-name", "--stale-after")
-
-
-class RemovedOption(argparse.Action):
-    """An option of an earlier version: passing it is a one-line error that says what replaced it."""
-
-    def __init__(self, option_strings: Sequence[str], dest: str, **kwargs: Any) -> None:
-        super().__init__(option_strings, dest, nargs="?", help=argparse.SUPPRESS, default=None)
-
-    def __call__(self, parser: argparse.ArgumentParser, namespace: argparse.Namespace, values: Any,
-                 option_string: str | None = None) -> None:
-        parser.error(f"argument {option_string}: removed: sweeps no longer share an Optuna storage; run them on a "
-                     "Ray cluster with --ray-address HOST:PORT (docs/CLUSTER.md)")
-
-
 # ============================================================================================== option groups
 def add_config_options(parser: argparse.ArgumentParser) -> None:
     """One option per useful AeBSConfig field (validated by AeBSConfig itself), plus ``--env-set``."""
@@ -211,9 +195,6 @@ def add_experiment_options(parser: argparse.ArgumentParser, command: str) -> Non
     g = parser.add_argument_group("experiment")
     g.add_argument("--budget", choices=sorted(BUDGETS), default=None,
                    help="run budget (default quick): " + " | ".join(describe_budget(b) for b in BUDGETS.values()))
-    # the budget's old name: "preset" now means a set of hyperparameters (--hyperparams)
-    g.add_argument("--preset", dest="preset_deprecated", choices=sorted(BUDGETS), default=None,
-                   help="deprecated spelling of --budget")
     g.add_argument("--algos", type=algo_list, default=None, metavar="A,B,...",
                    help=f"algorithms, comma-separated, from {', '.join(ALGOS)} (or all / paper / centralized); "
                         f"default {default_algos}")
@@ -249,8 +230,6 @@ def add_experiment_options(parser: argparse.ArgumentParser, command: str) -> Non
                    help="run every run as a Ray task (one CPU each, retried if its worker dies) on the Ray cluster "
                         "at this address (what `ray start --head` prints); the tables, plots and run directories "
                         "are written here, under --out. Needs pip install 'sb3-hcmix[cluster]'; docs/CLUSTER.md")
-    for option in REMOVED_SWEEP_OPTIONS:
-        w.add_argument(option, action=RemovedOption, dest=f"removed_{option[2:].replace('-', '_')}")
     w.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
                    help="progress bars (default: on a terminal only)")
     add_config_options(parser)
@@ -501,13 +480,7 @@ def _experiment_options(args: argparse.Namespace, parser: argparse.ArgumentParse
     from experiments.budgets import get_budget
     from experiments.compare import ExperimentOptions
 
-    if args.preset_deprecated is not None:
-        if args.budget is not None and args.budget != args.preset_deprecated:
-            parser.error(f"argument --preset: --preset is the old name of --budget; got --budget {args.budget} and "
-                         f"--preset {args.preset_deprecated}: give --budget only")
-        print(f"{PROG}: warning: --preset {args.preset_deprecated} is deprecated: the run budget is --budget "
-              f"{args.preset_deprecated} (a preset is now a set of hyperparameters, --hyperparams)", file=sys.stderr)
-    budget = get_budget(args.budget or args.preset_deprecated or "quick")
+    budget = get_budget(args.budget or "quick")
     overrides = config_overrides(args, parser)
     validate_config(overrides, parser, base=budget.config, named_fields=_named_config_fields(args))
     algos = list(dict.fromkeys(args.algos)) if args.algos else None

@@ -16,7 +16,7 @@ from typing import Any
 
 from env import AeBSConfig
 from env.references import OPTIMIZER_TIME_LIMIT_S
-from sb3_hcmix.presets import legacy_spelling, normalize_preset
+from sb3_hcmix.presets import normalize_preset
 from sb3_hcmix.serialization import content_hash
 
 #: Reset seed of the first evaluation episode (kept far from the training seeds 0, 1, 2, ...).
@@ -129,14 +129,10 @@ class TrainSpec:
 
     @property
     def key(self) -> str:
-        """``runs/<setting>/<algo>-<hash>/seed<S>``; the hash covers hyperparameters, budget and evaluation.
-
-        The hyperparameters are hashed as earlier versions spelled them (:func:`sb3_hcmix.presets.legacy_spelling`),
-        so that a run written before the preset format changed keeps its directory and is not redone.
-        """
-        parts = [legacy_spelling(self.hyperparams), self.timesteps, dataclasses.asdict(self.eval), FORMAT_VERSION]
-        if self.n_envs != 1:  # a different training; n_envs = 1 hashes as before the option existed
-            parts.append({"n_envs": self.n_envs})
+        """``runs/<setting>/<algo>-<hash>/seed<S>``; the hash covers hyperparameters (in the preset reader's
+        spelling), budget, evaluation and the number of env copies."""
+        parts = [normalize_preset(self.hyperparams), self.timesteps, dataclasses.asdict(self.eval), FORMAT_VERSION,
+                 {"n_envs": self.n_envs}]
         h = content_hash(parts)
         return f"runs/{self.setting}/{self.algo}-{h}/seed{self.seed}"
 

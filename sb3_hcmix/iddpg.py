@@ -24,7 +24,6 @@ from stable_baselines3 import DDPG
 from stable_baselines3.common.noise import NormalActionNoise, VectorizedActionNoise
 
 from env import AeBSConfig, MultiAeBSParallelEnv
-from sb3_hcmix.utils import warn_torch_threads_deprecated
 from sb3_hcmix.vec_env import SuperSuitVecEnv
 
 #: Paper Table 2: actor and critic with hidden layers [64, 64] (ReLU, SB3's default activation).
@@ -72,7 +71,6 @@ def make_iddpg(
     seed: int | None = None,
     *,
     action_noise_sigma: float | None = DEFAULT_ACTION_NOISE_SIGMA,
-    torch_threads: int | None = None,
     policy: str | type = "MlpPolicy",
     **ddpg_kwargs: Any,
 ) -> DDPG:
@@ -90,16 +88,12 @@ def make_iddpg(
         seed: seeds SB3 (python, numpy, torch, action space) and the env copies (``seed + c``); same seed, same run.
         action_noise_sigma: exploration noise std on the [-1, 1] action scale; ``None`` or 0 for none. Ignored
             when ``action_noise`` is passed explicitly.
-        torch_threads: deprecated and ignored (a ``DeprecationWarning`` when given): building a model leaves
-            torch's global thread count alone; call ``torch.set_num_threads(1)`` yourself (far faster than 2 on
-            few-core machines for these small networks, docs/BENCHMARKS.md, Code choices; the ``sb3-hcmix`` command line does it).
         policy: SB3 policy (default ``"MlpPolicy"``).
         **ddpg_kwargs: further keyword arguments of :class:`stable_baselines3.DDPG`.
 
     Returns:
         The untrained model; call ``model.learn(total_timesteps)`` (timesteps count agent slots, see module doc).
     """
-    warn_torch_threads_deprecated(torch_threads)
     cfg = AeBSConfig() if config is None else config
     venv = make_iddpg_env(cfg, n_envs=n_envs, seed=seed)
     if "action_noise" not in ddpg_kwargs and action_noise_sigma:

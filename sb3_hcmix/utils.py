@@ -78,25 +78,6 @@ def set_torch_threads(n: int | None = 1) -> int:
     return th.get_num_threads()
 
 
-def warn_torch_threads_deprecated(torch_threads: Any, stacklevel: int = 3) -> None:
-    """The ``torch_threads`` argument of the model constructors is deprecated and ignored: building a model leaves
-    torch's global thread count alone (SB3 never changes global state); the entry points (``sb3-hcmix``, the
-    tuning workers, the test suite) call :func:`set_torch_threads` instead.
-
-    :param torch_threads: The value passed (``None``: nothing to warn about).
-    :param stacklevel: Passed to :func:`warnings.warn` (3: the caller of the constructor).
-    """
-    if torch_threads is not None:
-        import warnings
-
-        warnings.warn(
-            f"torch_threads={torch_threads!r} is deprecated and ignored: building a model no longer changes torch's "
-            "global thread count; call torch.set_num_threads() (or sb3_hcmix.set_torch_threads()) yourself",
-            DeprecationWarning,
-            stacklevel=stacklevel,
-        )
-
-
 def exit_status(exc: KeyboardInterrupt) -> int:
     """The shell's exit status of an interrupt: 130 for Ctrl-C (SIGINT), 143 for SIGTERM (an exception carrying
     ``signum``, as the command lines raise for SIGTERM)."""

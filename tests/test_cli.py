@@ -40,7 +40,7 @@ def test_help_of_every_command(capsys: pytest.CaptureFixture[str]) -> None:
         assert "usage: sb3-hcmix" in out, argv
     _exit_code(["compare", "--help"])
     text = capsys.readouterr().out
-    assert "--preset" in text and "quick" in text and "--workers" in text and "--ray-address" in text
+    assert "--budget" in text and "quick" in text and "--workers" in text and "--ray-address" in text
 
 
 def test_real_subprocess_help() -> None:
@@ -71,9 +71,8 @@ def test_real_subprocess_help() -> None:
         (["compare", "--algos", "hcmix,foo"], "--algos"),
         (["compare", "--seeds", "0"], "--seeds"),
         (["compare", "--workers", "0"], "--workers"),
-        (["compare", "--preset", "huge"], "--preset"),
+        (["compare", "--budget", "huge"], "--budget"),
         (["compare", "--n-ues", "0"], "--n-ues"),
-        (["compare", "--storage", "ftp://host/db"], "--storage"),  # removed: one line naming its replacement
         (["compare", "--ray-address", "no-port"], "--ray-address"),
         (["reproduce", "fig9"], "FIGURE"),
         (["evaluate", "/no/such/run"], "DIR"),
@@ -122,7 +121,7 @@ def test_train_evaluate_compare_end_to_end(tmp_path: Path, fast_hp: str, capsys:
 
     # compare: 2 algorithms, 1 seed, a few hundred steps, 2 worker processes
     out_dir = tmp_path / "cmp"
-    assert main(["compare", "--preset", "quick", "--algos", "vdn,iddpg", "--seeds", "1", "--timesteps", "200",
+    assert main(["compare", "--budget", "quick", "--algos", "vdn,iddpg", "--seeds", "1", "--timesteps", "200",
                  "--hyperparams", fast_hp, "--eval-episodes", "2", "--workers", "2", "--out", str(out_dir),
                  "--no-progress", *TINY]) == 0
     out = capsys.readouterr().out
@@ -152,7 +151,7 @@ def test_train_evaluate_compare_end_to_end(tmp_path: Path, fast_hp: str, capsys:
     dones = sorted(out_dir.glob("runs/*/*/seed*/done.json"))
     assert len(dones) == 2
     stamps = [p.stat().st_mtime_ns for p in dones]
-    assert main(["compare", "--preset", "quick", "--algos", "vdn,iddpg", "--seeds", "1", "--timesteps", "200",
+    assert main(["compare", "--budget", "quick", "--algos", "vdn,iddpg", "--seeds", "1", "--timesteps", "200",
                  "--hyperparams", fast_hp, "--eval-episodes", "2", "--out", str(out_dir), "--no-progress",
                  *TINY]) == 0
     assert [p.stat().st_mtime_ns for p in dones] == stamps
@@ -217,21 +216,15 @@ def test_keyboard_interrupt_leaves_no_partial_run(tmp_path: Path, fast_hp: str, 
 
 
 def test_readme_main_command_is_documented(capsys: pytest.CaptureFixture[str]) -> None:
-    """The README's main job is ``sb3-hcmix compare --budget quick``; the CLI must accept exactly that, and the old
-    spelling ``--preset quick`` (a budget, before "preset" came to mean hyperparameters) still works, with a warning."""
+    """The README's main job is ``sb3-hcmix compare --budget quick``; the CLI must accept exactly that."""
     from experiments.cli import _experiment_options, build_parser
 
     parser = build_parser()
     args = parser.parse_args(["compare", "--budget", "quick"])
     assert args.command == "compare" and args.budget == "quick"
     sub = parser._subparsers._group_actions[0].choices["compare"]
-    old = parser.parse_args(["compare", "--preset", "paper"])
-    assert _experiment_options(old, sub).budget == "paper"
-    assert "--preset paper is deprecated: the run budget is --budget paper" in capsys.readouterr().err
+    assert _experiment_options(parser.parse_args(["compare", "--budget", "paper"]), sub).budget == "paper"
     assert _experiment_options(parser.parse_args(["compare"]), sub).budget == "quick"
-    with pytest.raises(SystemExit):
-        _experiment_options(parser.parse_args(["compare", "--preset", "paper", "--budget", "quick"]), sub)
-    assert "give --budget only" in capsys.readouterr().err
 
 
 # ============================================================================================== nothing a user owns is lost
@@ -359,14 +352,6 @@ def test_compare_workers_die_with_a_killed_parent(tmp_path: Path, fast_hp: str) 
     os.kill(proc.pid, signal.SIGKILL)
     proc.communicate(timeout=30)
     assert _wait_session_empty(proc.pid, 20) == [], "pool workers outlived their killed parent"
-
-
-@pytest.mark.parametrize("option", ["--storage", "--storage-env", "--study-name", "--stale-after"])
-def test_removed_queue_options_are_one_line_errors(option: str, capsys: pytest.CaptureFixture[str]) -> None:
-    """The options of the deleted Optuna-trial work queue say what replaced them (--ray-address)."""
-    assert _exit_code(["reproduce", "fig4", option, "x"]) == 2
-    err = capsys.readouterr().err
-    assert f"argument {option}: removed" in err and "--ray-address" in err and "Traceback" not in err
 
 
 def test_unreachable_ray_cluster_is_a_one_line_error(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:

@@ -248,26 +248,18 @@ def test_resolve_preset_sources(tmp_path: Path) -> None:
 
 #: The ``<algo>-<hash>`` part of run keys written before the preset format changed (hyperparameters spelled with
 #: ``noise_std`` and a top-level ``net_arch``), for timesteps 4000 and the quick budget's evaluation settings.
-LEGACY_RUN_HASHES = {
-    ("default", "hcmix"): "hcmix-1b096999", ("default", "ddpg"): "ddpg-f764c324", ("default", "sac"): "sac-25c3508a",
-    ("paper", "vdn"): "vdn-afa295b0", ("paper", "td3"): "td3-0b551064",
-    ("tuned", "ddpg"): "ddpg-e0a910f3",
-}  # ("tuned", "hcmix") and ("tuned", "qmix") left: those presets were retuned (in the local mode), so their runs have
-#    new keys by design
-
-
-@pytest.mark.parametrize(("source", "algo"), sorted(LEGACY_RUN_HASHES))
-def test_run_directories_of_earlier_versions_keep_their_keys(source: str, algo: str, tmp_path: Path) -> None:
-    """The preset format changed (constructor keywords); run keys did not, so a rerun finds (and skips) old runs."""
+def test_run_keys_follow_what_defines_the_run() -> None:
+    """Two spellings of one preset share a key; another hyperparameter, budget or number of copies does not."""
     ev = EvalSettings(n_episodes=10, curve_every=500, curve_episodes=5)
-    spec = TrainSpec(algo=algo, config=TINY, hyperparams=resolve_preset(algo, source), hyperparams_source=source,
-                     timesteps=4000, seed=0, eval=ev)
-    assert spec.key.split("/")[2] == LEGACY_RUN_HASHES[(source, algo)]
-    # a spec.json written by an earlier version loads into today's format, with the same key
-    from sb3_hcmix.presets import legacy_spelling
 
-    old = TrainSpec.from_dict({**spec.to_dict(), "hyperparams": legacy_spelling(spec.hyperparams)})
-    assert old.hyperparams == spec.hyperparams and old.key == spec.key
+    def key(**changes: object) -> str:
+        fields = dict(algo="ddpg", config=TINY, hyperparams={"action_noise_sigma": 0.2, "policy_kwargs": {"net_arch": [16]}},
+                      hyperparams_source="default", timesteps=4000, seed=0, eval=ev) | changes
+        return TrainSpec(**fields).key
+
+    assert key(hyperparams={"noise_std": 0.2, "net_arch": [16]}) == key()  # the spelling the preset reader accepts
+    assert len({key(), key(hyperparams={"action_noise_sigma": 0.3}), key(timesteps=4001), key(n_envs=2),
+                key(seed=1)}) == 5
 
 
 # ============================================================================================== tables and plots

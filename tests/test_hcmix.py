@@ -656,16 +656,14 @@ def test_default_preset_is_the_constructor_defaults_and_the_registry_agrees() ->
                 assert resolve_preset("hcmix")[key] == value, (algo, key)
 
 
-def test_hgcn_incidence_is_stored_and_old_model_files_keep_their_relu(tmp_path) -> None:
+def test_hgcn_incidence_is_stored_and_loaded(tmp_path) -> None:
     model = fast_model()
     assert model.policy_kwargs["hgcn_incidence"] == "softplus" == model.mixer.incidence_name
     model.save(tmp_path / "new")
     assert HCMIXDDPG.load(tmp_path / "new").mixer.incidence_name == "softplus"
-    # a file written before the option existed has no hgcn_incidence: it was trained with Eq. 15's ReLU
-    old = HCMIXDDPG("MlpPolicy", make_env(), _init_setup_model=False, **FAST)
-    del old.policy_kwargs["hgcn_incidence"]
-    old._setup_model()
-    assert old.mixer.incidence_name == "relu"
+    relu = fast_model(policy_kwargs={"hgcn_incidence": "relu"})
+    relu.save(tmp_path / "relu")
+    assert HCMIXDDPG.load(tmp_path / "relu").mixer.incidence_name == "relu"
     assert VDNDDPG("MlpPolicy", make_env(), **FAST).policy_kwargs.get("hgcn_incidence") is None
 
 
@@ -730,9 +728,6 @@ def test_torch_threads(monkeypatch) -> None:
     try:
         assert set_torch_threads(2) == 2
         fast_model()  # building a model leaves torch's global thread count alone (as SB3 does)
-        assert th.get_num_threads() == 2
-        with pytest.warns(DeprecationWarning, match="torch_threads=1 is deprecated and ignored"):
-            fast_model(torch_threads=1)
         assert th.get_num_threads() == 2
         assert set_torch_threads(0) == 2  # <= 0 leaves it alone
     finally:

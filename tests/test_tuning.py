@@ -48,7 +48,7 @@ def _set_args(fixed: dict) -> list[str]:
 
 def _cli(storage: str, study: str, trials: int, *extra: str, timesteps: int = 200, fixed: dict | None = None) -> list[str]:
     return [
-        sys.executable, "-m", "tuning", "--algo", "vdn", "--trials", str(trials), "--storage", storage,
+        sys.executable, "-m", "tuning", "--algo", "vdn", "--max-trials", str(trials), "--storage", storage,
         "--study", study, "--timesteps", str(timesteps), "--eval-freq", "100", *TINY_ARGS,
         *_set_args(FAST if fixed is None else fixed), *extra,
     ]
@@ -237,9 +237,9 @@ def test_resume_with_other_settings_is_refused(tmp_path):
 @pytest.mark.parametrize(
     ("argv", "message"),
     [
-        (["--algo", "nope", "--trials", "2"], "invalid choice: 'nope'"),
-        (["--algo", "vdn", "--trials", "0"], "must be an integer >= 1"),
-        (["--algo", "vdn", "--trials", "2", "--space", "nope"], "invalid choice: 'nope'"),
+        (["--algo", "nope", "--max-trials", "2"], "invalid choice: 'nope'"),
+        (["--algo", "vdn", "--max-trials", "0"], "must be an integer >= 1"),
+        (["--algo", "vdn", "--max-trials", "2", "--space", "nope"], "invalid choice: 'nope'"),
     ],
 )
 def test_cli_rejects_bad_arguments(argv, message, capsys, tmp_path):
@@ -262,7 +262,7 @@ def test_cli_rejects_bad_arguments(argv, message, capsys, tmp_path):
     ],
 )
 def test_cli_reports_invalid_values_clearly(extra, message, capsys, tmp_path):
-    code = tune_main(["--algo", "vdn", "--trials", "2", "--run-dir", str(tmp_path), *extra])
+    code = tune_main(["--algo", "vdn", "--max-trials", "2", "--run-dir", str(tmp_path), *extra])
     assert code == 2
     assert message in capsys.readouterr().err
 
@@ -491,13 +491,13 @@ def test_password_from_the_environment(monkeypatch, capsys):
     with pytest.raises(ValueError, match="already holds a password"):
         with_password_from_env("postgresql://u:x@h/db", "SB3_TEST_DB_PASSWORD")
     monkeypatch.delenv("SB3_TEST_DB_PASSWORD")
-    assert tune_main(["--algo", "vdn", "--trials", "1", "--storage", "postgresql://u@h/db",
+    assert tune_main(["--algo", "vdn", "--max-trials", "1", "--storage", "postgresql://u@h/db",
                       "--storage-env", "SB3_TEST_DB_PASSWORD"]) == 2
     assert "SB3_TEST_DB_PASSWORD is not set" in capsys.readouterr().err
 
 
 def test_bad_pinned_hyperparameter_fails_before_the_study_stores_settings(tmp_path, capsys):
-    args = ["--algo", "vdn", "--trials", "1", "--run-dir", str(tmp_path), "--study", "fix", "--timesteps", "100",
+    args = ["--algo", "vdn", "--max-trials", "1", "--run-dir", str(tmp_path), "--study", "fix", "--timesteps", "100",
             "--eval-freq", "0", "--eval-episodes", "1", "--pruner", "none", "--n-aebs", "3", "--n-ues", "20",
             "--max-steps", "10", *_set_args(FAST)]
     assert tune_main([*args, "--set", "bogus=1"]) == 2
@@ -518,7 +518,7 @@ def test_study_without_finished_trials_takes_the_new_settings(tmp_path):
 @pytest.mark.parametrize("value", ["nan", "inf", "-1"])
 def test_tune_timeout_must_be_finite_and_positive(value, capsys, tmp_path):
     with pytest.raises(SystemExit) as info:
-        tune_main(["--algo", "vdn", "--trials", "1", "--run-dir", str(tmp_path), "--timeout", value])
+        tune_main(["--algo", "vdn", "--max-trials", "1", "--run-dir", str(tmp_path), "--timeout", value])
     assert info.value.code == 2 and "--timeout" in capsys.readouterr().err
     with pytest.raises(ValueError, match="timeout"):
         run_study("vdn", TINY, n_trials=1, run_dir=tmp_path, timeout=float(value))
@@ -548,7 +548,7 @@ def capsys_study(capsys) -> str:
     return json.loads(out[out.index("{"): out.rindex("}") + 1])["study"]
 
 
-def test_n_trials_adds_trials_max_trials_caps_the_total_trials_is_deprecated(tmp_path, capsys):
+def test_n_trials_adds_trials_max_trials_caps_the_total(tmp_path, capsys):
     base = [*QUICK, "--run-dir", str(tmp_path), "--study", "n"]
     assert tune_main([*base, "--n-trials", "2"]) == 0
     capsys.readouterr()
@@ -557,9 +557,7 @@ def test_n_trials_adds_trials_max_trials_caps_the_total_trials_is_deprecated(tmp
     study = optuna.load_study(study_name="n", storage=resolve_storage(None, tmp_path / "n" / "study.journal"))
     assert len(finished_trials(study)) == 4
     assert tune_main([*base, "--n-trials", "5", "--max-trials", "5"]) == 0  # the total wins: one more
-    assert tune_main([*base, "--trials", "5"]) == 0  # the old name of --max-trials: nothing left to do
-    captured = capsys.readouterr()
-    assert "--trials is deprecated" in captured.err and "--max-trials" in captured.err
+    assert tune_main([*base, "--max-trials", "5"]) == 0  # the total is reached: nothing left to do
     study = optuna.load_study(study_name="n", storage=resolve_storage(None, tmp_path / "n" / "study.journal"))
     assert len(finished_trials(study)) == 5
     assert tune_main([*QUICK, "--run-dir", str(tmp_path)]) == 2

@@ -59,8 +59,6 @@ def _add_study_options(g: Any) -> None:
     _add(g, "--n-trials", type=positive_int, default=None, metavar="N",
          help="run N new trials in this call (rl-baselines3-zoo's --n-trials); with --max-trials, stop at "
               "whichever comes first")
-    _add(g, "--trials", dest="trials_deprecated", type=positive_int, default=None, metavar="N",
-         help="deprecated alias of --max-trials")
     _add(g, "--workers", type=positive_int, default=1, metavar="W",
          help="worker processes on this machine (with --ray-address: worker tasks on the cluster)")
     _add(g, "--ray-address", default=None, metavar="HOST:PORT",
@@ -176,15 +174,6 @@ def _configure_logging() -> None:
     optuna.logging.set_verbosity(optuna.logging.INFO)
 
 
-def _max_trials(args: argparse.Namespace) -> int | None:
-    """``--max-trials``, or its deprecated spelling ``--trials`` (with a warning)."""
-    if args.trials_deprecated is None:
-        return args.max_trials
-    print("sb3-hcmix tune: warning: --trials is deprecated: it is the study's total, use --max-trials "
-          "(--n-trials N runs N new trials)", file=sys.stderr)
-    return args.max_trials if args.max_trials is not None else args.trials_deprecated
-
-
 def _study_options(args: argparse.Namespace) -> dict[str, Any]:
     """Where the study lives and how it samples and prunes (``open_study`` / ``run_study`` keywords)."""
     from tuning.storage import with_password_from_env
@@ -247,7 +236,7 @@ def run_tune(args: argparse.Namespace) -> int:
         if not getattr(args, "algo", None):
             raise ValueError(f"--algo is required (one of {list(ALGOS)})")
         config = config_from_args(args)
-        max_trials = _max_trials(args)
+        max_trials = args.max_trials
         running = max_trials is not None or args.n_trials is not None
         if not running and not (args.export_best or args.report):
             raise ValueError("--max-trials N or --n-trials N is required (or --export-best / --report for an existing "

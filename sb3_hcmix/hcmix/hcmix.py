@@ -39,7 +39,6 @@ from sb3_hcmix.hcmix.policies import HCMIXPolicy, MlpPolicy
 from sb3_hcmix.layout import JointLayout, as_joint_layout
 from sb3_hcmix.mixers import HGCN_DEFAULT_INCIDENCE, Mixer, check_mixer_class, check_mixer_name
 from sb3_hcmix.presets import learning_rate_schedule
-from sb3_hcmix.utils import warn_torch_threads_deprecated
 
 SelfHCMIXDDPG = TypeVar("SelfHCMIXDDPG", bound="HCMIXDDPG")
 
@@ -95,10 +94,6 @@ class HCMIXDDPG(DDPG):
     :param replay_buffer_kwargs: Keyword arguments of the replay buffer on creation.
     :param optimize_memory_usage: SB3's memory-efficient replay buffer (incompatible with timeout handling).
     :param n_steps: n-step returns (SB3's ``NStepReplayBuffer``) when > 1.
-    :param torch_threads: Deprecated and ignored (a ``DeprecationWarning`` when given): building a model leaves
-        torch's global state alone, as SB3 does. Call ``torch.set_num_threads(1)`` (or
-        :func:`sb3_hcmix.set_torch_threads`) yourself: one thread is far faster for these small networks on few
-        cores; the ``sb3-hcmix`` command line does it.
     :param stats_window_size: Episodes averaged by the rollout logs.
     :param tensorboard_log: The log location for tensorboard (if None, no logging).
     :param policy_kwargs: Keyword arguments of the policy (see :class:`HCMIXPolicy`: ``net_arch``, ``n_critics``
@@ -143,7 +138,6 @@ class HCMIXDDPG(DDPG):
         replay_buffer_kwargs: dict[str, Any] | None = None,
         optimize_memory_usage: bool = False,
         n_steps: int = 1,
-        torch_threads: int | None = None,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
         policy_kwargs: dict[str, Any] | None = None,
@@ -152,7 +146,6 @@ class HCMIXDDPG(DDPG):
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
     ) -> None:
-        warn_torch_threads_deprecated(torch_threads)
         # SB3 would only assert; say what is wrong before it does
         _check_action_space(env)
         _check_exploration_and_stabilizers(epsilon, action_noise_sigma, max_grad_norm, reward_centering)
@@ -219,9 +212,6 @@ class HCMIXDDPG(DDPG):
         return as_joint_layout(layout, "env.joint_layout")
 
     def _setup_model(self) -> None:
-        if self.policy_kwargs.get("mixer") == "hgcn" and "hgcn_incidence" not in self.policy_kwargs:
-            # a model file saved before the incidence became an option was trained with Eq. 15's ReLU
-            self.policy_kwargs["hgcn_incidence"] = "relu"
         layout = self._env_layout()
         stored = self.policy_kwargs.get("joint_layout")
         stored = None if stored is None else as_joint_layout(stored, "policy_kwargs['joint_layout']")

@@ -174,26 +174,6 @@ def normalize_preset(hyperparams: Mapping[str, Any]) -> dict[str, Any]:
     return out
 
 
-def legacy_spelling(hyperparams: Mapping[str, Any]) -> dict[str, Any]:
-    """The inverse of :func:`normalize_preset`: ``hyperparams`` as earlier versions stored them.
-
-    Run directories are named by a hash of their hyperparameters; hashing this spelling keeps the names of runs
-    written before the preset format changed, so that a rerun finds (and skips) them instead of redoing them.
-    """
-    out = normalize_preset(hyperparams)
-    if "action_noise_sigma" in out:
-        out["noise_std"] = out.pop("action_noise_sigma")
-    policy_kwargs = out.get("policy_kwargs")
-    if isinstance(policy_kwargs, Mapping) and "net_arch" in policy_kwargs:
-        policy_kwargs = dict(policy_kwargs)
-        out["net_arch"] = policy_kwargs.pop("net_arch")
-        if policy_kwargs:
-            out["policy_kwargs"] = policy_kwargs
-        else:
-            del out["policy_kwargs"]
-    return out
-
-
 # ============================================================================================== files
 def _read_yaml(path: Path) -> Any:
     """A YAML file's content (``yaml.safe_load``: plain data only, no Python objects or ``dict(...)`` strings)."""
@@ -329,7 +309,6 @@ __all__ = [
     "TUNED_DIR",
     "available_tuned_presets",
     "get_preset",
-    "legacy_spelling",
     "load_preset_file",
     "load_tuned_preset",
     "normalize_preset",
