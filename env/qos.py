@@ -47,7 +47,7 @@ def rate_quantile(rates_bps: np.ndarray, q: float) -> np.ndarray:
 
 def sorted_quantiles(sorted_rates: np.ndarray, qs: tuple[float, ...]) -> list[np.ndarray]:
     """Quantiles ``qs`` of rates already sorted along the last axis, numpy's default (linear) rule: one sort serves
-    every quantile (``np.quantile`` costs ~50x a sort of 100 values, on the env's hot path)."""
+    every quantile (on the env's hot path ``np.quantile``'s per-call overhead dwarfs sorting 100 values)."""
     n = sorted_rates.shape[-1]
     out = []
     for q in qs:
