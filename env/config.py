@@ -256,12 +256,10 @@ class AeBSConfig:
         """Length of one agent's observation.
 
         "paper" (docs/MODEL.md §6): 2M, plus M - 1 visibility bits if enabled. "local": own position (2), UE counts
-        (sectors x rings), own N_m and rate share (2), M - 1 neighbour slots of (dx, dy, present) (3 each), and
-        under ``objective="ee_qos"`` the share of the UEs it serves below ``min_rate_bps`` (1).
+        (sectors x rings), own N_m and rate share (2), and M - 1 neighbour slots of (dx, dy, present) (3 each).
         """
         if self.obs_mode == "local":
-            qos_part = 1 if self.objective == "ee_qos" else 0
-            return 2 + self.sensing_sectors * self.sensing_rings + 2 + 3 * (self.n_aebs - 1) + qos_part
+            return 2 + self.sensing_sectors * self.sensing_rings + 2 + 3 * (self.n_aebs - 1)
         return 2 * self.n_aebs + (self.n_aebs - 1 if self.obs_visibility_bits else 0)
 
     @property

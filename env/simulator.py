@@ -251,8 +251,7 @@ def _local_observations(
 
     own (x, y) / area; UE counts in sectors x rings within ``sensing_range_m`` (inclusive) divided by N_UE / M;
     own N_m / (N_UE / M); own served rate / (capacity / M); then the M - 1 other AeBSs sorted by distance
-    (ties by index) as (dx, dy) / obs_range_m and a presence bit, zeros where farther than ``obs_range_m``; under
-    ``objective="ee_qos"`` last the UEs it serves below ``min_rate_bps`` / (N_UE / M).
+    (ties by index) as (dx, dy) / obs_range_m and a presence bit, zeros where farther than ``obs_range_m``.
     ``ue_counts``: :func:`_ue_cell_counts` of these positions.
     """
     m = cfg.n_aebs
@@ -274,15 +273,12 @@ def _local_observations(
     present = near_m <= cfg.obs_range_m
     weight = present / cfg.obs_range_m
     neighbour = order + (rows - rows % m)  # flat index of the neighbour's row
-    neighbours = out[..., 4 + n_cells : 4 + n_cells + 3 * (m - 1)].reshape(lead + (m, m - 1, 3))
+    neighbours = out[..., 4 + n_cells :].reshape(lead + (m, m - 1, 3))
     # per coordinate: gathering and broadcasting rows of 2 is several times slower than flat gathers
     for c in range(2):
         coord = np.ascontiguousarray(aebs_xy[..., c])
         np.multiply(coord.reshape(-1)[neighbour] - coord[..., None], weight, out=neighbours[..., c])
     neighbours[..., 2] = present
-    if cfg.objective == "ee_qos":  # what the objective penalises, where the agent can act on it: its own starving UEs
-        below = qos.below_min_per_aebs(metrics.association, metrics.ue_rate_bps, m, cfg.min_rate_bps)
-        np.divide(below, ues_per_share, out=out[..., -1])
 
 
 def _state_parts(
@@ -576,9 +572,8 @@ def agent_observation_bounds(cfg: AeBSConfig) -> tuple[np.ndarray, np.ndarray]:
     m = cfg.n_aebs
     n_cells = cfg.sensing_sectors * cfg.sensing_rings
     # a count, the load and the rate share are each at most all UEs (all capacity) against an equal share: M
-    qos_part = 1 if cfg.objective == "ee_qos" else 0  # the own UEs below the minimum: at most all of them, M shares
-    low = np.concatenate([np.zeros(2 + n_cells + 2), np.tile([-1.0, -1.0, 0.0], m - 1), np.zeros(qos_part)])
-    high = np.concatenate([np.ones(2), np.full(n_cells + 2, float(m)), np.ones(3 * (m - 1)), np.full(qos_part, float(m))])
+    low = np.concatenate([np.zeros(2 + n_cells + 2), np.tile([-1.0, -1.0, 0.0], m - 1)])
+    high = np.concatenate([np.ones(2), np.full(n_cells + 2, float(m)), np.ones(3 * (m - 1))])
     return low.astype(np.float32), high.astype(np.float32)
 
 

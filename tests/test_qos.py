@@ -195,18 +195,3 @@ def test_references_and_evaluation_report_what_each_user_gets() -> None:
     assert result.deployment_p5_rate_mbps[0] == pytest.approx(float(final.p5_rate_bps) * 1e-6)
     expected = float(final.energy_efficiency) * 1e-6 - cfg.qos_penalty_mbit_per_j * float(final.rate_shortfall)
     assert result.deployment_objective_mbit_per_j[0] == pytest.approx(expected)
-
-
-def test_ee_qos_local_observation_shows_each_aebs_its_own_starving_ues() -> None:
-    """Under ``ee_qos`` an agent also observes the UEs it serves below the minimum (per equal share of the UEs), in
-    the last entry of its local observation; under ``ee`` the observation is unchanged."""
-    cfg = AeBSConfig(objective="ee_qos", n_aebs=4, n_ues=40, min_rate_bps=50e6)
-    assert cfg.agent_obs_dim == cfg.replace(objective="ee").agent_obs_dim + 1
-    env = MultiAeBSJointEnv(cfg)
-    env.reset(seed=0)
-    obs, *_ = env.step(np.zeros(env.action_space.shape))
-    assert env.observation_space.contains(obs)
-    m = env.sim.metrics
-    below = qos.below_min_per_aebs(m.association, m.ue_rate_bps, 4, cfg.min_rate_bps)
-    assert below.sum() > 0  # 50 Mbit/s: some UEs miss it
-    np.testing.assert_allclose(env.sim.observations()[:, -1], below / (40 / 4), rtol=1e-6)
