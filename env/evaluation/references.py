@@ -96,11 +96,9 @@ def _nan_per_user() -> dict[str, float]:
     return {k: math.nan for k in (*qos.PER_USER_METRICS, "objective_mbit_per_j")}
 
 
-def _layout_per_user(xy: np.ndarray, ue_xy: np.ndarray, tx_power_w: np.ndarray, config: AeBSConfig
-                     ) -> dict[str, float]:
-    """The per-user metrics and the objective of one hovering layout, or their mean over a batch of layouts."""
-    found = qos.per_user_metrics(evaluate_deployment(xy, ue_xy, tx_power_w, config), config)
-    return {k: float(np.mean(v)) for k, v in found.items()}
+def _per_user(metrics: Any, config: AeBSConfig) -> dict[str, float]:
+    """The per-user metrics and the objective of one evaluated hovering layout, or their means over a batch."""
+    return {k: float(np.mean(v)) for k, v in qos.per_user_metrics(metrics, config).items()}
 
 
 @functools.lru_cache(maxsize=4096)
@@ -127,16 +125,16 @@ def _episode_references(
     )
     random_xy = refs.random_layouts(config, rng_random, n_random_layouts)  # what refs.mean_random_ee draws
     random_metrics = evaluate_deployment(random_xy, ue_xy, tx_power_w, config)
-    per_user = {"random": {k: float(np.mean(v)) for k, v in qos.per_user_metrics(random_metrics, config).items()}}
+    per_user = {"random": _per_user(random_metrics, config)}
     out: dict[str, Any] = {"random_ee": float(np.mean(random_metrics.energy_efficiency)), "per_user": per_user}
     for name, make, rng in (("kmeans", refs.kmeans_layout, rng_kmeans),
                             ("kmeans_snapped", refs.kmeans_snapped_layout, rng_snapped)):
         t0 = time.perf_counter()
         xy = make(ue_xy, config, rng)
         out[f"{name}_s"] = time.perf_counter() - t0
-        out[f"{name}_ee"] = float(evaluate_deployment(xy, ue_xy, tx_power_w, config).energy_efficiency)
-        out[f"{name}_xy"] = xy
-        per_user[name] = _layout_per_user(xy, ue_xy, tx_power_w, config)
+        metrics = evaluate_deployment(xy, ue_xy, tx_power_w, config)
+        out[f"{name}_ee"], out[f"{name}_xy"] = float(metrics.energy_efficiency), xy
+        per_user[name] = _per_user(metrics, config)
     if optimizer_budget is None:
         out.update(optimized_xy=np.full_like(out["kmeans_xy"], np.nan), optimized_ee=math.nan, timed_out=False,
                    optimized_s=math.nan)
@@ -148,7 +146,7 @@ def _episode_references(
         )
         out.update(optimized_s=time.perf_counter() - t0, optimized_xy=res.layout,
                    optimized_ee=float(res.energy_efficiency), timed_out=bool(res.timed_out))
-        per_user["optimized"] = _layout_per_user(res.layout, ue_xy, tx_power_w, config)
+        per_user["optimized"] = _per_user(evaluate_deployment(res.layout, ue_xy, tx_power_w, config), config)
     for name in ("kmeans", "kmeans_snapped", "optimized"):
         if name == "optimized" and optimizer_budget is None:
             out["heuristic_optimized"], per_user["heuristic_optimized"] = (math.nan, math.nan), _nan_per_user()
