@@ -8,7 +8,8 @@ the UE layout and the transmit powers of an env reset with seed k, as ``referenc
 * the optimizer under ``objective="ee"`` (the paper's, unconstrained: one layout whatever the minimum rate) and
   under ``objective="ee_qos"`` (every UE at or above the minimum first, then EE), ``--budget`` starts each,
 
-and prints one markdown table per minimum rate: EE, coverage, Jain's index, median and 5th-percentile rate, and the
+and prints one markdown table per minimum rate: EE, coverage, Jain's index, median and 5th-percentile rate, the
+mean relative rate shortfall (what ``ee_qos`` penalises), and the
 structure of the layout (the AeBSs serving more UEs than they have beams, and the largest load), mean ± 95 %
 t-interval over the episodes.
 
@@ -31,7 +32,7 @@ from env.evaluation.statistics import mean_confidence_interval
 from env.physics import evaluate_deployment
 
 COLUMNS = (("ee", "EE (Mbit/J)", "{:.2f}"), ("coverage", "coverage", "{:.1%}"), ("jain", "Jain", "{:.2f}"),
-           ("median", "median (Mbit/s)", "{:.1f}"), ("p5", "5th pct (Mbit/s)", "{:.1f}"),
+           ("median", "median (Mbit/s)", "{:.1f}"), ("p5", "5th pct (Mbit/s)", "{:.1f}"), ("shortfall", "rate shortfall", "{:.3f}"),
            ("sinks", "AeBSs with N_m > N_b", "{:.1f}"), ("max_load", "largest N_m", "{:.1f}"), ("wall_s", "wall (s)", "{:.2f}"))
 
 
@@ -39,7 +40,7 @@ def _row(metrics, config: AeBSConfig) -> dict[str, float]:
     load = metrics.ues_per_aebs
     return {"ee": float(np.mean(metrics.energy_efficiency)) * 1e-6, "coverage": float(np.mean(metrics.coverage)),
             "jain": float(np.mean(metrics.jain_index)), "median": float(np.mean(metrics.median_rate_bps)) * 1e-6,
-            "p5": float(np.mean(metrics.p5_rate_bps)) * 1e-6,
+            "p5": float(np.mean(metrics.p5_rate_bps)) * 1e-6, "shortfall": float(np.mean(metrics.rate_shortfall)),
             "sinks": float(np.mean(np.sum(load > config.n_beams, axis=-1))),
             "max_load": float(np.mean(np.max(load, axis=-1)))}
 

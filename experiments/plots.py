@@ -240,10 +240,11 @@ def plot_rate_cdf(results_by_algo: Mapping[str, Mapping[str, Any]], references: 
     fig, ax = plt.subplots(figsize=(6.4, 4.2))
     ref_styles = {"k-means reference": ("black", "--"), "k-means snapped reference": ("dimgray", "-"),
                   "optimized reference": ("black", "-.")}
-    for algo, (title, final, tx, _initial, color) in zip([*_order(results_by_algo), *([None] * len(panels))], panels):
+    n_algos = len(results_by_algo)  # the panels list the algorithms first, then the references
+    for i, (title, final, tx, _initial, color) in enumerate(panels):
         rates = np.sort(np.asarray(evaluate_deployment(final, ue_xy, tx, cfg).ue_rate_bps)) * 1e-6
         share = np.arange(1, rates.size + 1) / rates.size
-        if algo is not None:
+        if i < n_algos:
             ax.step(rates, share, where="post", color=color, label=title, linewidth=1.4)
         else:
             ref_color, ref_line = ref_styles.get(title, ("black", ":"))

@@ -160,7 +160,7 @@ def test_fast_evaluator_agrees_with_evaluate_deployment(config: AeBSConfig) -> N
     layouts[np.arange(n_cand), ks] = xy
     ref = evaluate_deployment(layouts, ue, tx, config)
 
-    capacity, power = ev.metrics(ks, ev.rows(ks, xy))  # mixed AeBSs (pattern-search batch)
+    capacity, power, _shortfall = ev.metrics(ks, ev.rows(ks, xy))  # mixed AeBSs (pattern-search batch)
     np.testing.assert_allclose(capacity, ref.capacity_bps, rtol=1e-9)
     np.testing.assert_allclose(power, ref.total_power_w, rtol=1e-9)
     np.testing.assert_allclose(ev.evaluate(ks, ev.rows(ks, xy)), ref.energy_efficiency, rtol=1e-9)

@@ -136,5 +136,6 @@ def kmeans_snapped_layout(
     ue = _check_points("ue_xy", ue_xy)
     gen = _as_rng(rng)
     centres = kmeans_layout(ue, cfg, gen, n_init=n_init, max_iter=max_iter)
-    d2 = np.einsum("mui,mui->mu", centres[:, None] - ue[None], centres[:, None] - ue[None])
-    return _separate(ue[np.argmin(d2, axis=1)], cfg, gen)
+    offset_m = centres[:, None] - ue[None]  # (M, U, 2)
+    nearest = np.argmin(np.einsum("mui,mui->mu", offset_m, offset_m), axis=1)
+    return _separate(ue[nearest], cfg, gen)

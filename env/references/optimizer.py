@@ -108,8 +108,9 @@ class _MoveEvaluator:
         return received_power_w(xy, self.ue_xy, self.tx_power_w[ks], self.config)
 
     # ------------------------------------------------------------------ scoring
-    def metrics(self, ks: np.ndarray, rows_w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(capacity_bps, total_power_w), each (C,), of the layouts "base with AeBS ks[c] given row rows_w[c]"."""
+    def metrics(self, ks: np.ndarray, rows_w: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """(capacity_bps, total_power_w, rate shortfall), each (C,), of the layouts "base with AeBS ks[c] given row
+        rows_w[c]"; the shortfall (``env.qos.rate_shortfall``) only under ``objective="ee_qos"``, else None."""
         cfg = self.config
         n = self.n_aebs
         n_cand = ks.shape[0]
@@ -142,8 +143,7 @@ class _MoveEvaluator:
             eta = np.where(cfg.n_beams <= n_serving, 1.0, cfg.n_beams / n_serving)
         per_ue = eta * np.log1p(sinr)
         capacity = per_ue.sum(axis=1) * self.rate_scale_bps
-        if self.qos:
-            self.last_rates_bps = per_ue * self.rate_scale_bps
+        shortfall = self._shortfall(per_ue) if self.qos else None
 
         if cfg.pc_mode == "per_ue":
             comm = counts @ self.tx_power_w
@@ -151,9 +151,9 @@ class _MoveEvaluator:
             comm = np.minimum(counts, cfg.n_beams) @ self.tx_power_w
         else:  # per_bs
             comm = np.full(n_cand, self.tx_power_w.sum())
-        return capacity, comm + self.hover_power_w
+        return capacity, comm + self.hover_power_w, shortfall
 
-    def metrics_one(self, k: int, rows_w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def metrics_one(self, k: int, rows_w: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
         """:meth:`metrics` for C candidates that all move the same AeBS ``k`` (the site-swap batch), faster.
 
         Avoids every (C, U) gather and ``where``: per-AeBS sums over UEs become (C, U) @ (U, M) matmuls, and the
@@ -189,9 +189,10 @@ class _MoveEvaluator:
         else:
             eta = np.where(cfg.n_beams <= n_serving, 1.0, cfg.n_beams / n_serving)
         capacity = np.einsum("cm,cm->c", eta, per_aebs) * self.rate_scale_bps
+        shortfall = None
         if self.qos:  # eta of each UE's server: k's for the captured UEs, their old server's for the others
             eta_ue = captured_f * eta[:, k : k + 1] + (1.0 - captured_f) * (eta @ onehot.T)
-            self.last_rates_bps = eta_ue * log_rate * self.rate_scale_bps
+            shortfall = self._shortfall(eta_ue * log_rate)
 
         if cfg.pc_mode == "per_ue":
             comm = counts @ self.tx_power_w
@@ -199,29 +200,32 @@ class _MoveEvaluator:
             comm = np.minimum(counts, cfg.n_beams) @ self.tx_power_w
         else:  # per_bs
             comm = np.full(rows_w.shape[0], self.tx_power_w.sum())
-        return capacity, comm + self.hover_power_w
+        return capacity, comm + self.hover_power_w, shortfall
 
-    def _score(self, ee: np.ndarray) -> np.ndarray:
-        """What the search maximises: the hover EE under ``"ee"``; under ``"ee_qos"`` feasibility first, then EE:
-        the EE (> 0) of a layout whose every UE meets ``min_rate_bps``, else minus its rate shortfall (in (-1, 0)).
+    def _shortfall(self, eta_log_rate: np.ndarray) -> np.ndarray:
+        """(C,) rate shortfall (``env.qos.rate_shortfall``) of the per-UE eta * log(1 + SINR) (C, U)."""
+        return qos.rate_shortfall(eta_log_rate * self.rate_scale_bps, self.config.min_rate_bps)
+
+    @staticmethod
+    def _score(ee: np.ndarray, shortfall: np.ndarray | None) -> np.ndarray:
+        """What the search maximises: the hover EE under ``"ee"`` (``shortfall`` None); under ``"ee_qos"``
+        feasibility first, then EE: the EE (> 0) of a layout whose every UE meets ``min_rate_bps``, else minus its
+        rate shortfall (in (-1, 0)).
         """
-        if not self.qos:
-            return ee
-        shortfall = qos.rate_shortfall(self.last_rates_bps, self.config.min_rate_bps)
-        return np.where(shortfall > 0.0, -shortfall, ee)
+        return ee if shortfall is None else np.where(shortfall > 0.0, -shortfall, ee)
 
     def evaluate_one(self, k: int, rows_w: np.ndarray) -> np.ndarray:
         """Score (:meth:`_score`), shape (C,), of moving AeBS ``k`` to each of the rows ``rows_w`` (C, U)."""
-        capacity, power = self.metrics_one(k, rows_w)
+        capacity, power, shortfall = self.metrics_one(k, rows_w)
         self.n_evaluations += rows_w.shape[0]
-        return self._score(capacity / power)
+        return self._score(capacity / power, shortfall)
 
     def evaluate(self, ks: np.ndarray, rows_w: np.ndarray, count: bool = True) -> np.ndarray:
         """Score (:meth:`_score`), shape (C,), of the candidate moves (see :meth:`metrics`)."""
-        capacity, power = self.metrics(ks, rows_w)
+        capacity, power, shortfall = self.metrics(ks, rows_w)
         if count:
             self.n_evaluations += ks.shape[0]
-        return self._score(capacity / power)
+        return self._score(capacity / power, shortfall)
 
 
 # ============================================================================================== local search
