@@ -25,7 +25,7 @@ matplotlib.use("Agg")  # files only: no display needed (headless machines, worke
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from sb3_hcmix.algorithms import display_name  # noqa: E402
+from sb3_hcmix.algorithms import ALGOS, display_name  # noqa: E402
 
 #: One colour and marker per algorithm, stable across plots.
 STYLE: dict[str, tuple[str, str]] = {
@@ -34,12 +34,13 @@ STYLE: dict[str, tuple[str, str]] = {
     "vdn": ("tab:green", "^"),
     "iddpg": ("tab:purple", "v"),
     "ddpg": ("tab:orange", "D"),
+    "ippo": ("tab:pink", "*"),
     "td3": ("tab:brown", "P"),
     "sac": ("tab:gray", "X"),
 }
 REF_STYLE = {"random": ("black", ":"), "kmeans": ("black", "--"), "optimized": ("black", "-.")}
 REF_LABEL = {"random": "random layout", "kmeans": "k-means layout", "optimized": "optimized layout"}
-ALGO_ORDER = ("hcmix", "qmix", "vdn", "iddpg", "ddpg", "td3", "sac")
+ALGO_ORDER = ALGOS
 
 
 def _order(algos: Sequence[str]) -> list[str]:

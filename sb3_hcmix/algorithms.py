@@ -5,7 +5,8 @@ algorithm is configured the same way everywhere.
 
 A preset (:mod:`sb3_hcmix.presets`) is the keyword arguments of the algorithm's class as JSON data:
 ``VDNDDPG("MlpPolicy", env, **resolve_preset("vdn", "tuned"))`` is the model ``build_model("vdn", ...)`` builds. The
-classes: HCMIX/QMIX/VDN-DDPG (``sb3_hcmix.hcmix``), ``sb3_hcmix.iddpg.make_iddpg``, SB3's ``DDPG`` / ``TD3`` /
+classes: HCMIX/QMIX/VDN-DDPG (``sb3_hcmix.hcmix``), ``sb3_hcmix.iddpg.make_iddpg``, ``sb3_hcmix.ippo.make_ippo``
+(SB3's PPO with parameter sharing), SB3's ``DDPG`` / ``TD3`` /
 ``SAC``; for DDPG and TD3 ``action_noise_sigma`` stands for ``NormalActionNoise`` of that scale (their constructors
 take an object), and a ``learning_rate`` spelled ``"lin_<float>"`` (rl-baselines3-zoo's spelling) stands for a rate
 decaying linearly from that value to 0 over ``learn()`` (:func:`learning_rate_schedule`). A key the preset leaves out
@@ -20,7 +21,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from stable_baselines3 import DDPG, SAC, TD3
+from stable_baselines3 import DDPG, PPO, SAC, TD3
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.noise import NormalActionNoise
 
@@ -37,15 +38,20 @@ from sb3_hcmix.presets import get_preset as get_hcmix_preset
 
 #: The paper's four multi-agent algorithms (Figs. 3–7 compare these).
 PAPER_ALGOS = ("hcmix", "qmix", "vdn", "iddpg")
+#: Baselines with one policy shared by all agents that are not the paper's (SuperSuit parameter sharing).
+SHARED_POLICY_ALGOS = ("ippo",)
 #: Stock single-agent SB3 algorithms on the joint env (centralised baselines).
 CENTRALIZED_ALGOS = ("ddpg", "td3", "sac")
-ALGOS = PAPER_ALGOS + CENTRALIZED_ALGOS
+ALGOS = PAPER_ALGOS + SHARED_POLICY_ALGOS + CENTRALIZED_ALGOS
+#: Algorithms whose SB3 model counts one timestep per agent slot (one env step is ``n_aebs`` SB3 timesteps).
+PER_AGENT_SLOT_ALGOS = ("iddpg", "ippo")
 MIXER_OF = {"hcmix": "hgcn", "qmix": "qmix", "vdn": "vdn"}
 DISPLAY_NAMES = {
     "hcmix": "HCMIX-DDPG",
     "qmix": "QMIX-DDPG",
     "vdn": "VDN-DDPG",
     "iddpg": "IDDPG",
+    "ippo": "IPPO",
     "ddpg": "DDPG (joint)",
     "td3": "TD3 (joint)",
     "sac": "SAC (joint)",
@@ -70,12 +76,23 @@ _NOISE_DEFAULT = {"action_noise_sigma": _MIXING_DEFAULT["action_noise_sigma"]}
 _PAPER_MIXING: dict[str, Any] = get_hcmix_preset("paper")
 _PAPER: dict[str, Any] = {k: v for k, v in _PAPER_MIXING.items() if k not in ("epsilon", "learning_starts")}
 
+#: IPPO's "default": SB3's PPO values, except a rollout of one AeBS episode per copy (``n_steps`` 50 =
+#: ``AeBSConfig.max_steps``; SB3's 2048 per slot would hold 2048 * n_copies * M transitions), minibatches of 500
+#: transitions (one per rollout on one copy of M = 10), and the other learners' widths [64, 64]. The paper has no
+#: PPO baseline, so its "paper" preset is this one too.
+_IPPO_DEFAULT: dict[str, Any] = {
+    "learning_rate": 3e-4, "n_steps": 50, "batch_size": 500, "n_epochs": 10, "gamma": _MIXING_DEFAULT["gamma"],
+    "gae_lambda": 0.95, "clip_range": 0.2, "ent_coef": 0.0, "max_grad_norm": 0.5,
+    "policy_kwargs": copy.deepcopy(_MIXING_DEFAULT["policy_kwargs"]),
+}
+
 _BUILTIN: dict[str, dict[str, dict[str, Any]]] = {
     "default": {
         "hcmix": dict(_MIXING_DEFAULT),
         "qmix": dict(_MIXING_DEFAULT),
         "vdn": dict(_MIXING_DEFAULT),
         "iddpg": {**_COMMON_DEFAULT, **_NOISE_DEFAULT},
+        "ippo": copy.deepcopy(_IPPO_DEFAULT),
         "ddpg": {**_COMMON_DEFAULT, **_NOISE_DEFAULT},
         "td3": {**_COMMON_DEFAULT, **_NOISE_DEFAULT},
         "sac": {**_COMMON_DEFAULT},
@@ -85,6 +102,7 @@ _BUILTIN: dict[str, dict[str, dict[str, Any]]] = {
         "qmix": dict(_PAPER_MIXING),
         "vdn": dict(_PAPER_MIXING),
         "iddpg": dict(_PAPER),
+        "ippo": copy.deepcopy(_IPPO_DEFAULT),
         "ddpg": dict(_PAPER),
         "td3": dict(_PAPER),
         "sac": {k: v for k, v in _PAPER.items() if k != "action_noise_sigma"},
@@ -198,7 +216,7 @@ def build_model(
         config: the environment.
         hyperparams: a preset (module docstring; earlier spellings are read too); ``None`` means "default".
         seed: seed of the model and its env(s).
-        n_envs: parallel env copies (for IDDPG: copies of the whole multi-agent env).
+        n_envs: parallel env copies (for IDDPG and IPPO: copies of the whole multi-agent env).
         device: torch device.
         tensorboard_log: directory for TensorBoard logs, or ``None``.
         verbose: SB3 verbosity.
@@ -216,6 +234,13 @@ def build_model(
         kwargs["learning_rate"] = learning_rate_schedule(kwargs["learning_rate"])
     common = dict(seed=seed, device=device, tensorboard_log=tensorboard_log, verbose=verbose)
 
+    if algo == "ippo":
+        from env import MultiAeBSParallelEnv
+        from sb3_hcmix.ippo import make_ippo
+
+        if "action_noise_sigma" in kwargs:
+            raise ValueError("action_noise_sigma does not apply to IPPO (it explores with its own stochastic policy)")
+        return make_ippo(MultiAeBSParallelEnv(config), n_copies=n_envs, **common, **kwargs)
     if algo == "iddpg":
         from sb3_hcmix.iddpg import make_iddpg
 
@@ -338,8 +363,12 @@ def merge_hyperparams(base: Mapping[str, Any], overrides: Mapping[str, Any] | No
 
 
 def no_learning_warning(algo: str, timesteps: int, hyperparams: Mapping[str, Any]) -> str | None:
-    """A warning when ``timesteps`` (environment steps) <= ``learning_starts``: no gradient step would run."""
-    check_algo(algo)
+    """A warning when ``timesteps`` (environment steps) <= ``learning_starts``: no gradient step would run.
+
+    None for IPPO: SB3's PPO completes its first rollout and trains on it whatever the budget.
+    """
+    if check_algo(algo) == "ippo":
+        return None
     starts = hyperparams.get("learning_starts", 100)  # 100: SB3's default for every off-policy algorithm here
     if isinstance(starts, (int, float)) and not isinstance(starts, bool) and timesteps <= starts:
         return (f"warning: timesteps {timesteps} <= learning_starts {starts:g}: no gradient step will run and the "
@@ -357,7 +386,7 @@ def load_model(algo: str, path: str, device: str = "auto") -> BaseAlgorithm:
         return {"hcmix": HCMIXDDPG, "qmix": QMIXDDPG, "vdn": VDNDDPG}[algo].load(path, device=device)
     from sb3_hcmix.utils import read_model_file
 
-    cls = {"iddpg": DDPG, "ddpg": DDPG, "td3": TD3, "sac": SAC}[algo]
+    cls = {"iddpg": DDPG, "ippo": PPO, "ddpg": DDPG, "td3": TD3, "sac": SAC}[algo]
     data, _saved = read_model_file(path)  # one-line errors for a missing or damaged file
     expected = cls.policy_aliases["MlpPolicy"]
     if not (isinstance(data["policy_class"], type) and issubclass(data["policy_class"], expected)):
@@ -375,9 +404,10 @@ def _noise(std: float, dim: int) -> NormalActionNoise | None:
 def sb3_budget(algo: str, config: AeBSConfig, timesteps: int, hyperparams: Mapping[str, Any]) -> tuple[int, dict]:
     """SB3 ``total_timesteps`` and the hyperparameters as SB3 must see them, for ``timesteps`` env steps.
 
-    Only IDDPG differs: its SB3 counters run in agent slots (one env step is ``n_aebs`` SB3 timesteps), so the
-    budget, ``learning_starts`` and ``buffer_size`` are scaled by ``n_aebs`` to keep every algorithm on the same
-    environment-step footing. Experiments and tuning studies both convert through here.
+    Only IDDPG and IPPO differ: their SB3 counters run in agent slots (one env step is ``n_aebs`` SB3 timesteps),
+    so the budget is scaled by ``n_aebs``, and IDDPG's ``learning_starts`` and ``buffer_size`` too, to keep every
+    algorithm on the same environment-step footing (IPPO's ``n_steps`` is per slot, i.e. already in env steps of
+    each copy). Experiments and tuning studies both convert through here.
 
     :param algo: Algorithm name.
     :param config: The environment configuration.
@@ -386,14 +416,16 @@ def sb3_budget(algo: str, config: AeBSConfig, timesteps: int, hyperparams: Mappi
     :return: ``(total_timesteps for one env copy, hyperparameters for build_model)``.
     """
     hp = copy.deepcopy(dict(hyperparams))
-    if check_algo(algo) != "iddpg":
+    if check_algo(algo) not in PER_AGENT_SLOT_ALGOS:
         return int(timesteps), hp
     m = config.n_aebs
+    if algo == "ippo":
+        return int(timesteps) * m, hp
     hp["learning_starts"] = int(hp.get("learning_starts", 100)) * m  # 100: SB3 DDPG's default
     hp["buffer_size"] = int(hp.get("buffer_size", 1_000_000)) * m
     return int(timesteps) * m, hp
 
 
 def steps_per_env_step(algo: str, config: AeBSConfig) -> int:
-    """SB3 timesteps per environment step (``n_aebs`` agent slots for IDDPG, 1 otherwise)."""
-    return config.n_aebs if check_algo(algo) == "iddpg" else 1
+    """SB3 timesteps per environment step (``n_aebs`` agent slots for IDDPG and IPPO, 1 otherwise)."""
+    return config.n_aebs if check_algo(algo) in PER_AGENT_SLOT_ALGOS else 1

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import pytest
-from stable_baselines3 import DDPG, SAC, TD3
+from stable_baselines3 import DDPG, PPO, SAC, TD3
 
 from env import AeBSConfig
 from sb3_hcmix import HCMIXDDPG
@@ -15,14 +15,18 @@ TINY = AeBSConfig(n_aebs=3, n_ues=10, max_steps=5)
 @pytest.mark.parametrize("algo", ALGOS)
 def test_every_algo_builds_and_learns_a_few_steps(algo: str) -> None:
     hp = resolve_preset(algo)
-    hp.update(learning_starts=10, buffer_size=500, batch_size=8)
+    # PPO is on-policy: a rollout of n_steps per slot instead of a replay warm-up and buffer
+    if algo == "ippo":
+        hp.update(n_steps=5, batch_size=10)
+    else:
+        hp.update(learning_starts=10, buffer_size=500, batch_size=8)
     model = build_model(algo, TINY, hp, seed=0, n_envs=2, device="cpu")
-    expected = {"iddpg": DDPG, "ddpg": DDPG, "td3": TD3, "sac": SAC}.get(algo, HCMIXDDPG)
+    expected = {"iddpg": DDPG, "ippo": PPO, "ddpg": DDPG, "td3": TD3, "sac": SAC}.get(algo, HCMIXDDPG)
     assert isinstance(model, expected)
     if algo in MIXER_OF:
         assert model.policy_kwargs["mixer"] == MIXER_OF[algo]
-    # IDDPG: one VecEnv slot per agent of each copy
-    assert model.get_env().num_envs == (2 * TINY.n_aebs if algo == "iddpg" else 2)
+    # IDDPG and IPPO: one VecEnv slot per agent of each copy
+    assert model.get_env().num_envs == (2 * TINY.n_aebs if algo in ("iddpg", "ippo") else 2)
     model.learn(30)
     assert model.num_timesteps >= 30
 
@@ -45,7 +49,7 @@ def test_long_preset_is_the_tuned_keywords_with_a_decaying_rate(algo: str) -> No
             "vdn": load_tuned_preset("hcmix")}.get(algo, resolve_preset(algo, "default"))
     assert long["learning_rate"] == f"lin_{base['learning_rate']!r}"
     assert float(long["learning_rate"][len("lin_"):]) == base["learning_rate"]
-    assert long["gradient_steps"] == (10 if algo == "iddpg" else base["gradient_steps"])
+    assert long.get("gradient_steps") == (10 if algo == "iddpg" else base.get("gradient_steps"))
     rest = {k for k in base if k not in ("learning_rate", "gradient_steps")}
     assert {k: long[k] for k in rest} == {k: base[k] for k in rest}
     assert resolve_preset(algo, "long") is not long  # a fresh copy each time

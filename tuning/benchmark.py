@@ -34,17 +34,17 @@ def run_one(job: dict[str, Any]) -> dict[str, Any]:
 
     torch.set_num_threads(1)
     from env.evaluation import evaluate_deployment_policy
-    from sb3_hcmix.algorithms import build_model
+    from sb3_hcmix.algorithms import build_model, sb3_budget
 
     config = AeBSConfig.from_dict(job["config"])
     algo, preset, seed = job["algo"], job["preset"], job["seed"]
     hp = resolve_preset(algo, preset)
-    steps = job["timesteps"] * (config.n_aebs if algo == "iddpg" else 1)
+    steps, sb3_hp = sb3_budget(algo, config, job["timesteps"], hp)
     start = time.perf_counter()
     record: dict[str, Any] = {"algo": algo, "preset": preset, "seed": seed, "timesteps": job["timesteps"],
                               "hyperparams": hp}
     try:
-        model = build_model(algo, config, hp, seed=seed, device="cpu")
+        model = build_model(algo, config, sb3_hp, seed=seed, device="cpu")
         model.learn(steps)
         train_s = time.perf_counter() - start
         res = evaluate_deployment_policy(model, config, n_episodes=job["eval_episodes"], seed=job["eval_seed"])

@@ -38,7 +38,8 @@ EVAL_SEED = 1_000_000
 #: What ``TuneSettings.eval_layouts`` accepts.
 EVAL_LAYOUTS = ("training", "held-out")
 #: Logger keys watched for divergence.
-LOSS_KEYS = ("train/critic_loss", "train/actor_loss", "train/ent_coef_loss", "train/ent_coef")
+LOSS_KEYS = ("train/critic_loss", "train/actor_loss", "train/ent_coef_loss", "train/ent_coef", "train/loss",
+             "train/value_loss")
 
 
 class TrialDiverged(Exception):
@@ -254,7 +255,7 @@ def train_and_evaluate(
         optuna.TrialPruned: when the pruner stops the trial at a periodic evaluation.
     """
     algo, cfg = settings.algo, settings.config
-    # IDDPG counts agent slots: budget, learning_starts and buffer_size converted as the experiments do
+    # IDDPG and IPPO count agent slots: the budget (and IDDPG's warm-up and buffer) converted as the experiments do
     total_timesteps, sb3_hyperparams = sb3_budget(algo, cfg, settings.timesteps, hyperparams)
     slots_per_env_step = settings.n_envs * steps_per_env_step(algo, cfg)
     evals_per_seed = settings.timesteps // settings.eval_freq if settings.eval_freq else 0

@@ -24,7 +24,9 @@ parameter            range                                       note
 plus, per algorithm: ``action_noise_sigma`` (log-uniform [0.02, 0.5], all but SAC); ``epsilon``
 {0, 0.05, 0.1, 0.2} (the paper's epsilon-greedy, HCMIX/QMIX/VDN-DDPG); ``policy_delay`` {1, 2} and
 ``target_policy_noise`` {0.1, 0.2, 0.3} (TD3); ``ent_coef`` {"auto", "0.1", "0.01", "0.001"} (SAC; the strings are
-SAC's own spelling of a fixed coefficient).
+SAC's own spelling of a fixed coefficient). IPPO (on-policy) samples its own :data:`PPO_SPACE` instead: the rate,
+``n_steps``, ``batch_size``, ``n_epochs``, ``gamma``, ``gae_lambda``, ``clip_range``, ``ent_coef`` and
+``max_grad_norm``.
 
 Not sampled: ``policy_kwargs`` (network widths, mixer and hypergraph sizes). Optuna's parameters are scalars and a
 constructor takes these nested in one dict, so no parameter can hold them and stay a constructor keyword: the
@@ -154,6 +156,19 @@ COPIES = (
     Param("action_noise_sigma", "float", 0.05, 0.3, log=True),
 )
 SAC_EXTRA = (Param("ent_coef", "categorical", choices=("auto", "0.1", "0.01", "0.001")),)
+#: IPPO (SB3's PPO, on-policy: no replay, warm-up or target rate), rl-baselines3-zoo's ``sample_ppo_params``
+#: narrowed to rollouts that fit an AeBS episode of 50 steps on 1-16 copies of M = 10 agents.
+PPO_SPACE = (
+    Param("learning_rate", "float", 1e-5, 3e-3, log=True),
+    Param("n_steps", "categorical", choices=(25, 50, 100, 200)),
+    Param("batch_size", "categorical", choices=(128, 256, 500, 1000)),
+    Param("n_epochs", "categorical", choices=(5, 10, 20)),
+    Param("gamma", "categorical", choices=(0.9, 0.95, 0.98, 0.99)),
+    Param("gae_lambda", "categorical", choices=(0.9, 0.95, 0.98, 1.0)),
+    Param("clip_range", "categorical", choices=(0.1, 0.2, 0.3)),
+    Param("ent_coef", "categorical", choices=(0.0, 1e-3, 1e-2)),
+    Param("max_grad_norm", "categorical", choices=(0.5, 1.0, 2.0)),
+)
 
 #: Parameters of earlier versions' spaces that were ``policy_kwargs`` entries (a pinned value is still read).
 _LEGACY_POLICY_KWARGS = ("mixer_embed_dim", "hypernet_embed", "hgcn_n_edges", "hgcn_self_loops")
@@ -242,6 +257,7 @@ SEARCH_SPACES: dict[str, SearchSpace] = {
     "vdn": SearchSpace("vdn", (*COMMON, NOISE, EPSILON), ("vdn", "qmix", "hcmix")),
     "copies": SearchSpace("copies", COPIES, ("hcmix", "qmix", "vdn")),
     "iddpg": SearchSpace("iddpg", (*COMMON, NOISE), ("iddpg",)),
+    "ippo": SearchSpace("ippo", PPO_SPACE, ("ippo",)),
     "ddpg": SearchSpace("ddpg", (*COMMON, NOISE), ("ddpg", "td3")),
     "td3": SearchSpace("td3", (*COMMON, NOISE, *TD3_EXTRA), ("td3",)),
     "sac": SearchSpace("sac", (*COMMON, *SAC_EXTRA), ("sac",)),
