@@ -21,7 +21,6 @@ import resource
 import statistics
 import sys
 import time
-from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -30,8 +29,10 @@ from stable_baselines3 import DDPG
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.noise import NormalActionNoise
 
-from env import AeBSConfig, MultiAeBSJointEnv
+from env import AeBSConfig, MultiAeBSJointEnv, MultiAeBSParallelEnv
 from sb3_hcmix import HCMIXDDPG
+from sb3_hcmix.iddpg import make_iddpg
+from sb3_hcmix.layout import as_joint_layout
 from sb3_hcmix.utils import set_torch_threads
 
 ALGOS = ("hcmix", "qmix", "vdn", "ddpg", "iddpg")
@@ -43,15 +44,6 @@ NAMES = {
     "iddpg": "IDDPG (shared DDPG, SuperSuit)",
 }
 MIXERS = {"hcmix": "hgcn", "qmix": "qmix", "vdn": "vdn"}
-
-
-def iddpg_factory() -> Callable[..., BaseAlgorithm] | None:
-    """``sb3_hcmix.iddpg.make_iddpg`` if another module provides it, else None."""
-    try:
-        from sb3_hcmix.iddpg import make_iddpg
-    except ImportError:
-        return None
-    return make_iddpg
 
 
 def build(algo: str, config: AeBSConfig, args: argparse.Namespace) -> tuple[BaseAlgorithm, int]:
@@ -81,12 +73,9 @@ def build(algo: str, config: AeBSConfig, args: argparse.Namespace) -> tuple[Base
         noise = NormalActionNoise(np.zeros(dim), 0.1 * np.ones(dim))
         return DDPG("MlpPolicy", env, learning_starts=args.warmup, action_noise=noise, **common), 1
     if algo == "iddpg":
-        make_iddpg = iddpg_factory()
-        if make_iddpg is None:
-            raise RuntimeError("sb3_hcmix.iddpg.make_iddpg is not available")
         # one vector slot per agent: a joint env step is n_aebs SB3 timesteps
         kwargs = {k: v for k, v in common.items() if k != "seed"}
-        model = make_iddpg(config, n_envs=1, seed=0, learning_starts=args.warmup * config.n_aebs, **kwargs)
+        model = make_iddpg(MultiAeBSParallelEnv(config), n_copies=1, seed=0, learning_starts=args.warmup * config.n_aebs, **kwargs)
         return model, config.n_aebs
     raise ValueError(f"algo must be one of {list(ALGOS)}, got {algo!r}")
 
@@ -130,7 +119,7 @@ def network_floor_ms(config: AeBSConfig, batch_size: int, hidden: int = 64, repe
     """
     gen = th.Generator().manual_seed(0)
     rows = config.n_aebs * batch_size
-    layout = MultiAeBSJointEnv(config).joint_layout
+    layout = as_joint_layout(MultiAeBSJointEnv(config).joint_layout)  # the env holds the mapping of its sizes
     obs_dim, act_dim = layout.agent_obs_dim, layout.agent_action_dim
 
     def mlp(in_dim: int, out_dim: int) -> list[th.Tensor]:
@@ -253,9 +242,6 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
     config = AeBSConfig(n_aebs=args.n_aebs, n_ues=args.n_ues)
     algos = list(args.algos)
     notes = []
-    if "iddpg" in algos and iddpg_factory() is None:
-        algos.remove("iddpg")
-        notes.append("IDDPG skipped: `from sb3_hcmix.iddpg import make_iddpg` failed.")
 
     models: dict[str, tuple[BaseAlgorithm, int]] = {}
     for algo in algos:

@@ -25,7 +25,7 @@ from stable_baselines3 import DDPG, PPO, SAC, TD3
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.noise import NormalActionNoise
 
-from env import AeBSConfig
+from env import AeBSConfig, MultiAeBSParallelEnv
 from env.vec_env import make_aebs_vec_env
 from sb3_hcmix.presets import (
     LINEAR_PREFIX,
@@ -234,20 +234,21 @@ def build_model(
         kwargs["learning_rate"] = learning_rate_schedule(kwargs["learning_rate"])
     common = dict(seed=seed, device=device, tensorboard_log=tensorboard_log, verbose=verbose)
 
-    if algo == "ippo":
-        from env import MultiAeBSParallelEnv
-        from sb3_hcmix.ippo import make_ippo
+    if algo in PER_AGENT_SLOT_ALGOS:
+        parallel_env = MultiAeBSParallelEnv(config)
+        if algo == "ippo":
+            from sb3_hcmix.ippo import make_ippo
 
-        if "action_noise_sigma" in kwargs:
-            raise ValueError("action_noise_sigma does not apply to IPPO (it explores with its own stochastic policy)")
-        return make_ippo(MultiAeBSParallelEnv(config), n_copies=n_envs, **common, **kwargs)
-    if algo == "iddpg":
+            if "action_noise_sigma" in kwargs:
+                raise ValueError("action_noise_sigma does not apply to IPPO (it explores with its own stochastic "
+                                 "policy)")
+            return make_ippo(parallel_env, n_copies=n_envs, **common, **kwargs)
         from sb3_hcmix.iddpg import make_iddpg
 
         if "action_noise_sigma" in kwargs:
             _noise(float(kwargs["action_noise_sigma"]), 2)  # validates
         # make_iddpg draws independent noise per agent slot from its sigma.
-        return make_iddpg(config, n_envs=n_envs, **common, **kwargs)
+        return make_iddpg(parallel_env, n_copies=n_envs, **common, **kwargs)
 
     # all copies in one batched simulation: the same transitions as n MultiAeBSJointEnvs (tested), one physics call
     env = make_aebs_vec_env(config, n_envs=n_envs, seed=seed)

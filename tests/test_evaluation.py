@@ -151,7 +151,7 @@ def test_stock_ddpg_model_on_joint_env():
 
 
 def test_iddpg_model_on_per_agent_observations():
-    model = make_iddpg(CFG, seed=0, buffer_size=100)
+    model = make_iddpg(MultiAeBSParallelEnv(CFG), seed=0, buffer_size=100)
     assert detect_interface(model, CFG) == "per_agent"
     result = evaluate_deployment_policy(model, CFG, n_episodes=2, seed=3)
     assert result.interface == "per_agent"
@@ -174,11 +174,11 @@ def test_hcmix_model_on_joint_env():
 
 
 def test_bad_inputs_are_rejected():
-    other = make_iddpg(CFG.replace(n_aebs=4), buffer_size=100)
+    other = make_iddpg(MultiAeBSParallelEnv(CFG.replace(n_aebs=4)), buffer_size=100)
     with pytest.raises(ValueError, match="observation space"):
         evaluate_deployment_policy(other, CFG, n_episodes=1)
     with pytest.raises(ValueError, match="interface"):
-        evaluate_deployment_policy(make_iddpg(CFG, buffer_size=100), CFG, n_episodes=1, interface="joint")
+        evaluate_deployment_policy(make_iddpg(MultiAeBSParallelEnv(CFG), buffer_size=100), CFG, n_episodes=1, interface="joint")
     with pytest.raises(ValueError, match="n_episodes"):
         evaluate_deployment_policy(hover_policy, CFG, n_episodes=0)
     with pytest.raises(TypeError):

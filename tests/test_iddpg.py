@@ -19,7 +19,7 @@ from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.monitor import Monitor
 
 from env import AeBSConfig, MultiAeBSParallelEnv
-from sb3_hcmix.iddpg import iddpg_actions, make_iddpg, make_iddpg_env
+from sb3_hcmix.iddpg import iddpg_actions, make_iddpg
 from sb3_hcmix.vec_env import SuperSuitVecEnv
 
 # Small networks on 2 cores: one torch thread is ~10x faster than the default (ALGORITHMS.md).
@@ -29,6 +29,15 @@ CFG = AeBSConfig(n_aebs=3, n_ues=20, max_steps=5)
 M = CFG.n_aebs
 #: Small replay buffer: SB3's default of 1e6 transitions is pointless for a few hundred steps.
 SMALL = {"buffer_size": 2_000}
+
+
+def slots_env(config: AeBSConfig = CFG, n_envs: int = 1, seed: int | None = None,
+              render_mode: str | None = None) -> SuperSuitVecEnv:
+    """The IDDPG training env of ``build_model``: ``n_envs`` copies of the AeBS parallel env, one slot per agent."""
+    venv = SuperSuitVecEnv(MultiAeBSParallelEnv(config, render_mode=render_mode), n_copies=n_envs)
+    if seed is not None:
+        venv.seed(seed)
+    return venv
 
 
 def stock_sb3_env(n_copies: int = 1):
@@ -70,7 +79,7 @@ def test_stock_sb3_wrapper_reset_with_seed_fails():
 
 
 def test_adapter_accepts_ddpg_seed_and_forwards_seed_plus_copy_index():
-    venv = make_iddpg_env(CFG, n_envs=2)
+    venv = slots_env(CFG, n_envs=2)
     model = DDPG("MlpPolicy", venv, seed=7, **SMALL)  # SB3 calls venv.seed(7)
     obs = model.get_env().reset()
     assert obs.shape == (2 * M, CFG.agent_obs_dim)
@@ -82,7 +91,7 @@ def test_adapter_accepts_ddpg_seed_and_forwards_seed_plus_copy_index():
 
 
 def test_adapter_seed_returns_one_seed_per_slot():
-    venv = make_iddpg_env(CFG, n_envs=2)
+    venv = slots_env(CFG, n_envs=2)
     assert venv.seed(10) == [10] * M + [11] * M
 
 
@@ -119,7 +128,7 @@ def test_stock_wrapper_stores_time_limit_as_terminal():
 
 
 def test_adapter_marks_time_limit_as_truncation():
-    venv = make_iddpg_env(CFG, n_envs=2, seed=0)
+    venv = slots_env(CFG, n_envs=2, seed=0)
     venv.reset()
     steps = run_episode(venv, 2 * M)
     for _, _, dones, infos in steps[:-1]:
@@ -132,7 +141,7 @@ def test_adapter_marks_time_limit_as_truncation():
     assert all(info["terminal_observation"].shape == (CFG.agent_obs_dim,) for info in infos)
     assert not np.array_equal(np.stack([i["terminal_observation"] for i in infos]), obs)
     # SB3's replay buffer now knows the limit is a timeout: the TD target bootstraps there.
-    model = DDPG("MlpPolicy", make_iddpg_env(CFG, seed=0), learning_starts=10_000, **SMALL)
+    model = DDPG("MlpPolicy", slots_env(CFG, seed=0), learning_starts=10_000, **SMALL)
     model.learn(total_timesteps=M * CFG.max_steps)
     buf = model.replay_buffer
     assert buf.dones[CFG.max_steps - 1].all()
@@ -153,7 +162,7 @@ def test_stock_unseeded_copies_play_identical_episodes():
 
 
 def test_adapter_unseeded_copies_differ():
-    venv = make_iddpg_env(CFG, n_envs=3)
+    venv = slots_env(CFG, n_envs=3)
     obs = venv.reset()
     copies = [obs[c * M : (c + 1) * M] for c in range(3)]
     assert not np.array_equal(copies[0], copies[1])
@@ -161,7 +170,7 @@ def test_adapter_unseeded_copies_differ():
     tx = venv.get_attr("tx_power_w", [0, M, 2 * M])
     assert not np.array_equal(tx[0], tx[1])
     # Two unseeded adapters differ from each other as well (entropy, not a fixed default seed).
-    assert not np.array_equal(make_iddpg_env(CFG).reset(), make_iddpg_env(CFG).reset())
+    assert not np.array_equal(slots_env(CFG).reset(), slots_env(CFG).reset())
 
 
 # ============================================================================================== 4: final-step infos
@@ -174,7 +183,7 @@ def test_stock_final_step_info_is_overwritten_by_reset_info():
 
 
 def test_adapter_keeps_final_step_info_and_reset_info_apart():
-    venv = make_iddpg_env(CFG, seed=0)
+    venv = slots_env(CFG, seed=0)
     first = venv.reset()
     assert venv.reset_infos[0]["step"] == 0
     *_, (obs, _, dones, infos) = run_episode(venv, M)
@@ -186,7 +195,7 @@ def test_adapter_keeps_final_step_info_and_reset_info_apart():
 
 # ============================================================================================== VecEnv API
 def test_adapter_vecenv_api():
-    venv = make_iddpg_env(CFG, n_envs=2, seed=0)
+    venv = slots_env(CFG, n_envs=2, seed=0)
     venv.reset()
     assert venv.num_envs == 2 * M and len(venv.parallel_envs) == 2
     assert venv.get_attr("render_mode") == [None] * (2 * M)
@@ -226,17 +235,19 @@ def test_adapter_rejects_bad_arguments():
         SuperSuitVecEnv(object())  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="n_copies"):
         SuperSuitVecEnv(MultiAeBSParallelEnv(CFG), n_copies=0)
-    with pytest.raises(ValueError, match="n_envs"):
-        make_iddpg_env(CFG, n_envs=0)
+    with pytest.raises(ValueError, match="n_copies must be an int >= 1"):
+        make_iddpg(MultiAeBSParallelEnv(CFG), n_copies=0)
+    with pytest.raises(TypeError, match="parallel_env must be a PettingZoo ParallelEnv"):
+        make_iddpg(CFG)  # type: ignore[arg-type]  # the AeBS config is build_model's argument, not make_iddpg's
 
 
 def test_evaluate_policy_counts_each_agent_slot_as_an_episode():
     """The documented caveat: SB3's evaluate_policy sees M 'episodes' in one episode of M agents."""
-    model = make_iddpg(CFG, seed=0, **SMALL)
+    model = make_iddpg(MultiAeBSParallelEnv(CFG), seed=0, **SMALL)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # "not wrapped with a Monitor"
         rewards, lengths = evaluate_policy(
-            model, make_iddpg_env(CFG, seed=0), n_eval_episodes=M, return_episode_rewards=True
+            model, slots_env(CFG, seed=0), n_eval_episodes=M, return_episode_rewards=True
         )
     assert lengths == [CFG.max_steps] * M  # M "episodes" ...
     assert len(set(rewards)) == 1  # ... that are one episode's team return, M times
@@ -245,7 +256,7 @@ def test_evaluate_policy_counts_each_agent_slot_as_an_episode():
 # ============================================================================================== make_iddpg
 @pytest.mark.parametrize("n_envs", [1, 2])
 def test_make_iddpg_trains(n_envs: int):
-    model = make_iddpg(CFG, n_envs=n_envs, seed=0, learning_starts=60, batch_size=32, **SMALL)
+    model = make_iddpg(MultiAeBSParallelEnv(CFG), n_copies=n_envs, seed=0, learning_starts=60, batch_size=32, **SMALL)
     assert isinstance(model, DDPG)
     assert model.get_env().num_envs == n_envs * M
     assert model.policy.actor.mu[0].in_features == CFG.agent_obs_dim
@@ -261,15 +272,15 @@ def test_make_iddpg_trains(n_envs: int):
 
 
 def test_make_iddpg_noise_is_independent_per_slot():
-    model = make_iddpg(CFG, n_envs=2, seed=0, **SMALL)
+    model = make_iddpg(MultiAeBSParallelEnv(CFG), n_copies=2, seed=0, **SMALL)
     noise = model.action_noise()
     assert noise.shape == (2 * M, 2)
     assert len(np.unique(noise[:, 0])) == 2 * M
-    assert make_iddpg(CFG, action_noise_sigma=None, **SMALL).action_noise is None
+    assert make_iddpg(MultiAeBSParallelEnv(CFG), action_noise_sigma=None, **SMALL).action_noise is None
 
 
 def _train(seed: int) -> DDPG:
-    model = make_iddpg(CFG, n_envs=2, seed=seed, learning_starts=30, batch_size=32, **SMALL)
+    model = make_iddpg(MultiAeBSParallelEnv(CFG), n_copies=2, seed=seed, learning_starts=30, batch_size=32, **SMALL)
     model.learn(total_timesteps=150)
     return model
 
@@ -284,7 +295,7 @@ def test_seeded_runs_are_reproducible():
 
 
 def test_adapter_renders_copy_zero():
-    venv = make_iddpg_env(CFG, n_envs=2, seed=0, render_mode="rgb_array")
+    venv = slots_env(CFG, n_envs=2, seed=0, render_mode="rgb_array")
     venv.reset()
     frame = venv.render()
     assert isinstance(frame, np.ndarray) and frame.ndim == 3 and frame.shape[-1] == 3
@@ -294,7 +305,7 @@ def test_adapter_renders_copy_zero():
 def test_iddpg_save_and_load_round_trip(tmp_path):
     model = _train(5)
     model.save(tmp_path / "iddpg")
-    loaded = DDPG.load(tmp_path / "iddpg", env=make_iddpg_env(CFG, n_envs=2, seed=0))
+    loaded = DDPG.load(tmp_path / "iddpg", env=slots_env(CFG, n_envs=2, seed=0))
     obs = reference_obs(1)
     np.testing.assert_array_equal(iddpg_actions(loaded, obs), iddpg_actions(model, obs))
     loaded.learn(total_timesteps=2 * M)  # the adapter also serves a loaded model

@@ -137,7 +137,7 @@ def test_importing_a_layer_loads_no_higher_layer(layer: str) -> None:
 
 #: The plugin's modules that still hold AeBS code, until the generic tuner lets them move up (issue 22). The list
 #: only shrinks: a new plugin module that imports ``env`` fails the test below.
-PLUGIN_MODULES_WITH_AEBS_CODE = frozenset({"sb3_hcmix.algorithms", "sb3_hcmix.iddpg"})
+PLUGIN_MODULES_WITH_AEBS_CODE = frozenset({"sb3_hcmix.algorithms"})
 
 
 def test_the_plugin_imports_no_aebs_code_outside_the_listed_modules() -> None:
