@@ -31,8 +31,6 @@ REPO = Path(__file__).resolve().parents[1]
 TINY = AeBSConfig(n_aebs=3, n_ues=20, max_steps=10)
 #: Pinned hyperparameters that make a tiny trial take about a second.
 FAST = {"learning_starts": 100, "batch_size": 64, "train_freq": 4, "gradient_steps": 1}
-#: The same pins as a study of an earlier version spelled them (``net_width``, ``utd_ratio`` were parameters then).
-LEGACY_FAST = {"learning_starts": 100, "batch_size": 64, "net_width": 64, "train_freq": 4, "utd_ratio": 0.25}
 TINY_ARGS = ["--n-aebs", "3", "--n-ues", "20", "--max-steps", "10", "--eval-episodes", "2", "--pruner", "none"]
 SHIPPED = ("hcmix", "qmix", "ddpg")
 
@@ -606,13 +604,11 @@ def test_readable_study_attributes_and_best_params_are_constructor_keywords(tmp_
     assert best_constructor_kwargs(study) == best.user_attrs["hyperparams"]
 
 
-def test_a_study_of_an_earlier_version_resumes_and_exports(tmp_path):
-    """A study whose trials hold the earlier parameters (net_width, utd_ratio, noise_std) and whose settings pin
-    them resumes with its own command line; its best trial exports as constructor keywords."""
+def test_a_shipped_study_of_an_earlier_version_exports_as_constructor_keywords(tmp_path):
+    """docs/results/ ships studies whose trials hold the earlier spellings (``net_arch`` at the top level,
+    ``noise_std``): their best trial still exports as constructor keywords (they stay readable)."""
     study = run_study("vdn", TINY, n_trials=1, run_dir=tmp_path, study_name="old", pruner="none", timesteps=100,
-                      eval_freq=0, eval_episodes=1, n_seeds=1, fixed=LEGACY_FAST)
-    new = study.trials[0]
-    assert new.params["gradient_steps"] == 1 and new.user_attrs["net_arch"] == [64, 64]
+                      eval_freq=0, eval_episodes=1, n_seeds=1, fixed=FAST)
     # a finished trial as an earlier version recorded it
     old_hp = {"buffer_size": 100000, "learning_rate": 1e-3, "tau": 0.01, "gamma": 0.99, "batch_size": 64,
               "learning_starts": 100, "train_freq": 4, "gradient_steps": 1, "net_arch": [64, 64], "noise_std": 0.2,
@@ -625,28 +621,13 @@ def test_a_study_of_an_earlier_version_resumes_and_exports(tmp_path):
                        "noise_std": optuna.distributions.FloatDistribution(0.02, 0.5, log=True),
                        "epsilon": optuna.distributions.CategoricalDistribution([0.0, 0.05, 0.1, 0.2])},
         value=1e6, user_attrs={"hyperparams": old_hp}))
-    resumed = run_study("vdn", TINY, n_trials=3, run_dir=tmp_path, study_name="old", pruner="none", timesteps=100,
-                        eval_freq=0, eval_episodes=1, n_seeds=1, fixed=LEGACY_FAST)
-    assert len(finished_trials(resumed)) == 3
-    doc = best_preset(resumed)
+    doc = best_preset(study)
     assert doc["trial"] == 1 and doc["hyperparams"]["action_noise_sigma"] == 0.2
     assert doc["hyperparams"]["policy_kwargs"] == {"net_arch": [64, 64]} and "noise_std" not in doc["hyperparams"]
     from tuning.study import study_summary
 
-    assert study_summary(resumed)["best_hyperparams"] == doc["hyperparams"]  # what tune --report prints
+    assert study_summary(study)["best_hyperparams"] == doc["hyperparams"]  # what tune --report prints
     build_model("vdn", TINY, doc["hyperparams"], seed=0)
-
-
-def test_a_study_of_the_old_default_name_is_still_found(tmp_path):
-    from tuning.study import legacy_study_name
-
-    settings = TuneSettings(algo="vdn", config=TINY, timesteps=100)
-    old = legacy_study_name("vdn", TINY)
-    assert old.count("-") == 1  # vdn-<hash>
-    study = open_study(settings, run_dir=tmp_path, study_name=old)
-    study.tell(study.ask(), 1.0)
-    assert open_study(settings, run_dir=tmp_path).study_name == old
-    assert open_study(settings, run_dir=tmp_path, create=False).study_name == old
 
 
 def test_samplers_and_pruners(tmp_path, capsys):

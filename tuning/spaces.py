@@ -33,9 +33,6 @@ constructor takes these nested in one dict, so no parameter can hold them and st
 architecture is the base preset's (``[64, 64]``), or pinned per study with ``--params policy_kwargs=...``; compare
 architectures with one study each (docs/TUNING.md). The replay buffer is the default preset's 100,000 transitions:
 a trial of a few thousand steps cannot tell buffer sizes apart.
-
-Studies of earlier versions sampled ``net_width``, ``utd_ratio``, ``noise_std`` and the mixer sizes; pinned values
-under those names (``--params net_width=64``) are still read, so such a study resumes with its own command line.
 """
 
 from __future__ import annotations
@@ -170,29 +167,8 @@ PPO_SPACE = (
     Param("max_grad_norm", "categorical", choices=(0.5, 1.0, 2.0)),
 )
 
-#: Parameters of earlier versions' spaces that were ``policy_kwargs`` entries (a pinned value is still read).
-_LEGACY_POLICY_KWARGS = ("mixer_embed_dim", "hypernet_embed", "hgcn_n_edges", "hgcn_self_loops")
 #: Scalar types an Optuna parameter can hold.
 _SCALAR = (bool, int, float, str, type(None))
-
-
-def _legacy_pins(fixed: Mapping[str, Any]) -> tuple[dict[str, Any], float | None]:
-    """Pinned values under earlier parameter names -> constructor keywords, and a pinned ``utd_ratio`` (or None).
-
-    ``net_width=w`` -> ``policy_kwargs["net_arch"] = [w, w]``; the mixer sizes -> ``policy_kwargs``; ``noise_std``
-    and a top-level ``net_arch`` -> :func:`sb3_hcmix.presets.normalize_preset`; ``utd_ratio=r`` ->
-    ``gradient_steps = max(1, round(train_freq * r))`` once ``train_freq`` is known.
-    """
-    pins = dict(fixed)
-    policy_kwargs = {k: pins.pop(k) for k in _LEGACY_POLICY_KWARGS if k in pins}
-    if "net_width" in pins:
-        width = int(pins.pop("net_width"))
-        policy_kwargs["net_arch"] = [width, width]
-    utd = pins.pop("utd_ratio", None)
-    pins = merge_hyperparams({}, pins)  # normalizes the earlier spellings
-    if policy_kwargs:
-        pins = merge_hyperparams(pins, {"policy_kwargs": policy_kwargs})
-    return pins, None if utd is None else float(utd)
 
 
 @dataclass(frozen=True)
@@ -231,13 +207,11 @@ class SearchSpace:
         ``study.best_params``) are the whole set of scalar constructor keywords; nested ones (``policy_kwargs``) are
         only in the returned set (the objective stores it as ``user_attrs["hyperparams"]``).
         """
-        pins, utd_ratio = _legacy_pins(self.check_fixed(fixed))
+        pins = merge_hyperparams({}, self.check_fixed(fixed))  # in the preset reader's spelling
         values: dict[str, Any] = {}
         for p in self.params:
             if p.name in pins:
                 values[p.name] = pins[p.name]
-            elif p.name == "gradient_steps" and utd_ratio is not None:
-                values[p.name] = max(1, round(int(values.get("train_freq", 1)) * utd_ratio))
             else:
                 values[p.name] = p.suggest(trial, values)
         hp = merge_hyperparams(merge_hyperparams(base or {}, values), pins)

@@ -92,32 +92,11 @@ def config_summary(config: AeBSConfig, max_len: int = 48) -> str:
 def default_study_name(algo: str, config: AeBSConfig) -> str:
     """``<algo>-default`` for the default config, else ``<algo>-<summary of the changed fields>-<8 hex>``.
 
-    The hash (of the whole config) keeps names unique when the summary is cut; studies named the old way
-    (``<algo>-<8 hex>``, earlier versions) are still found: :func:`open_study` uses such a study
-    when it exists and the new name does not.
+    The hash (of the whole config) keeps names unique when the summary is cut.
     """
     if config == AeBSConfig():
         return f"{algo}-default"
     return f"{algo}-{config_summary(config)}-{_config_digest(config)}"
-
-
-def legacy_study_name(algo: str, config: AeBSConfig) -> str:
-    """The default name of earlier versions: ``<algo>-default`` or ``<algo>-<8 hex of the config>``."""
-    return f"{algo}-default" if config == AeBSConfig() else f"{algo}-{_config_digest(config)}"
-
-
-def _study_exists(name: str, storage: Any, run_dir: str | os.PathLike[str]) -> bool:
-    """Whether ``storage`` (``None``: the default journal of ``name``) already holds a study ``name``."""
-    if storage is None:
-        return (Path(run_dir) / name / "study.journal").is_file()
-    is_path = isinstance(storage, (str, os.PathLike)) and "://" not in os.fspath(storage)
-    if is_path and not Path(os.fspath(storage)).exists():
-        return False
-    try:
-        resolved = resolve_storage(storage, Path(run_dir) / name / "study.journal")
-        return any(s.study_name == name for s in resolved.get_all_studies())
-    except Exception:  # noqa: BLE001 - unreachable or foreign storage: open_study reports it properly
-        return False
 
 
 def _check_name(name: str) -> str:
@@ -210,11 +189,6 @@ def open_study(
     name = study_name
     if name is None:
         name = default_study_name(settings.algo, settings.config)
-        legacy = legacy_study_name(settings.algo, settings.config)
-        if legacy != name and not _study_exists(name, storage, run_dir) and _study_exists(legacy, storage, run_dir):
-            log.info("using the existing study %r (the name of earlier versions; new studies are named %r)",
-                     legacy, name)
-            name = legacy
     name = _check_name(name)
     default_path = Path(run_dir) / name / "study.journal"
     if not create:
