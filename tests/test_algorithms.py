@@ -135,10 +135,10 @@ def test_a_preset_is_the_constructor_keywords_of_the_algorithms_class(algo: str,
 def test_earlier_spellings_are_read_and_two_spellings_of_one_key_are_refused() -> None:
     from sb3_hcmix.presets import normalize_preset
 
-    old = {"learning_rate": 1e-3, "noise_std": 0.2, "net_arch": [32, 32], "policy_kwargs": {"mixer_embed_dim": 16}}
+    old = {"learning_rate": 1e-3, "noise_std": 0.2, "net_arch": [32, 32], "policy_kwargs": {"n_critics": 2}}
     new = normalize_preset(old)
     assert new == {"learning_rate": 1e-3, "action_noise_sigma": 0.2,
-                   "policy_kwargs": {"mixer_embed_dim": 16, "net_arch": [32, 32]}}
+                   "policy_kwargs": {"n_critics": 2, "net_arch": [32, 32]}}
     model = build_model("ddpg", TINY, {"noise_std": 0.3, "net_arch": [16]}, seed=0, device="cpu")
     assert float(model.action_noise._sigma[0]) == 0.3 and model.policy.actor.net_arch == [16]
     with pytest.raises(ValueError, match="noise_std=0.2 and action_noise_sigma=0.1"):

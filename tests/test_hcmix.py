@@ -145,12 +145,9 @@ def test_policy_options_build_the_requested_networks() -> None:
         policy_kwargs=dict(
             share_actor_params=False,
             share_critic_params=False,
-            hgcn_self_loops=True,
-            hgcn_n_edges=8,
-            mixer_embed_dim=16,
-            hypernet_embed=24,
             net_arch=dict(pi=[8], qf=[12, 12]),
-        )
+        ),
+        mixer_kwargs=dict(self_loops=True, n_edges=8, embed_dim=16, hypernet_embed=24),  # the mixer's sizes
     )
     n = TINY.n_aebs
     first_actor = model.actor.mu.net[0]
@@ -227,7 +224,8 @@ def test_trains_every_mixer(mixer: str, n_envs: int) -> None:
 def test_trains_with_separate_weights_and_self_loops(mixer: str) -> None:
     model = fast_model(
         mixer=mixer,
-        policy_kwargs=dict(share_actor_params=False, share_critic_params=False, hgcn_self_loops=mixer == "hgcn"),
+        policy_kwargs=dict(share_actor_params=False, share_critic_params=False),
+        mixer_kwargs=dict(self_loops=True) if mixer == "hgcn" else None,
     )
     model.learn(120)
     assert all(th.isfinite(p).all() for p in model.policy.parameters())
@@ -361,7 +359,8 @@ def test_warmup_is_uniform_and_noise_is_gaussian_by_default() -> None:
 # ---------------------------------------------------------------------------------------------- save / load
 @pytest.mark.parametrize("mixer, share", [("hgcn", True), ("qmix", False), ("vdn", True)])
 def test_save_load_round_trip_is_exact(tmp_path, mixer: str, share: bool) -> None:
-    model = fast_model(mixer=mixer, policy_kwargs=dict(share_actor_params=share, hgcn_self_loops=share))
+    model = fast_model(mixer=mixer, policy_kwargs=dict(share_actor_params=share),
+                       mixer_kwargs=dict(self_loops=True) if mixer == "hgcn" and share else None)
     model.learn(120)
     path, buffer_path = tmp_path / "model.zip", tmp_path / "buffer.pkl"
     model.save(path)
@@ -656,15 +655,20 @@ def test_default_preset_is_the_constructor_defaults_and_the_registry_agrees() ->
                 assert resolve_preset("hcmix")[key] == value, (algo, key)
 
 
-def test_hgcn_incidence_is_stored_and_loaded(tmp_path) -> None:
+def test_the_mixer_sizes_are_mixer_kwargs_stored_and_loaded(tmp_path) -> None:
     model = fast_model()
-    assert model.policy_kwargs["hgcn_incidence"] == "softplus" == model.mixer.incidence_name
+    assert model.mixer.incidence_name == "softplus"  # HGCNMixer's default
     model.save(tmp_path / "new")
     assert HCMIXDDPG.load(tmp_path / "new").mixer.incidence_name == "softplus"
-    relu = fast_model(policy_kwargs={"hgcn_incidence": "relu"})
+    relu = fast_model(mixer_kwargs={"incidence": "relu"})
+    assert relu.policy_kwargs["mixer_kwargs"] == {"incidence": "relu"}
     relu.save(tmp_path / "relu")
     assert HCMIXDDPG.load(tmp_path / "relu").mixer.incidence_name == "relu"
-    assert VDNDDPG("MlpPolicy", make_env(), **FAST).policy_kwargs.get("hgcn_incidence") is None
+    # one way: the policy no longer takes the mixer's sizes as arguments of its own
+    with pytest.raises(TypeError, match="hgcn_incidence"):
+        fast_model(policy_kwargs={"hgcn_incidence": "relu"})
+    with pytest.raises(TypeError, match="share_features_extractor"):
+        fast_model(policy_kwargs={"share_features_extractor": False})
 
 
 def test_gradient_norm_clipping_bounds_every_update() -> None:

@@ -37,7 +37,7 @@ from torch.nn import functional as F
 from sb3_hcmix.hcmix import export
 from sb3_hcmix.hcmix.policies import HCMIXPolicy, MlpPolicy
 from sb3_hcmix.layout import JointLayout, as_joint_layout
-from sb3_hcmix.mixers import HGCN_DEFAULT_INCIDENCE, Mixer, check_mixer_class, check_mixer_name
+from sb3_hcmix.mixers import Mixer, check_mixer_class, check_mixer_name
 from sb3_hcmix.presets import learning_rate_schedule
 
 SelfHCMIXDDPG = TypeVar("SelfHCMIXDDPG", bound="HCMIXDDPG")
@@ -74,8 +74,9 @@ class HCMIXDDPG(DDPG):
     :param mixer_class: Your own :class:`sb3_hcmix.mixers.Mixer` subclass instead of a built-in name (then
         ``mixer`` must be ``None``); stored in ``policy_kwargs["mixer_class"]`` (the class must be importable to
         ``load`` the model).
-    :param mixer_kwargs: Keyword arguments of the mixer class (for a built-in: over the policy's ``mixer_embed_dim``,
-        ``hypernet_embed``, ``hgcn_*`` arguments); stored in ``policy_kwargs["mixer_kwargs"]``.
+    :param mixer_kwargs: Keyword arguments of the mixer class, built-in or your own: its sizes, e.g.
+        ``{"n_edges": 16, "incidence": "relu"}`` for HGCN (:class:`sb3_hcmix.mixers.HGCNMixer`); stored in
+        ``policy_kwargs["mixer_kwargs"]``.
     :param actor_reg_coef: Weight of FACMAC's mean squared pre-tanh action penalty in the actor loss.
     :param policy_delay: Update the actors and the targets once every ``policy_delay`` critic updates (TD3's delayed
         policy update; 1: every update, as DDPG).
@@ -98,7 +99,7 @@ class HCMIXDDPG(DDPG):
     :param tensorboard_log: The log location for tensorboard (if None, no logging).
     :param policy_kwargs: Keyword arguments of the policy (see :class:`HCMIXPolicy`: ``net_arch``, ``n_critics``
         (2: TD3's twin critics, the TD target takes the smaller Q_tot), ``share_actor_params``,
-        ``share_critic_params``, ``hgcn_self_loops``, ``hgcn_n_edges``, ...).
+        ``share_critic_params``, ``critic_agent_id``; the mixer's sizes go in ``mixer_kwargs``).
     :param verbose: Verbosity level: 0 none, 1 info, 2 debug.
     :param seed: Seed for the pseudo random generators.
     :param device: Device (``"cpu"``, ``"cuda"``, ``"auto"``).
@@ -526,9 +527,6 @@ def _mixer_in_policy_kwargs(policy_kwargs: dict[str, Any] | None, mixer: str | N
     policy_kwargs.pop("mixer_class", None)
     name = policy_kwargs.get("mixer")
     policy_kwargs["mixer"] = check_mixer_name(default_mixer if name is None else name)
-    if policy_kwargs["mixer"] == "hgcn":
-        # stored explicitly, so that a model file without it is known to predate the softplus default
-        policy_kwargs.setdefault("hgcn_incidence", HGCN_DEFAULT_INCIDENCE)
     return policy_kwargs
 
 

@@ -24,9 +24,7 @@ from torch import nn
 
 from sb3_hcmix.layout import JointLayout, as_joint_layout
 from sb3_hcmix.mixers import (
-    HGCN_DEFAULT_INCIDENCE,
     MIXERS,
-    HGCNMixer,
     Mixer,
     build_mixer,
     check_mixer_class,
@@ -336,26 +334,19 @@ class HCMIXPolicy(BasePolicy):
         (:data:`sb3_hcmix.mixers.MIXERS`); ``None`` with ``mixer_class``.
     :param mixer_class: Any :class:`sb3_hcmix.mixers.Mixer` subclass instead of a built-in name (SB3's
         ``*_class`` / ``*_kwargs`` style); built as ``mixer_class(n_agents=..., state_dim=..., agent_obs_dim=...,
-        **mixer_kwargs)``. The ``mixer_embed_dim`` / ``hypernet_embed`` / ``hgcn_*`` arguments are for the built-in
-        mixers only.
-    :param mixer_kwargs: Keyword arguments of the mixer class. For a built-in mixer they are applied over the
-        ``mixer_embed_dim`` / ``hypernet_embed`` / ``hgcn_*`` arguments (e.g. ``{"n_edges": 16}``).
+        **mixer_kwargs)``.
+    :param mixer_kwargs: Keyword arguments of the mixer class, the one place for its sizes, built-in or not: e.g.
+        ``{"embed_dim": 16, "hypernet_embed": 32}`` (QMIX), ``{"n_edges": 16, "self_loops": True, "incidence":
+        "relu"}`` (HGCN; :class:`sb3_hcmix.mixers.HGCNMixer`). ``None``: the class's defaults.
     :param share_actor_params: One actor network for all agents (agent-id one-hot appended) instead of separate weights.
     :param share_critic_params: One per-agent critic network for all agents (FACMAC) instead of separate weights.
     :param critic_agent_id: Append the agent-id one-hot to the shared critic's input.
-    :param mixer_embed_dim: QMIX mixing width (qmix and hgcn).
-    :param hypernet_embed: QMIX hypernetwork hidden width (qmix and hgcn).
-    :param hgcn_n_edges: Number of learned hyperedges (hgcn).
-    :param hgcn_self_loops: Add the self-loop hyperedges of eq. 16 (hgcn).
-    :param hgcn_incidence: Activation of the hypergraph incidence, ``"softplus"`` or ``"relu"`` (eq. 15 as printed;
-        its rows die in training, see :class:`sb3_hcmix.mixers.HGCNMixer`) (hgcn).
     :param normalize_images: Unused (SB3 signature compatibility).
     :param optimizer_class: The optimizer, ``th.optim.Adam`` by default.
     :param optimizer_kwargs: Extra keyword arguments of the optimizer (not the learning rate); default for Adam:
         ``{"fused": True}``.
     :param n_critics: Number of independent value factorisations (per-agent critics and mixer each): 1 (DDPG), or
         2 for TD3's clipped double-Q target (the smaller of the two Q_tot).
-    :param share_features_extractor: Must be False (there is no features extractor to share).
     """
 
     actor: FactoredActor
@@ -377,16 +368,10 @@ class HCMIXPolicy(BasePolicy):
         share_actor_params: bool = True,
         share_critic_params: bool = True,
         critic_agent_id: bool = False,
-        mixer_embed_dim: int = 32,
-        hypernet_embed: int = 64,
-        hgcn_n_edges: int = 32,
-        hgcn_self_loops: bool = False,
-        hgcn_incidence: str = HGCN_DEFAULT_INCIDENCE,
         normalize_images: bool = True,
         optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
         optimizer_kwargs: dict[str, Any] | None = None,
         n_critics: int = 1,
-        share_features_extractor: bool = False,
     ) -> None:
         if optimizer_kwargs is None and optimizer_class is th.optim.Adam:
             # the fused kernel is far faster than the per-tensor loop for these many small tensors (docs/BENCHMARKS.md, Code choices)
@@ -403,13 +388,10 @@ class HCMIXPolicy(BasePolicy):
         mixer = _checked_mixer(mixer, mixer_class, mixer_kwargs)
         if isinstance(n_critics, bool) or not isinstance(n_critics, int) or n_critics not in (1, 2):
             raise ValueError(f"n_critics must be 1 or 2 (twin critics) for HCMIX/QMIX/VDN-DDPG, got {n_critics!r}")
-        if share_features_extractor:
-            raise ValueError("share_features_extractor=True is not supported: the factored networks have no extractor")
         for name, value in (
             ("share_actor_params", share_actor_params),
             ("share_critic_params", share_critic_params),
             ("critic_agent_id", critic_agent_id),
-            ("hgcn_self_loops", hgcn_self_loops),
         ):
             if not isinstance(value, bool):
                 raise TypeError(f"{name} must be a bool, got {value!r}")
@@ -426,24 +408,13 @@ class HCMIXPolicy(BasePolicy):
         self.critic_agent_id = critic_agent_id
         self.mixer_class = mixer_class
         self.mixer_kwargs = None if mixer_kwargs is None else dict(mixer_kwargs)
-        self._mixer_embed_dim = mixer_embed_dim
-        self._hypernet_embed = hypernet_embed
-        built_mixer_kwargs = dict(mixer_kwargs or {})
-        if mixer_class is None:  # a built-in by name: the named arguments, then mixer_kwargs over them
-            named = dict(embed_dim=mixer_embed_dim, hypernet_embed=hypernet_embed, n_edges=hgcn_n_edges,
-                         self_loops=hgcn_self_loops, incidence=hgcn_incidence)
-            built_mixer_kwargs = {**_builtin_mixer_kwargs(mixer, named), **built_mixer_kwargs}
-        self._hgcn_n_edges = hgcn_n_edges
-        self._hgcn_self_loops = hgcn_self_loops
-        self._hgcn_incidence = hgcn_incidence
         self.n_critics = n_critics
-        self.share_features_extractor = share_features_extractor
         common = dict(observation_space=observation_space, action_space=action_space, joint_layout=layout,
                       activation_fn=activation_fn, normalize_images=normalize_images)
         self.actor_kwargs = dict(**common, net_arch=actor_arch, share_params=share_actor_params)
         self.critic_kwargs = dict(**common, net_arch=critic_arch, mixer=mixer_class if mixer_class is not None else mixer,
                                   share_params=share_critic_params, agent_id=critic_agent_id,
-                                  mixer_kwargs=built_mixer_kwargs, n_critics=n_critics)
+                                  mixer_kwargs=dict(mixer_kwargs or {}), n_critics=n_critics)
         self._build(lr_schedule)
 
     def _build(self, lr_schedule: Schedule) -> None:
@@ -491,16 +462,10 @@ class HCMIXPolicy(BasePolicy):
                 share_actor_params=self.share_actor_params,
                 share_critic_params=self.share_critic_params,
                 critic_agent_id=self.critic_agent_id,
-                mixer_embed_dim=self._mixer_embed_dim,
-                hypernet_embed=self._hypernet_embed,
-                hgcn_n_edges=self._hgcn_n_edges,
-                hgcn_self_loops=self._hgcn_self_loops,
-                hgcn_incidence=self._hgcn_incidence,
                 lr_schedule=self._dummy_schedule,  # not needed to load the policy alone
                 optimizer_class=self.optimizer_class,
                 optimizer_kwargs=self.optimizer_kwargs,
                 n_critics=self.n_critics,
-                share_features_extractor=self.share_features_extractor,
             )
         )
         return data
@@ -580,16 +545,6 @@ def _split_net_arch(net_arch: list[int] | dict[str, list[int]]) -> tuple[list[in
             raise ValueError(f"net_arch as a dict needs exactly the keys 'pi' and 'qf', got {sorted(net_arch)}")
         return list(net_arch["pi"]), list(net_arch["qf"])
     return list(net_arch), list(net_arch)
-
-
-def _builtin_mixer_kwargs(mixer: str, named: Mapping[str, Any]) -> dict[str, Any]:
-    """The policy's named mixer arguments that the built-in ``mixer`` takes: the QMIX widths for ``qmix`` and
-    ``hgcn``, the hypergraph ones for ``hgcn`` only, none for ``vdn``."""
-    if MIXERS[mixer] is HGCNMixer:
-        return dict(named)
-    if MIXERS[mixer] is MIXERS["qmix"]:
-        return {k: named[k] for k in ("embed_dim", "hypernet_embed")}
-    return {}
 
 
 MlpPolicy = HCMIXPolicy
