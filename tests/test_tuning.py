@@ -15,9 +15,10 @@ import optuna
 import pytest
 from optuna.trial import TrialState
 
-from env import AeBSConfig
+from env import AeBSConfig, MultiAeBSJointEnv
 from sb3_hcmix import presets as preset_files
 from sb3_hcmix.algorithms import ALGOS, build_model, resolve_preset
+from sb3_hcmix.serialization import to_jsonable
 from tuning.cli import main as tune_main
 from tuning.export import best_preset, export_best
 from tuning.objective import TuneSettings
@@ -566,7 +567,6 @@ def test_readable_study_attributes_and_best_params_are_constructor_keywords(tmp_
     """``VDNDDPG("MlpPolicy", env, **study.best_params)`` builds the tuned model (issue 13), from a real study."""
     from stable_baselines3.common.env_util import make_vec_env
 
-    from env import MultiAeBSJointEnv
     from sb3_hcmix.hcmix import VDNDDPG
     from tuning.export import best_constructor_kwargs
     from tuning.study import default_study_name
@@ -631,16 +631,16 @@ def test_a_shipped_study_of_an_earlier_version_exports_as_constructor_keywords(t
 
 
 def test_samplers_and_pruners(tmp_path, capsys):
-    from tuning.study import _make_pruner, _make_sampler
+    from tuning.study import _max_resource, make_pruner, make_sampler
 
     settings = TuneSettings(algo="vdn", config=TINY, timesteps=100, eval_freq=20, n_seeds=2)
-    assert isinstance(_make_sampler("random", 0), optuna.samplers.RandomSampler)
-    assert isinstance(_make_sampler("auto", 0), optuna.samplers.TPESampler)
-    assert _make_sampler("tpe", 0, n_startup_trials=7)._n_startup_trials == 7
-    assert isinstance(_make_pruner("halving", settings), optuna.pruners.SuccessiveHalvingPruner)
-    hyperband = _make_pruner("hyperband", settings)
+    assert isinstance(make_sampler("random", 0), optuna.samplers.RandomSampler)
+    assert isinstance(make_sampler("auto", 0), optuna.samplers.TPESampler)
+    assert make_sampler("tpe", 0, n_startup_trials=7)._n_startup_trials == 7
+    assert isinstance(make_pruner("halving", _max_resource(settings)), optuna.pruners.SuccessiveHalvingPruner)
+    hyperband = make_pruner("hyperband", _max_resource(settings))
     assert isinstance(hyperband, optuna.pruners.HyperbandPruner) and hyperband._max_resource == 10
-    assert _make_pruner("median", settings, n_startup_trials=3)._n_startup_trials == 3
+    assert make_pruner("median", _max_resource(settings), n_startup_trials=3)._n_startup_trials == 3
     assert tune_main([*QUICK, "--n-trials", "2", "--run-dir", str(tmp_path), "--sampler", "random", "--pruner",
                       "hyperband", "--study", "r"]) == 0
     study = optuna.load_study(study_name="r", storage=resolve_storage(None, tmp_path / "r" / "study.journal"))
@@ -732,3 +732,65 @@ def test_held_out_eval_layouts_are_the_objective_and_keep_old_studies_resumable(
                 for d in ("uniform", "hotspots")]
     assert value == pytest.approx(sum(expected) / 2, rel=1e-12)
     assert value != pytest.approx(deployment_objective(callback.model, TINY, 2)[0], rel=1e-9)
+
+
+# ============================================================================================== the generic tuner
+def test_the_generic_tuner_tunes_a_learner_on_mpe2(tmp_path):
+    """``tuning.generic.optimize`` on an env nobody here wrote: 2 trials of VDN-DDPG on simple_spread_v4, the
+    docstring's recipe with a tiny budget; a journal file keeps the study, and a second call resumes it."""
+    simple_spread_v4 = pytest.importorskip("mpe2.simple_spread_v4", reason="mpe2 is a test extra (Python >= 3.11)")
+    from stable_baselines3.common.evaluation import evaluate_policy
+
+    from sb3_hcmix import VDNDDPG, get_preset
+    from sb3_hcmix.wrappers import ParallelJointEnv
+    from tuning.generic import optimize
+    from tuning.spaces import SEARCH_SPACES
+
+    def make_env():
+        return ParallelJointEnv(simple_spread_v4.parallel_env(N=2, max_cycles=5, continuous_actions=True))
+
+    built: list[dict] = []
+
+    def make_model(hp, seed):
+        built.append(hp)
+        return VDNDDPG("MlpPolicy", make_env(), seed=seed, device="cpu", **hp)
+
+    def evaluate(model):
+        return evaluate_policy(model, make_env(), n_eval_episodes=2)[0]
+
+    fixed = {"learning_starts": 40, "batch_size": 16, "buffer_size": 500, "train_freq": 4}
+    journal = tmp_path / "mpe.journal"
+    study = optimize(make_model, evaluate, SEARCH_SPACES["vdn"], base=get_preset("mpe"), fixed=fixed,
+                     timesteps=100, eval_freq=50, n_trials=2, storage=journal, sampler_seed=0, pruner="none")
+    assert [t.state for t in study.trials] == [optuna.trial.TrialState.COMPLETE] * 2
+    for trial, hp in zip(study.trials, built, strict=True):
+        assert trial.user_attrs["hyperparams"] == to_jsonable(hp)
+        assert hp["policy_kwargs"]["n_critics"] == 2 and hp["learning_starts"] == 40  # base, then the pins
+        assert 1e-5 <= hp["learning_rate"] <= 1e-2 and hp["gradient_steps"] <= hp["train_freq"]
+        assert [step for step, _ in trial.user_attrs["evaluations"][0]] == [50, 100]  # eval_freq apart, then final
+        assert trial.value == trial.user_attrs["seed_values"][0] == trial.user_attrs["evaluations"][0][-1][1]
+    resumed = optimize(make_model, evaluate, SEARCH_SPACES["vdn"], base=get_preset("mpe"), fixed=fixed,
+                       timesteps=100, n_trials=1, storage=journal, pruner="none")
+    assert len(resumed.trials) == 3
+    VDNDDPG("MlpPolicy", make_env(), **study.best_trial.user_attrs["hyperparams"])  # the best set builds the model
+
+
+def test_the_generic_tuner_fails_a_diverged_trial_and_goes_on_and_checks_its_arguments():
+    from sb3_hcmix import VDNDDPG
+    from tuning.generic import optimize
+    from tuning.spaces import Param
+
+    def make_model(hp, seed):
+        return VDNDDPG("MlpPolicy", MultiAeBSJointEnv(TINY), seed=seed, device="cpu", **hp)
+
+    space = [Param("learning_rate", "float", 1e-4, 1e-3, log=True)]
+    study = optimize(make_model, lambda model: float("nan"), space, fixed=FAST, timesteps=50, n_trials=2)
+    assert [t.state for t in study.trials] == [optuna.trial.TrialState.FAIL] * 2
+    assert all(t.user_attrs["diverged"] and "non-finite objective" in t.user_attrs["fail_reason"]
+               for t in study.trials)
+    with pytest.raises(ValueError, match="timesteps must be an int >= 1, got 0"):
+        optimize(make_model, lambda model: 0.0, space, timesteps=0, n_trials=1)
+    with pytest.raises(TypeError, match="space must be a SearchSpace or a non-empty sequence of Param"):
+        optimize(make_model, lambda model: 0.0, [], timesteps=1, n_trials=1)
+    with pytest.raises(ValueError, match="pruner must be one of"):
+        optimize(make_model, lambda model: 0.0, space, timesteps=1, n_trials=1, pruner="sometimes")

@@ -19,7 +19,7 @@ import dataclasses
 import math
 import time
 import warnings
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -170,39 +170,39 @@ def _nonfinite_parameters(model: BaseAlgorithm) -> str | None:
     return None
 
 
+#: What a trial's evaluation returns: the objective, or the objective and named values recorded beside it.
+Evaluation = Callable[[BaseAlgorithm], "float | tuple[float, Mapping[str, float]]"]
+
+
 class TrialEvalCallback(BaseCallback):
-    """Watch for divergence every step; every ``eval_freq`` env steps evaluate deployment EE and report it.
+    """Watch for divergence every step; every ``eval_freq`` env steps evaluate the model and report it to the trial.
 
     Args:
         trial: the Optuna trial (``None``: evaluate and record only).
-        config: the environment of the evaluations.
+        evaluate: ``evaluate(model)`` -> the objective (higher is better), or ``(objective, {name: value})``; the
+            named values of the last evaluation are kept in :attr:`per_user` (the AeBS objective's per-user metrics).
         eval_freq: environment steps between evaluations (0: none).
-        eval_episodes: episodes per evaluation.
-        steps_per_env_step: SB3 timesteps per environment step (``n_envs``, times ``n_aebs`` for IDDPG).
+        steps_per_env_step: SB3 timesteps per environment step (``n_envs``, times ``n_aebs`` for IDDPG and IPPO;
+            1 to count in SB3's timesteps).
         step_offset: added to the evaluation index in ``trial.report`` (``seed_index * evals_per_seed``).
-        eval_layouts: ``"training"`` or ``"held-out"`` (:class:`TuneSettings`).
     """
 
     def __init__(
         self,
         trial: optuna.Trial | None,
-        config: AeBSConfig,
+        evaluate: Evaluation,
         eval_freq: int,
-        eval_episodes: int,
         steps_per_env_step: int = 1,
         step_offset: int = 0,
-        eval_layouts: str = "training",
     ) -> None:
         super().__init__(verbose=0)
-        self.eval_layouts = eval_layouts
         self.trial = trial
-        self.config = config
+        self.evaluate_model = evaluate
         self.eval_freq = int(eval_freq)
-        self.eval_episodes = int(eval_episodes)
         self.steps_per_env_step = int(steps_per_env_step)
         self.step_offset = int(step_offset)
-        self.evaluations: list[tuple[int, float]] = []  # (env steps, deployment objective)
-        self.per_user: dict[str, float] = {}  # of the last evaluation: deployment EE and the per-user metrics
+        self.evaluations: list[tuple[int, float]] = []  # (env steps, objective)
+        self.per_user: dict[str, float] = {}  # of the last evaluation: the named values evaluate returned
         self.pruned = False
         self._next_eval = self.eval_freq
 
@@ -219,10 +219,11 @@ class TrialEvalCallback(BaseCallback):
         bad = _nonfinite_parameters(self.model)
         if bad is not None:
             raise TrialDiverged(f"non-finite network parameter {bad!r} after {self.env_steps()} env steps")
-        value, self.per_user = deployment_objective(self.model, self.config, self.eval_episodes,
-                                                    eval_layouts=self.eval_layouts)
+        result = self.evaluate_model(self.model)
+        value, named = result if isinstance(result, tuple) else (result, {})
+        value, self.per_user = float(value), dict(named)
         if not math.isfinite(value):
-            raise TrialDiverged(f"non-finite deployment objective ({value}) after {self.env_steps()} env steps")
+            raise TrialDiverged(f"non-finite objective ({value}) after {self.env_steps()} env steps")
         self.evaluations.append((self.env_steps(), value))
         return value
 
@@ -231,9 +232,9 @@ class TrialEvalCallback(BaseCallback):
         if self.eval_freq <= 0 or self.env_steps() < self._next_eval:
             return True
         self._next_eval += self.eval_freq
-        ee = self.evaluate()
+        value = self.evaluate()
         if self.trial is not None:
-            self.trial.report(ee, self.step_offset + len(self.evaluations) - 1)
+            self.trial.report(value, self.step_offset + len(self.evaluations) - 1)
             if self.trial.should_prune():
                 self.pruned = True
                 return False
@@ -241,31 +242,29 @@ class TrialEvalCallback(BaseCallback):
 
 
 # ============================================================================================== training
-def train_and_evaluate(
-    settings: TuneSettings,
-    hyperparams: Mapping[str, Any],
-    seed: int,
+def train_and_score(
+    model: BaseAlgorithm,
+    total_timesteps: int,
+    evaluate: Evaluation,
+    *,
+    eval_freq: int = 0,
+    steps_per_env_step: int = 1,
     trial: optuna.Trial | None = None,
-    seed_index: int = 0,
+    step_offset: int = 0,
+    seed: int | None = None,
 ) -> tuple[float, TrialEvalCallback]:
-    """Train one model of ``settings.algo`` with ``hyperparams`` and return its final deployment EE.
+    """Train ``model`` for ``total_timesteps`` (SB3's units) with periodic evaluations, and return its final score.
+
+    The core of every trial, for any SB3 or sb3_hcmix model and any evaluation: ``callback.model`` is the trained
+    model, ``callback.evaluations`` the (env steps, objective) curve.
 
     Raises:
-        TrialDiverged: on non-finite losses, parameters or EE.
+        TrialDiverged: on non-finite losses, parameters or objective.
         optuna.TrialPruned: when the pruner stops the trial at a periodic evaluation.
     """
-    algo, cfg = settings.algo, settings.config
-    # IDDPG and IPPO count agent slots: the budget (and IDDPG's warm-up and buffer) converted as the experiments do
-    total_timesteps, sb3_hyperparams = sb3_budget(algo, cfg, settings.timesteps, hyperparams)
-    slots_per_env_step = settings.n_envs * steps_per_env_step(algo, cfg)
-    evals_per_seed = settings.timesteps // settings.eval_freq if settings.eval_freq else 0
-    model = build_model(algo, cfg, sb3_hyperparams, seed=seed, n_envs=settings.n_envs, device="cpu")
-    callback = TrialEvalCallback(
-        trial, cfg, settings.eval_freq, settings.eval_episodes, slots_per_env_step, seed_index * evals_per_seed,
-        eval_layouts=settings.eval_layouts,
-    )
+    callback = TrialEvalCallback(trial, evaluate, eval_freq, steps_per_env_step, step_offset)
     try:
-        model.learn(total_timesteps * settings.n_envs, callback=callback)
+        model.learn(total_timesteps, callback=callback)
     except TrialDiverged:
         raise
     except (ValueError, RuntimeError, FloatingPointError) as exc:
@@ -284,21 +283,52 @@ def train_and_evaluate(
     return final, callback
 
 
-class Objective:
-    """``objective(trial)``: sample hyperparameters, train ``n_seeds`` models, return the mean deployment objective.
+def train_and_evaluate(
+    settings: TuneSettings,
+    hyperparams: Mapping[str, Any],
+    seed: int,
+    trial: optuna.Trial | None = None,
+    seed_index: int = 0,
+) -> tuple[float, TrialEvalCallback]:
+    """Train one model of ``settings.algo`` with ``hyperparams`` and return its final deployment objective
+    (:func:`train_and_score` on the AeBS env, evaluated by :func:`deployment_objective`)."""
+    algo, cfg = settings.algo, settings.config
+    # IDDPG and IPPO count agent slots: the budget (and IDDPG's warm-up and buffer) converted as the experiments do
+    total_timesteps, sb3_hyperparams = sb3_budget(algo, cfg, settings.timesteps, hyperparams)
+    evals_per_seed = settings.timesteps // settings.eval_freq if settings.eval_freq else 0
+    model = build_model(algo, cfg, sb3_hyperparams, seed=seed, n_envs=settings.n_envs, device="cpu")
 
-    The trial's parameters are the scalar constructor keywords (:meth:`tuning.spaces.SearchSpace.sample`). Records on
-    the trial: ``hyperparams`` (the whole preset, ``policy_kwargs`` included), the derived ``utd_ratio``
-    (``gradient_steps / train_freq``) and ``net_arch``, ``seed_values``, ``evaluations``, ``train_time_s``; on
-    divergence ``fail_reason`` and ``diverged`` before raising :class:`TrialDiverged`.
+    def evaluate(trained: BaseAlgorithm) -> tuple[float, dict[str, float]]:
+        return deployment_objective(trained, cfg, settings.eval_episodes, eval_layouts=settings.eval_layouts)
+
+    return train_and_score(model, total_timesteps * settings.n_envs, evaluate, eval_freq=settings.eval_freq,
+                           steps_per_env_step=settings.n_envs * steps_per_env_step(algo, cfg), trial=trial,
+                           step_offset=seed_index * evals_per_seed, seed=seed)
+
+
+class Objective:
+    """``objective(trial)``: sample hyperparameters, train one model per seed, return the mean final objective.
+
+    Generic: ``sample(trial)`` returns the trial's hyperparameters and ``run(hyperparams, seed, trial, seed_index)``
+    trains and scores one model (:func:`train_and_score`); :func:`settings_objective` is the AeBS one. Records on the
+    trial: ``hyperparams`` (the whole preset, ``policy_kwargs`` included), the derived ``utd_ratio``
+    (``gradient_steps / train_freq``) and ``net_arch``, ``seed_values``, ``seed_per_user`` (the named values of each
+    seed's final evaluation) and their means, ``evaluations``, ``train_time_s``; on divergence ``fail_reason`` and
+    ``diverged`` before raising :class:`TrialDiverged`.
     """
 
-    def __init__(self, settings: TuneSettings) -> None:
-        self.settings = settings
+    def __init__(
+        self,
+        sample: Callable[[optuna.Trial], dict[str, Any]],
+        run: Callable[[dict[str, Any], int, optuna.Trial, int], tuple[float, TrialEvalCallback]],
+        seeds: Sequence[int],
+    ) -> None:
+        self.sample, self.run, self.seeds = sample, run, list(seeds)
+        if not self.seeds:
+            raise ValueError("seeds must hold at least one training seed")
 
     def __call__(self, trial: optuna.Trial) -> float:
-        s = self.settings
-        hp = s.search_space.sample(trial, s.fixed, base=resolve_preset(s.algo))
+        hp = self.sample(trial)
         trial.set_user_attr("hyperparams", to_jsonable(hp))
         for name, value in _derived(hp).items():  # what earlier versions sampled, now a consequence of the keywords
             trial.set_user_attr(name, value)
@@ -307,8 +337,8 @@ class Objective:
         per_user: list[dict[str, float]] = []
         curves: list[list[list[float]]] = []
         try:
-            for i in range(s.n_seeds):
-                value, callback = train_and_evaluate(s, hp, s.seed + i, trial=trial, seed_index=i)
+            for i, seed in enumerate(self.seeds):
+                value, callback = self.run(hp, seed, trial, i)
                 values.append(value)
                 per_user.append(callback.per_user)
                 curves.append([[float(t), float(v)] for t, v in callback.evaluations])
@@ -329,6 +359,18 @@ class Objective:
         for name in per_user[0]:  # what the final models give the users, mean over seeds
             trial.set_user_attr(name, float(np.mean([p[name] for p in per_user])))
         return float(np.mean(values))
+
+
+def settings_objective(settings: TuneSettings) -> Objective:
+    """The AeBS study's objective: ``settings``' search space over the algorithm's ``default`` preset, then
+    :func:`train_and_evaluate` on the seeds ``settings.seed .. settings.seed + n_seeds - 1``."""
+    def sample(trial: optuna.Trial) -> dict[str, Any]:
+        return settings.search_space.sample(trial, settings.fixed, base=resolve_preset(settings.algo))
+
+    def run(hp: dict[str, Any], seed: int, trial: optuna.Trial, seed_index: int) -> tuple[float, TrialEvalCallback]:
+        return train_and_evaluate(settings, hp, seed, trial=trial, seed_index=seed_index)
+
+    return Objective(sample, run, range(settings.seed, settings.seed + settings.n_seeds))
 
 
 def _derived(hp: Mapping[str, Any]) -> dict[str, Any]:

@@ -107,19 +107,23 @@ def _check_name(name: str) -> str:
     return name
 
 
-def _make_pruner(pruner: str, settings: TuneSettings, n_startup_trials: int = 5) -> optuna.pruners.BasePruner:
-    """The pruner of the periodic evaluations (report steps ``0 .. n_seeds * evals_per_seed - 1``)."""
+def make_pruner(pruner: str, max_resource: int, n_startup_trials: int = 5) -> optuna.pruners.BasePruner:
+    """The pruner of the periodic evaluations (report steps ``0 .. max_resource - 1``: ``n_seeds * evals_per_seed``)."""
     if pruner == "median":
         return optuna.pruners.MedianPruner(n_startup_trials=n_startup_trials, n_warmup_steps=1)
     if pruner == "halving":
         return optuna.pruners.SuccessiveHalvingPruner(min_resource=1, reduction_factor=3)
     if pruner == "hyperband":
-        evals = settings.timesteps // settings.eval_freq if settings.eval_freq else 0
-        return optuna.pruners.HyperbandPruner(min_resource=1, max_resource=max(1, settings.n_seeds * evals),
+        return optuna.pruners.HyperbandPruner(min_resource=1, max_resource=max(1, int(max_resource)),
                                               reduction_factor=3)
     if pruner == "none":
         return optuna.pruners.NopPruner()
     raise ValueError(f"pruner must be one of {list(PRUNERS)}, got {pruner!r}")
+
+
+def _max_resource(settings: TuneSettings) -> int:
+    """Evaluations a trial of ``settings`` reports: ``eval_freq`` steps apart on each of its seeds."""
+    return settings.n_seeds * (settings.timesteps // settings.eval_freq if settings.eval_freq else 0)
 
 
 def check_sampler(sampler: str) -> str:
@@ -148,7 +152,7 @@ def worker_seed(sampler_seed: int, worker_index: int = 0, n_existing_trials: int
                .generate_state(1)[0])
 
 
-def _make_sampler(sampler: str = "tpe", sampler_seed: int | None = None, n_startup_trials: int = 5,
+def make_sampler(sampler: str = "tpe", sampler_seed: int | None = None, n_startup_trials: int = 5,
                   worker_index: int = 0, n_existing_trials: int = 0) -> optuna.samplers.BaseSampler:
     seed = None if sampler_seed is None else worker_seed(sampler_seed, worker_index, n_existing_trials)
     with warnings.catch_warnings():  # multivariate / constant_liar are "experimental" options
@@ -198,8 +202,8 @@ def open_study(
         if journal is not None and not journal.exists():
             raise ValueError(f"no study {name!r}: {describe_storage(storage, default_path)} does not exist")
     resolved = resolve_storage(storage, default_path, heartbeat_interval=heartbeat_interval, grace_period=grace_period)
-    kwargs = dict(study_name=name, storage=resolved, pruner=_make_pruner(pruner, settings, n_startup_trials),
-                  sampler=_make_sampler(sampler, None, n_startup_trials))
+    kwargs = dict(study_name=name, storage=resolved, pruner=make_pruner(pruner, _max_resource(settings), n_startup_trials),
+                  sampler=make_sampler(sampler, None, n_startup_trials))
     if create:
         study = optuna.create_study(direction="maximize", load_if_exists=True, **kwargs)
     else:
@@ -233,7 +237,7 @@ def open_study(
     elif create and "algo" not in study.user_attrs:  # a study of an earlier version: add the readable attributes
         _set_readable_attrs(study, wanted)
     # the sampler is seeded now that the study's trial count is known (see worker_seed)
-    study.sampler = _make_sampler(sampler, sampler_seed, n_startup_trials, worker_index,
+    study.sampler = make_sampler(sampler, sampler_seed, n_startup_trials, worker_index,
                                   len(study.get_trials(deepcopy=False)))
     return study
 

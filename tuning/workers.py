@@ -25,7 +25,7 @@ from optuna.trial import FrozenTrial, TrialState
 
 from env import AeBSConfig
 from sb3_hcmix.utils import exit_with_parent, pid_alive, set_torch_threads
-from tuning.objective import Objective, TrialDiverged, TuneSettings, check_trial_hyperparams
+from tuning.objective import TrialDiverged, TuneSettings, check_trial_hyperparams, settings_objective
 from tuning.storage import retry_stale_trial
 from tuning.study import DEFAULT_RUN_DIR, PRUNERS, check_sampler, finished_trials, is_finished, open_study
 
@@ -97,7 +97,7 @@ def _active_numbers(study: optuna.Study) -> list[int]:
 
 # ============================================================================================== worker
 class _SlotObjective:
-    """Wrap :class:`Objective`: register the worker on the trial (host, pid), give up surplus slots.
+    """Wrap the study's :class:`~tuning.objective.Objective`: register the worker on the trial (host, pid), give up surplus slots.
 
     (Optuna's ``MaxTrialsCallback`` stops a study at a count of trials by state; the target here counts diverged FAIL
     trials and not interrupted ones, which states alone do not tell apart, and gives a surplus slot up exactly.)
@@ -105,7 +105,7 @@ class _SlotObjective:
 
     def __init__(self, study: optuna.Study, settings: TuneSettings, n_trials: int | None) -> None:
         self.study, self.n_trials = study, n_trials
-        self.objective = Objective(settings)
+        self.objective = settings_objective(settings)
 
     def __call__(self, trial: optuna.Trial) -> float:
         trial.set_user_attr("host", HOST_ID)
