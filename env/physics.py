@@ -5,6 +5,10 @@ layouts; nothing loops in Python over UEs, AeBSs or single layouts (a large batc
 cache-sized blocks of layouts, see :func:`_evaluate`).
 
 Units: W, Hz, m, s; dB only for path loss; degrees only inside Eq. (3).
+
+Over 500 lines (~520), with one function over 80 (:func:`_evaluate_block`, ~85): Eqs. (1)–(12) are one chain from
+the geometry to the EE, and that function runs the whole chain on one block of layouts so that its large (..., M, U)
+arrays are computed once and reused in place; cut into pieces, each would hand the next the same arrays.
 """
 
 from __future__ import annotations

@@ -5,6 +5,9 @@ when workers die (the semantics are :mod:`tuning.study`'s docstring and docs/TUN
   Ray tasks through :mod:`tuning.ray_workers`).
 - :func:`run_worker`: one worker: fail the trials of dead workers (:func:`fail_stale_trials`), then one trial at a
   time until the target, the deadline or ``n_new_trials``.
+
+:func:`run_study` is over 80 lines for its signature and docstring (one keyword argument per ``tune`` option); its
+body is ~30.
 """
 
 from __future__ import annotations

@@ -4,8 +4,9 @@ It gets its speed from the batched physics: moving one AeBS only changes its row
 so all candidate positions of a move are scored at once on (C, U) arrays (:class:`_MoveEvaluator`), reproducing the
 association / SINR / resource-share / capacity math of :func:`env.physics.evaluate_deployment` exactly (to rounding).
 
-Over 500 lines (~540): the move evaluator (the batched physics of one move) and the search that uses it are one job;
-split apart, each half would be read only with the other.
+Over 500 lines (~570): the move evaluator (the batched physics of one move) and the search that uses it are one job;
+split apart, each half would be read only with the other. :func:`optimize_layout` is ~120 lines, 40 of them its
+docstring and argument checks: the multi-start search is one loop over starts and moves.
 """
 
 from __future__ import annotations

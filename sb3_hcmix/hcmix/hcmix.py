@@ -11,8 +11,9 @@ and save/load machinery and replaces the networks (:mod:`sb3_hcmix.hcmix.policie
 - Polyak targets for actors, critics and mixer; Gaussian exploration noise after a uniform warm-up, plus the paper's
   per-agent epsilon-random actions as an option.
 
-One job, the algorithm, in ~530 lines: the constructor's SB3 signature and docstring and the SB3 methods it overrides
+One job, the algorithm, in ~570 lines: the constructor's SB3 signature and docstring and the SB3 methods it overrides
 (setup, rollout action choice, the train step, save/load checks) belong together, as in SB3's own ``td3.py``; the
+constructor (~80 lines, SB3's 30 arguments passed on and checked) is the one function over 80 lines; the
 networks are :mod:`sb3_hcmix.hcmix.policies`, the mixers :mod:`sb3_hcmix.mixers`, the actor export
 :mod:`sb3_hcmix.hcmix.export`.
 """
