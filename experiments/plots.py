@@ -26,6 +26,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from sb3_hcmix.algorithms import ALGOS, display_name  # noqa: E402
+from sb3_hcmix.serialization import atomic_path  # noqa: E402
 
 #: One colour and marker per algorithm, stable across plots.
 STYLE: dict[str, tuple[str, str]] = {
@@ -61,11 +62,11 @@ def _style(name: str) -> tuple[str, str]:
 def _save(fig: Any, path: str | os.PathLike[str]) -> Path:
     """Save atomically (temp file + rename): an interrupted save never leaves a truncated PNG."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.tmp-{os.getpid()}{path.suffix}")
-    fig.savefig(tmp, dpi=130, bbox_inches="tight")
-    plt.close(fig)
-    os.replace(tmp, path)
+    try:
+        with atomic_path(path) as tmp:
+            fig.savefig(tmp, dpi=130, bbox_inches="tight")
+    finally:
+        plt.close(fig)
     return path
 
 

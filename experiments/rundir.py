@@ -18,13 +18,12 @@ import json
 import os
 import re
 import shutil
-import socket
 import time
 import uuid
 from pathlib import Path
 from typing import Any
 
-from sb3_hcmix.serialization import to_jsonable
+from sb3_hcmix.serialization import TEMP_NAME_RE, atomic_path, host_name, to_jsonable
 from sb3_hcmix.utils import pid_alive
 
 #: Marker file that defines "this run is finished".
@@ -41,28 +40,10 @@ _RUN_ENTRIES = frozenset({RUN_MARKER, "spec.json", "config.json", "hyperparams.j
 CHECKPOINT_DIR = "checkpoints"
 
 
-def host_name() -> str:
-    """This machine's name, reduced to characters that are safe in file names."""
-    return re.sub(r"[^A-Za-z0-9_.-]", "_", socket.gethostname()) or "host"
-
-
 def write_json_atomic(path: str | os.PathLike[str], data: Any) -> None:
-    """Write ``data`` as JSON to ``path`` atomically: temp file in the same directory, fsync, ``os.replace``.
-
-    Readers see either the old file or the complete new one, never a truncated file (POSIX rename semantics).
-    """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{host_name()}-{os.getpid()}-{uuid.uuid4().hex[:6]}")
-    try:
-        with open(tmp, "w", encoding="utf-8") as fh:
-            json.dump(to_jsonable(data), fh, indent=1, allow_nan=False)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    finally:
-        with contextlib.suppress(FileNotFoundError):
-            tmp.unlink()
+    """Write ``data`` as JSON to ``path`` atomically (:func:`sb3_hcmix.serialization.atomic_path`)."""
+    with atomic_path(path) as tmp, open(tmp, "w", encoding="utf-8") as fh:
+        json.dump(to_jsonable(data), fh, indent=1, allow_nan=False)
 
 
 def read_json(path: str | os.PathLike[str]) -> Any:
@@ -73,9 +54,6 @@ def read_json(path: str | os.PathLike[str]) -> Any:
 
 def tmp_name(final: Path) -> Path:
     return final.with_name(f".{final.name}.tmp-{host_name()}-{os.getpid()}")
-
-
-_TMP_RE = re.compile(r"^\.(?P<name>.+)\.tmp-(?P<host>[A-Za-z0-9_.-]+?)-(?P<pid>\d+)(?:-[0-9a-f]+)?$")
 
 
 def cleanup_stale_tmp(directory: str | os.PathLike[str]) -> int:
@@ -89,7 +67,7 @@ def cleanup_stale_tmp(directory: str | os.PathLike[str]) -> int:
         return 0
     host, removed = host_name(), 0
     for entry in directory.iterdir():
-        m = _TMP_RE.match(entry.name)
+        m = TEMP_NAME_RE.match(entry.name)
         if not m or m["host"] != host or pid_alive(int(m["pid"])):
             continue
         if entry.is_dir() and not entry.is_symlink():
@@ -103,7 +81,7 @@ def cleanup_stale_tmp(directory: str | os.PathLike[str]) -> int:
 
 # ============================================================================================== ownership
 def _is_our_tmp(name: str) -> bool:
-    return _TMP_RE.match(name) is not None
+    return TEMP_NAME_RE.match(name) is not None
 
 
 def _foreign_run_entries(path: Path) -> list[str]:

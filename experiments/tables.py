@@ -23,6 +23,7 @@ import numpy as np
 from env.evaluation import fraction_of_optimized, mean_confidence_interval, normalized_score
 from experiments.runs import ReferenceSpec, TrainSpec, describe_config, write_json_atomic
 from sb3_hcmix.algorithms import display_name
+from sb3_hcmix.serialization import atomic_path
 
 #: (column, metrics.json evaluation key or derived name, header, format) of the per-algorithm metrics.
 METRICS: tuple[tuple[str, str, str], ...] = (
@@ -344,13 +345,11 @@ def write_csv(path: str | os.PathLike[str], rows: Sequence[Mapping[str, Any]]) -
         for k in r:
             if k not in columns:
                 columns.append(k)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    with open(tmp, "w", newline="", encoding="utf-8") as fh:
+    with atomic_path(path) as tmp, open(tmp, "w", newline="", encoding="utf-8") as fh:
         writer = csv.DictWriter(fh, fieldnames=columns)
         writer.writeheader()
         for r in rows:
             writer.writerow({k: ("" if isinstance(v, float) and not math.isfinite(v) else v) for k, v in r.items()})
-    os.replace(tmp, path)
     return path
 
 

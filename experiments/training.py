@@ -46,6 +46,7 @@ from experiments.rundir import (
 )
 from experiments.specs import EvalSettings, TrainSpec
 from sb3_hcmix.callbacks import EpisodeInfoLogger
+from sb3_hcmix.serialization import atomic_path
 
 
 class LearningCurveCallback(BaseCallback):
@@ -149,8 +150,8 @@ def _train(spec: TrainSpec, cfg: AeBSConfig, sb3_hp: dict[str, Any], total_times
     model.learn(total_timesteps, callback=callbacks, tb_log_name=f"{spec.algo}-seed{spec.seed}")
     # CPU time as well: on a loaded machine it still says what the run costs on an idle core (1 torch thread)
     trained = _Trained(model, curve, time.perf_counter() - t_learn, time.process_time() - cpu_learn)
-    model.save(tmp / "model.tmp.zip")  # SB3's save writes the zip in place
-    os.replace(tmp / "model.tmp.zip", tmp / "model.zip")
+    with atomic_path(tmp / "model.zip") as path:  # SB3's save writes the zip in place
+        model.save(path)
     return trained
 
 

@@ -84,6 +84,28 @@ def test_cleanup_removes_only_dead_local_temp_dirs(tmp_path: Path) -> None:
     assert not stale.exists() and alive.exists() and remote.exists()
 
 
+def test_the_one_atomic_write_publishes_whole_files_and_its_leftovers_are_ours(tmp_path: Path) -> None:
+    """``atomic_path``: published in one rename, nothing left behind on an interrupt, and a killed writer's temp file
+    is recognised as ours (a stale one is cleaned up, and it never makes a run directory look foreign)."""
+    from sb3_hcmix.serialization import TEMP_NAME_RE, atomic_path
+
+    target = tmp_path / "metrics.json"
+    with atomic_path(target) as tmp:
+        assert tmp.parent == tmp_path and tmp.suffix == ".json" and TEMP_NAME_RE.match(tmp.name)
+        tmp.write_text("{}")
+        assert not target.exists()  # nothing at the final name until the block ends
+    assert target.read_text() == "{}"
+    with pytest.raises(KeyboardInterrupt), atomic_path(target) as tmp:
+        tmp.write_text("{trunc")
+        raise KeyboardInterrupt
+    assert target.read_text() == "{}" and sorted(p.name for p in tmp_path.iterdir()) == ["metrics.json"]
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    leftover = tmp_path / tmp.name.replace(f"-{os.getpid()}-", f"-{dead.pid}-")
+    leftover.write_text("{trunc")
+    assert cleanup_stale_tmp(tmp_path) == 1 and not leftover.exists()
+
+
 # ============================================================================================== resume
 def test_resume_skips_finished_and_redoes_incomplete(tmp_path: Path) -> None:
     jobs = [tiny_reference(), tiny_spec(seed=0), tiny_spec(seed=1)]

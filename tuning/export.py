@@ -12,6 +12,7 @@ import optuna
 from optuna.trial import TrialState
 
 from sb3_hcmix.presets import normalize_preset
+from sb3_hcmix.serialization import atomic_path
 from tuning.study import finished_trials, settings_of
 
 
@@ -60,10 +61,8 @@ def export_best(study: optuna.Study, out: str | os.PathLike[str]) -> Path:
     doc = best_preset(study)
     path = Path(out)
     _check_replaceable_preset(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    tmp.write_text(json.dumps(doc, indent=2) + "\n")
-    os.replace(tmp, path)
+    with atomic_path(path) as tmp:
+        tmp.write_text(json.dumps(doc, indent=2) + "\n")
     return path
 
 

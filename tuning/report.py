@@ -25,6 +25,8 @@ from typing import Any
 import optuna
 from optuna.trial import TrialState
 
+from sb3_hcmix.serialization import atomic_path
+
 REPORT_MARKER = ".sb3-hcmix-report"
 CSV_NAME = "trials.csv"
 PLOTS = ("optimization_history", "param_importances", "parallel_coordinate")
@@ -45,9 +47,8 @@ def _claim(path: Path) -> None:
 
 
 def _write_atomic(path: Path, data: bytes) -> None:
-    tmp = path.with_name(f".tmp-{os.getpid()}-{path.name}")
-    tmp.write_bytes(data)
-    os.replace(tmp, path)
+    with atomic_path(path) as tmp:
+        tmp.write_bytes(data)
 
 
 def _cell(value: Any) -> Any:
