@@ -29,7 +29,7 @@ from env.evaluation import (
 )
 from env.physics import propulsion_power
 from env.references import assign_sites, max_speed_mps, min_energy_speed_mps
-from experiments.runs import DEFAULT_EVAL_SEED
+from experiments.specs import DEFAULT_EVAL_SEED
 
 
 def _parse_args(argv: list[str] | None = None) -> argparse.Namespace:

@@ -1,7 +1,9 @@
 """Experiments: atomic resumable runs, budgets and sweeps, tables and plots behind the ``sb3-hcmix`` command line.
 
-- :mod:`~experiments.runs`: one (algorithm, setting, seed) run = one directory written atomically
-  (model, metrics, config, ``done.json`` last); the reference layouts of a setting = one JSON file.
+- :mod:`~experiments.specs`: what defines a job (a train run or the references of a setting; keys are content
+  hashes); :mod:`~experiments.rundir`: one (algorithm, setting, seed) run = one directory written atomically
+  (model, metrics, config, ``done.json`` last), the reference layouts of a setting = one JSON file;
+  :mod:`~experiments.training` and :mod:`~experiments.reference_jobs`: the two kinds of job.
 - :mod:`~experiments.budgets`: the ``quick`` / ``paper`` run budgets; :mod:`~experiments.sweeps`: the paper's
   figure sweeps and the job lists of a command.
 - :mod:`~experiments.execution`: runs the jobs (resume first) in this process, on a local process pool, or as Ray
@@ -11,15 +13,9 @@
 - :mod:`~experiments.compare` and :mod:`~experiments.reproduce`: the two top-level commands.
 """
 
-from experiments.runs import (
-    EvalSettings,
-    ReferenceSettings,
-    ReferenceSpec,
-    TrainSpec,
-    execute_job,
-    is_done,
-    load_result,
-)
+from experiments.jobs import execute_job
+from experiments.rundir import is_done, load_result
+from experiments.specs import EvalSettings, ReferenceSettings, ReferenceSpec, TrainSpec
 
 __all__ = [
     "EvalSettings",

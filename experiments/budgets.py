@@ -17,7 +17,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from env import AeBSConfig
-from experiments.runs import EvalSettings, ReferenceSettings
+from experiments.specs import EvalSettings, ReferenceSettings
 from sb3_hcmix.algorithms import PAPER_ALGOS
 
 

@@ -382,14 +382,8 @@ def _version() -> str:
 
 # ============================================================================================== commands
 def cmd_train(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
-    from experiments.runs import (
-        DEFAULT_EVAL_SEED,
-        EvalSettings,
-        TrainSpec,
-        check_replaceable_run,
-        is_done,
-        read_json,
-    )
+    from experiments.rundir import check_replaceable_run, is_done, read_json
+    from experiments.specs import DEFAULT_EVAL_SEED, EvalSettings, TrainSpec
     from experiments.training import execute_train
 
     overrides = config_overrides(args, parser)

@@ -3,7 +3,7 @@
 Outputs under ``out`` (default ``results/compare-<budget>``):
 
 - ``runs/<setting>/<algo>-<hash>/seed<S>/``: one directory per run (model, metrics, config; see
-  :mod:`experiments.runs`), ``references/<setting>/<hash>.json``: the reference layouts;
+  :mod:`experiments.rundir`), ``references/<setting>/<hash>.json``: the reference layouts;
 - ``compare.csv`` / ``compare.json``: the table (per algorithm: mean and 95 % CI of deployment EE, episode EE,
   capacity, energy, fraction of the optimized layout, normalised score, training time; then the references);
 - ``learning_curves.png``, ``deployment_ee.png`` (bars with the references as lines), ``deployment_maps.png``.
@@ -24,13 +24,9 @@ from env import AeBSConfig
 from experiments import plots, tables
 from experiments.budgets import Budget, get_budget
 from experiments.execution import RunReport, collect_results, run_jobs
-from experiments.runs import (
-    EvalSettings,
-    ReferenceSettings,
-    claim_output_dir,
-    optimizer_safety_net_note,
-    write_json_atomic,
-)
+from experiments.reference_jobs import optimizer_safety_net_note
+from experiments.rundir import claim_output_dir, write_json_atomic
+from experiments.specs import EvalSettings, ReferenceSettings
 from experiments.sweeps import Sweep
 from sb3_hcmix.algorithms import merge_hyperparams, resolve_preset
 

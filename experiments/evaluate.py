@@ -1,7 +1,7 @@
 """``sb3-hcmix evaluate DIR``: a trained run against the three references, on the same episodes (docs/MODEL.md §9).
 
 The references of a (config, evaluation seeds, budget) are cached on disk as a reference file
-(:class:`~experiments.runs.ReferenceSpec`): under the sweep's root when DIR is a run of a
+(:class:`~experiments.specs.ReferenceSpec`): under the sweep's root when DIR is a run of a
 ``compare`` / ``reproduce`` output (shared with the table), else under ``DIR/references/``.
 """
 
@@ -25,18 +25,10 @@ from env.evaluation import (
     normalized_score,
 )
 from env.references import OPTIMIZER_TIME_LIMIT_S
-from experiments.runs import (
-    EvalSettings,
-    ReferenceSettings,
-    ReferenceSpec,
-    TrainSpec,
-    evaluation_payload,
-    execute_reference,
-    is_done,
-    optimizer_safety_net_note,
-    read_json,
-    write_json_atomic,
-)
+from experiments.payloads import evaluation_payload
+from experiments.reference_jobs import execute_reference, optimizer_safety_net_note
+from experiments.rundir import is_done, read_json, write_json_atomic
+from experiments.specs import EvalSettings, ReferenceSettings, ReferenceSpec, TrainSpec
 from experiments.tables import fmt
 from sb3_hcmix.algorithms import DISPLAY_NAMES, load_model
 

@@ -16,7 +16,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from experiments.runs import Job, TrainSpec, execute_job, is_done, job_cost, load_result
+from experiments.jobs import execute_job
+from experiments.rundir import is_done, load_result
+from experiments.specs import Job, TrainSpec, job_cost
 
 
 @dataclass

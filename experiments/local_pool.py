@@ -15,7 +15,8 @@ from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from typing import Any
 
-from experiments.runs import Job, execute_job, job_from_dict
+from experiments.jobs import execute_job
+from experiments.specs import Job, job_from_dict
 
 #: Set in a pool worker once it was interrupted: it then refuses the jobs still queued for it, instead of
 #: starting a new run for each of them (the pool's worker loop catches the KeyboardInterrupt and goes on).

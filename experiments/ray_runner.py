@@ -24,18 +24,10 @@ from collections.abc import Callable, Sequence
 from pathlib import Path, PurePosixPath
 from typing import Any
 
-from experiments.runs import (
-    Job,
-    TrainSpec,
-    check_replaceable_run,
-    cleanup_stale_tmp,
-    execute_job,
-    host_name,
-    job_from_dict,
-    publish_run,
-    tmp_name,
-    write_json_atomic,
-)
+from experiments.jobs import execute_job
+from experiments.rundir import check_replaceable_run, cleanup_stale_tmp, publish_run, tmp_name, write_json_atomic
+from experiments.specs import Job, TrainSpec, job_from_dict
+from sb3_hcmix.serialization import host_name
 from tuning.cluster import cancel_tasks, connected, task_error
 from tuning.interrupts import as_received
 

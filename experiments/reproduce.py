@@ -26,7 +26,9 @@ from experiments.compare import (
     plan_sweep,
     report_outcome,
 )
-from experiments.runs import claim_output_dir, optimizer_safety_net_note, setting_slug, write_json_atomic
+from experiments.reference_jobs import optimizer_safety_net_note
+from experiments.rundir import claim_output_dir, write_json_atomic
+from experiments.specs import setting_slug
 from experiments.sweeps import FIGURES, Sweep
 from sb3_hcmix.algorithms import PAPER_ALGOS, display_name
 

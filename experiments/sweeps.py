@@ -15,13 +15,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from env import AeBSConfig
-from experiments.runs import (
-    EvalSettings,
-    Job,
-    ReferenceSettings,
-    ReferenceSpec,
-    TrainSpec,
-)
+from experiments.specs import EvalSettings, Job, ReferenceSettings, ReferenceSpec, TrainSpec
 
 
 # ============================================================================================== figures

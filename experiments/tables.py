@@ -21,7 +21,8 @@ from typing import Any
 import numpy as np
 
 from env.evaluation import fraction_of_optimized, mean_confidence_interval, normalized_score
-from experiments.runs import ReferenceSpec, TrainSpec, describe_config, write_json_atomic
+from experiments.rundir import write_json_atomic
+from experiments.specs import ReferenceSpec, TrainSpec, describe_config
 from sb3_hcmix.algorithms import display_name
 from sb3_hcmix.serialization import atomic_path
 

@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 from experiments.cli import main
-from experiments.runs import is_done, read_json
+from experiments.rundir import is_done, read_json
 
 #: 3 AeBSs, 20 UEs, 10-step episodes: a few hundred steps train in seconds.
 TINY = ["--n-aebs", "3", "--n-ues", "20", "--max-steps", "10"]
@@ -240,7 +240,7 @@ def test_train_refuses_a_folder_that_is_not_a_run_and_leaves_it_untouched(tmp_pa
     assert sorted(p.name for p in folder.iterdir()) == ["thesis.txt"]
     assert (folder / "thesis.txt").read_text() == "four years of work"
     # the API refuses as well (a sweep's run key holding someone else's files)
-    from experiments.runs import TrainSpec
+    from experiments.specs import TrainSpec
     from experiments.training import execute_train
 
     spec = TrainSpec(algo="vdn", config={"n_aebs": 3, "n_ues": 20, "max_steps": 10}, hyperparams={},

@@ -8,7 +8,8 @@ from pathlib import Path
 import pytest
 
 from experiments.cli import main
-from experiments.runs import TrainSpec, read_json
+from experiments.rundir import read_json
+from experiments.specs import TrainSpec
 
 TINY = ["--n-aebs", "3", "--n-ues", "20", "--max-steps", "10"]
 

@@ -17,20 +17,9 @@ import pytest
 from env import AeBSConfig
 from experiments import plots, tables
 from experiments.execution import collect_results, run_jobs
-from experiments.runs import (
-    DONE_FILE,
-    EvalSettings,
-    ReferenceSettings,
-    ReferenceSpec,
-    TrainSpec,
-    cleanup_stale_tmp,
-    execute_job,
-    is_done,
-    load_result,
-    read_json,
-    setting_slug,
-    write_json_atomic,
-)
+from experiments.jobs import execute_job
+from experiments.rundir import DONE_FILE, cleanup_stale_tmp, is_done, load_result, read_json, write_json_atomic
+from experiments.specs import EvalSettings, ReferenceSettings, ReferenceSpec, TrainSpec, setting_slug
 from experiments.sweeps import FIGURES, Sweep
 from sb3_hcmix.algorithms import resolve_preset
 
@@ -71,7 +60,7 @@ def test_keys_depend_on_content_and_shared_settings_share_directories() -> None:
 
 
 def test_cleanup_removes_only_dead_local_temp_dirs(tmp_path: Path) -> None:
-    from experiments.runs import host_name
+    from sb3_hcmix.serialization import host_name
 
     dead = subprocess.Popen([sys.executable, "-c", "pass"])
     dead.wait()
@@ -141,7 +130,7 @@ def test_failed_run_is_reported_and_leaves_no_directory(tmp_path: Path) -> None:
 # ============================================================================================== killed worker
 _SWEEP_SCRIPT = """
 import json, sys
-from experiments.runs import job_from_dict
+from experiments.specs import job_from_dict
 from experiments.execution import run_jobs
 jobs = [job_from_dict(d) for d in json.load(open(sys.argv[1]))]
 run_jobs(jobs, sys.argv[2], workers=1, progress=False, log=print)

@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 
 from experiments.ray_runner import TASK_NAME_PREFIX
-from experiments.runs import DONE_FILE, is_done, read_json
+from experiments.rundir import DONE_FILE, is_done, read_json
 
 #: A sweep of 3 tiny runs + 1 reference job; 600 steps with a gradient step per step take a few seconds per run,
 #: long enough to kill a worker in the middle of one.

@@ -425,7 +425,7 @@ def test_optimized_reference_of_the_budgets_does_not_depend_on_machine_load(monk
 
 
 def test_evaluation_budget_is_deterministic_and_the_safety_net_is_reported(monkeypatch):
-    from experiments.runs import optimizer_safety_net_note
+    from experiments.reference_jobs import optimizer_safety_net_note
 
     ue, tx, cfg = _small_scenario()
     runs = [optimize_layout(ue, tx, cfg, np.random.default_rng(3), budget=50, max_evaluations=400) for _ in range(2)]
