@@ -16,8 +16,8 @@ Built in (:data:`PRESETS`, for :class:`sb3_hcmix.HCMIXDDPG` and QMIX/VDN-DDPG):
   noise 0.1, 1,000 warm-up steps, a gradient step per env step. :func:`sb3_hcmix.algorithms.resolve_preset` derives
   every other algorithm's built-in presets from these (docs/ALGORITHMS.md says why these values).
 
-- ``"mpe"``: for PettingZoo tasks of your own (measured over 5 seeds on mpe2's ``simple_spread_v4``; one seed on
-  ``simple_reference_v3``):
+- ``"mpe"``: for PettingZoo tasks of your own (measured over 5 seeds on mpe2's ``simple_spread_v4`` and, for
+  VDN-DDPG, ``simple_reference_v3``):
   the defaults with one gradient step every 4 env steps (``train_freq=4``) and TD3's clipped double Q, target
   smoothing and delayed policy updates (``n_critics=2``, ``target_policy_noise=0.2``, ``policy_delay=2``). With the
   defaults VDN-DDPG lost what it learned on simple_spread by 120,000 steps (one seed, the issue's run); the fewer updates keep VDN-DDPG, and the
