@@ -794,3 +794,5 @@ def test_the_generic_tuner_fails_a_diverged_trial_and_goes_on_and_checks_its_arg
         optimize(make_model, lambda model: 0.0, [], timesteps=1, n_trials=1)
     with pytest.raises(ValueError, match="pruner must be one of"):
         optimize(make_model, lambda model: 0.0, space, timesteps=1, n_trials=1, pruner="sometimes")
+    with pytest.raises(TypeError, match=r"evaluate\(model\) must return a number or \(number"):
+        optimize(make_model, lambda model: (1.0, 0.5), space, fixed=FAST, timesteps=20, n_trials=1)

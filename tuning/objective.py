@@ -221,6 +221,9 @@ class TrialEvalCallback(BaseCallback):
             raise TrialDiverged(f"non-finite network parameter {bad!r} after {self.env_steps()} env steps")
         result = self.evaluate_model(self.model)
         value, named = result if isinstance(result, tuple) else (result, {})
+        if isinstance(result, tuple) and (len(result) != 2 or not isinstance(named, Mapping)):
+            raise TypeError(f"evaluate(model) must return a number or (number, {{name: value}}), got {result!r} "
+                            "(SB3's evaluate_policy returns (mean, std): pass evaluate_policy(...)[0])")
         value, self.per_user = float(value), dict(named)
         if not math.isfinite(value):
             raise TrialDiverged(f"non-finite objective ({value}) after {self.env_steps()} env steps")
