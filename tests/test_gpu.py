@@ -20,9 +20,12 @@ def test_every_learner_trains_and_deploys_on_cuda(algo) -> None:
     hp = {"learning_starts": 40, "batch_size": 32, "buffer_size": 2_000, "net_arch": [32, 32]}
     if algo == "iddpg":
         hp["learning_starts"] *= TINY.n_aebs
-    model = build_model(algo, TINY, hp, seed=0, n_envs=1 if algo == "iddpg" else 4, device="cuda")
+    if algo == "ippo":  # on-policy: a rollout instead of a warm-up and a replay buffer
+        hp = {"n_steps": 20, "batch_size": 30, "net_arch": [32, 32]}
+    per_agent = algo in ("iddpg", "ippo")
+    model = build_model(algo, TINY, hp, seed=0, n_envs=1 if per_agent else 4, device="cuda")
     assert model.device.type == "cuda"
-    model.learn(120 * (TINY.n_aebs if algo == "iddpg" else 1))
+    model.learn(120 * (TINY.n_aebs if per_agent else 1))
     assert model._n_updates > 0
     # every parameter and buffer stayed on the device: nothing was created on the CPU during training
     for module in (model.policy,):
