@@ -41,13 +41,12 @@ STYLE: dict[str, tuple[str, str]] = {
 }
 REF_STYLE = {"random": ("black", ":"), "kmeans": ("black", "--"), "optimized": ("black", "-.")}
 REF_LABEL = {"random": "random layout", "kmeans": "k-means layout", "optimized": "optimized layout"}
-ALGO_ORDER = ALGOS
 
 
 def _order(algos: Sequence[str]) -> list[str]:
     def rank(name: str) -> tuple[int, str]:
         algo, _, mode = name.partition("+")
-        return (ALGO_ORDER.index(algo) if algo in ALGO_ORDER else len(ALGO_ORDER), mode)
+        return (ALGOS.index(algo) if algo in ALGOS else len(ALGOS), mode)
 
     return sorted(set(algos), key=rank)
 

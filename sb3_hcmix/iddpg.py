@@ -26,7 +26,7 @@ from pettingzoo.utils.env import ParallelEnv
 from stable_baselines3 import DDPG
 from stable_baselines3.common.noise import NormalActionNoise, VectorizedActionNoise
 
-from sb3_hcmix.vec_env import SuperSuitVecEnv
+from sb3_hcmix.vec_env import make_shared_policy_env
 
 #: Paper Table 2: actor and critic with hidden layers [64, 64] (ReLU, SB3's default activation).
 DEFAULT_NET_ARCH: tuple[int, ...] = (64, 64)
@@ -64,9 +64,7 @@ def make_iddpg(
     Returns:
         The untrained model; call ``model.learn(total_timesteps)`` (timesteps count agent slots, see module doc).
     """
-    venv = SuperSuitVecEnv(parallel_env, n_copies=n_copies)
-    if seed is not None:
-        venv.seed(seed)
+    venv = make_shared_policy_env(parallel_env, n_copies, seed)
     if "action_noise" not in ddpg_kwargs and action_noise_sigma:
         if action_noise_sigma < 0 or not np.isfinite(action_noise_sigma):
             raise ValueError(f"action_noise_sigma must be a finite number >= 0, got {action_noise_sigma!r}")

@@ -23,10 +23,8 @@ from typing import Any
 from pettingzoo.utils.env import ParallelEnv
 from stable_baselines3 import PPO
 
-from sb3_hcmix.vec_env import SuperSuitVecEnv
-
-#: The actor and the critic each get hidden layers [64, 64], the width of every other learner here (paper Table 2).
-DEFAULT_NET_ARCH: tuple[int, ...] = (64, 64)
+from sb3_hcmix.iddpg import DEFAULT_NET_ARCH  # the paper's widths, as for every learner here
+from sb3_hcmix.vec_env import make_shared_policy_env
 
 
 def make_ippo(
@@ -54,9 +52,7 @@ def make_ippo(
     Returns:
         The untrained model; ``model.learn(total_timesteps)`` counts agent slots (module docstring).
     """
-    venv = SuperSuitVecEnv(parallel_env, n_copies=n_copies)
-    if seed is not None:
-        venv.seed(seed)
+    venv = make_shared_policy_env(parallel_env, n_copies, seed)
     policy_kwargs = dict(ppo_kwargs.pop("policy_kwargs", None) or {})
     policy_kwargs.setdefault("net_arch", list(DEFAULT_NET_ARCH))
     return PPO(policy, venv, seed=seed, policy_kwargs=policy_kwargs, **ppo_kwargs)

@@ -7,7 +7,7 @@ from stable_baselines3 import DDPG, PPO, SAC, TD3
 
 from env import AeBSConfig
 from sb3_hcmix import HCMIXDDPG
-from sb3_hcmix.algorithms import ALGOS, MIXER_OF, build_model, resolve_preset
+from sb3_hcmix.algorithms import ALGOS, MIXER_OF, PER_AGENT_SLOT_ALGOS, build_model, resolve_preset
 
 TINY = AeBSConfig(n_aebs=3, n_ues=10, max_steps=5)
 
@@ -26,7 +26,7 @@ def test_every_algo_builds_and_learns_a_few_steps(algo: str) -> None:
     if algo in MIXER_OF:
         assert model.policy_kwargs["mixer"] == MIXER_OF[algo]
     # IDDPG and IPPO: one VecEnv slot per agent of each copy
-    assert model.get_env().num_envs == (2 * TINY.n_aebs if algo in ("iddpg", "ippo") else 2)
+    assert model.get_env().num_envs == (2 * TINY.n_aebs if algo in PER_AGENT_SLOT_ALGOS else 2)
     model.learn(30)
     assert model.num_timesteps >= 30
 

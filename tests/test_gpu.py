@@ -8,7 +8,7 @@ import torch as th
 
 from env import AeBSConfig
 from env.evaluation import evaluate_deployment_policy
-from sb3_hcmix.algorithms import ALGOS, build_model
+from sb3_hcmix.algorithms import ALGOS, PER_AGENT_SLOT_ALGOS, build_model
 
 pytestmark = pytest.mark.skipif(not th.cuda.is_available(), reason="needs a CUDA device")
 
@@ -22,7 +22,7 @@ def test_every_learner_trains_and_deploys_on_cuda(algo) -> None:
         hp["learning_starts"] *= TINY.n_aebs
     if algo == "ippo":  # on-policy: a rollout instead of a warm-up and a replay buffer
         hp = {"n_steps": 20, "batch_size": 30, "net_arch": [32, 32]}
-    per_agent = algo in ("iddpg", "ippo")
+    per_agent = algo in PER_AGENT_SLOT_ALGOS
     model = build_model(algo, TINY, hp, seed=0, n_envs=1 if per_agent else 4, device="cuda")
     assert model.device.type == "cuda"
     model.learn(120 * (TINY.n_aebs if per_agent else 1))

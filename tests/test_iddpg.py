@@ -20,7 +20,7 @@ from stable_baselines3.common.monitor import Monitor
 
 from env import AeBSConfig, MultiAeBSParallelEnv
 from sb3_hcmix.iddpg import iddpg_actions, make_iddpg
-from sb3_hcmix.vec_env import SuperSuitVecEnv
+from sb3_hcmix.vec_env import SuperSuitVecEnv, make_shared_policy_env
 
 # Small networks on 2 cores: one torch thread is ~10x faster than the default (ALGORITHMS.md).
 torch.set_num_threads(1)
@@ -34,10 +34,7 @@ SMALL = {"buffer_size": 2_000}
 def slots_env(config: AeBSConfig = CFG, n_envs: int = 1, seed: int | None = None,
               render_mode: str | None = None) -> SuperSuitVecEnv:
     """The IDDPG training env of ``build_model``: ``n_envs`` copies of the AeBS parallel env, one slot per agent."""
-    venv = SuperSuitVecEnv(MultiAeBSParallelEnv(config, render_mode=render_mode), n_copies=n_envs)
-    if seed is not None:
-        venv.seed(seed)
-    return venv
+    return make_shared_policy_env(MultiAeBSParallelEnv(config, render_mode=render_mode), n_envs, seed)
 
 
 def stock_sb3_env(n_copies: int = 1):
