@@ -37,7 +37,8 @@ from env import AeBSConfig, MultiAeBSJointEnv, physics
 from env import simulator as sim_mod
 from env.simulator import BatchedAeBSSimulator
 from env.vec_env import AeBSVecEnv
-from sb3_hcmix.algorithms import build_model, merge_hyperparams, resolve_preset
+from experiments.algorithms import build_model, resolve_preset
+from sb3_hcmix.presets import merge_hyperparams
 
 
 def _median_rate(fn, n_steps: int, per_call: int, repeats: int) -> tuple[float, float]:

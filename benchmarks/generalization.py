@@ -40,7 +40,8 @@ from env.evaluation import (
     reference_scores,
     score_deployment,
 )
-from sb3_hcmix.algorithms import build_model, merge_hyperparams, resolve_preset
+from experiments.algorithms import build_model, resolve_preset
+from sb3_hcmix.presets import merge_hyperparams
 
 TRAIN_EVAL_SEED = 100_000
 

@@ -47,8 +47,9 @@ from env.evaluation import (
     score_deployment,
 )
 from env.vec_env import make_aebs_vec_env
+from experiments.algorithms import MIXER_OF, build_model, resolve_preset, sb3_budget
 from sb3_hcmix import HCMIXDDPG
-from sb3_hcmix.algorithms import MIXER_OF, build_model, merge_hyperparams, resolve_preset, sb3_budget
+from sb3_hcmix.presets import merge_hyperparams
 from sb3_hcmix.utils import set_torch_threads
 
 EVAL_SEED = 10_000  #: first reset seed of the evaluation episodes (disjoint from training resets)

@@ -26,7 +26,7 @@ from env import references as refs
 from env.evaluation import evaluate_deployment_policy, reference_scores
 from env.evaluation.statistics import mean_confidence_interval
 from env.physics import evaluate_deployment
-from sb3_hcmix.algorithms import display_name, load_model
+from experiments.algorithms import display_name, load_model
 
 
 def snap_to_nearest_ue(aebs_xy: np.ndarray, ue_xy: np.ndarray) -> np.ndarray:

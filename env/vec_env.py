@@ -11,7 +11,7 @@ It is exactly ``DummyVecEnv([MultiAeBSJointEnv(config)] * n)``: the same seeding
 no per-copy env objects: ``get_attr`` answers for the simulation state (``aebs_xy``, ``ue_xy``, ``tx_power_w``, per
 copy) and for what all copies share (``config``, ``joint_layout``, ``render_mode``, the spaces); ``env_method`` and
 ``set_attr`` raise ``AttributeError``. It does not render. Wrap it in SB3's ``VecMonitor`` for episode statistics
-(:func:`sb3_hcmix.algorithms.build_model` does).
+(:func:`experiments.algorithms.build_model` does).
 """
 
 from __future__ import annotations
@@ -157,7 +157,7 @@ class AeBSVecEnv(VecEnv):
 
 def make_aebs_vec_env(config: AeBSConfig, n_envs: int = 1, seed: int | None = None) -> VecMonitor:
     """``VecMonitor(AeBSVecEnv(config, n_envs))`` seeded like SB3's ``make_vec_env(..., seed=seed)`` (copy c gets
-    ``seed + c`` at the first reset): the training env of every joint learner in :func:`sb3_hcmix.algorithms.build_model`.
+    ``seed + c`` at the first reset): the training env of every joint learner in :func:`experiments.algorithms.build_model`.
     """
     venv = AeBSVecEnv(config, n_envs)
     if seed is not None:

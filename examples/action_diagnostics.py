@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from env import AeBSConfig, MultiAeBSJointEnv
-from sb3_hcmix.algorithms import load_model
+from experiments.algorithms import load_model
 from sb3_hcmix.utils import set_torch_threads
 
 

@@ -14,7 +14,7 @@ import time
 
 from env import AeBSConfig, MultiAeBSJointEnv
 from env.evaluation import evaluate_deployment_policy, reference_scores, score_deployment
-from sb3_hcmix.algorithms import build_model, resolve_preset
+from experiments.algorithms import build_model, resolve_preset
 from sb3_hcmix.utils import set_torch_threads
 
 

@@ -17,8 +17,8 @@ from dataclasses import dataclass
 from typing import Any
 
 from env import AeBSConfig
+from experiments.algorithms import PAPER_ALGOS
 from experiments.specs import EvalSettings, ReferenceSettings
-from sb3_hcmix.algorithms import PAPER_ALGOS
 
 
 @dataclass(frozen=True)

@@ -14,7 +14,7 @@ as tasks on a Ray cluster of several machines (docs/CLUSTER.md).
 """
 
 # ~600 lines on purpose: the whole command line in one place (five subcommands, their options and their one-line
-# errors); the work itself is in the modules it calls (compare, reproduce, evaluate, training, tuning.cli).
+# errors); the work itself is in the modules it calls (compare, reproduce, evaluate, training, experiments.tune_cli).
 
 from __future__ import annotations
 
@@ -30,10 +30,10 @@ from typing import Any
 
 from env import AeBSConfig
 from env.references import OPTIMIZER_TIME_LIMIT_S
-from sb3_hcmix.algorithms import ALGOS, CENTRALIZED_ALGOS, DISPLAY_NAMES, PAPER_ALGOS
-from tuning.argtypes import non_negative_int, positive_float, positive_int
-from tuning.options import CONFIG_OPTIONS, config_flag, parse_assignments
-from tuning.options import add_config_options as add_config_fields
+from experiments.algorithms import ALGOS, CENTRALIZED_ALGOS, DISPLAY_NAMES, PAPER_ALGOS
+from experiments.argtypes import non_negative_int, positive_float, positive_int
+from experiments.options import CONFIG_OPTIONS, config_flag, parse_assignments
+from experiments.options import add_config_options as add_config_fields
 
 PROG = "sb3-hcmix"
 
@@ -102,7 +102,7 @@ def resolve_and_check_hyperparams(algo: str, config: AeBSConfig, source: str, pa
     """``--hyperparams`` with ``--params`` on top, built once (a bad set is one argparse error naming its option);
     prints a warning to stderr when ``timesteps`` leave no gradient step and, with ``config_note``, when a tuned
     preset (or ``long``, made of one) was tuned on another configuration than ``config``."""
-    from sb3_hcmix.algorithms import (
+    from experiments.algorithms import (
         check_hyperparams,
         merge_hyperparams,
         no_learning_warning,
@@ -356,7 +356,7 @@ def _add_tune_parser(sub: Any) -> None:
         # [experiments], so they are imported here, where a missing optuna leaves the stub, not a traceback
         import tuning.spaces  # noqa: F401
         import tuning.study  # noqa: F401
-        from tuning.cli import add_tune_arguments
+        from experiments.tune_cli import add_tune_arguments
     except Exception as exc:  # ImportError, or a half-written module: keep the rest of the CLI usable
         p = sub.add_parser("tune", help="tune hyperparameters with Optuna (unavailable: see --help)",
                            description=f"unavailable: the tuning package could not be imported ({exc})")
@@ -543,7 +543,7 @@ def cmd_tune(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
         print(f"{PROG} tune: error: hyperparameter tuning is not available in this installation: {reason}",
               file=sys.stderr)
         return 2
-    from tuning.cli import run_tune
+    from experiments.tune_cli import run_tune
 
     return int(run_tune(args) or 0)
 

@@ -22,13 +22,14 @@ from typing import Any
 
 from env import AeBSConfig
 from experiments import plots, tables
+from experiments.algorithms import resolve_preset
 from experiments.budgets import Budget, get_budget
 from experiments.execution import RunReport, collect_results, run_jobs
 from experiments.reference_jobs import optimizer_safety_net_note
 from experiments.rundir import claim_output_dir, write_json_atomic
 from experiments.specs import EvalSettings, ReferenceSettings
 from experiments.sweeps import Sweep
-from sb3_hcmix.algorithms import merge_hyperparams, resolve_preset
+from sb3_hcmix.presets import merge_hyperparams
 
 
 @dataclass
@@ -197,9 +198,9 @@ def compare_held_out(sweep: Sweep, results: Mapping[str, Any], out: Path, *, opt
     seeds of the per-seed means) and the wall time to deploy against k-means and the optimizer on the same layouts.
     Prints the table and writes ``compare_held_out.json``."""
     from env.evaluation import HELD_OUT_DISTRIBUTIONS, mean_confidence_interval
+    from experiments.algorithms import display_name
     from experiments.evaluate import evaluate_run_dir
     from experiments.tables import fmt, plain_table
-    from sb3_hcmix.algorithms import display_name
 
     per_algo: dict[str, dict[str, list[float]]] = {}
     deploy: dict[str, list[float]] = {"policy_episode": [], "kmeans_layout": [], "optimized_layout": []}

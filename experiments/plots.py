@@ -25,7 +25,7 @@ matplotlib.use("Agg")  # files only: no display needed (headless machines, worke
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from sb3_hcmix.algorithms import ALGOS, display_name  # noqa: E402
+from experiments.algorithms import ALGOS, display_name  # noqa: E402
 from sb3_hcmix.serialization import atomic_path  # noqa: E402
 
 #: One colour and marker per algorithm, stable across plots.

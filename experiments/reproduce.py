@@ -19,6 +19,7 @@ from typing import Any
 from env import AeBSConfig
 from env.config import OBS_MODES
 from experiments import plots, tables
+from experiments.algorithms import PAPER_ALGOS, display_name
 from experiments.compare import (
     ExperimentOptions,
     default_out,
@@ -30,7 +31,6 @@ from experiments.reference_jobs import optimizer_safety_net_note
 from experiments.rundir import claim_output_dir, write_json_atomic
 from experiments.specs import setting_slug
 from experiments.sweeps import FIGURES, Sweep
-from sb3_hcmix.algorithms import PAPER_ALGOS, display_name
 
 
 def parse_figures(names: Sequence[str]) -> list[str]:

@@ -101,9 +101,9 @@ class TrainSpec:
     """Everything that defines one training run; its :attr:`key` is the run directory relative to the root.
 
     Attributes:
-        algo: one of :data:`sb3_hcmix.algorithms.ALGOS`.
+        algo: one of :data:`experiments.algorithms.ALGOS`.
         config: the full environment configuration (``AeBSConfig.to_dict()``).
-        hyperparams: the preset given to :func:`sb3_hcmix.algorithms.build_model` (constructor keywords).
+        hyperparams: the preset given to :func:`experiments.algorithms.build_model` (constructor keywords).
         hyperparams_source: where it came from (``"default"``, ``"paper"``, ``"tuned"``, a file name).
         timesteps: environment steps of training.
         seed: training seed.

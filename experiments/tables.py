@@ -21,9 +21,9 @@ from typing import Any
 import numpy as np
 
 from env.evaluation import fraction_of_optimized, mean_confidence_interval, normalized_score
+from experiments.algorithms import display_name
 from experiments.rundir import write_json_atomic
 from experiments.specs import ReferenceSpec, TrainSpec, describe_config
-from sb3_hcmix.algorithms import display_name
 from sb3_hcmix.serialization import atomic_path
 
 #: (column, metrics.json evaluation key or derived name, header, format) of the per-algorithm metrics.

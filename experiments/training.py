@@ -2,7 +2,7 @@
 
 A run lives in ``<root>/<key>/`` with ``spec.json`` (everything that defines it), ``config.json`` and
 ``hyperparams.json`` (two parts of it, for convenience), ``model.zip`` (the trained SB3 model,
-``sb3_hcmix.algorithms.load_model`` reloads it), ``metrics.json`` (the learning curve, the final evaluation per
+``experiments.algorithms.load_model`` reloads it), ``metrics.json`` (the learning curve, the final evaluation per
 episode, the wall and CPU times) and ``done.json``, written last; it is built in a temp directory and published in
 one rename (:mod:`experiments.rundir`).
 
@@ -133,7 +133,7 @@ def _train(spec: TrainSpec, cfg: AeBSConfig, sb3_hp: dict[str, Any], total_times
            advance: Callable[[int], None], *, device: str, tensorboard_log: str | None, verbose: int,
            checkpoint_every: int) -> _Trained:
     """Build and train the model; save it as ``tmp/model.zip`` (never partial: saved under a temp name, renamed)."""
-    from sb3_hcmix.algorithms import build_model, steps_per_env_step
+    from experiments.algorithms import build_model, steps_per_env_step
 
     model = build_model(spec.algo, cfg, sb3_hp, seed=spec.seed, device=device, tensorboard_log=tensorboard_log,
                         verbose=verbose, n_envs=spec.n_envs)
@@ -224,7 +224,7 @@ def execute_train(
             and replaced by the next command), unless something is at ``run_dir`` already (a finished run is never
             replaced by an unfinished one).
     """
-    from sb3_hcmix.algorithms import sb3_budget
+    from experiments.algorithms import sb3_budget
     from sb3_hcmix.utils import set_torch_threads
 
     final = Path(os.path.abspath(run_dir))  # "." has no name to build a sibling temp directory from

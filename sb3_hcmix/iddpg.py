@@ -6,7 +6,7 @@ is appended; on :class:`env.MultiAeBSParallelEnv` the observation starts with th
 the agents apart) and learns from its own reward (the team reward, on a cooperative env), and all agents'
 transitions feed one replay buffer, one actor and one critic (parameter sharing). Nothing mixes the agents' values:
 that is what separates IDDPG from VDN/QMIX/HCMIX-DDPG. Nothing here knows the AeBS problem:
-:func:`sb3_hcmix.algorithms.build_model` builds it on :class:`env.MultiAeBSParallelEnv`.
+:func:`experiments.algorithms.build_model` builds it on :class:`env.MultiAeBSParallelEnv`.
 
 Counting: SB3 counts one timestep per *slot*, so one environment step of ``n_copies`` copies with M agents advances
 ``model.num_timesteps`` by ``n_copies * M``; ``learning_starts``, ``train_freq`` (in steps: one vector step) and

@@ -4,7 +4,7 @@ The standard SB3 multi-agent recipe (PettingZoo's SB3 tutorial; Yu et al. 2022, 
 in cooperative multi-agent games"): :class:`~sb3_hcmix.vec_env.SuperSuitVecEnv` exposes every agent of every env
 copy as its own vector-env slot, and one actor-critic acts on, and learns from, all of them. Every agent acts on its
 own observation; with a shared team reward (every agent gets the same reward) it is the cooperative IPPO baseline.
-Nothing here knows the AeBS problem: :func:`sb3_hcmix.algorithms.build_model` builds it on
+Nothing here knows the AeBS problem: :func:`experiments.algorithms.build_model` builds it on
 :class:`env.MultiAeBSParallelEnv`.
 
 Counting, as for IDDPG (:mod:`sb3_hcmix.iddpg`): SB3 counts one timestep per *slot*, so one vector step of
@@ -39,7 +39,7 @@ def make_ippo(
 
     Defaults: SB3's PPO hyperparameters, except ``policy_kwargs={"net_arch": [64, 64]}``. SB3's ``n_steps=2048``
     is per slot: on many agents and copies a rollout gets large, so size ``n_steps`` (e.g. one episode) and
-    ``batch_size`` to the task (``sb3_hcmix.algorithms.resolve_preset("ippo")`` has the AeBS values).
+    ``batch_size`` to the task (``experiments.algorithms.resolve_preset("ippo")`` has the AeBS values).
 
     Args:
         parallel_env: a PettingZoo ``ParallelEnv`` whose agents share one observation and one action space (Box

@@ -6,8 +6,8 @@ import pytest
 from stable_baselines3 import DDPG, PPO, SAC, TD3
 
 from env import AeBSConfig
+from experiments.algorithms import ALGOS, MIXER_OF, PER_AGENT_SLOT_ALGOS, build_model, resolve_preset
 from sb3_hcmix import HCMIXDDPG
-from sb3_hcmix.algorithms import ALGOS, MIXER_OF, PER_AGENT_SLOT_ALGOS, build_model, resolve_preset
 
 TINY = AeBSConfig(n_aebs=3, n_ues=10, max_steps=5)
 
@@ -60,7 +60,7 @@ def test_long_preset_is_the_tuned_keywords_with_a_decaying_rate(algo: str) -> No
 def test_long_preset_warns_on_another_number_of_copies_as_its_tuned_file_does() -> None:
     import dataclasses
 
-    from sb3_hcmix.algorithms import preset_origin
+    from experiments.algorithms import preset_origin
     from sb3_hcmix.presets import tuned_config_note
 
     assert preset_origin("vdn", "long") == ("tuned", "hcmix")
@@ -74,7 +74,7 @@ def test_long_preset_warns_on_another_number_of_copies_as_its_tuned_file_does() 
 
 
 def test_long_preset_keeps_a_rate_that_decays_already(monkeypatch) -> None:
-    import sb3_hcmix.algorithms as algorithms
+    import experiments.algorithms as algorithms
 
     monkeypatch.setattr(algorithms, "load_tuned_preset", lambda algo: {"learning_rate": "lin_3e-4", "tau": 0.01})
     assert resolve_preset("qmix", "long") == {"learning_rate": "lin_3e-4", "tau": 0.01}
@@ -154,7 +154,7 @@ def test_a_model_saved_by_the_earlier_build_model_loads(tmp_path) -> None:
     from stable_baselines3.common.env_util import make_vec_env
 
     from env import MultiAeBSJointEnv
-    from sb3_hcmix.algorithms import load_model
+    from experiments.algorithms import load_model
 
     env = make_vec_env(MultiAeBSJointEnv, n_envs=1, seed=0, env_kwargs={"config": TINY})
     old = HCMIXDDPG("MlpPolicy", env, mixer="qmix", learning_starts=5, batch_size=8, seed=0, device="cpu")
@@ -194,7 +194,7 @@ def test_a_lin_learning_rate_decays_linearly_to_zero_over_learn(algo: str, tmp_p
 
 @pytest.mark.parametrize("bad", ["lin_", "lin_fast", "lin_-1e-3", "lin_0", "lin_nan", "lin_inf"])
 def test_a_bad_lin_learning_rate_is_refused_naming_the_key(bad: str) -> None:
-    from sb3_hcmix.algorithms import check_hyperparams
+    from experiments.algorithms import check_hyperparams
 
     with pytest.raises(ValueError, match=f"learning_rate='{bad}'.*'lin_<rate>'"):
         check_hyperparams("vdn", TINY, {"learning_rate": bad})

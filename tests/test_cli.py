@@ -425,7 +425,7 @@ def test_readme_warns_that_model_files_are_code_and_documents_password_sources()
 def test_train_params_reach_the_saved_model_over_a_yaml_preset(tmp_path: Path,
                                                                capsys: pytest.CaptureFixture[str]) -> None:
     """--params KEY=VALUE (and the zoo's KEY:VALUE) override a YAML hyperparameter file; read back from model.zip."""
-    from sb3_hcmix.algorithms import load_model
+    from experiments.algorithms import load_model
 
     hp = tmp_path / "hp.yml"
     hp.write_text("learning_starts: 100\nbatch_size: 32\ngamma: 0.9\n")

@@ -16,12 +16,12 @@ import pytest
 
 from env import AeBSConfig
 from experiments import plots, tables
+from experiments.algorithms import resolve_preset
 from experiments.execution import collect_results, run_jobs
 from experiments.jobs import execute_job
 from experiments.rundir import DONE_FILE, cleanup_stale_tmp, is_done, load_result, read_json, write_json_atomic
 from experiments.specs import EvalSettings, ReferenceSettings, ReferenceSpec, TrainSpec, setting_slug
 from experiments.sweeps import FIGURES, Sweep
-from sb3_hcmix.algorithms import resolve_preset
 
 TINY = AeBSConfig(n_aebs=3, n_ues=20, max_steps=10).to_dict()
 EVAL = EvalSettings(n_episodes=2, curve_every=100, curve_episodes=1)
@@ -165,7 +165,7 @@ def test_killed_worker_loses_no_finished_result(tmp_path: Path) -> None:
     assert is_done(first)
     metrics = load_result(first)
     assert metrics["seed"] == 0 and len(metrics["evaluation"]["deployment_ee_mbit_per_j"]) == 2
-    from sb3_hcmix.algorithms import load_model
+    from experiments.algorithms import load_model
 
     load_model("vdn", str(first / "model.zip"), device="cpu")  # the model file is intact
     stamp = (first / DONE_FILE).stat().st_mtime_ns

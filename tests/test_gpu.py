@@ -8,7 +8,7 @@ import torch as th
 
 from env import AeBSConfig
 from env.evaluation import evaluate_deployment_policy
-from sb3_hcmix.algorithms import ALGOS, PER_AGENT_SLOT_ALGOS, build_model
+from experiments.algorithms import ALGOS, PER_AGENT_SLOT_ALGOS, build_model
 
 pytestmark = pytest.mark.skipif(not th.cuda.is_available(), reason="needs a CUDA device")
 

@@ -634,7 +634,7 @@ def test_default_preset_is_the_constructor_defaults_and_the_registry_agrees() ->
     """One source of defaults: HCMIXDDPG("MlpPolicy", env) and build_model(<mixing algo>) train the same learner."""
     import inspect
 
-    from sb3_hcmix.algorithms import build_model, resolve_preset
+    from experiments.algorithms import build_model, resolve_preset
 
     signature = inspect.signature(HCMIXDDPG.__init__).parameters
     default = get_preset("default")
@@ -834,7 +834,7 @@ def _rewrite_zip(src, dst, change):
 
 
 def test_load_with_the_class_of_another_mixer_refuses(saved_hcmix):
-    from sb3_hcmix.algorithms import load_model
+    from experiments.algorithms import load_model
     from sb3_hcmix.hcmix import HCMIXDDPG, QMIXDDPG, VDNDDPG
 
     path = saved_hcmix / "model.zip"

@@ -9,7 +9,7 @@ from stable_baselines3 import PPO
 
 from env import AeBSConfig, MultiAeBSParallelEnv
 from env.evaluation import evaluate_deployment_policy
-from sb3_hcmix.algorithms import build_model, load_model, resolve_preset, sb3_budget, steps_per_env_step
+from experiments.algorithms import build_model, load_model, resolve_preset, sb3_budget, steps_per_env_step
 from sb3_hcmix.ippo import make_ippo
 
 torch.set_num_threads(1)

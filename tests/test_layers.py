@@ -135,15 +135,20 @@ def test_importing_a_layer_loads_no_higher_layer(layer: str) -> None:
     assert len(report["skipped"]) < len(names), report  # most modules really were imported
 
 
-#: The plugin's modules that still hold AeBS code, until the generic tuner lets them move up (issue 22). The list
-#: only shrinks: a new plugin module that imports ``env`` fails the test below.
-PLUGIN_MODULES_WITH_AEBS_CODE = frozenset({"sb3_hcmix.algorithms"})
+def _layer_imports(layer: str, forbidden: str) -> list[str]:
+    return sorted(f"{MODULES[m].relative_to(REPO)}:{line} imports {target}"
+                  for m in MODULES if m.split(".")[0] == layer
+                  for line, target in _imports(MODULES[m]) if target.split(".")[0] == forbidden)
 
 
-def test_the_plugin_imports_no_aebs_code_outside_the_listed_modules() -> None:
-    """``sb3_hcmix`` is the plugin: no module of it imports ``env`` (statically, lazy imports included), except the
-    ones listed, which the issue moves out."""
-    found = sorted({m for m in MODULES if m.split(".")[0] == "sb3_hcmix"
-                    for _line, target in _imports(MODULES[m]) if target.split(".")[0] == "env"})
-    assert set(found) <= PLUGIN_MODULES_WITH_AEBS_CODE, f"plugin modules importing env: {found}"
-    assert set(found) == PLUGIN_MODULES_WITH_AEBS_CODE, f"moved out: shorten the list to {found}"
+def test_the_plugin_imports_no_aebs_code() -> None:
+    """``sb3_hcmix`` is the plugin: no module of it imports ``env`` (statically, lazy imports included)."""
+    found = _layer_imports("sb3_hcmix", "env")
+    assert not found, "plugin modules importing the AeBS package env:\n" + "\n".join(found)
+
+
+def test_the_tuner_is_generic() -> None:
+    """``tuning`` tunes any SB3 / sb3_hcmix model: no module of it imports ``env`` (the AeBS studies are the
+    application's, ``experiments.study``)."""
+    found = _layer_imports("tuning", "env")
+    assert not found, "tuning modules importing the AeBS package env:\n" + "\n".join(found)

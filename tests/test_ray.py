@@ -119,7 +119,7 @@ def test_tuning_workers_on_ray_share_one_postgresql_study(tmp_path: Path, ray_cl
     address, env = ray_cluster
     name = f"test-ray-{uuid.uuid4().hex[:10]}"
     fast = {"learning_starts": 100, "batch_size": 64, "train_freq": 4, "gradient_steps": 1}
-    cmd = [sys.executable, "-m", "tuning", "--algo", "vdn", "--max-trials", "3", "--workers", "2", "--ray-address",
+    cmd = [sys.executable, "-m", "experiments.cli", "tune", "--algo", "vdn", "--max-trials", "3", "--workers", "2", "--ray-address",
            address, "--storage", postgres_url, "--study", name, "--timesteps", "200", "--eval-freq", "100",
            "--n-aebs", "3", "--n-ues", "20", "--max-steps", "10", "--eval-episodes", "2", "--pruner", "none",
            *[a for k, v in fast.items() for a in ("--set", f"{k}={json.dumps(v)}")]]

@@ -16,17 +16,17 @@ import pytest
 from optuna.trial import TrialState
 
 from env import AeBSConfig, MultiAeBSJointEnv
+from experiments.algorithms import ALGOS, build_model, resolve_preset
+from experiments.cli import main as cli_main
+from experiments.options import parse_assignments
+from experiments.study import TuneSettings, tune
 from sb3_hcmix import presets as preset_files
-from sb3_hcmix.algorithms import ALGOS, build_model, resolve_preset
 from sb3_hcmix.serialization import to_jsonable
-from tuning.cli import main as tune_main
 from tuning.export import best_preset, export_best
-from tuning.objective import TuneSettings
-from tuning.options import parse_assignments
 from tuning.spaces import SEARCH_SPACES, get_space
 from tuning.storage import _with_driver, redact, resolve_storage
 from tuning.study import finished_trials, is_finished, open_study
-from tuning.workers import HOST_ID, fail_stale_trials, run_study
+from tuning.workers import HOST_ID, fail_stale_trials
 
 REPO = Path(__file__).resolve().parents[1]
 TINY = AeBSConfig(n_aebs=3, n_ues=20, max_steps=10)
@@ -38,6 +38,11 @@ SHIPPED = ("hcmix", "qmix", "ddpg")
 optuna.logging.set_verbosity(optuna.logging.WARNING)
 
 
+def tune_main(argv: list[str]) -> int:
+    """``sb3-hcmix tune ARGV``."""
+    return cli_main(["tune", *argv])
+
+
 def _set_args(fixed: dict) -> list[str]:
     out: list[str] = []
     for key, value in fixed.items():
@@ -47,7 +52,7 @@ def _set_args(fixed: dict) -> list[str]:
 
 def _cli(storage: str, study: str, trials: int, *extra: str, timesteps: int = 200, fixed: dict | None = None) -> list[str]:
     return [
-        sys.executable, "-m", "tuning", "--algo", "vdn", "--max-trials", str(trials), "--storage", storage,
+        sys.executable, "-m", "experiments.cli", "tune", "--algo", "vdn", "--max-trials", str(trials), "--storage", storage,
         "--study", study, "--timesteps", str(timesteps), "--eval-freq", "100", *TINY_ARGS,
         *_set_args(FAST if fixed is None else fixed), *extra,
     ]
@@ -162,7 +167,7 @@ def test_diverging_trial_fails_with_reason_and_study_goes_on(tmp_path):
     study = open_study(settings, run_dir=tmp_path, study_name="div", pruner="none")
     with pytest.warns(UserWarning, match="out of range"):
         study.enqueue_trial({"learning_rate": 1e6})  # far outside the space: the networks blow up
-        study = run_study("vdn", TINY, n_trials=2, run_dir=tmp_path, study_name="div", pruner="none",
+        study = tune("vdn", TINY, n_trials=2, run_dir=tmp_path, study_name="div", pruner="none",
                           timesteps=200, eval_freq=100, eval_episodes=2, fixed=settings.fixed)
     first, second = study.get_trials()
     assert first.state == TrialState.FAIL
@@ -225,10 +230,10 @@ def test_silent_workers_fail_by_optunas_rdb_heartbeat_and_are_retried(tmp_path):
 
 
 def test_resume_with_other_settings_is_refused(tmp_path):
-    run_study("vdn", TINY, n_trials=1, run_dir=tmp_path, study_name="s", pruner="none", timesteps=100,
+    tune("vdn", TINY, n_trials=1, run_dir=tmp_path, study_name="s", pruner="none", timesteps=100,
               eval_freq=0, eval_episodes=1, fixed=FAST)
     with pytest.raises(ValueError, match="different settings.*timesteps"):
-        run_study("vdn", TINY, n_trials=2, run_dir=tmp_path, study_name="s", pruner="none", timesteps=200,
+        tune("vdn", TINY, n_trials=2, run_dir=tmp_path, study_name="s", pruner="none", timesteps=200,
                   eval_freq=0, eval_episodes=1, fixed=FAST)
 
 
@@ -268,17 +273,17 @@ def test_cli_reports_invalid_values_clearly(extra, message, capsys, tmp_path):
 
 def test_python_api_rejects_bad_arguments(tmp_path):
     with pytest.raises(ValueError, match="algo must be one of"):
-        run_study("nope", TINY, n_trials=1, run_dir=tmp_path)
+        tune("nope", TINY, n_trials=1, run_dir=tmp_path)
     with pytest.raises(ValueError, match="n_trials must be an int >= 1"):
-        run_study("vdn", TINY, n_trials=0, run_dir=tmp_path)
+        tune("vdn", TINY, n_trials=0, run_dir=tmp_path)
     with pytest.raises(ValueError, match="workers must be an int >= 1"):
-        run_study("vdn", TINY, n_trials=1, workers=0, run_dir=tmp_path)
+        tune("vdn", TINY, n_trials=1, workers=0, run_dir=tmp_path)
     with pytest.raises(ValueError, match="search space must be one of"):
-        run_study("vdn", TINY, n_trials=1, space="bogus", run_dir=tmp_path)
+        tune("vdn", TINY, n_trials=1, space="bogus", run_dir=tmp_path)
     with pytest.raises(ValueError, match="n_seeds must be an int >= 1"):
-        run_study("vdn", TINY, n_trials=1, n_seeds=0, run_dir=tmp_path)
+        tune("vdn", TINY, n_trials=1, n_seeds=0, run_dir=tmp_path)
     with pytest.raises(ValueError, match="storage URL scheme"):
-        run_study("vdn", TINY, n_trials=1, storage="ftp://x", run_dir=tmp_path)
+        tune("vdn", TINY, n_trials=1, storage="ftp://x", run_dir=tmp_path)
     assert not any(tmp_path.iterdir()), "invalid arguments must not create anything"
 
 
@@ -325,7 +330,7 @@ def test_copies_space_samples_updates_per_round_beyond_train_freq():
 
 
 def test_export_best_writes_a_preset_build_model_accepts(tmp_path, capsys):
-    study = run_study("vdn", TINY, n_trials=2, run_dir=tmp_path, study_name="exp", pruner="none",
+    study = tune("vdn", TINY, n_trials=2, run_dir=tmp_path, study_name="exp", pruner="none",
                       timesteps=100, eval_freq=0, eval_episodes=1, fixed=FAST)
     out = export_best(study, tmp_path / "vdn.json")
     doc = json.loads(out.read_text())
@@ -408,7 +413,7 @@ def test_tuned_config_note_names_the_fields_the_preset_was_not_tuned_on(tmp_path
 
 def test_iddpg_trial_gets_the_experiments_env_step_budget():
     """IDDPG counts agent slots: a trial converts budget, learning_starts and buffer_size like the experiments do."""
-    from tuning.objective import train_and_evaluate
+    from experiments.study import train_and_evaluate
 
     hp = {**resolve_preset("iddpg"), "learning_starts": 40, "buffer_size": 1_000, "batch_size": 16}
     settings = TuneSettings(algo="iddpg", config=TINY, timesteps=60, eval_freq=0, eval_episodes=1)
@@ -421,7 +426,7 @@ def test_iddpg_trial_gets_the_experiments_env_step_budget():
 
 
 def test_export_best_never_overwrites_a_file_it_did_not_write(tmp_path):
-    study = run_study("vdn", TINY, n_trials=1, run_dir=tmp_path, study_name="keep", pruner="none",
+    study = tune("vdn", TINY, n_trials=1, run_dir=tmp_path, study_name="keep", pruner="none",
                       timesteps=100, eval_freq=0, eval_episodes=1, fixed=FAST)
     mine = tmp_path / "notes.json"
     mine.write_text('{"my": "notes"}')
@@ -435,7 +440,7 @@ def test_export_best_never_overwrites_a_file_it_did_not_write(tmp_path):
 def test_export_and_report_read_a_study_with_its_own_settings(tmp_path, capsys):
     """--export-best / --report only read: a study made with other budget options is exported without repeating
     them; another algorithm is still refused."""
-    run_study("vdn", TINY, n_trials=1, run_dir=tmp_path, study_name="mine", pruner="none",
+    tune("vdn", TINY, n_trials=1, run_dir=tmp_path, study_name="mine", pruner="none",
               timesteps=100, eval_freq=0, eval_episodes=1, fixed=FAST)
     base = ["--study", "mine", "--run-dir", str(tmp_path), "--n-aebs", str(TINY.n_aebs), "--n-ues", str(TINY.n_ues),
             "--max-steps", str(TINY.max_steps)]
@@ -520,7 +525,7 @@ def test_tune_timeout_must_be_finite_and_positive(value, capsys, tmp_path):
         tune_main(["--algo", "vdn", "--max-trials", "1", "--run-dir", str(tmp_path), "--timeout", value])
     assert info.value.code == 2 and "--timeout" in capsys.readouterr().err
     with pytest.raises(ValueError, match="timeout"):
-        run_study("vdn", TINY, n_trials=1, run_dir=tmp_path, timeout=float(value))
+        tune("vdn", TINY, n_trials=1, run_dir=tmp_path, timeout=float(value))
 
 
 # ============================================================================================== issue 13
@@ -567,11 +572,11 @@ def test_readable_study_attributes_and_best_params_are_constructor_keywords(tmp_
     """``VDNDDPG("MlpPolicy", env, **study.best_params)`` builds the tuned model (issue 13), from a real study."""
     from stable_baselines3.common.env_util import make_vec_env
 
+    from experiments.study import default_study_name
     from sb3_hcmix.hcmix import VDNDDPG
     from tuning.export import best_constructor_kwargs
-    from tuning.study import default_study_name
 
-    study = run_study("vdn", TINY, n_trials=2, run_dir=tmp_path, pruner="none", timesteps=100, eval_freq=0,
+    study = tune("vdn", TINY, n_trials=2, run_dir=tmp_path, pruner="none", timesteps=100, eval_freq=0,
                       eval_episodes=1, n_seeds=1, fixed=FAST)
     assert study.study_name == default_study_name("vdn", TINY) == "vdn-n_aebs3-n_ues20-max_steps10-" \
         + study.study_name.rsplit("-", 1)[1]
@@ -607,7 +612,7 @@ def test_readable_study_attributes_and_best_params_are_constructor_keywords(tmp_
 def test_a_shipped_study_of_an_earlier_version_exports_as_constructor_keywords(tmp_path):
     """docs/results/ ships studies whose trials hold the earlier spellings (``net_arch`` at the top level,
     ``noise_std``): their best trial still exports as constructor keywords (they stay readable)."""
-    study = run_study("vdn", TINY, n_trials=1, run_dir=tmp_path, study_name="old", pruner="none", timesteps=100,
+    study = tune("vdn", TINY, n_trials=1, run_dir=tmp_path, study_name="old", pruner="none", timesteps=100,
                       eval_freq=0, eval_episodes=1, n_seeds=1, fixed=FAST)
     # a finished trial as an earlier version recorded it
     old_hp = {"buffer_size": 100000, "learning_rate": 1e-3, "tau": 0.01, "gamma": 0.99, "batch_size": 64,
@@ -631,16 +636,16 @@ def test_a_shipped_study_of_an_earlier_version_exports_as_constructor_keywords(t
 
 
 def test_samplers_and_pruners(tmp_path, capsys):
-    from tuning.study import _max_resource, make_pruner, make_sampler
+    from tuning.study import make_pruner, make_sampler
 
     settings = TuneSettings(algo="vdn", config=TINY, timesteps=100, eval_freq=20, n_seeds=2)
     assert isinstance(make_sampler("random", 0), optuna.samplers.RandomSampler)
     assert isinstance(make_sampler("auto", 0), optuna.samplers.TPESampler)
     assert make_sampler("tpe", 0, n_startup_trials=7)._n_startup_trials == 7
-    assert isinstance(make_pruner("halving", _max_resource(settings)), optuna.pruners.SuccessiveHalvingPruner)
-    hyperband = make_pruner("hyperband", _max_resource(settings))
+    assert isinstance(make_pruner("halving", settings.max_resource()), optuna.pruners.SuccessiveHalvingPruner)
+    hyperband = make_pruner("hyperband", settings.max_resource())
     assert isinstance(hyperband, optuna.pruners.HyperbandPruner) and hyperband._max_resource == 10
-    assert make_pruner("median", _max_resource(settings), n_startup_trials=3)._n_startup_trials == 3
+    assert make_pruner("median", settings.max_resource(), n_startup_trials=3)._n_startup_trials == 3
     assert tune_main([*QUICK, "--n-trials", "2", "--run-dir", str(tmp_path), "--sampler", "random", "--pruner",
                       "hyperband", "--study", "r"]) == 0
     study = optuna.load_study(study_name="r", storage=resolve_storage(None, tmp_path / "r" / "study.journal"))
@@ -704,7 +709,7 @@ def test_tune_warns_when_trials_cannot_learn_and_takes_n_evaluations(tmp_path, c
 
 def test_n_new_trials_is_shared_by_the_workers_of_one_call(tmp_path):
     """--n-trials 3 --workers 2: the two processes run 3 trials together, not 3 each."""
-    study = run_study("vdn", TINY, n_new_trials=3, workers=2, run_dir=tmp_path, study_name="shared", pruner="none",
+    study = tune("vdn", TINY, n_new_trials=3, workers=2, run_dir=tmp_path, study_name="shared", pruner="none",
                       timesteps=40, eval_freq=0, eval_episodes=1, n_seeds=1, fixed=FAST, sampler_seed=0)
     trials = study.get_trials()
     assert len(trials) == 3 and all(t.state == TrialState.COMPLETE for t in trials)
@@ -714,7 +719,7 @@ def test_n_new_trials_is_shared_by_the_workers_of_one_call(tmp_path):
 # ============================================================================================== held-out layouts
 def test_held_out_eval_layouts_are_the_objective_and_keep_old_studies_resumable(tmp_path):
     from env.evaluation import HELD_OUT_SEED, evaluate_deployment_policy, held_out_config
-    from tuning.objective import deployment_objective, train_and_evaluate
+    from experiments.study import deployment_objective, train_and_evaluate
 
     default = TuneSettings(algo="vdn", config=TINY, timesteps=100)
     assert "eval_layouts" not in default.to_dict()  # a study stored before the option resumes unchanged

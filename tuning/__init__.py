@@ -1,15 +1,15 @@
-"""Hyperparameter tuning of every algorithm with Optuna: search spaces, and studies shared across workers and
-machines whose best trial becomes a preset (``sb3-hcmix tune --export-best``; the shipped tuned presets are data
-files of the plugin, ``sb3_hcmix/presets/tuned/<algo>.json``, read with ``--hyperparams tuned``).
+"""Optuna for any SB3 or sb3_hcmix model: search spaces, the trial core (train, evaluate, prune, record), and studies
+shared across worker processes, machines and Ray clusters whose best trial becomes a preset.
 
-Python API (each module imports Optuna; this package's ``__init__`` imports nothing, so that ``tuning.cli`` can
-print an install hint when Optuna is missing)::
+Nothing here knows the AeBS problem. A model and env of your own (docs/TUNING.md has the 10-line example)::
 
-    from tuning.workers import run_study
-    from tuning.export import export_best
-    study = run_study("hcmix", n_trials=16, workers=2)           # or storage="postgresql://..."
-    VDNDDPG("MlpPolicy", env, **study.best_params)             # a trial's parameters are constructor keywords
-    export_best(study, "sb3_hcmix/presets/tuned/hcmix.json")
+    from tuning.generic import optimize
+    study = optimize(make_model, evaluate, SEARCH_SPACES["vdn"], timesteps=20_000, n_trials=16)
 
-Command line: ``sb3-hcmix tune ...`` or ``python -m tuning ...`` (:mod:`tuning.cli`). See ``docs/TUNING.md``.
+Studies with many workers take a :class:`tuning.study.StudySettings` (what is trained, how it is scored, the
+budget): ``tuning.workers.run_study(settings, n_trials=16, workers=2, storage="postgresql://...")``. The AeBS
+application's studies (``experiments.study.tune``, ``sb3-hcmix tune``) are such settings.
+
+This package's ``__init__`` imports nothing, so that the command line can print an install hint when Optuna is
+missing. See ``docs/TUNING.md``.
 """

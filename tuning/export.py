@@ -1,4 +1,5 @@
-"""Write the best trial of a study as a preset file that ``train``, ``compare`` and ``reproduce`` accept."""
+"""Write the best trial of a study as a preset file: the constructor keywords of the best trial, with the settings
+the study was created with (the AeBS application's ``train``, ``compare`` and ``reproduce`` accept it)."""
 
 from __future__ import annotations
 
@@ -13,7 +14,7 @@ from optuna.trial import TrialState
 
 from sb3_hcmix.presets import normalize_preset
 from sb3_hcmix.serialization import atomic_path
-from tuning.study import finished_trials, settings_of
+from tuning.study import finished_trials, stored_settings
 
 
 def best_preset(study: optuna.Study) -> dict[str, Any]:
@@ -26,23 +27,23 @@ def best_preset(study: optuna.Study) -> dict[str, Any]:
     if not complete:
         raise ValueError(f"study {study.study_name!r} has no completed trial to export yet")
     best = max(complete, key=lambda t: t.value)
-    settings = settings_of(study)
+    settings = stored_settings(study)
     hyperparams = best.user_attrs.get("hyperparams")
     if not isinstance(hyperparams, dict):
         raise ValueError(f"trial {best.number} of study {study.study_name!r} has no recorded hyperparams")
     return {
-        "algo": settings.algo,
-        "config": settings.config.to_dict(),
+        "algo": settings.get("algo"),
+        "config": settings.get("config"),
         # constructor keywords (a study of an earlier version recorded net_arch / noise_std: normalized here)
         "hyperparams": normalize_preset(hyperparams),
         "value": best.value,
-        "value_name": "mean deployment EE over the training seeds, Mbit/J",
+        "value_name": study.user_attrs.get("objective"),
         "seed_values": best.user_attrs.get("seed_values"),
         "study": study.study_name,
         "trial": best.number,
         "params": best.params,
         "n_trials": len(finished_trials(study)),
-        "budget": {k: v for k, v in settings.to_dict().items() if k not in ("algo", "config")},
+        "budget": {k: v for k, v in settings.items() if k not in ("algo", "config")},
         "date": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
     }
 

@@ -1,4 +1,4 @@
-"""Interrupts of the command lines: SIGTERM handled like Ctrl-C (below both ``sb3-hcmix`` and ``python -m tuning``).
+"""Interrupts of the command lines: SIGTERM handled like Ctrl-C (``sb3-hcmix`` and the tuning workers it starts).
 
 Every command (``train``, ``compare``, ``reproduce``, ``tune``) cleans up the same way on Ctrl-C and on ``kill``
 (batch schedulers send SIGTERM): no half-written run under its final name, temp directories removed, and the exit

@@ -44,7 +44,7 @@ from typing import Any
 
 import optuna
 
-from sb3_hcmix.algorithms import ALGOS, check_algo, merge_hyperparams
+from sb3_hcmix.presets import merge_hyperparams
 
 
 @dataclass(frozen=True)
@@ -187,7 +187,7 @@ class SearchSpace:
         """Validate ``fixed`` values: names of this space's parameters get checked against their domain.
 
         Names that are not parameters of the space are passed through to the hyperparameter set unchanged
-        (e.g. ``buffer_size``); that lets a user pin anything :func:`~sb3_hcmix.algorithms.build_model` accepts.
+        (e.g. ``buffer_size``); that lets a user pin anything :func:`~experiments.algorithms.build_model` accepts.
         """
         out: dict[str, Any] = {}
         by_name = {p.name: p for p in self.params}
@@ -236,7 +236,6 @@ SEARCH_SPACES: dict[str, SearchSpace] = {
     "td3": SearchSpace("td3", (*COMMON, NOISE, *TD3_EXTRA), ("td3",)),
     "sac": SearchSpace("sac", (*COMMON, *SAC_EXTRA), ("sac",)),
 }
-assert set(SEARCH_SPACES) >= set(ALGOS)
 
 
 def get_space(algo: str, space: str | None = None) -> SearchSpace:
@@ -245,7 +244,9 @@ def get_space(algo: str, space: str | None = None) -> SearchSpace:
     Raises:
         ValueError: for an unknown algorithm or space, or a space that does not apply to ``algo``.
     """
-    check_algo(algo)
+    algos = sorted({a for sp in SEARCH_SPACES.values() for a in sp.algos})
+    if algo not in algos:
+        raise ValueError(f"algo must be one of {algos}, got {algo!r}")
     name = algo if space is None else space
     if name not in SEARCH_SPACES:
         raise ValueError(f"search space must be one of {sorted(SEARCH_SPACES)}, got {name!r}")

@@ -35,15 +35,13 @@ import os
 import warnings
 from collections.abc import Iterable, Mapping
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import optuna
 from optuna.trial import FrozenTrial, TrialState
 
-from env import AeBSConfig
 from sb3_hcmix.presets import normalize_preset
-from sb3_hcmix.serialization import DEFAULT_SEPARATORS, content_hash
-from tuning.objective import TuneSettings
+from tuning.objective import Objective
 from tuning.storage import describe_storage, resolve_storage
 
 log = logging.getLogger("tuning")
@@ -54,8 +52,36 @@ DEFAULT_RUN_DIR = "runs/tune"
 PRUNERS = ("median", "halving", "hyperband", "none")
 #: ``tpe`` (multivariate, constant liar), ``random``, ``cmaes`` (needs the ``cmaes`` package), ``auto`` (= tpe).
 SAMPLERS = ("tpe", "random", "cmaes", "auto")
-#: The objective's name (``study.set_metric_names``; optuna-dashboard shows it).
-METRIC_NAME = "deployment_ee_mbit_per_j"
+
+
+class StudySettings(Protocol):
+    """What a study optimises and with which budget. :func:`open_study` stores :meth:`to_dict` in the study and
+    compares it when the study resumes; every worker (a process or a Ray task: the object must pickle) trains with
+    :meth:`objective`. ``experiments.study.TuneSettings`` is the AeBS one."""
+
+    #: the objective's name (``study.set_metric_names``; optuna-dashboard shows it)
+    metric_name: str
+    #: what the study maximises, in words (the study's ``objective`` user attribute)
+    objective_description: str
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-friendly form, stored as the study's ``settings`` user attribute."""
+
+    def readable(self, data: Mapping[str, Any]) -> dict[str, Any]:
+        """A stored :meth:`to_dict` as the study's readable user attributes (one per setting)."""
+
+    def default_study_name(self) -> str:
+        """The study's name when the caller gives none."""
+
+    def max_resource(self) -> int:
+        """How many evaluations a trial reports (the pruners' resource)."""
+
+    def check(self) -> None:
+        """Raise ``ValueError`` if a sampled set cannot build, before a study stores anything."""
+
+    def objective(self) -> Objective:
+        """The trial objective."""
+
 
 
 # ============================================================================================== counting
@@ -71,34 +97,6 @@ def finished_trials(study: optuna.Study) -> list[FrozenTrial]:
 
 
 # ============================================================================================== study
-def _config_digest(config: AeBSConfig) -> str:
-    # json's default separators: the names of studies created by earlier versions must not change
-    return content_hash(config.to_dict(), 8, separators=DEFAULT_SEPARATORS)
-
-
-def config_summary(config: AeBSConfig, max_len: int = 48) -> str:
-    """The fields that differ from ``AeBSConfig()``, short: ``n_aebs3-n_ues20-max_steps10`` ('' for the default)."""
-    default = AeBSConfig().to_dict()
-    parts = []
-    for field, value in config.to_dict().items():
-        if default.get(field) != value:
-            text = f"{value:g}" if isinstance(value, float) else str(value)
-            parts.append(f"{field}{text}")
-    out = "-".join(parts)
-    out = "".join(c if c.isalnum() or c in "._-" else "_" for c in out)
-    return out if len(out) <= max_len else out[: max_len - 1].rstrip("-_") + "~"
-
-
-def default_study_name(algo: str, config: AeBSConfig) -> str:
-    """``<algo>-default`` for the default config, else ``<algo>-<summary of the changed fields>-<8 hex>``.
-
-    The hash (of the whole config) keeps names unique when the summary is cut.
-    """
-    if config == AeBSConfig():
-        return f"{algo}-default"
-    return f"{algo}-{config_summary(config)}-{_config_digest(config)}"
-
-
 def _check_name(name: str) -> str:
     if not isinstance(name, str) or not name.strip():
         raise ValueError(f"study name must be a non-empty string, got {name!r}")
@@ -119,11 +117,6 @@ def make_pruner(pruner: str, max_resource: int, n_startup_trials: int = 5) -> op
     if pruner == "none":
         return optuna.pruners.NopPruner()
     raise ValueError(f"pruner must be one of {list(PRUNERS)}, got {pruner!r}")
-
-
-def _max_resource(settings: TuneSettings) -> int:
-    """Evaluations a trial of ``settings`` reports: ``eval_freq`` steps apart on each of its seeds."""
-    return settings.n_seeds * (settings.timesteps // settings.eval_freq if settings.eval_freq else 0)
 
 
 def check_sampler(sampler: str) -> str:
@@ -168,7 +161,7 @@ def make_sampler(sampler: str = "tpe", sampler_seed: int | None = None, n_startu
 
 
 def open_study(
-    settings: TuneSettings,
+    settings: StudySettings,
     storage: Any = None,
     study_name: str | None = None,
     run_dir: str | os.PathLike[str] = DEFAULT_RUN_DIR,
@@ -185,14 +178,14 @@ def open_study(
 
     The sampler is seeded by :func:`worker_seed` (``sampler_seed``, ``worker_index``, the trials already in the
     study). A new study gets its objective's name (``set_metric_names``) and its settings as one user attribute per
-    field (``algo``, ``timesteps``, ``config_changes`` ...) besides the ``settings`` object resumption compares.
+    setting (``StudySettings.readable``) besides the ``settings`` object resumption compares.
 
     Raises:
         ValueError: on a settings mismatch, a bad storage argument, or (``create=False``) a missing study.
     """
     name = study_name
     if name is None:
-        name = default_study_name(settings.algo, settings.config)
+        name = settings.default_study_name()
     name = _check_name(name)
     default_path = Path(run_dir) / name / "study.journal"
     if not create:
@@ -202,7 +195,7 @@ def open_study(
         if journal is not None and not journal.exists():
             raise ValueError(f"no study {name!r}: {describe_storage(storage, default_path)} does not exist")
     resolved = resolve_storage(storage, default_path, heartbeat_interval=heartbeat_interval, grace_period=grace_period)
-    kwargs = dict(study_name=name, storage=resolved, pruner=make_pruner(pruner, _max_resource(settings), n_startup_trials),
+    kwargs = dict(study_name=name, storage=resolved, pruner=make_pruner(pruner, settings.max_resource(), n_startup_trials),
                   sampler=make_sampler(sampler, None, n_startup_trials))
     if create:
         study = optuna.create_study(direction="maximize", load_if_exists=True, **kwargs)
@@ -222,59 +215,51 @@ def open_study(
     if stored is None:
         study.set_user_attr("settings", wanted)
         study.set_user_attr("created", _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"))
-        _set_readable_attrs(study, wanted)
+        _set_readable_attrs(study, settings, wanted)
     elif stored != wanted and not create and stored.get("algo") == wanted.get("algo"):
         # only read (--export-best / --report): what the study holds does not depend on the budget options, so
         # its own settings stand instead of requiring the command that created it to be repeated
         log.info("study %r: reading it with its stored settings", name)
     elif stored != wanted:
-        diff = sorted(k for k in set(stored) | set(wanted) if stored.get(k) != wanted.get(k))
+        old, new = settings.readable(stored), settings.readable(wanted)
+        diff = sorted(k for k in set(old) | set(new) if old.get(k) != new.get(k))
         raise ValueError(
             f"study {name!r} was created with different settings ({', '.join(diff)} differ): "
-            f"stored {_pick(stored, diff)}, requested {_pick(wanted, diff)}; "
+            f"stored {_pick(old, diff)}, requested {_pick(new, diff)}; "
             "use the original options to resume it, or another --study name"
         )
-    elif create and "algo" not in study.user_attrs:  # a study of an earlier version: add the readable attributes
-        _set_readable_attrs(study, wanted)
     # the sampler is seeded now that the study's trial count is known (see worker_seed)
     study.sampler = make_sampler(sampler, sampler_seed, n_startup_trials, worker_index,
                                   len(study.get_trials(deepcopy=False)))
     return study
 
 
-def _set_readable_attrs(study: optuna.Study, settings: Mapping[str, Any]) -> None:
+def _set_readable_attrs(study: optuna.Study, settings: StudySettings, stored: Mapping[str, Any]) -> None:
     """The objective's name and every setting as its own user attribute (for optuna-dashboard and
-    ``trials_dataframe``); the config as the fields that differ from the default."""
+    ``trials_dataframe``)."""
     if study.metric_names is None:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
-            study.set_metric_names([METRIC_NAME])
-    default = AeBSConfig().to_dict()
-    for key, value in settings.items():
-        if key == "config":
-            study.set_user_attr("config_changes", {f: v for f, v in value.items() if default.get(f) != v} or "default")
-        else:
-            study.set_user_attr(key, value)
-    study.set_user_attr("objective", "mean over the training seeds of the deployment EE (Mbit/J), maximised")
+            study.set_metric_names([settings.metric_name])
+    for key, value in settings.readable(stored).items():
+        study.set_user_attr(key, value)
+    study.set_user_attr("objective", settings.objective_description)
 
 
 def _pick(d: Mapping[str, Any], keys: Iterable[str]) -> dict[str, Any]:
-    out = {}
-    for k in keys:
-        v = d.get(k)
-        if k == "config" and isinstance(v, dict):
-            other = AeBSConfig().to_dict()
-            v = {f: x for f, x in v.items() if other.get(f) != x} or "defaults"
-        out[k] = v
-    return out
+    return {k: d.get(k) for k in keys}
 
 
-def settings_of(study: optuna.Study) -> TuneSettings:
-    """The :class:`TuneSettings` a study was created with."""
+def stored_settings(study: optuna.Study) -> dict[str, Any]:
+    """The settings a study was created with, as :func:`open_study` stored them (``StudySettings.to_dict``).
+
+    Raises:
+        ValueError: if the study was not created by :func:`open_study`.
+    """
     stored = study.user_attrs.get("settings")
-    if stored is None:
-        raise ValueError(f"study {study.study_name!r} was not created by tuning.run_study (no 'settings' attribute)")
-    return TuneSettings.from_dict(stored)
+    if not isinstance(stored, dict):
+        raise ValueError(f"study {study.study_name!r} was not created by tuning.open_study (no 'settings' attribute)")
+    return stored
 
 
 def study_summary(study: optuna.Study) -> dict[str, Any]:

@@ -6,8 +6,8 @@ when workers die (the semantics are :mod:`tuning.study`'s docstring and docs/TUN
 - :func:`run_worker`: one worker: fail the trials of dead workers (:func:`fail_stale_trials`), then one trial at a
   time until the target, the deadline or ``n_new_trials``.
 
-:func:`run_study` is over 80 lines for its signature and docstring (one keyword argument per ``tune`` option); its
-body is ~30.
+:func:`run_study` takes any :class:`tuning.study.StudySettings` (``experiments.study.tune`` runs the AeBS ones). It
+is over 80 lines for its signature and docstring (one keyword argument per ``tune`` option); its body is ~30.
 """
 
 from __future__ import annotations
@@ -19,18 +19,25 @@ import os
 import socket
 import time
 import warnings
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
 import optuna
 from optuna.trial import FrozenTrial, TrialState
 
-from env import AeBSConfig
 from sb3_hcmix.utils import exit_with_parent, pid_alive, set_torch_threads
-from tuning.objective import TrialDiverged, TuneSettings, check_trial_hyperparams, settings_objective
+from tuning.objective import TrialDiverged
 from tuning.storage import retry_stale_trial
-from tuning.study import DEFAULT_RUN_DIR, PRUNERS, check_sampler, finished_trials, is_finished, open_study
+from tuning.study import (
+    DEFAULT_RUN_DIR,
+    PRUNERS,
+    StudySettings,
+    check_sampler,
+    finished_trials,
+    is_finished,
+    open_study,
+)
 
 log = logging.getLogger("tuning")
 
@@ -106,9 +113,9 @@ class _SlotObjective:
     trials and not interrupted ones, which states alone do not tell apart, and gives a surplus slot up exactly.)
     """
 
-    def __init__(self, study: optuna.Study, settings: TuneSettings, n_trials: int | None) -> None:
+    def __init__(self, study: optuna.Study, settings: StudySettings, n_trials: int | None) -> None:
         self.study, self.n_trials = study, n_trials
-        self.objective = settings_objective(settings)
+        self.objective = settings.objective()
 
     def __call__(self, trial: optuna.Trial) -> float:
         trial.set_user_attr("host", HOST_ID)
@@ -127,7 +134,7 @@ def _watch_parent(parent_pid: int) -> None:
 
 
 def run_worker(
-    settings: TuneSettings,
+    settings: StudySettings,
     n_trials: int | None,
     storage: Any = None,
     study_name: str | None = None,
@@ -311,8 +318,7 @@ def _check_run_arguments(*, n_trials: Any, n_new_trials: Any, n_startup_trials: 
 
 
 def run_study(
-    algo: str,
-    config: AeBSConfig | None = None,
+    settings: StudySettings,
     *,
     n_trials: int | None = None,
     n_new_trials: int | None = None,
@@ -320,17 +326,8 @@ def run_study(
     storage: Any = None,
     study_name: str | None = None,
     run_dir: str | os.PathLike[str] = DEFAULT_RUN_DIR,
-    space: str | None = None,
-    timesteps: int = 3000,
-    eval_freq: int = 1000,
-    eval_episodes: int = 5,
-    n_seeds: int = 2,
-    seed: int = 0,
-    fixed: Mapping[str, Any] | None = None,
     pruner: str = "median",
     sampler_seed: int | None = None,
-    n_envs: int = 1,
-    eval_layouts: str = "training",
     heartbeat_interval: int = 30,
     grace_period: int = 120,
     torch_threads: int | None = 1,
@@ -340,25 +337,21 @@ def run_study(
     progress: bool | None = False,
     ray_address: str | None = None,
 ) -> optuna.Study:
-    """Tune ``algo`` on ``config``: run trials until the study has ``n_trials`` finished trials.
+    """Run trials of the study of ``settings`` until it has ``n_trials`` finished trials.
 
     Creates the study (or resumes it: the same arguments continue an interrupted study; completed trials are kept),
     then runs ``workers`` worker processes on its storage (``workers=1``: this process). Several machines share one
     study by calling this with the same database ``storage`` URL and ``study_name``.
 
     Args:
-        algo: one of :data:`sb3_hcmix.algorithms.ALGOS`.
-        config: the environment (default ``AeBSConfig()``).
+        settings: what the study optimises (:class:`tuning.study.StudySettings`; ``settings.check()`` runs first).
         n_trials: the study's total target of finished trials (>= 1; ``--max-trials``), or ``None``.
         n_new_trials: trials this call starts at most (``--n-trials``), or ``None``; at least one of the two.
         workers: worker processes on this machine (>= 1).
         storage: ``None`` (a journal file ``<run_dir>/<study>/study.journal``), a journal/SQLite file path, or a
             database URL (``postgresql://…``, ``mysql://…``, ``sqlite:///…``).
-        study_name: default :func:`default_study_name`.
+        study_name: default ``settings.default_study_name()``.
         run_dir: root of the default storage.
-        space: search space name (default: the algorithm's, :data:`tuning.spaces.SEARCH_SPACES`).
-        timesteps, eval_freq, eval_episodes, n_seeds, seed, n_envs: the trial budget (:class:`TuneSettings`).
-        fixed: hyperparameters pinned for every trial.
         pruner: one of :data:`PRUNERS` (on the periodic evaluations).
         sampler_seed: seed of the sampler: one worker on a new study proposes the same trials for the same seed
             (:func:`worker_seed`); several workers get different streams, and which worker runs which trial
@@ -379,19 +372,14 @@ def run_study(
         The study (loaded in this process).
 
     Raises:
-        ValueError: for invalid arguments (algorithm, budget, search space, storage, settings of an existing study).
+        ValueError: for invalid arguments (the settings, storage, settings of an existing study).
     """
     _check_run_arguments(n_trials=n_trials, n_new_trials=n_new_trials, n_startup_trials=n_startup_trials,
                          sampler_seed=sampler_seed, sampler=sampler, workers=workers, ray_address=ray_address,
                          storage=storage, heartbeat_interval=heartbeat_interval, grace_period=grace_period,
                          pruner=pruner, timeout=timeout)
     deadline = None if timeout is None else time.time() + float(timeout)
-    settings = TuneSettings(
-        algo=algo, config=AeBSConfig() if config is None else config, space=space, timesteps=timesteps,
-        eval_freq=eval_freq, eval_episodes=eval_episodes, n_seeds=n_seeds, seed=seed, fixed=dict(fixed or {}),
-        n_envs=n_envs, eval_layouts=eval_layouts,
-    )
-    check_trial_hyperparams(settings)  # a set that cannot build fails here, before the study stores anything
+    settings.check()  # a set that cannot build fails here, before the study stores anything
     study = open_study(settings, storage, study_name, run_dir, pruner, sampler_seed,
                        heartbeat_interval=heartbeat_interval, grace_period=grace_period, sampler=sampler,
                        n_startup_trials=n_startup_trials)

@@ -3,7 +3,7 @@
 A *preset* is one thing everywhere in this project: the keyword arguments of the algorithm's class, as JSON data
 (``HCMIXDDPG("MlpPolicy", env, **get_preset("paper"))``). The one key that is not the class's own is
 ``action_noise_sigma`` for stock SB3 DDPG / TD3, whose constructors take an ``ActionNoise`` object, which JSON cannot
-hold: :func:`sb3_hcmix.algorithms.build_model` turns it into ``NormalActionNoise`` (HCMIX/QMIX/VDN-DDPG and
+hold: :func:`experiments.algorithms.build_model` turns it into ``NormalActionNoise`` (HCMIX/QMIX/VDN-DDPG and
 ``make_iddpg`` take ``action_noise_sigma`` themselves).
 
 Built in (:data:`PRESETS`, for :class:`sb3_hcmix.HCMIXDDPG` and QMIX/VDN-DDPG):
@@ -13,7 +13,7 @@ Built in (:data:`PRESETS`, for :class:`sb3_hcmix.HCMIXDDPG` and QMIX/VDN-DDPG):
   warm-up; those are this package's defaults.
 - ``"default"``: exactly the constructor defaults of :class:`sb3_hcmix.HCMIXDDPG` (a test keeps them equal): Adam
   1e-3, FACMAC's target rate tau 0.001 and gradient-norm clipping 0.5, gamma 0.99, buffer 100k, batch 256, Gaussian
-  noise 0.1, 1,000 warm-up steps, a gradient step per env step. :func:`sb3_hcmix.algorithms.resolve_preset` derives
+  noise 0.1, 1,000 warm-up steps, a gradient step per env step. :func:`experiments.algorithms.resolve_preset` derives
   every other algorithm's built-in presets from these (docs/ALGORITHMS.md says why these values).
 
 - ``"mpe"``: for PettingZoo tasks of your own (measured over 5 seeds on mpe2's ``simple_spread_v4`` and, for
@@ -39,7 +39,7 @@ A bare JSON object (without ``hyperparams``) is a preset file too; ``.yml`` / ``
 
 A ``learning_rate`` spelled ``"lin_<rate>"`` (rl-baselines3-zoo's spelling) decays linearly from that rate to 0 over
 ``learn()``: :func:`learning_rate_schedule` turns it into SB3's ``LinearSchedule``, and HCMIX/QMIX/VDN-DDPG and
-:func:`sb3_hcmix.algorithms.build_model` (for every algorithm) take it so.
+:func:`experiments.algorithms.build_model` (for every algorithm) take it so.
 
 Earlier versions spelled two keys differently (``net_arch`` at the top level, ``noise_std`` for the noise scale);
 :func:`normalize_preset` reads them, so preset files, run directories and studies written before still load.
@@ -175,6 +175,20 @@ def normalize_preset(hyperparams: Mapping[str, Any]) -> dict[str, Any]:
 
 
 # ============================================================================================== files
+def merge_hyperparams(base: Mapping[str, Any], overrides: Mapping[str, Any] | None) -> dict[str, Any]:
+    """``base`` with ``overrides`` on top (a copy); ``policy_kwargs`` dicts are merged key by key, not replaced.
+
+    The one merge of a hyperparameter set with pinned / command-line values (``--params``, ``tune --set``).
+    """
+    out = normalize_preset(base)
+    for key, value in normalize_preset(overrides or {}).items():
+        if key == "policy_kwargs" and isinstance(value, Mapping) and isinstance(out.get(key), Mapping):
+            out[key] = {**out[key], **copy.deepcopy(dict(value))}
+        else:
+            out[key] = copy.deepcopy(value)
+    return out
+
+
 def _read_yaml(path: Path) -> Any:
     """A YAML file's content (``yaml.safe_load``: plain data only, no Python objects or ``dict(...)`` strings)."""
     try:
@@ -304,6 +318,7 @@ def tuned_config_note(source: str, algo: str, config: Mapping[str, Any], n_envs:
     shown = ", ".join(differ[:4]) + (f" and {len(differ) - 4} more" if len(differ) > 4 else "")
     return f"the {algo} preset {str(path)!r} was tuned on another configuration: {shown}"
 
+
 __all__ = [
     "PRESETS",
     "TUNED_DIR",
@@ -311,6 +326,7 @@ __all__ = [
     "get_preset",
     "load_preset_file",
     "load_tuned_preset",
+    "merge_hyperparams",
     "normalize_preset",
     "read_preset_file",
     "tuned_config_note",

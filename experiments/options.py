@@ -1,4 +1,4 @@
-"""What the two command lines (``sb3-hcmix`` and ``python -m tuning``) share besides argparse types: the one table
+"""What the two command lines (``sb3-hcmix`` and ``sb3-hcmix tune``) share besides argparse types: the one table
 of the AeBSConfig fields that get their own option, how they are added, and the one ``KEY=VALUE`` parser
 (``--params``, ``--env-set``, ``tune --set``).
 
@@ -15,7 +15,7 @@ from typing import Any
 
 from env import SCENARIOS, AeBSConfig
 from env.config import ETA_MODES, OBJECTIVES, OBS_MODES, PC_MODES, UE_DISTRIBUTIONS
-from tuning.argtypes import integer, real
+from experiments.argtypes import integer, real
 
 #: AeBSConfig fields with their own option: (field, type, help). Any other field: ``--env-set FIELD=VALUE``.
 CONFIG_OPTIONS: tuple[tuple[str, type, str], ...] = (

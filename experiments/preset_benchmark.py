@@ -1,6 +1,6 @@
 """Tuned vs other presets: train each (algo, preset) on several seeds and report deployment EE with 95 % CIs.
 
-``python -m tuning.benchmark --algos hcmix qmix ddpg --presets paper tuned --seeds 5 --timesteps 3000``
+``python -m experiments.preset_benchmark --algos hcmix qmix ddpg --presets paper tuned --seeds 5 --timesteps 3000``
 
 Every run trains ``build_model(algo, config, preset, seed=s)`` for ``timesteps`` environment steps and evaluates the
 deployment EE (docs/MODEL.md §9: hover EE of the final layout, deterministic actions) on ``eval_episodes`` episodes reset
@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 
 from env import AeBSConfig
-from sb3_hcmix.algorithms import ALGOS, DISPLAY_NAMES, resolve_preset
+from experiments.algorithms import ALGOS, DISPLAY_NAMES, resolve_preset
 
 
 def run_one(job: dict[str, Any]) -> dict[str, Any]:
@@ -34,7 +34,7 @@ def run_one(job: dict[str, Any]) -> dict[str, Any]:
 
     torch.set_num_threads(1)
     from env.evaluation import evaluate_deployment_policy
-    from sb3_hcmix.algorithms import build_model, sb3_budget
+    from experiments.algorithms import build_model, sb3_budget
 
     config = AeBSConfig.from_dict(job["config"])
     algo, preset, seed = job["algo"], job["preset"], job["seed"]
@@ -124,7 +124,7 @@ def markdown_table(rows: list[dict[str, Any]]) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m tuning.benchmark", description=__doc__.split("\n\n")[0])
+    parser = argparse.ArgumentParser(prog="python -m experiments.preset_benchmark", description=__doc__.split("\n\n")[0])
     parser.add_argument("--algos", nargs="+", default=["hcmix", "qmix", "ddpg"], choices=list(ALGOS))
     parser.add_argument("--presets", nargs="+", default=["paper", "tuned"],
                         help="built-in presets (default, paper, tuned) or preset file paths")
@@ -143,7 +143,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.seeds < 2 or args.workers < 1 or args.timesteps < 1 or args.eval_episodes < 1:
         parser.error("--seeds must be >= 2 (a CI needs them); --workers, --timesteps, --eval-episodes >= 1")
-    from tuning.options import parse_assignments
+    from experiments.options import parse_assignments
 
     config = AeBSConfig.from_dict(parse_assignments(args.env_set))
     for algo in args.algos:

@@ -1,14 +1,14 @@
-"""``sb3-hcmix tune`` / ``python -m tuning``: run (or resume, or join) a tuning study and export its best preset.
+"""``sb3-hcmix tune``: run (or resume, or join) an AeBS tuning study and export its best preset.
 
 Examples::
 
     # 16 finished trials of HCMIX-DDPG on the default configuration, 2 worker processes, journal file under runs/tune
-    python -m tuning --algo hcmix --max-trials 16 --workers 2
+    sb3-hcmix tune --algo hcmix --max-trials 16 --workers 2
     # the same command again after an interruption finishes the remaining trials
     # several machines: the same command with one database URL
-    python -m tuning --algo hcmix --max-trials 64 --storage postgresql://user:pw@db-host/optuna
+    sb3-hcmix tune --algo hcmix --max-trials 64 --storage postgresql://user:pw@db-host/optuna
     # write the best hyperparameters as a preset (train/compare/reproduce: --hyperparams tuned or a file)
-    python -m tuning --algo hcmix --export-best --out sb3_hcmix/presets/tuned/hcmix.json
+    sb3-hcmix tune --algo hcmix --export-best --out sb3_hcmix/presets/tuned/hcmix.json
 """
 
 from __future__ import annotations
@@ -23,9 +23,9 @@ from pathlib import Path
 from typing import Any
 
 from env import AeBSConfig
-from sb3_hcmix.algorithms import ALGOS
-from tuning.argtypes import non_negative_int, positive_float, positive_int
-from tuning.options import add_config_options, parse_assignments
+from experiments.algorithms import ALGOS
+from experiments.argtypes import non_negative_int, positive_float, positive_int
+from experiments.options import add_config_options, parse_assignments
 
 
 def _add(parser: argparse.ArgumentParser, *flags: str, **kwargs: Any) -> None:
@@ -151,7 +151,7 @@ def config_from_args(args: argparse.Namespace) -> AeBSConfig:
 
 def _warn_no_learning(algo: str, space: str | None, timesteps: int, fixed: dict[str, Any]) -> None:
     """Warn when trials of ``timesteps`` env steps would run no gradient step (learning_starts >= timesteps)."""
-    from sb3_hcmix.algorithms import no_learning_warning
+    from experiments.algorithms import no_learning_warning
     from tuning.spaces import get_space
 
     if "learning_starts" in fixed:
@@ -222,11 +222,10 @@ def _export_and_report(args: argparse.Namespace, study: Any) -> None:
 
 def run_tune(args: argparse.Namespace) -> int:
     """Run ``tune`` from parsed options; returns the exit status (0 ok, 2 invalid arguments, 1 failure)."""
+    from experiments.study import TuneSettings, tune
     from tuning.cluster import ClusterError
-    from tuning.objective import TuneSettings
     from tuning.spaces import SEARCH_SPACES
     from tuning.study import open_study
-    from tuning.workers import run_study
 
     if getattr(args, "list_spaces", False):
         for space in SEARCH_SPACES.values():
@@ -247,7 +246,7 @@ def run_tune(args: argparse.Namespace) -> int:
             _warn_no_learning(args.algo, args.space, args.timesteps, budget["fixed"])
         _configure_logging()
         if running:
-            study = run_study(args.algo, config, n_trials=max_trials, n_new_trials=args.n_trials,
+            study = tune(args.algo, config, n_trials=max_trials, n_new_trials=args.n_trials,
                               workers=args.workers, timeout=getattr(args, "timeout", None),
                               progress=getattr(args, "progress", None),
                               ray_address=getattr(args, "ray_address", None), **common, **budget)
@@ -268,20 +267,3 @@ def run_tune(args: argparse.Namespace) -> int:
         return exit_status(exc)  # 130 for Ctrl-C, 143 for SIGTERM
     return 0
 
-
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m tuning", description=__doc__.split("\n\n")[0],
-                                     formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__)
-    add_tune_arguments(parser)
-    args = parser.parse_args(argv)
-    from sb3_hcmix.utils import missing_extra_message, set_torch_threads
-
-    set_torch_threads(None)  # one torch thread unless SB3_HCMIX_TORCH_THREADS says otherwise (the library never sets it)
-    try:
-        return run_tune(args)
-    except ModuleNotFoundError as exc:
-        message = missing_extra_message(exc)
-        if message is None:
-            raise
-        print(f"python -m tuning: {message}", file=sys.stderr)
-        return 2

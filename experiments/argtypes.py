@@ -1,4 +1,4 @@
-"""argparse ``type`` callables shared by the command lines (``sb3-hcmix`` and ``python -m tuning``): the one integer
+"""argparse ``type`` callables of the command line (``sb3-hcmix`` and its ``tune``): the one integer
 and number parsers.
 
 Each raises ``argparse.ArgumentTypeError`` with the value and what is allowed, so argparse prints one line naming the

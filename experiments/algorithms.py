@@ -31,6 +31,7 @@ from sb3_hcmix.presets import (
     LINEAR_PREFIX,
     learning_rate_schedule,
     load_tuned_preset,
+    merge_hyperparams,
     normalize_preset,
     read_preset_file,
 )
@@ -347,20 +348,6 @@ def check_hyperparams(algo: str, config: AeBSConfig, hyperparams: Mapping[str, A
 def _one_line(exc: BaseException) -> str:
     text = (str(exc).strip().splitlines() or [""])[0]
     return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
-
-
-def merge_hyperparams(base: Mapping[str, Any], overrides: Mapping[str, Any] | None) -> dict[str, Any]:
-    """``base`` with ``overrides`` on top (a copy); ``policy_kwargs`` dicts are merged key by key, not replaced.
-
-    The one merge of a hyperparameter set with pinned / command-line values (``--params``, ``tune --set``).
-    """
-    out = normalize_preset(base)
-    for key, value in normalize_preset(overrides or {}).items():
-        if key == "policy_kwargs" and isinstance(value, Mapping) and isinstance(out.get(key), Mapping):
-            out[key] = {**out[key], **copy.deepcopy(dict(value))}
-        else:
-            out[key] = copy.deepcopy(value)
-    return out
 
 
 def no_learning_warning(algo: str, timesteps: int, hyperparams: Mapping[str, Any]) -> str | None:
