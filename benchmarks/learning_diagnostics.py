@@ -47,7 +47,7 @@ from env.evaluation import (
     score_deployment,
 )
 from env.vec_env import make_aebs_vec_env
-from experiments.algorithms import MIXER_OF, build_model, resolve_preset, sb3_budget
+from experiments.algorithms import MIXER_OF, build_model, resolve_preset, to_sb3_units
 from sb3_hcmix import HCMIXDDPG
 from sb3_hcmix.presets import merge_hyperparams
 from sb3_hcmix.utils import set_torch_threads
@@ -223,7 +223,7 @@ def run_one(job: dict) -> list[dict]:
         if policy_kwargs:
             hyper["policy_kwargs"] = policy_kwargs
         clip = hyper.pop("max_grad_norm", None)
-        steps, hyper = sb3_budget("iddpg", config, timesteps, merge_hyperparams(resolve_preset("iddpg"), hyper))
+        steps, hyper = to_sb3_units("iddpg", config, timesteps, merge_hyperparams(resolve_preset("iddpg"), hyper))
         slots, timesteps = config.n_aebs, steps
         model = build_model("iddpg", config, hyper, seed=job["seed"], n_envs=n_envs, device="cpu")
         if clip is not None:

@@ -326,7 +326,7 @@ def check_hyperparams(algo: str, config: AeBSConfig, hyperparams: Mapping[str, A
             _check_range(key, value)
 
     def build(hp: Mapping[str, Any]) -> None:
-        _total, sb3_hp = sb3_budget(algo, config, timesteps, hp)
+        _total, sb3_hp = to_sb3_units(algo, config, timesteps, hp)
         build_model(algo, config, sb3_hp, seed=0, device="cpu")
 
     try:
@@ -389,7 +389,7 @@ def _noise(std: float, dim: int) -> NormalActionNoise | None:
     return NormalActionNoise(np.zeros(dim), np.full(dim, std)) if std > 0 else None
 
 
-def sb3_budget(algo: str, config: AeBSConfig, timesteps: int, hyperparams: Mapping[str, Any]) -> tuple[int, dict]:
+def to_sb3_units(algo: str, config: AeBSConfig, timesteps: int, hyperparams: Mapping[str, Any]) -> tuple[int, dict]:
     """SB3 ``total_timesteps`` and the hyperparameters as SB3 must see them, for ``timesteps`` env steps.
 
     Only IDDPG and IPPO differ: their SB3 counters run in agent slots (one env step is ``n_aebs`` SB3 timesteps),

@@ -472,7 +472,7 @@ def cmd_evaluate(args: argparse.Namespace, parser: argparse.ArgumentParser) -> i
 
 def _experiment_options(args: argparse.Namespace, parser: argparse.ArgumentParser) -> Any:
     from experiments.budgets import get_budget
-    from experiments.compare import ExperimentOptions
+    from experiments.sweeps import ExperimentOptions
 
     budget = get_budget(args.budget or "quick")
     overrides = config_overrides(args, parser)

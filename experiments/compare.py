@@ -12,123 +12,17 @@ Outputs under ``out`` (default ``results/compare-<budget>``):
 from __future__ import annotations
 
 import dataclasses
-import json
 import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from env import AeBSConfig
 from experiments import plots, tables
-from experiments.algorithms import resolve_preset
-from experiments.budgets import Budget, get_budget
-from experiments.execution import RunReport, collect_results, run_jobs
+from experiments.budgets import get_budget
 from experiments.reference_jobs import optimizer_safety_net_note
 from experiments.rundir import claim_output_dir, write_json_atomic
-from experiments.specs import EvalSettings, ReferenceSettings
-from experiments.sweeps import Sweep
-from sb3_hcmix.presets import merge_hyperparams
-
-
-@dataclass
-class ExperimentOptions:
-    """What ``compare`` and ``reproduce`` share (the CLI fills it; ``None`` means "the budget's value").
-
-    Attributes:
-        budget: the run budget, ``quick`` or ``paper`` (:mod:`experiments.budgets`).
-        algos: algorithms (None: the command's default).
-        seeds: number of training seeds.
-        timesteps: environment steps per run.
-        config: AeBSConfig overrides on top of the budget's config.
-        hyperparams: the preset: ``default`` / ``paper`` / ``long`` / ``tuned`` / a JSON or YAML file (None: the
-            budget's ``compare_preset`` for ``compare``, ``default`` for ``reproduce``).
-        params: hyperparameters set on top of ``hyperparams`` for every algorithm (``--params KEY=VALUE``).
-        eval_episodes: evaluation episodes per run.
-        optimizer: whether to compute the optimized-layout reference (slow).
-        workers: worker processes on this machine.
-        ray_address: ``HOST:PORT`` of a Ray cluster that runs the jobs (None: this machine), docs/CLUSTER.md.
-        out: output directory.
-        progress: progress bars (None: only on a terminal).
-        obs_modes: ``reproduce`` only: the observation modes each figure is run in (None: ``("paper", "local")``,
-            the paper's observation for the figures and the local one beside it; an ``obs_mode`` in ``config`` wins).
-        n_envs: env copies each run trains on at once (one batched simulation; None: the budget's for ``compare``,
-            1 for ``reproduce``, whose budgets are for one copy).
-        eval_layouts: ``compare`` only: ``"held-out"`` also scores every run on held-out layouts
-            (:func:`experiments.evaluate.evaluate_run_dir`), printed as a second table.
-    """
-
-    budget: str = "quick"
-    algos: Sequence[str] | None = None
-    seeds: int | None = None
-    timesteps: int | None = None
-    config: Mapping[str, Any] = field(default_factory=dict)
-    hyperparams: str | None = None
-    params: Mapping[str, Any] = field(default_factory=dict)
-    eval_episodes: int | None = None
-    optimizer: bool = True
-    workers: int = 1
-    ray_address: str | None = None
-    out: str | Path | None = None
-    progress: bool | None = None
-    obs_modes: Sequence[str] | None = None
-    n_envs: int | None = None
-    eval_layouts: str = "training"
-
-
-def resolved_settings(opts: ExperimentOptions, budget: Budget) -> tuple[EvalSettings, ReferenceSettings]:
-    """The budget's evaluation / reference settings with the options' overrides."""
-    ev = budget.eval
-    if opts.eval_episodes is not None:
-        ev = dataclasses.replace(ev, n_episodes=opts.eval_episodes, curve_episodes=min(ev.curve_episodes, opts.eval_episodes))
-    refs = budget.references
-    if not opts.optimizer:
-        refs = dataclasses.replace(refs, optimizer_budget=None)
-    return ev, refs
-
-
-def base_config(opts: ExperimentOptions, budget: Budget) -> dict[str, Any]:
-    """The budget's config with the command-line overrides, validated (``ValueError`` names the field)."""
-    return AeBSConfig.from_dict({**budget.config, **dict(opts.config)}).to_dict()
-
-
-@dataclass(frozen=True)
-class SweepPlan:
-    """What ``compare`` and ``reproduce`` resolve from the options and the budget before building their sweeps."""
-
-    budget: Budget
-    algos: tuple[str, ...]
-    n_seeds: int
-    timesteps: int
-    source: str  #: the preset (default / paper / tuned / file)
-    hyperparams: dict[str, dict[str, Any]]
-    eval: EvalSettings
-    references: ReferenceSettings
-    config: dict[str, Any]
-
-
-def plan_sweep(opts: ExperimentOptions, default_algos: Sequence[str], seeds_field: str, timesteps_field: str,
-               default_preset: str = "default") -> SweepPlan:
-    """Options over budget: ``seeds_field`` / ``timesteps_field`` name the budget's defaults for this command,
-    ``default_preset`` the preset when ``opts.hyperparams`` is ``None``."""
-    budget = get_budget(opts.budget)
-    algos = tuple(opts.algos) if opts.algos else tuple(default_algos)
-    source = opts.hyperparams or default_preset
-    params = dict(opts.params or {})
-    ev, refs = resolved_settings(opts, budget)
-    return SweepPlan(
-        budget=budget,
-        algos=algos,
-        n_seeds=opts.seeds if opts.seeds is not None else getattr(budget, seeds_field),
-        timesteps=opts.timesteps if opts.timesteps is not None else getattr(budget, timesteps_field),
-        # the source names the overrides too (run_info.json, tables); the hash of the runs covers the values
-        source=source + "".join(f" {k}={json.dumps(v)}" for k, v in params.items()),
-        hyperparams={a: merge_hyperparams(resolve_preset(a, source), params) for a in algos},
-        eval=ev,
-        references=refs,
-        config=base_config(opts, budget),
-    )
+from experiments.sweeps import ExperimentOptions, Sweep, default_out, execute_sweep, plan_sweep, report_outcome
 
 
 def build_compare_sweep(opts: ExperimentOptions) -> tuple[Sweep, dict[str, Any]]:
@@ -144,19 +38,6 @@ def build_compare_sweep(opts: ExperimentOptions) -> tuple[Sweep, dict[str, Any]]
             "references": dataclasses.asdict(plan.references), "n_envs": n_envs,
             "eval_layouts": opts.eval_layouts}
     return sweep, info
-
-
-def default_out(command: str, budget: str) -> Path:
-    return Path("results") / f"{command}-{budget}"
-
-
-def execute_sweep(sweep: Sweep, opts: ExperimentOptions, out: Path, log: Callable[[str], None]) -> tuple[
-        RunReport, dict[str, dict[str, Any]]]:
-    """Run (or resume) the sweep, here or on a Ray cluster, and load every finished result."""
-    report = run_jobs(sweep.jobs, out, workers=opts.workers, ray_address=opts.ray_address, progress=opts.progress,
-                      log=log)
-    results = collect_results(sweep.jobs, out)
-    return report, results
 
 
 def run_compare(opts: ExperimentOptions, log: Callable[[str], None] | None = None) -> int:
@@ -235,15 +116,6 @@ def compare_held_out(sweep: Sweep, results: Mapping[str, Any], out: Path, *, opt
     path = out / "compare_held_out.json"
     write_json_atomic(path, {"normalized_score": per_algo, "deploy_wall_s": times})
     return [path]
-
-
-def report_outcome(paths: Sequence[Path], wall: float, report: RunReport) -> int:
-    """Print what a sweep command wrote, its wall time and its failed runs; return the exit status (1 on failures)."""
-    print(f"wrote {', '.join(str(p) for p in paths)}")
-    print(f"wall time {wall:.0f} s ({report.ran} run(s) executed, {report.skipped} already finished)")
-    for key, err in report.failures:
-        print(f"FAILED {key}: {err}", file=sys.stderr)
-    return 1 if report.failures else 0
 
 
 def make_compare_plots(sweep: Sweep, results: Mapping[str, dict[str, Any]], rows: Sequence[Mapping[str, Any]],

@@ -26,9 +26,8 @@ from env.evaluation import (
 )
 from env.references import OPTIMIZER_TIME_LIMIT_S
 from experiments.algorithms import DISPLAY_NAMES, load_model
-from experiments.payloads import evaluation_payload
 from experiments.reference_jobs import execute_reference, optimizer_safety_net_note
-from experiments.rundir import is_done, read_json, write_json_atomic
+from experiments.rundir import evaluation_payload, is_done, read_json, write_json_atomic
 from experiments.specs import EvalSettings, ReferenceSettings, ReferenceSpec, TrainSpec
 from experiments.tables import fmt
 

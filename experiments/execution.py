@@ -1,6 +1,6 @@
 """Run the jobs of a sweep and collect their results.
 
-:func:`run_jobs` skips every job whose run directory (or reference file) is finished -- that is what makes every
+:func:`execute_jobs` skips every job whose run directory (or reference file) is finished -- that is what makes every
 command resumable -- and runs the others in this process (``workers=1``), on a local process pool
 (:mod:`experiments.local_pool`, ``workers=W``) or as Ray tasks on a cluster (:mod:`experiments.ray_runner`,
 ``ray_address``). Either way the finished runs end up under the same output directory, and
@@ -23,7 +23,7 @@ from experiments.specs import Job, TrainSpec, job_cost
 
 @dataclass
 class RunReport:
-    """What :func:`run_jobs` did."""
+    """What :func:`execute_jobs` did."""
 
     total: int = 0
     skipped: int = 0  #: already finished before the command started
@@ -46,7 +46,7 @@ def job_label(job: Job) -> str:
     return "references"
 
 
-def run_jobs(
+def execute_jobs(
     jobs: Sequence[Job],
     root: str | os.PathLike[str],
     *,

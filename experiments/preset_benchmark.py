@@ -34,12 +34,12 @@ def run_one(job: dict[str, Any]) -> dict[str, Any]:
 
     torch.set_num_threads(1)
     from env.evaluation import evaluate_deployment_policy
-    from experiments.algorithms import build_model, sb3_budget
+    from experiments.algorithms import build_model, to_sb3_units
 
     config = AeBSConfig.from_dict(job["config"])
     algo, preset, seed = job["algo"], job["preset"], job["seed"]
     hp = resolve_preset(algo, preset)
-    steps, sb3_hp = sb3_budget(algo, config, job["timesteps"], hp)
+    steps, sb3_hp = to_sb3_units(algo, config, job["timesteps"], hp)
     start = time.perf_counter()
     record: dict[str, Any] = {"algo": algo, "preset": preset, "seed": seed, "timesteps": job["timesteps"],
                               "hyperparams": hp}

@@ -10,8 +10,7 @@ from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
-from experiments.payloads import references_payload
-from experiments.rundir import cleanup_stale_tmp, is_done, load_result, write_json_atomic
+from experiments.rundir import cleanup_stale_tmp, is_done, load_result, references_payload, write_json_atomic
 from experiments.specs import ReferenceSpec
 
 

@@ -20,17 +20,18 @@ from env import AeBSConfig
 from env.config import OBS_MODES
 from experiments import plots, tables
 from experiments.algorithms import PAPER_ALGOS, display_name
-from experiments.compare import (
+from experiments.reference_jobs import optimizer_safety_net_note
+from experiments.rundir import claim_output_dir, write_json_atomic
+from experiments.specs import setting_slug
+from experiments.sweeps import (
+    FIGURES,
     ExperimentOptions,
+    Sweep,
     default_out,
     execute_sweep,
     plan_sweep,
     report_outcome,
 )
-from experiments.reference_jobs import optimizer_safety_net_note
-from experiments.rundir import claim_output_dir, write_json_atomic
-from experiments.specs import setting_slug
-from experiments.sweeps import FIGURES, Sweep
 
 
 def parse_figures(names: Sequence[str]) -> list[str]:

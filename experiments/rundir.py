@@ -14,6 +14,7 @@
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import json
 import os
 import re
@@ -195,3 +196,27 @@ def publish_run(tmp: Path, final: Path, replace_done: bool = False) -> None:
         except OSError:
             continue  # someone else published (or left something) in between: look again
     raise OSError(f"could not move the finished run {tmp} to {final}")
+
+
+# ============================================================================================== what the files hold
+def evaluation_payload(result: Any) -> dict[str, Any]:
+    """The JSON part of an :class:`~env.evaluation.EvaluationResult` kept in metrics.json.
+
+    The UE positions are dropped: they follow from ``config.ue_seed`` (and would dominate the file's size).
+    """
+    data = result.to_dict()
+    data.pop("ue_xy", None)
+    data.pop("config", None)
+    return data
+
+
+def references_payload(refs: Any) -> dict[str, Any]:
+    """JSON form of a :class:`~env.evaluation.ReferenceScores` (per-episode fields are lists; the ``per_user``
+    entries become top-level ``<reference>_<metric>`` lists, so that episodes concatenate like the others)."""
+    out: dict[str, Any] = {}
+    for f in dataclasses.fields(refs):
+        if f.name in ("config", "per_user"):
+            continue
+        out[f.name] = to_jsonable(getattr(refs, f.name))
+    out.update({name: to_jsonable(values) for name, values in refs.per_user.items()})
+    return out

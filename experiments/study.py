@@ -25,7 +25,7 @@ import optuna
 from stable_baselines3.common.base_class import BaseAlgorithm
 
 from env import AeBSConfig
-from experiments.algorithms import build_model, check_algo, resolve_preset, sb3_budget, steps_per_env_step
+from experiments.algorithms import build_model, check_algo, resolve_preset, steps_per_env_step, to_sb3_units
 from experiments.evaluate import EVAL_LAYOUTS
 from sb3_hcmix.serialization import DEFAULT_SEPARATORS, content_hash
 from tuning.objective import Objective, TrialEvalCallback, train_and_score
@@ -192,7 +192,7 @@ def train_and_evaluate(
     (:func:`train_and_score` on the AeBS env, evaluated by :func:`deployment_objective`)."""
     algo, cfg = settings.algo, settings.config
     # IDDPG and IPPO count agent slots: the budget (and IDDPG's warm-up and buffer) converted as the experiments do
-    total_timesteps, sb3_hyperparams = sb3_budget(algo, cfg, settings.timesteps, hyperparams)
+    total_timesteps, sb3_hyperparams = to_sb3_units(algo, cfg, settings.timesteps, hyperparams)
     evals_per_seed = settings.timesteps // settings.eval_freq if settings.eval_freq else 0
     model = build_model(algo, cfg, sb3_hyperparams, seed=seed, n_envs=settings.n_envs, device="cpu")
 

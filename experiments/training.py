@@ -30,13 +30,13 @@ from stable_baselines3.common.callbacks import BaseCallback
 
 from env import AeBSConfig
 from env.evaluation import AEBS_EPISODE_MEAN_INFO_KEYS, AEBS_FINAL_INFO_KEYS
-from experiments.payloads import evaluation_payload
 from experiments.rundir import (
     CHECKPOINT_DIR,
     DONE_FILE,
     RUN_MARKER,
     check_replaceable_run,
     cleanup_stale_tmp,
+    evaluation_payload,
     host_name,
     is_done,
     load_result,
@@ -224,7 +224,7 @@ def execute_train(
             and replaced by the next command), unless something is at ``run_dir`` already (a finished run is never
             replaced by an unfinished one).
     """
-    from experiments.algorithms import sb3_budget
+    from experiments.algorithms import to_sb3_units
     from sb3_hcmix.utils import set_torch_threads
 
     final = Path(os.path.abspath(run_dir))  # "." has no name to build a sibling temp directory from
@@ -235,7 +235,7 @@ def execute_train(
     cleanup_stale_tmp(final.parent)
     set_torch_threads(None)  # 1 unless SB3_HCMIX_TORCH_THREADS says otherwise (10x faster on 2 cores)
     cfg = spec.aebs_config()
-    total_timesteps, sb3_hp = sb3_budget(spec.algo, cfg, spec.timesteps, spec.hyperparams)
+    total_timesteps, sb3_hp = to_sb3_units(spec.algo, cfg, spec.timesteps, spec.hyperparams)
     tmp = tmp_name(final)
     if tmp.exists():
         shutil.rmtree(tmp)

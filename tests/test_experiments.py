@@ -17,7 +17,7 @@ import pytest
 from env import AeBSConfig
 from experiments import plots, tables
 from experiments.algorithms import resolve_preset
-from experiments.execution import collect_results, run_jobs
+from experiments.execution import collect_results, execute_jobs
 from experiments.jobs import execute_job
 from experiments.rundir import DONE_FILE, cleanup_stale_tmp, is_done, load_result, read_json, write_json_atomic
 from experiments.specs import EvalSettings, ReferenceSettings, ReferenceSpec, TrainSpec, setting_slug
@@ -98,20 +98,20 @@ def test_the_one_atomic_write_publishes_whole_files_and_its_leftovers_are_ours(t
 # ============================================================================================== resume
 def test_resume_skips_finished_and_redoes_incomplete(tmp_path: Path) -> None:
     jobs = [tiny_reference(), tiny_spec(seed=0), tiny_spec(seed=1)]
-    first = run_jobs(jobs, tmp_path, progress=False, log=lambda m: None)
+    first = execute_jobs(jobs, tmp_path, progress=False, log=lambda m: None)
     assert first.ran == 3 and not first.failures
     runs = [tmp_path / j.key for j in jobs[1:]]
     assert all(is_done(r) for r in runs)
     stamps = [(r / DONE_FILE).stat().st_mtime_ns for r in runs]
 
-    again = run_jobs(jobs, tmp_path, progress=False, log=lambda m: None)
+    again = execute_jobs(jobs, tmp_path, progress=False, log=lambda m: None)
     assert again.ran == 0 and again.skipped == 3
     assert [(r / DONE_FILE).stat().st_mtime_ns for r in runs] == stamps
 
     # an incomplete directory (no done.json, e.g. copied half-way by hand) is redone; the finished one is untouched
     (runs[1] / DONE_FILE).unlink()
     (runs[1] / "metrics.json").write_text("{trunc")
-    third = run_jobs(jobs, tmp_path, progress=False, log=lambda m: None)
+    third = execute_jobs(jobs, tmp_path, progress=False, log=lambda m: None)
     assert third.ran == 1 and third.skipped == 2
     assert (runs[0] / DONE_FILE).stat().st_mtime_ns == stamps[0]
     assert is_done(runs[1]) and load_result(runs[1])["seed"] == 1
@@ -121,7 +121,7 @@ def test_resume_skips_finished_and_redoes_incomplete(tmp_path: Path) -> None:
 def test_failed_run_is_reported_and_leaves_no_directory(tmp_path: Path) -> None:
     bad = tiny_spec(learning_rate="not-a-number")
     good = tiny_spec(seed=3)
-    report = run_jobs([bad, good], tmp_path, progress=False, log=lambda m: None)
+    report = execute_jobs([bad, good], tmp_path, progress=False, log=lambda m: None)
     assert report.ran == 1 and [k for k, _ in report.failures] == [bad.key]
     assert not (tmp_path / bad.key).exists() and is_done(tmp_path / good.key)
     assert not [p for p in (tmp_path / bad.key).parent.iterdir()]
@@ -131,9 +131,9 @@ def test_failed_run_is_reported_and_leaves_no_directory(tmp_path: Path) -> None:
 _SWEEP_SCRIPT = """
 import json, sys
 from experiments.specs import job_from_dict
-from experiments.execution import run_jobs
+from experiments.execution import execute_jobs
 jobs = [job_from_dict(d) for d in json.load(open(sys.argv[1]))]
-run_jobs(jobs, sys.argv[2], workers=1, progress=False, log=print)
+execute_jobs(jobs, sys.argv[2], workers=1, progress=False, log=print)
 """
 
 
@@ -170,7 +170,7 @@ def test_killed_worker_loses_no_finished_result(tmp_path: Path) -> None:
     load_model("vdn", str(first / "model.zip"), device="cpu")  # the model file is intact
     stamp = (first / DONE_FILE).stat().st_mtime_ns
 
-    report = run_jobs(jobs, out, progress=False, log=lambda m: None)
+    report = execute_jobs(jobs, out, progress=False, log=lambda m: None)
     assert report.ran == 1, report
     assert (first / DONE_FILE).stat().st_mtime_ns == stamp
     assert is_done(out / jobs[1].key)
@@ -186,8 +186,8 @@ def test_collect_results_reads_finished_jobs_only(tmp_path: Path) -> None:
 
 # ============================================================================================== sweeps
 def test_reproduce_sweeps_share_settings_and_follow_the_paper() -> None:
-    from experiments.compare import ExperimentOptions
     from experiments.reproduce import build_reproduce_sweep, parse_figures
+    from experiments.sweeps import ExperimentOptions
 
     assert parse_figures(["all"]) == ["fig3", "fig4", "fig5", "fig6", "fig7"]
     assert FIGURES["fig4"].x_values == (8, 10, 12, 14)
@@ -216,8 +216,9 @@ def test_reproduce_sweeps_share_settings_and_follow_the_paper() -> None:
 
 def test_compare_paper_budget_trains_long_runs_with_the_long_preset() -> None:
     """compare --budget paper: 100k steps on 16 copies with ``long``; --hyperparams still wins; reproduce: default."""
-    from experiments.compare import ExperimentOptions, build_compare_sweep
+    from experiments.compare import build_compare_sweep
     from experiments.reproduce import build_reproduce_sweep
+    from experiments.sweeps import ExperimentOptions
 
     sweep, info = build_compare_sweep(ExperimentOptions(budget="paper", algos=["hcmix", "iddpg"]))
     assert info["hyperparams"] == "long" and len(sweep.train) == 2 * 5

@@ -9,7 +9,7 @@ from stable_baselines3 import PPO
 
 from env import AeBSConfig, MultiAeBSParallelEnv
 from env.evaluation import evaluate_deployment_policy
-from experiments.algorithms import build_model, load_model, resolve_preset, sb3_budget, steps_per_env_step
+from experiments.algorithms import build_model, load_model, resolve_preset, steps_per_env_step, to_sb3_units
 from sb3_hcmix.ippo import make_ippo
 
 torch.set_num_threads(1)
@@ -20,7 +20,7 @@ M = CFG.n_aebs
 
 def test_build_model_ippo_trains_saves_loads_and_is_evaluated_by_the_common_protocol(tmp_path) -> None:
     hp = {**resolve_preset("ippo"), "n_steps": 10, "batch_size": 15}
-    total, sb3_hp = sb3_budget("ippo", CFG, 40, hp)
+    total, sb3_hp = to_sb3_units("ippo", CFG, 40, hp)
     assert total == 40 * M and sb3_hp == hp  # slots are counted; n_steps is per slot already
     assert steps_per_env_step("ippo", CFG) == M
     model = build_model("ippo", CFG, sb3_hp, seed=0, n_envs=2, device="cpu")
