@@ -361,7 +361,7 @@ def _add_tune_parser(sub: Any) -> None:
         p = sub.add_parser("tune", help="tune hyperparameters with Optuna (unavailable: see --help)",
                            description=f"unavailable: the tuning package could not be imported ({exc})")
         p.add_argument("rest", nargs=argparse.REMAINDER)
-        from sb3_hcmix.utils import missing_extra_message
+        from experiments.options import missing_extra_message
 
         p.set_defaults(tune_unavailable=missing_extra_message(exc) or f"{type(exc).__name__}: {exc}")
         return
@@ -557,8 +557,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     from sb3_hcmix.utils import set_torch_threads
 
     set_torch_threads(None)  # one torch thread unless SB3_HCMIX_TORCH_THREADS says otherwise
-    from sb3_hcmix.utils import exit_status
     from tuning.interrupts import sigterm_as_interrupt
+    from tuning.processes import exit_status
 
     parser = build_parser()
     args, unknown = parser.parse_known_args(list(argv) if argv is not None else None)
@@ -569,7 +569,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         return COMMANDS[args.command](args, sub)
     except ModuleNotFoundError as exc:  # an optional extra (matplotlib, rich, tqdm, optuna, ...) is not installed
-        from sb3_hcmix.utils import missing_extra_message
+        from experiments.options import missing_extra_message
 
         message = missing_extra_message(exc)
         if message is None:

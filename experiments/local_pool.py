@@ -41,7 +41,8 @@ def _worker_signal(signum: int, frame: Any) -> None:
 def _worker_init() -> None:
     """Process-pool initializer: one torch thread, interrupts handled by :func:`_worker_signal`, and the worker ends
     with its parent."""
-    from sb3_hcmix.utils import exit_with_parent, set_torch_threads
+    from sb3_hcmix.utils import set_torch_threads
+    from tuning.processes import exit_with_parent
 
     set_torch_threads(None)
     for sig in (signal.SIGINT, signal.SIGTERM):

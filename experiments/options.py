@@ -1,9 +1,6 @@
 """What the two command lines (``sb3-hcmix`` and ``sb3-hcmix tune``) share besides argparse types: the one table
 of the AeBSConfig fields that get their own option, how they are added, and the one ``KEY=VALUE`` parser
-(``--params``, ``--env-set``, ``tune --set``).
-
-Here, in the AeBS-specific part of the plugin, because both the tuning layer and the application above it read
-them; neither may import the other's command line for it.
+(``--params``, ``--env-set``, ``tune --set``); and the install hint of a missing optional package.
 """
 
 from __future__ import annotations
@@ -98,3 +95,30 @@ def parse_assignments(items: Sequence[str] | None) -> dict[str, Any]:
             value = value == "True"
         out[key] = value
     return out
+
+
+#: Optional packages -> the extra of ``sb3-hcmix`` that installs them (the core needs none of them).
+OPTIONAL_EXTRAS: dict[str, str] = {
+    "matplotlib": "experiments",
+    "rich": "experiments",
+    "tqdm": "experiments",
+    "optuna": "tune",
+    "psycopg": "postgres",
+    "mpe2": "mpe",
+    "ray": "cluster",
+}
+
+
+def missing_extra_message(exc: BaseException) -> str | None:
+    """A one-line install hint when ``exc`` is the ModuleNotFoundError of an optional package, else ``None``.
+
+    :param exc: The exception raised by an import.
+    :return: e.g. ``"needs the optional package 'matplotlib': pip install 'sb3-hcmix[experiments]'"``.
+    """
+    if not isinstance(exc, ModuleNotFoundError):
+        return None
+    root = (exc.name or "").split(".")[0]
+    extra = OPTIONAL_EXTRAS.get(root)
+    if extra is None:
+        return None
+    return f"needs the optional package {root!r}, which is not installed: pip install 'sb3-hcmix[{extra}]'"

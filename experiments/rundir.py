@@ -25,7 +25,7 @@ from pathlib import Path
 from typing import Any
 
 from sb3_hcmix.serialization import TEMP_NAME_RE, atomic_path, host_name, to_jsonable
-from sb3_hcmix.utils import pid_alive
+from tuning.processes import pid_alive
 
 #: Marker file that defines "this run is finished".
 DONE_FILE = "done.json"

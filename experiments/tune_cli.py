@@ -262,7 +262,7 @@ def run_tune(args: argparse.Namespace) -> int:
         return 1
     except KeyboardInterrupt as exc:
         print("sb3-hcmix tune: interrupted; run the same command again to resume the study", file=sys.stderr)
-        from sb3_hcmix.utils import exit_status
+        from tuning.processes import exit_status
 
         return exit_status(exc)  # 130 for Ctrl-C, 143 for SIGTERM
     return 0

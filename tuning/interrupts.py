@@ -2,7 +2,7 @@
 
 Every command (``train``, ``compare``, ``reproduce``, ``tune``) cleans up the same way on Ctrl-C and on ``kill``
 (batch schedulers send SIGTERM): no half-written run under its final name, temp directories removed, and the exit
-status 130 (SIGINT) or 143 (SIGTERM) (:func:`sb3_hcmix.utils.exit_status`).
+status 130 (SIGINT) or 143 (SIGTERM) (:func:`tuning.processes.exit_status`).
 """
 
 from __future__ import annotations

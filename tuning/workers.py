@@ -26,8 +26,9 @@ from typing import Any
 import optuna
 from optuna.trial import FrozenTrial, TrialState
 
-from sb3_hcmix.utils import exit_with_parent, pid_alive, set_torch_threads
+from sb3_hcmix.utils import set_torch_threads
 from tuning.objective import TrialDiverged
+from tuning.processes import exit_with_parent, pid_alive
 from tuning.storage import retry_stale_trial
 from tuning.study import (
     DEFAULT_RUN_DIR,
