@@ -38,7 +38,7 @@ def _parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--seed", type=int, default=DEFAULT_EVAL_SEED, help="reset seed of the first episode")
     parser.add_argument("--n-aebs", type=int, default=10)
     parser.add_argument("--n-ues", type=int, default=100)
-    parser.add_argument("--optimizer-budget", type=int, default=8, help="0 skips the optimizer")
+    parser.add_argument("--optimizer-starts", type=int, default=8, help="0 skips the optimizer")
     parser.add_argument("--speeds", default="10,25,35,50,70,100", help="other cruise speeds (m/s) to compare")
     return parser.parse_args(argv)
 
@@ -64,8 +64,8 @@ def main(argv: list[str] | None = None) -> None:
     print(f"min-energy speed {v_star:.4f} m/s (cap {max_speed_mps(config):g} m/s): P = {p_star_w:.2f} W, "
           f"P/V = {p_star_w / v_star:.3f} J/m; hover P(0) = {float(propulsion_power(0.0, config)):.2f} W; "
           f"{config.max_steps} steps reach {config.max_steps * v_star * config.dt_s:.0f} m")
-    budget = args.optimizer_budget or None
-    refs = reference_scores(config, seed=args.seed, n_episodes=args.episodes, optimizer_budget=budget)
+    budget = args.optimizer_starts or None
+    refs = reference_scores(config, seed=args.seed, n_episodes=args.episodes, optimizer_starts=budget)
     n = args.episodes
     print(f"\n{n} episodes, reset seeds {args.seed}..{args.seed + n - 1}, config: M={config.n_aebs}, "
           f"U={config.n_ues}, {config.scenario}")

@@ -47,7 +47,7 @@ def main(argv: list[str] | None = None) -> None:
     if args.cpu >= 0 and hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, {args.cpu})  # one core: BLAS threads, if any, share it
     config = AeBSConfig(scenario=args.scenario, n_aebs=args.n_aebs, n_ues=args.n_ues)
-    budget_kw = {} if args.budget is None else {"budget": args.budget}
+    budget_kw = {} if args.budget is None else {"n_starts": args.budget}
 
     rows = []
     for seed in range(args.first_seed, args.first_seed + args.seeds):

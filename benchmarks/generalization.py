@@ -53,7 +53,7 @@ class ScoreCurve(BaseCallback):
         super().__init__()
         self.config, self.every, self.episodes = config, every, episodes
         self.refs = reference_scores(config, seed=TRAIN_EVAL_SEED, n_episodes=episodes, n_random_layouts=500,
-                                     optimizer_budget=None)
+                                     optimizer_starts=None)
         self.points: list[tuple[int, float, float]] = []  # (env steps, training wall s, score)
         self._next = every
         self._eval_s = 0.0
@@ -123,9 +123,9 @@ def main() -> None:
         hit = next((p[1] for p in curve.points if p[2] >= 1.0), None)
         first_hit.append(hit)
         res = evaluate_deployment_policy(model, config, n_episodes=args.episodes, seed=TRAIN_EVAL_SEED)
-        ref = reference_scores(config, seed=TRAIN_EVAL_SEED, n_episodes=args.episodes, optimizer_budget=None)
+        ref = reference_scores(config, seed=TRAIN_EVAL_SEED, n_episodes=args.episodes, optimizer_starts=None)
         scores = {training: float(np.mean(score_deployment(res, ref).normalized_score))}
-        held = evaluate_held_out(model, config, n_episodes=args.episodes, optimizer_budget=None)
+        held = evaluate_held_out(model, config, n_episodes=args.episodes, optimizer_starts=None)
         scores["held-out uniform"] = float(np.mean(held["uniform"].scores.normalized_score))
         scores["held-out hotspots"] = float(np.mean(held["hotspots"].scores.normalized_score))
         coverage = layout_coverage(held["hotspots"].result, held_out_config(config, "hotspots"))
@@ -168,7 +168,7 @@ def main() -> None:
             refs.kmeans_layout(ue, held, 0)
             kmeans_s.append(time.perf_counter() - t0)
             t0 = time.perf_counter()
-            refs.optimize_layout(ue, tx, held, 0, budget=8)
+            refs.optimize_layout(ue, tx, held, 0, n_starts=8)
             opt_s.append(time.perf_counter() - t0)
     line = (f"\nwall time to deploy on one layout: policy inference over a {config.max_steps}-step episode "
             f"{np.mean(inference) * 1e3:.1f} ms (mean)")

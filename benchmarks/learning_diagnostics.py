@@ -232,7 +232,7 @@ def run_one(job: dict) -> list[dict]:
         env = MultiAeBSJointEnv(config) if n_envs == 1 else make_aebs_vec_env(config, n_envs=n_envs, seed=job["seed"])
         model = HCMIXDDPG("MlpPolicy", env, mixer=MIXER_OF[job["algo"]], seed=job["seed"],
                           policy_kwargs=policy_kwargs, **hyper)
-    refs = reference_scores(config, seed=EVAL_SEED, n_episodes=job["n_eval"], optimizer_budget=None)
+    refs = reference_scores(config, seed=EVAL_SEED, n_episodes=job["n_eval"], optimizer_starts=None)
     rows: list[dict] = []
     record = {"label": job["label"], "algo": job["algo"], "seed": job["seed"], "set": job["set"],
               "env_set": job["env_set"], "n_envs": n_envs}

@@ -53,7 +53,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seed", type=int, default=10_000, help="reset seed of the first episode (default 10000)")
     parser.add_argument("--episodes", type=int, default=5)
-    parser.add_argument("--optimizer-budget", type=int, default=8)
+    parser.add_argument("--optimizer-starts", type=int, default=8)
     parser.add_argument("--run-dirs", type=Path, nargs="*", default=[], metavar="DIR",
                         help="run directories (model.zip, spec.json) of any learner on the default configuration")
     args = parser.parse_args()
@@ -71,7 +71,7 @@ def main() -> None:
         final = evaluate_deployment_policy(model, config, n_episodes=args.episodes, seed=args.seed).final_layouts
         models.append((f"learned: {display_name(spec['algo'])}", final))
     env = MultiAeBSJointEnv(config)
-    scores = reference_scores(config, seed=args.seed, n_episodes=args.episodes, optimizer_budget=args.optimizer_budget)
+    scores = reference_scores(config, seed=args.seed, n_episodes=args.episodes, optimizer_starts=args.optimizer_starts)
     # name -> per episode -> per layout (random layouts, or one per run for the learners) -> the structure's numbers
     stats: dict[str, list[list[dict[str, float]]]] = {}
     for i in range(args.episodes):
@@ -95,7 +95,7 @@ def main() -> None:
             stats.setdefault(name, []).append([structure(lay, ue, tx, config) for lay in batch])
     opt_ee = np.mean([episode[0]["ee"] for episode in stats["optimized"]])
     print(f"{args.episodes} episodes from reset seed {args.seed}, M = {config.n_aebs}, {config.n_ues} UEs, "
-          f"optimizer budget {args.optimizer_budget}; means over episodes, for the learners mean ± 95% t-interval "
+          f"optimizer budget {args.optimizer_starts}; means over episodes, for the learners mean ± 95% t-interval "
           "over runs (each run averaged over the episodes)")
     print("| layout | runs | EE (Mbit/J) | fraction of optimized | median distance AeBS to nearest UE (m) "
           "| AeBSs within 30 m of a UE | median UEs per AeBS | UEs on the 3 busiest AeBSs "

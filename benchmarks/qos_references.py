@@ -69,7 +69,7 @@ def main(argv: list[str] | None = None) -> None:
         snapped = refs.kmeans_snapped_layout(ue, base, k)
         t_snap = time.perf_counter() - t0
         t0 = time.perf_counter()
-        opt = refs.optimize_layout(ue, tx, base, k, budget=args.budget).layout
+        opt = refs.optimize_layout(ue, tx, base, k, n_starts=args.budget).layout
         t_opt = time.perf_counter() - t0
         fixed.append({"random": (refs.random_layouts(base, [k, 1], args.random_layouts), 0.0), "k-means": (km, t_km),
                       "k-means snapped": (snapped, t_snap), "optimizer, ee": (opt, t_opt)})
@@ -84,7 +84,7 @@ def main(argv: list[str] | None = None) -> None:
             for name, (xy, wall_s) in fixed[k].items():
                 rows.setdefault(name, []).append(_row(evaluate_deployment(xy, ue, tx, cfg), cfg) | {"wall_s": wall_s})
             t0 = time.perf_counter()
-            res = refs.optimize_layout(ue, tx, qos_cfg, k, budget=args.budget)
+            res = refs.optimize_layout(ue, tx, qos_cfg, k, n_starts=args.budget)
             wall_s = time.perf_counter() - t0
             rows.setdefault("optimizer, ee_qos", []).append(
                 _row(evaluate_deployment(res.layout, ue, tx, cfg), cfg) | {"wall_s": wall_s})

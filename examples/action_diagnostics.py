@@ -2,7 +2,8 @@
 
     python examples/action_diagnostics.py results/compare-paper-10k/runs/default-ce4be9ec/hcmix-412d3c08/seed0
 
-Used in docs/RESULTS.md to tell slow drift (small, persistent actions) from bang-bang policies (saturated actions).
+Used in an earlier version of docs/RESULTS.md (`git show 1e35589:docs/RESULTS.md`) to tell slow drift (small, persistent
+actions) from bang-bang policies (saturated actions).
 """
 
 from __future__ import annotations

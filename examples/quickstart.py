@@ -39,7 +39,7 @@ def main() -> None:
 
     # docs/MODEL.md §9: deterministic actions on 10 fixed episodes; references on the same UEs and transmit powers.
     result = evaluate_deployment_policy(model, config, n_episodes=10, seed=100_000)
-    refs = reference_scores(config, seed=100_000, n_episodes=10, n_random_layouts=200, optimizer_budget=1)
+    refs = reference_scores(config, seed=100_000, n_episodes=10, n_random_layouts=200, optimizer_starts=1)
     scores = score_deployment(result, refs).summary()
     summary = result.summary()
     print(f"deployment EE  {summary['deployment_ee_mbit_per_j']} Mbit/J")

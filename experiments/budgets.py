@@ -69,7 +69,7 @@ BUDGETS: dict[str, Budget] = {
         reproduce_seeds=1,
         reproduce_timesteps=3_000,
         eval=EvalSettings(n_episodes=10, curve_every=2_000, curve_episodes=5),
-        references=ReferenceSettings(n_random_layouts=200, optimizer_budget=1),
+        references=ReferenceSettings(n_random_layouts=200, optimizer_starts=1),
     ),
     "paper": Budget(
         name="paper",
@@ -84,7 +84,7 @@ BUDGETS: dict[str, Budget] = {
         reproduce_seeds=5,
         reproduce_timesteps=30_000,
         eval=EvalSettings(n_episodes=10, curve_every=5_000, curve_episodes=5),
-        references=ReferenceSettings(n_random_layouts=500, optimizer_budget=8),
+        references=ReferenceSettings(n_random_layouts=500, optimizer_starts=8),
     ),
 }
 
@@ -103,6 +103,6 @@ def describe_budget(budget: Budget) -> str:
     return (
         f"{budget.name} = {cfg.n_aebs} AeBSs, {cfg.n_ues} UEs, {cfg.scenario}; compare {budget.timesteps} steps"
         f"{f' on {budget.n_envs} copies' if budget.n_envs > 1 else ''} x {budget.seeds} seeds, reproduce {budget.reproduce_timesteps} steps x {budget.reproduce_seeds} seed(s); "
-        f"{ev.n_episodes} eval episodes; optimizer {rf.optimizer_budget} start(s) "
+        f"{ev.n_episodes} eval episodes; optimizer {rf.optimizer_starts} start(s) "
         f"({budget.description})"
     )

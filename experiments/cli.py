@@ -303,7 +303,7 @@ def _add_evaluate_parser(sub: Any) -> None:
                    help="reset seed of the first episode (default: the run's)")
     p.add_argument("--random-layouts", type=positive_int, default=500, metavar="N",
                    help="random layouts averaged for the random reference (default 500)")
-    p.add_argument("--optimizer-budget", type=positive_int, default=8, metavar="STARTS",
+    p.add_argument("--optimizer-starts", type=positive_int, default=8, metavar="STARTS",
                    help="starts of the layout optimizer (default 8, docs/MODEL.md §5)")
     p.add_argument("--optimizer-time-limit", type=positive_float, default=OPTIMIZER_TIME_LIMIT_S, metavar="SECONDS",
                    help="wall-clock safety net of one optimizer run; the optimizer's budget is its starts, so the "
@@ -457,7 +457,7 @@ def cmd_evaluate(args: argparse.Namespace, parser: argparse.ArgumentParser) -> i
     try:
         doc = evaluate_run_dir(run_dir, episodes=args.episodes, eval_seed=args.eval_seed,
                                n_random_layouts=args.random_layouts,
-                               optimizer_budget=args.optimizer_budget if args.optimizer else None,
+                               optimizer_starts=args.optimizer_starts if args.optimizer else None,
                                optimizer_time_limit_s=args.optimizer_time_limit, progress=args.progress,
                                eval_layouts=args.eval_layouts)
     except (FileNotFoundError, ValueError, TypeError) as exc:  # no run, or a damaged / foreign model.zip

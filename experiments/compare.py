@@ -89,7 +89,7 @@ def compare_held_out(sweep: Sweep, results: Mapping[str, Any], out: Path, *, opt
         if spec.key not in results:
             continue
         doc = evaluate_run_dir(out / spec.key, eval_layouts="held-out", episodes=spec.eval.n_episodes,
-                               optimizer_budget=8 if optimizer else None, progress=progress)["held_out"]
+                               optimizer_starts=8 if optimizer else None, progress=progress)["held_out"]
         scores = per_algo.setdefault(spec.algo, {d: [] for d in HELD_OUT_DISTRIBUTIONS})
         for d, part in doc.items():
             scores[d].append(part["summary"]["metrics"]["normalized_score"]["mean"])

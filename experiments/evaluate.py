@@ -84,7 +84,7 @@ def evaluate_run_dir(
     episodes: int | None = None,
     eval_seed: int | None = None,
     n_random_layouts: int = 500,
-    optimizer_budget: int | None = 8,
+    optimizer_starts: int | None = 8,
     optimizer_time_limit_s: float | None = OPTIMIZER_TIME_LIMIT_S,
     progress: bool | None = None,
     eval_layouts: str = "training",
@@ -110,7 +110,7 @@ def evaluate_run_dir(
         raise FileNotFoundError(f"{run_dir} is not a finished run directory (no valid done.json / metrics.json)")
     spec = TrainSpec.from_dict(read_json(run_dir / "spec.json"))
     n = episodes if episodes is not None else spec.eval.n_episodes
-    settings = dict(n_random_layouts=n_random_layouts, optimizer_budget=optimizer_budget,
+    settings = dict(n_random_layouts=n_random_layouts, optimizer_starts=optimizer_starts,
                     optimizer_time_limit_s=optimizer_time_limit_s, progress=progress)
     if eval_layouts == "training":
         seed = eval_seed if eval_seed is not None else spec.eval.seed
@@ -131,14 +131,14 @@ def evaluate_run_dir(
 
 
 def _evaluate_on(run_dir: Path, spec: TrainSpec, cfg: AeBSConfig, n: int, seed: int, *, n_random_layouts: int,
-                 optimizer_budget: int | None, optimizer_time_limit_s: float | None,
+                 optimizer_starts: int | None, optimizer_time_limit_s: float | None,
                  progress: bool | None) -> dict[str, Any]:
     """The evaluation document of the run's model on ``n`` episodes of ``cfg`` from reset seed ``seed``."""
     model = load_model(spec.algo, str(run_dir / "model.zip"), device="cpu")
     result = evaluate_deployment_policy(model, cfg, n_episodes=n, seed=seed)
     ref_spec = ReferenceSpec(config=cfg.to_dict(), eval=EvalSettings(n_episodes=n, seed=seed),
                              references=ReferenceSettings(n_random_layouts=n_random_layouts,
-                                                          optimizer_budget=optimizer_budget,
+                                                          optimizer_starts=optimizer_starts,
                                                           optimizer_time_limit_s=optimizer_time_limit_s))
     ref_path = _root_of(run_dir, spec) / ref_spec.key
     refs = execute_reference(ref_spec, ref_path, progress=progress)

@@ -68,7 +68,7 @@ def summarize(records: list[dict[str, Any]], config: AeBSConfig, eval_seed: int,
 
     refs = None
     if references:
-        refs = reference_scores(config, seed=eval_seed, n_episodes=eval_episodes, optimizer_budget=None)
+        refs = reference_scores(config, seed=eval_seed, n_episodes=eval_episodes, optimizer_starts=None)
     rows = []
     keys = sorted({(r["algo"], r["preset"]) for r in records}, key=lambda k: (ALGOS.index(k[0]), k[1]))
     for algo, preset in keys:

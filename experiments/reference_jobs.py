@@ -40,7 +40,7 @@ def execute_reference(spec: ReferenceSpec, path: str | os.PathLike[str], *,
         references_payload(reference_scores(
             cfg, seed=s, n_episodes=1,
             n_random_layouts=spec.references.n_random_layouts,
-            optimizer_budget=spec.references.optimizer_budget,
+            optimizer_starts=spec.references.optimizer_starts,
             optimizer_time_limit_s=spec.references.optimizer_time_limit_s,
         ))
         for s in seeds

@@ -56,23 +56,23 @@ class ReferenceSettings:
 
     Attributes:
         n_random_layouts: random layouts averaged per episode (docs/MODEL.md §5: 500).
-        optimizer_budget: starts of the optimizer (spec: 8); ``None`` skips it (fraction of optimized = NaN).
+        optimizer_starts: starts of the optimizer (spec: 8); ``None`` skips it (fraction of optimized = NaN).
         optimizer_time_limit_s: wall-clock safety net of one optimizer run (``None``: none); the budget is the
             number of starts, so the optimized EE depends only on the seed unless this net binds (the reference
             file's ``optimizer_timed_out`` then says so, and the commands print it).
     """
 
     n_random_layouts: int = 500
-    optimizer_budget: int | None = 8
+    optimizer_starts: int | None = 8
     optimizer_time_limit_s: float | None = OPTIMIZER_TIME_LIMIT_S
 
     def __post_init__(self) -> None:
         if isinstance(self.n_random_layouts, bool) or not isinstance(self.n_random_layouts, int) or self.n_random_layouts < 1:
             raise ValueError(f"n_random_layouts must be an int >= 1, got {self.n_random_layouts!r}")
-        if self.optimizer_budget is not None and (
-            isinstance(self.optimizer_budget, bool) or not isinstance(self.optimizer_budget, int) or self.optimizer_budget < 1
+        if self.optimizer_starts is not None and (
+            isinstance(self.optimizer_starts, bool) or not isinstance(self.optimizer_starts, int) or self.optimizer_starts < 1
         ):
-            raise ValueError(f"optimizer_budget must be an int >= 1 or None, got {self.optimizer_budget!r}")
+            raise ValueError(f"optimizer_starts must be an int >= 1 or None, got {self.optimizer_starts!r}")
         limit = self.optimizer_time_limit_s
         if limit is not None and (not isinstance(limit, (int, float)) or not math.isfinite(limit) or limit <= 0):
             raise ValueError(f"optimizer_time_limit_s must be a number > 0 or None, got {limit!r}")

@@ -179,7 +179,7 @@ def resolved_settings(opts: ExperimentOptions, budget: Budget) -> tuple[EvalSett
         ev = dataclasses.replace(ev, n_episodes=opts.eval_episodes, curve_episodes=min(ev.curve_episodes, opts.eval_episodes))
     refs = budget.references
     if not opts.optimizer:
-        refs = dataclasses.replace(refs, optimizer_budget=None)
+        refs = dataclasses.replace(refs, optimizer_starts=None)
     return ev, refs
 
 

@@ -102,7 +102,7 @@ def test_train_evaluate_compare_end_to_end(tmp_path: Path, fast_hp: str, capsys:
     assert "VDN-DDPG" in out and "deployment EE" in out
 
     # evaluate: the trained model against the three references on the same episodes
-    assert main(["evaluate", str(run), "--episodes", "2", "--random-layouts", "20", "--optimizer-budget", "1",
+    assert main(["evaluate", str(run), "--episodes", "2", "--random-layouts", "20", "--optimizer-starts", "1",
                  "--optimizer-time-limit", "2"]) == 0
     out = capsys.readouterr().out
     for needle in ("Deployment EE", "Episode EE", "Capacity", "Energy", "k-means", "Optimized", "Normalised score",

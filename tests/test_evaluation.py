@@ -38,7 +38,7 @@ CFG = AeBSConfig(n_aebs=3, n_ues=20, max_steps=10)
 #: A small area, so that 10 steps of at most 100 m per axis reach any point (fly-to-layout tests).
 SMALL_AREA = CFG.replace(area_m=500.0)
 #: Cheap reference settings for tests (the spec's are 500 random layouts and 8 optimizer starts).
-CHEAP_REFS = {"n_random_layouts": 50, "optimizer_budget": 1, "optimizer_time_limit_s": None}
+CHEAP_REFS = {"n_random_layouts": 50, "optimizer_starts": 1, "optimizer_time_limit_s": None}
 
 
 def hover_ee_mbit_per_j(xy: np.ndarray, ue_xy: np.ndarray, tx_power_w: np.ndarray, config: AeBSConfig) -> float:
@@ -232,14 +232,14 @@ def test_references_use_each_episodes_ues_and_tx_power_and_are_cached():
     again = reference_scores(CFG, seed=5, n_episodes=2, **CHEAP_REFS)
     assert _episode_references.cache_info().hits == hits + 2  # the optimizer did not run again
     np.testing.assert_array_equal(again.optimized_ee_mbit_per_j, refs.optimized_ee_mbit_per_j)
-    skipped = reference_scores(CFG, seed=5, n_episodes=2, n_random_layouts=50, optimizer_budget=None)
+    skipped = reference_scores(CFG, seed=5, n_episodes=2, n_random_layouts=50, optimizer_starts=None)
     assert np.isnan(skipped.optimized_ee_mbit_per_j).all()
     np.testing.assert_array_equal(skipped.kmeans_ee_mbit_per_j, refs.kmeans_ee_mbit_per_j)
     np.testing.assert_array_equal(skipped.random_ee_mbit_per_j, refs.random_ee_mbit_per_j)
 
 
 def test_scores_need_matching_episodes():
-    refs = reference_scores(CFG, seed=0, n_episodes=2, n_random_layouts=20, optimizer_budget=None)
+    refs = reference_scores(CFG, seed=0, n_episodes=2, n_random_layouts=20, optimizer_starts=None)
     result = evaluate_deployment_policy(hover_policy, CFG, n_episodes=2, seed=1)
     with pytest.raises(ValueError, match="seeds"):
         score_deployment(result, refs)
@@ -298,7 +298,7 @@ def test_reference_scores_report_the_heuristic_flights_on_the_same_episodes():
             assert deployment[k] == pytest.approx(expected, rel=1e-9)
     assert np.all(refs.heuristic_kmeans_episode_ee_mbit_per_j < refs.heuristic_kmeans_deployment_ee_mbit_per_j)
     assert "heuristic_kmeans_episode_ee_mbit_per_j" in refs.summary()
-    skipped = reference_scores(HEURISTIC_CFG, seed=3, n_episodes=2, n_random_layouts=50, optimizer_budget=None)
+    skipped = reference_scores(HEURISTIC_CFG, seed=3, n_episodes=2, n_random_layouts=50, optimizer_starts=None)
     assert np.isnan(skipped.heuristic_optimized_episode_ee_mbit_per_j).all()
     assert np.isnan(skipped.heuristic_optimized_deployment_ee_mbit_per_j).all()
     np.testing.assert_array_equal(skipped.heuristic_kmeans_episode_ee_mbit_per_j,
@@ -312,7 +312,7 @@ def test_heuristic_episode_ee_on_the_default_config():
     min-energy speed does not maximise the episode EE (the capacity en route matters more than the flight power)."""
     config = AeBSConfig()
     seed = 100_000
-    refs = reference_scores(config, seed=seed, n_episodes=10, n_random_layouts=20, optimizer_budget=None)
+    refs = reference_scores(config, seed=seed, n_episodes=10, n_random_layouts=20, optimizer_starts=None)
     heuristic = refs.heuristic_kmeans_episode_ee_mbit_per_j
     index_order, assigned_full_speed = [], []
     env = MultiAeBSJointEnv(config)

@@ -35,7 +35,7 @@ def tiny_spec(algo: str = "vdn", seed: int = 0, timesteps: int = 150, **hp: obje
 
 def tiny_reference() -> ReferenceSpec:
     return ReferenceSpec(config=TINY, eval=EVAL,
-                         references=ReferenceSettings(n_random_layouts=10, optimizer_budget=None))
+                         references=ReferenceSettings(n_random_layouts=10, optimizer_starts=None))
 
 
 # ============================================================================================== files
@@ -296,7 +296,7 @@ def test_aggregate_mean_and_t_interval_over_seeds(tmp_path: Path) -> None:
     sweep = Sweep(name="t")
     hp = {"vdn": resolve_preset("vdn")}
     sweep.add_setting(TINY, ["vdn"], [0, 1, 2], 150, hp, "test", EVAL,
-                      ReferenceSettings(n_random_layouts=10, optimizer_budget=None))
+                      ReferenceSettings(n_random_layouts=10, optimizer_starts=None))
     ref = next(iter(sweep.references.values()))
     seed_means = [2.0, 3.0, 4.0]
     results = {s.key: _fake_metrics(s, [m - 0.5, m + 0.5]) for s, m in zip(sweep.train, seed_means)}

@@ -26,7 +26,7 @@ FRACTION_OF_KMEANS = 0.8
 def test_mixing_learners_reach_the_kmeans_layout_in_the_local_mode(mixer: str, seed: int) -> None:
     model = HCMIXDDPG("MlpPolicy", MultiAeBSJointEnv(LOCAL_CONFIG), mixer=mixer, seed=seed, **KWARGS)
     model.learn(STEPS)
-    refs = reference_scores(LOCAL_CONFIG, seed=10_000, n_episodes=8, optimizer_budget=None)
+    refs = reference_scores(LOCAL_CONFIG, seed=10_000, n_episodes=8, optimizer_starts=None)
     result = evaluate_deployment_policy(model, LOCAL_CONFIG, n_episodes=8, seed=10_000)
     learned = float(result.deployment_ee_mbit_per_j.mean())
     kmeans, random = float(refs.kmeans_ee_mbit_per_j.mean()), float(refs.random_ee_mbit_per_j.mean())

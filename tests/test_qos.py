@@ -158,8 +158,8 @@ def test_optimizer_under_ee_qos_returns_a_feasible_layout_where_one_exists() -> 
     cfg = AeBSConfig(n_aebs=3, n_ues=30, objective="ee_qos", min_rate_bps=10e6)
     ue = refs.sample_ues(cfg, 0)
     tx = refs.sample_tx_power(cfg, 5)
-    unconstrained = refs.optimize_layout(ue, tx, cfg.replace(objective="ee"), 0, budget=4)
-    constrained = refs.optimize_layout(ue, tx, cfg, 0, budget=4)
+    unconstrained = refs.optimize_layout(ue, tx, cfg.replace(objective="ee"), 0, n_starts=4)
+    constrained = refs.optimize_layout(ue, tx, cfg, 0, n_starts=4)
     assert not unconstrained.feasible  # the EE optimum starves somebody on this layout ...
     assert constrained.feasible and constrained.coverage == 1.0  # ... the constrained one serves everybody
     m = evaluate_deployment(constrained.layout, ue, tx, cfg)
@@ -174,7 +174,7 @@ def test_optimizer_reports_infeasibility_where_no_layout_serves_everybody() -> N
     cfg = AeBSConfig(n_aebs=3, n_ues=15, objective="ee_qos", min_rate_bps=1e9)
     ue = refs.sample_ues(cfg, 4)
     tx = refs.sample_tx_power(cfg, 5)
-    res = refs.optimize_layout(ue, tx, cfg, 0, budget=3)
+    res = refs.optimize_layout(ue, tx, cfg, 0, n_starts=3)
     assert not res.feasible and res.coverage < 1.0 and 0.0 < res.rate_shortfall < 1.0
     assert res.objective_bit_per_j < res.energy_efficiency
     random_shortfall = evaluate_deployment(refs.random_layouts(cfg, 0, 50), ue, tx, cfg).rate_shortfall
@@ -183,7 +183,7 @@ def test_optimizer_reports_infeasibility_where_no_layout_serves_everybody() -> N
 
 def test_references_and_evaluation_report_what_each_user_gets() -> None:
     cfg = SMALL.replace(objective="ee_qos")
-    scores = reference_scores(cfg, n_episodes=2, n_random_layouts=20, optimizer_budget=2)
+    scores = reference_scores(cfg, n_episodes=2, n_random_layouts=20, optimizer_starts=2)
     for ref in ("random", "kmeans", "kmeans_snapped", "optimized", "heuristic_kmeans_snapped"):
         for metric in ("coverage", "jain_index", "median_rate_mbps", "p5_rate_mbps", "objective_mbit_per_j"):
             assert scores.per_user[f"{ref}_{metric}"].shape == (2,), (ref, metric)

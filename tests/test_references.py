@@ -185,7 +185,7 @@ def test_optimized_layout_with_small_budget_beats_kmeans() -> None:
     for seed in range(2):
         ue, tx = _scenario(SMALL, seed)
         km = _hover_ee(kmeans_layout(ue, SMALL, np.random.default_rng(seed)), ue, tx, SMALL)
-        res = optimize_layout(ue, tx, SMALL, np.random.default_rng(seed), budget=4, time_limit_s=None)
+        res = optimize_layout(ue, tx, SMALL, np.random.default_rng(seed), n_starts=4, time_limit_s=None)
         assert isinstance(res, OptimizationResult)
         _assert_feasible(res.layout, SMALL)
         assert res.energy_efficiency > 1.05 * km
@@ -203,10 +203,10 @@ def test_optimized_layout_with_small_budget_beats_kmeans() -> None:
 
 def test_optimizer_kicks_and_is_reproducible() -> None:
     ue, tx = _scenario(SMALL, 3)
-    res = optimize_layout(ue, tx, SMALL, 3, budget=12, time_limit_s=None)
+    res = optimize_layout(ue, tx, SMALL, 3, n_starts=12, time_limit_s=None)
     assert res.start_kinds[8:] == ("kick",) * 4
     _assert_feasible(res.layout, SMALL)
-    np.testing.assert_array_equal(optimized_layout(ue, tx, SMALL, 3, budget=12, time_limit_s=None), res.layout)
+    np.testing.assert_array_equal(optimized_layout(ue, tx, SMALL, 3, n_starts=12, time_limit_s=None), res.layout)
 
 
 def test_optimizer_respects_a_large_min_separation() -> None:
@@ -215,32 +215,32 @@ def test_optimizer_respects_a_large_min_separation() -> None:
     rng = np.random.default_rng(0)
     ue = 500.0 + rng.normal(scale=30.0, size=(config.n_ues, 2))
     tx = sample_tx_power(config, rng)
-    res = optimize_layout(ue, tx, config, rng, budget=3, time_limit_s=None)
+    res = optimize_layout(ue, tx, config, rng, n_starts=3, time_limit_s=None)
     _assert_feasible(res.layout, config)
 
 
 def test_optimizer_time_limit_stops_early_with_a_feasible_layout() -> None:
     ue, tx = _scenario(DEFAULT, 0)
-    res = optimize_layout(ue, tx, DEFAULT, 0, budget=1000, time_limit_s=0.05)
+    res = optimize_layout(ue, tx, DEFAULT, 0, n_starts=1000, time_limit_s=0.05)
     assert res.timed_out and res.n_starts < 1000
     _assert_feasible(res.layout, DEFAULT)
     assert res.wall_time_s < 5.0
 
 
-@pytest.mark.parametrize("budget", [0, -3, 2.5, True, "8", None])
-def test_bad_budget_raises(budget: object) -> None:
+@pytest.mark.parametrize("n_starts", [0, -3, 2.5, True, "8", None])
+def test_bad_n_starts_raises(n_starts: object) -> None:
     ue, tx = _scenario(SMALL, 0)
-    with pytest.raises(ValueError, match="budget"):
-        optimize_layout(ue, tx, SMALL, 0, budget=budget)  # type: ignore[arg-type]
-    with pytest.raises(ValueError, match="budget"):
-        optimized_layout(ue, tx, SMALL, 0, budget=budget)  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="n_starts"):
+        optimize_layout(ue, tx, SMALL, 0, n_starts=n_starts)  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="n_starts"):
+        optimized_layout(ue, tx, SMALL, 0, n_starts=n_starts)  # type: ignore[arg-type]
 
 
 @pytest.mark.parametrize("limit", [0, -1.0, float("nan"), float("inf"), "10"])
 def test_bad_time_limit_raises(limit: object) -> None:
     ue, tx = _scenario(SMALL, 0)
     with pytest.raises(ValueError, match="time_limit_s"):
-        optimize_layout(ue, tx, SMALL, 0, budget=1, time_limit_s=limit)  # type: ignore[arg-type]
+        optimize_layout(ue, tx, SMALL, 0, n_starts=1, time_limit_s=limit)  # type: ignore[arg-type]
 
 
 # ---------------------------------------------------------------------------------------------- validation
@@ -251,12 +251,12 @@ def test_bad_inputs_raise_value_error_naming_the_parameter() -> None:
         with pytest.raises(ValueError, match="ue_xy"):
             kmeans_layout(value, SMALL, 0)
         with pytest.raises(ValueError, match="ue_xy"):
-            optimize_layout(value, tx, SMALL, 0, budget=1)
+            optimize_layout(value, tx, SMALL, 0, n_starts=1)
         with pytest.raises(ValueError, match="ue_xy"):
             mean_random_ee(value, tx, SMALL, 0)
     for value in [tx[:-1], tx[None], np.append(tx[:-1], np.inf), -tx]:
         with pytest.raises(ValueError, match="tx_power_w"):
-            optimize_layout(ue, value, SMALL, 0, budget=1)
+            optimize_layout(ue, value, SMALL, 0, n_starts=1)
         with pytest.raises(ValueError, match="tx_power_w"):
             mean_random_ee(ue, value, SMALL, 0)
     with pytest.raises(ValueError, match="n_layouts"):
@@ -413,11 +413,11 @@ def test_optimized_reference_of_the_budgets_does_not_depend_on_machine_load(monk
 
     ue, tx, cfg = _small_scenario()
     settings = BUDGETS[budget_name].references
-    budget = min(settings.optimizer_budget, 2)  # the paper's 8 starts behave alike; 2 keep the test short
-    quiet = optimize_layout(ue, tx, cfg, np.random.default_rng(0), budget=budget,
+    budget = min(settings.optimizer_starts, 2)  # the paper's 8 starts behave alike; 2 keep the test short
+    quiet = optimize_layout(ue, tx, cfg, np.random.default_rng(0), n_starts=budget,
                             time_limit_s=settings.optimizer_time_limit_s)
     _loaded_clock(monkeypatch, 1.0)  # a stalled machine: every batched move takes a second
-    loaded = optimize_layout(ue, tx, cfg, np.random.default_rng(0), budget=budget,
+    loaded = optimize_layout(ue, tx, cfg, np.random.default_rng(0), n_starts=budget,
                              time_limit_s=settings.optimizer_time_limit_s)
     assert not quiet.timed_out and not loaded.timed_out
     assert loaded.energy_efficiency == quiet.energy_efficiency
@@ -428,7 +428,7 @@ def test_evaluation_budget_is_deterministic_and_the_safety_net_is_reported(monke
     from experiments.reference_jobs import optimizer_safety_net_note
 
     ue, tx, cfg = _small_scenario()
-    runs = [optimize_layout(ue, tx, cfg, np.random.default_rng(3), budget=50, max_evaluations=400) for _ in range(2)]
+    runs = [optimize_layout(ue, tx, cfg, np.random.default_rng(3), n_starts=50, max_evaluations=400) for _ in range(2)]
     assert all(r.evaluations_capped and not r.timed_out for r in runs)
     assert runs[0].energy_efficiency == runs[1].energy_efficiency and runs[0].n_evaluations == runs[1].n_evaluations
     assert 400 <= runs[0].n_evaluations < 400 + 2000  # stops within one batched move of the cap
@@ -436,7 +436,7 @@ def test_evaluation_budget_is_deterministic_and_the_safety_net_is_reported(monke
         optimize_layout(ue, tx, cfg, 0, max_evaluations=0)
 
     _loaded_clock(monkeypatch, 100.0)  # the safety net binds: reported, not hidden
-    stopped = optimize_layout(ue, tx, cfg, np.random.default_rng(3), budget=50, time_limit_s=150.0)
+    stopped = optimize_layout(ue, tx, cfg, np.random.default_rng(3), n_starts=50, time_limit_s=150.0)
     assert stopped.timed_out and not stopped.evaluations_capped
     assert optimizer_safety_net_note([{"optimizer_timed_out": [False, True]}]).startswith("warning")
     assert optimizer_safety_net_note([{"optimizer_timed_out": [False, False]}]) is None

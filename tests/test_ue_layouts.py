@@ -169,7 +169,7 @@ def test_references_accept_any_layout(kind) -> None:
     random_ee = refs.mean_random_ee(ue, tx, cfg, 1, n_layouts=50)
     km = refs.kmeans_layout(ue, cfg, 2)
     km_ee = float(evaluate_deployment(km, ue, tx, cfg).energy_efficiency)
-    opt = refs.optimize_layout(ue, tx, cfg, 3, budget=2)
+    opt = refs.optimize_layout(ue, tx, cfg, 3, n_starts=2)
     assert np.all(np.isfinite([random_ee, km_ee, opt.energy_efficiency]))
     # all UEs at one spot: k-means stacks every AeBS over it and they interfere, random layouts can do better
     assert km_ee > random_ee or kind == "one point"
@@ -196,7 +196,7 @@ def test_evaluate_held_out_scores_fresh_layouts_of_each_distribution() -> None:
     from env.evaluation import HELD_OUT_SEED, evaluate_held_out, hover_policy
 
     cfg = AeBSConfig(n_aebs=3, n_ues=30, max_steps=4)
-    out = evaluate_held_out(hover_policy, cfg, n_episodes=3, n_random_layouts=20, optimizer_budget=None)
+    out = evaluate_held_out(hover_policy, cfg, n_episodes=3, n_random_layouts=20, optimizer_starts=None)
     assert set(out) == {"uniform", "hotspots"}
     fixed = MultiAeBSJointEnv(cfg).ue_xy
     for dist, held in out.items():

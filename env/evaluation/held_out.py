@@ -61,7 +61,7 @@ def evaluate_held_out(
     distributions: tuple[str, ...] = HELD_OUT_DISTRIBUTIONS,
     deterministic: bool = True,
     n_random_layouts: int = 500,
-    optimizer_budget: int | None = 8,
+    optimizer_starts: int | None = 8,
     optimizer_time_limit_s: float | None = refs.OPTIMIZER_TIME_LIMIT_S,
 ) -> dict[str, HeldOutEvaluation]:
     """Score ``policy`` (trained on ``config``) on UE layouts it never saw: for each distribution, ``n_episodes``
@@ -76,6 +76,6 @@ def evaluate_held_out(
         result = evaluate_deployment_policy(policy, held, n_episodes=n_episodes, seed=seed,
                                             deterministic=deterministic)
         references = reference_scores(held, seed=seed, n_episodes=n_episodes, n_random_layouts=n_random_layouts,
-                                      optimizer_budget=optimizer_budget, optimizer_time_limit_s=optimizer_time_limit_s)
+                                      optimizer_starts=optimizer_starts, optimizer_time_limit_s=optimizer_time_limit_s)
         out[distribution] = HeldOutEvaluation(distribution, result, references, score_deployment(result, references))
     return out

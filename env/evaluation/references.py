@@ -38,7 +38,7 @@ class ReferenceScores:
     kmeans_layouts: np.ndarray  #: (n, M, 2) m
     optimized_layouts: np.ndarray  #: (n, M, 2) m (NaN when skipped)
     n_random_layouts: int
-    optimizer_budget: int | None
+    optimizer_starts: int | None
     optimizer_time_limit_s: float | None
     optimizer_timed_out: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))  #: (n,)
     #: (n,) energy-aware heuristic flying to the k-means sites (:func:`energy_aware_policy`): mean per-step EE of
@@ -106,7 +106,7 @@ def _episode_references(
     config: AeBSConfig,
     episode_seed: int,
     n_random_layouts: int,
-    optimizer_budget: int | None,
+    optimizer_starts: int | None,
     optimizer_time_limit_s: float | None,
 ) -> dict[str, Any]:
     """The references of one episode: the EE (bit/J) and the layout of random (mean EE), k-means, k-means snapped
@@ -115,7 +115,7 @@ def _episode_references(
     per-user metrics of each (``per_user``: reference -> metric -> value).
 
     Cached per argument tuple (``AeBSConfig`` is frozen, hence hashable): the optimizer costs seconds per episode.
-    The references draw from independent streams, so changing the optimizer budget leaves the random and k-means
+    The references draw from independent streams, so changing the optimizer's starts leaves the random and k-means
     numbers unchanged. The heuristic is deterministic (no stream): it flies the episode itself, through
     :func:`evaluate_deployment_policy` with the episode's seed, as the learners are scored.
     """
@@ -135,20 +135,20 @@ def _episode_references(
         metrics = evaluate_deployment(xy, ue_xy, tx_power_w, config)
         out[f"{name}_ee"], out[f"{name}_xy"] = float(metrics.energy_efficiency), xy
         per_user[name] = _per_user(metrics, config)
-    if optimizer_budget is None:
+    if optimizer_starts is None:
         out.update(optimized_xy=np.full_like(out["kmeans_xy"], np.nan), optimized_ee=math.nan, timed_out=False,
                    optimized_s=math.nan)
         per_user["optimized"] = _nan_per_user()
     else:
         t0 = time.perf_counter()
         res = refs.optimize_layout(
-            ue_xy, tx_power_w, config, rng_opt, budget=optimizer_budget, time_limit_s=optimizer_time_limit_s
+            ue_xy, tx_power_w, config, rng_opt, n_starts=optimizer_starts, time_limit_s=optimizer_time_limit_s
         )
         out.update(optimized_s=time.perf_counter() - t0, optimized_xy=res.layout,
                    optimized_ee=float(res.energy_efficiency), timed_out=bool(res.timed_out))
         per_user["optimized"] = _per_user(evaluate_deployment(res.layout, ue_xy, tx_power_w, config), config)
     for name in ("kmeans", "kmeans_snapped", "optimized"):
-        if name == "optimized" and optimizer_budget is None:
+        if name == "optimized" and optimizer_starts is None:
             out["heuristic_optimized"], per_user["heuristic_optimized"] = (math.nan, math.nan), _nan_per_user()
             continue
         out[f"heuristic_{name}"], per_user[f"heuristic_{name}"] = _heuristic_episode(
@@ -174,7 +174,7 @@ def reference_scores(
     n_episodes: int = 10,
     *,
     n_random_layouts: int = 500,
-    optimizer_budget: int | None = 8,
+    optimizer_starts: int | None = 8,
     optimizer_time_limit_s: float | None = refs.OPTIMIZER_TIME_LIMIT_S,
 ) -> ReferenceScores:
     """Random / k-means / optimized reference EEs for the evaluation episodes ``seed .. seed + n_episodes - 1``.
@@ -188,9 +188,9 @@ def reference_scores(
         seed: reset seed of the first evaluation episode.
         n_episodes: number of evaluation episodes.
         n_random_layouts: random layouts averaged for the random reference (docs/MODEL.md §5: 500).
-        optimizer_budget: starts of :func:`env.references.optimize_layout` (spec: 8, ~10 s per episode at M = 10);
+        optimizer_starts: starts of :func:`env.references.optimize_layout` (spec: 8, ~10 s per episode at M = 10);
             ``None`` skips the optimizer (optimized EE = NaN).
-        optimizer_time_limit_s: wall-clock safety net of one optimizer run (None: none). The optimizer's budget is
+        optimizer_time_limit_s: wall-clock safety net of one optimizer run (None: none). The optimizer's work is
             work (starts), so its result depends only on the seed; a net that binds makes the optimized EE depend
             on machine load, and ``optimizer_timed_out`` says when it did.
 
@@ -203,13 +203,13 @@ def reference_scores(
     n_episodes, seed = _check_episodes(n_episodes, seed)
     if isinstance(n_random_layouts, bool) or not isinstance(n_random_layouts, (int, np.integer)) or n_random_layouts < 1:
         raise ValueError(f"n_random_layouts must be an int >= 1, got {n_random_layouts!r}")
-    if optimizer_budget is not None and (
-        isinstance(optimizer_budget, bool) or not isinstance(optimizer_budget, (int, np.integer)) or optimizer_budget < 1
+    if optimizer_starts is not None and (
+        isinstance(optimizer_starts, bool) or not isinstance(optimizer_starts, (int, np.integer)) or optimizer_starts < 1
     ):
-        raise ValueError(f"optimizer_budget must be an int >= 1 or None, got {optimizer_budget!r}")
-    budget = None if optimizer_budget is None else int(optimizer_budget)
+        raise ValueError(f"optimizer_starts must be an int >= 1 or None, got {optimizer_starts!r}")
+    starts = None if optimizer_starts is None else int(optimizer_starts)
     limit = None if optimizer_time_limit_s is None else float(optimizer_time_limit_s)
-    rows = [_episode_references(config, s, int(n_random_layouts), budget, limit) for s in range(seed, seed + n_episodes)]
+    rows = [_episode_references(config, s, int(n_random_layouts), starts, limit) for s in range(seed, seed + n_episodes)]
     to_mbit = 1e-6
 
     def col(key: str, scale: float = 1.0, index: int | None = None, dtype: Any = np.float64) -> np.ndarray:
@@ -225,7 +225,7 @@ def reference_scores(
         kmeans_layouts=np.stack([r["kmeans_xy"] for r in rows]),
         optimized_layouts=np.stack([r["optimized_xy"] for r in rows]),
         n_random_layouts=int(n_random_layouts),
-        optimizer_budget=budget,
+        optimizer_starts=starts,
         optimizer_time_limit_s=limit,
         optimizer_timed_out=col("timed_out", dtype=bool),
         heuristic_kmeans_episode_ee_mbit_per_j=col("heuristic_kmeans", index=0),

@@ -376,7 +376,7 @@ class OptimizationResult:
     n_evaluations: int  #: candidate layouts scored, all starts together
     wall_time_s: float  #: wall-clock time of the whole search, s
     cpu_time_s: float  #: CPU time of this process during the search, s (robust to a busy machine)
-    n_starts: int  #: starts completed (== budget unless the time limit hit)
+    n_starts: int  #: starts completed (== the starts asked for unless the time limit hit)
     timed_out: bool  #: True if the wall-clock safety net time_limit_s stopped the search (result depends on load)
     start_kinds: tuple[str, ...] = field(default_factory=tuple)  #: "kmeans" | "kmeans_snapped" | "random" | ...
     start_initial_ee: tuple[float, ...] = field(default_factory=tuple)  #: score of each start's initial layout
@@ -444,13 +444,13 @@ def optimize_layout(
     tx_power_w: np.ndarray,
     config: AeBSConfig,
     rng: RngLike,
-    budget: int = 128,
+    n_starts: int = 128,
     time_limit_s: float | None = OPTIMIZER_TIME_LIMIT_S,
     max_evaluations: int | None = None,
 ) -> OptimizationResult:
     """Multi-start local search for the hover-EE-maximising layout: the upper-bound reference of docs/MODEL.md §5.
 
-    Starts ("budget" of them): start 0 from k-means, starts 1-7 alternately from uniform random layouts and
+    Starts (``n_starts`` of them): start 0 from k-means, starts 1-7 alternately from uniform random layouts and
     from random subsets of M UE positions (the spec's 8 starts), every further start from a *kick* of the best
     layout so far (1-3 AeBSs relocated to random UE positions / uniform points: iterated local search).
     Each start runs site-swap (move one AeBS at a time to the best of the U UE positions + a 21 x 21 grid,
@@ -469,12 +469,12 @@ def optimize_layout(
         tx_power_w: (M,) transmit powers, W (M = config.n_aebs).
         config: model parameters (scenario, N_b, ...); the objective is Eq. (12) at V = 0.
         rng: numpy Generator (or int seed / None) driving the start layouts and the move order.
-        budget: number of starts, i.e. of local searches (int >= 1). ``budget=8`` is the spec's best-of-8
+        n_starts: number of starts, i.e. of local searches (int >= 1). ``n_starts=8`` is the spec's best-of-8
             (~3.85x random on the §5 urban setting, < 1 s); the default 128 (8 starts + 120 kicks) reaches
             ~4.1x random in ~7 s of CPU on one core (see benchmarks/bench_references.py); doubling it
             gains < 1 %.
-        time_limit_s: wall-clock safety net in s (finite > 0), or None for none. The budget is work, not time
-            (``budget`` starts, ``max_evaluations``), so the result is the same for the same ``rng`` on any
+        time_limit_s: wall-clock safety net in s (finite > 0), or None for none. The work is fixed, not the time
+            (``n_starts`` starts, ``max_evaluations``), so the result is the same for the same ``rng`` on any
             machine; only if this net binds does it depend on machine load (``timed_out`` then says so). Checked
             between moves: the search stops within one batched move of it with the best layout so far.
         max_evaluations: deterministic cap on the candidate layouts scored, all starts together (int >= 1), or
@@ -484,14 +484,14 @@ def optimize_layout(
         :class:`OptimizationResult`.
 
     Raises:
-        ValueError: on bad shapes / non-finite inputs (naming the parameter), or a bad ``budget`` /
+        ValueError: on bad shapes / non-finite inputs (naming the parameter), or a bad ``n_starts`` /
             ``time_limit_s``.
     """
     cfg = _check_config(config)
     ue = _check_points("ue_xy", ue_xy)
     tx = _check_tx(tx_power_w, cfg)
-    if isinstance(budget, bool) or not isinstance(budget, (int, np.integer)) or budget < 1:
-        raise ValueError(f"budget (number of starts) must be an int >= 1, got {budget!r}")
+    if isinstance(n_starts, bool) or not isinstance(n_starts, (int, np.integer)) or n_starts < 1:
+        raise ValueError(f"n_starts must be an int >= 1, got {n_starts!r}")
     if time_limit_s is not None and (
         isinstance(time_limit_s, bool)
         or not isinstance(time_limit_s, (int, float, np.floating, np.integer))
@@ -522,7 +522,7 @@ def optimize_layout(
     initial_ees: list[float] = []
     final_ees: list[float] = []
     history: list[tuple[float, int, float]] = []
-    for i in range(int(budget)):
+    for i in range(int(n_starts)):
         if i > 0 and deadline.expired():
             break
         kind = _start_kind(i, cfg.objective == "ee_qos")
@@ -564,8 +564,8 @@ def optimized_layout(
     tx_power_w: np.ndarray,
     config: AeBSConfig,
     rng: RngLike,
-    budget: int = 128,
+    n_starts: int = 128,
     time_limit_s: float | None = OPTIMIZER_TIME_LIMIT_S,
 ) -> np.ndarray:
     """The layout (M, 2) of :func:`optimize_layout` (same arguments); use that function for EE and cost."""
-    return optimize_layout(ue_xy, tx_power_w, config, rng, budget=budget, time_limit_s=time_limit_s).layout
+    return optimize_layout(ue_xy, tx_power_w, config, rng, n_starts=n_starts, time_limit_s=time_limit_s).layout
