@@ -31,6 +31,9 @@ OBS_MODES = ("paper", "local")
 #: What the shared reward and the references maximise (docs/MODEL.md §10): "ee" = the paper's system energy
 #: efficiency (the default); "ee_qos" = EE with a penalty on every UE's shortfall below ``min_rate_bps``.
 OBJECTIVES = ("ee", "ee_qos")
+#: What each agent is rewarded with (docs/MODEL.md §8): "shared" = the team reward, the same for every agent (the
+#: paper); "difference" = its marginal contribution to the objective (``env.credit``), with the team's penalties.
+AGENT_REWARDS = ("shared", "difference")
 #: How UE layouts are drawn (docs/DESIGN.md "UE layouts"): "uniform" = i.i.d. on the square (docs/MODEL.md §2.4);
 #: "hotspots" = a Gaussian mixture, ``hotspot_fraction`` of the UEs around ``n_hotspots`` uniform centres.
 UE_DISTRIBUTIONS = ("uniform", "hotspots")
@@ -115,6 +118,7 @@ class AeBSConfig:
     # --- reward shaping [D]
     collision_penalty: float = 1.0
     boundary_penalty: float = 0.0
+    agent_reward: str = "shared"  #: "shared" (the paper) or "difference" (AGENT_REWARDS); the team reward is unchanged
     # --- objective and per-user quality of service [D] (docs/MODEL.md §10)
     objective: str = "ee"  #: "ee" (the paper) or "ee_qos" (OBJECTIVES)
     min_rate_bps: float = 10e6  #: the per-UE minimum rate: coverage counts UEs at or above it; "ee_qos" enforces it
@@ -134,9 +138,13 @@ class AeBSConfig:
         self._check_choice("obs_mode", OBS_MODES)
         self._check_choice("ue_distribution", UE_DISTRIBUTIONS)
         self._check_choice("objective", OBJECTIVES)
+        self._check_choice("agent_reward", AGENT_REWARDS)
         for name in ("n_aebs", "n_ues", "n_beams", "max_steps", "sensing_sectors", "sensing_rings", "n_hotspots"):
             self._check_int(name, minimum=1)
         self._check_int("ue_seed", minimum=0)
+        if self.agent_reward == "difference" and self.n_aebs < 2:
+            raise ValueError(f"agent_reward='difference' needs n_aebs >= 2 (an AeBS's contribution is the objective "
+                             f"with it minus without it), got n_aebs={self.n_aebs}")
         for name in ("resample_ues", "idle_aebs_transmit", "obs_visibility_bits"):
             if not isinstance(getattr(self, name), bool):
                 raise TypeError(f"{name} must be a bool, got {getattr(self, name)!r}")

@@ -6,7 +6,9 @@ objective (the EE under ``"ee"``, docs/MODEL.md §10) and "without AeBS m" means
 by the same rule (Eq. 5) and its power leaves the total. The simulator computes it exactly, all M counterfactual
 layouts (of M − 1 AeBSs) in one batched physics call.
 
-Not yet an env option or a learner's input (issue 21 measures whether it helps); docs/BENCHMARKS.md has its cost.
+The env's ``AeBSConfig(agent_reward="difference")`` rewards each agent of the PettingZoo env with its D_m (the joint
+envs keep the team reward and carry the M values in ``info["marginal_contribution_mbit_per_j"]``); docs/BENCHMARKS.md
+has its cost.
 """
 
 from __future__ import annotations

@@ -28,7 +28,9 @@ class MultiAeBSParallelEnv(ParallelEnv):
     Agents ``"aebs_0" … "aebs_{M-1}"``; observation of agent m: its own (x, y) / area, then the (x, y) / area of each
     other AeBS within ``obs_range_m`` in ascending index order, (0, 0) when out of range; action in [-1, 1]^2
     scaled to (Δx, Δy) = max_step_m · a (finite values outside [-1, 1] are clipped; NaN/inf raise ``ValueError``).
-    All agents get the same reward: EE in Mbit/J minus the collision (and optional boundary) penalty.
+    All agents get the same reward: EE in Mbit/J minus the collision (and optional boundary) penalty; with
+    ``agent_reward="difference"`` each gets its marginal contribution to the objective instead (``env.credit``), minus
+    the same penalties, and its own ``marginal_contribution_mbit_per_j`` in its info.
     Episodes are truncated after ``max_steps`` and never terminate. ``reset(options={"ue_xy": array})`` deploys
     over a given (n_ues, 2) UE layout in m for that episode (checked: ``ValueError``), as in the joint env.
 
@@ -107,10 +109,15 @@ class MultiAeBSParallelEnv(ParallelEnv):
         truncated = self.sim.truncated
         agents = self.agents
         observations = {a: obs[i] for i, a in enumerate(agents)}
-        rewards = {a: outcome.reward for a in agents}
         terminations = {a: False for a in agents}
         truncations = {a: truncated for a in agents}
         infos = {a: dict(info) for a in agents}
+        if outcome.agent_reward is None:
+            rewards = {a: outcome.reward for a in agents}
+        else:  # agent_reward="difference": each agent its own contribution, and its own entry of the info
+            rewards = {a: float(r) for a, r in zip(agents, outcome.agent_reward.tolist(), strict=True)}
+            for a, value in zip(agents, info["marginal_contribution_mbit_per_j"], strict=True):
+                infos[a]["marginal_contribution_mbit_per_j"] = value
         if truncated:
             self.agents = []
         if self.render_mode == "human":

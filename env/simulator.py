@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from env import physics, qos
+from env import credit, physics, qos
 from env.config import AeBSConfig
 from env.observations import (
     Tables,
@@ -45,6 +45,10 @@ class StepOutcome:
     collisions: int  #: attempted colliding pairs (before reverting)
     speed_mps: np.ndarray  #: (M,) realised horizontal speed
     clipped_m: float  #: total distance cut off by the area boundary
+    #: ``agent_reward="difference"``: (M,) each AeBS's marginal contribution to the objective, Mbit/J (else None)
+    credit_mbit_per_j: np.ndarray | None = None
+    #: ``agent_reward="difference"``: (M,) each agent's reward, its contribution minus the team's penalties
+    agent_reward: np.ndarray | None = None
 
 
 def _move(
@@ -150,6 +154,16 @@ def _reward(cfg: AeBSConfig, metrics: physics.DeploymentMetrics, collisions, cli
     return reward
 
 
+def _difference_rewards(cfg: AeBSConfig, sim: Any, speed_mps: np.ndarray, collisions, clipped_m):
+    """(..., M) marginal contributions in Mbit/J and the agents' rewards under ``agent_reward="difference"``: the
+    contribution with the shared reward's penalties (in the same order of operations as :func:`_reward`)."""
+    contribution = credit.marginal_contributions(sim.aebs_xy, sim.ue_xy, sim.tx_power_w, cfg, speed_mps) * 1e-6
+    reward = contribution - cfg.collision_penalty * np.asarray(collisions)[..., None]
+    if cfg.boundary_penalty:
+        reward = reward - cfg.boundary_penalty * np.asarray(clipped_m)[..., None] / 100.0
+    return contribution, reward
+
+
 def _fixed_ues(config: AeBSConfig) -> np.ndarray:
     """The layout of ``config.ue_seed`` (read-only): what an episode deploys over without resampling or a given one."""
     ue = sample_ues(config, np.random.default_rng(config.ue_seed))
@@ -213,6 +227,9 @@ class AeBSSimulator:
         metrics, collisions, speed_mps, clipped_m = _advance(self, actions)
         collisions, clipped_m = int(collisions), float(clipped_m)
         reward = float(_reward(self.config, metrics, collisions, clipped_m))
+        if self.config.agent_reward == "difference":
+            contribution, agent_reward = _difference_rewards(self.config, self, speed_mps, collisions, clipped_m)
+            return StepOutcome(reward, metrics, collisions, speed_mps, clipped_m, contribution, agent_reward)
         return StepOutcome(reward, metrics, collisions, speed_mps, clipped_m)
 
     @property
@@ -268,6 +285,7 @@ class AeBSSimulator:
             "collisions": 0 if outcome is None else outcome.collisions,
             "mean_speed_mps": 0.0 if outcome is None else float(outcome.speed_mps.mean()),
             "step": self.t,
+            **_credit_info(outcome),
         }
 
     def _histogram(self, ue_xy: np.ndarray) -> np.ndarray:
@@ -282,6 +300,8 @@ class BatchedStepOutcome:
     collisions: np.ndarray  #: (n,) int, attempted colliding pairs (before reverting)
     speed_mps: np.ndarray  #: (n, M) realised horizontal speed
     clipped_m: np.ndarray  #: (n,) distance cut off by the area boundary
+    credit_mbit_per_j: np.ndarray | None = None  #: (n, M), ``agent_reward="difference"`` (see StepOutcome)
+    agent_reward: np.ndarray | None = None  #: (n, M), ``agent_reward="difference"`` (see StepOutcome)
 
 
 class BatchedAeBSSimulator:
@@ -360,7 +380,11 @@ class BatchedAeBSSimulator:
     def step(self, actions: np.ndarray) -> BatchedStepOutcome:
         """Advance every copy one Δt with ``actions`` (n, M, 2) in [-1, 1] (already validated and clipped)."""
         metrics, collisions, speed_mps, clipped_m = _advance(self, actions)
-        return BatchedStepOutcome(_reward(self.config, metrics, collisions, clipped_m), collisions, speed_mps, clipped_m)
+        reward = _reward(self.config, metrics, collisions, clipped_m)
+        if self.config.agent_reward == "difference":
+            contribution, agent_reward = _difference_rewards(self.config, self, speed_mps, collisions, clipped_m)
+            return BatchedStepOutcome(reward, collisions, speed_mps, clipped_m, contribution, agent_reward)
+        return BatchedStepOutcome(reward, collisions, speed_mps, clipped_m)
 
     @property
     def truncated(self) -> np.ndarray:
@@ -395,12 +419,21 @@ class BatchedAeBSSimulator:
             "collisions": np.zeros(self.n_envs, dtype=np.int64) if outcome is None else outcome.collisions,
             "mean_speed_mps": zeros if outcome is None else outcome.speed_mps.mean(axis=-1),
             "step": self.t,
+            **_credit_info(outcome),
         }
         keys = list(columns)
         return [dict(zip(keys, row)) for row in zip(*(np.asarray(v).tolist() for v in columns.values()))]
 
 
 _METRIC_FIELDS = tuple(f.name for f in fields(physics.DeploymentMetrics))
+
+
+def _credit_info(outcome: StepOutcome | BatchedStepOutcome | None) -> dict[str, Any]:
+    """``{"marginal_contribution_mbit_per_j": M floats}`` (a list, per copy) after a step under
+    ``agent_reward="difference"``; nothing otherwise, and nothing at a reset."""
+    if outcome is None or outcome.credit_mbit_per_j is None:
+        return {}
+    return {"marginal_contribution_mbit_per_j": outcome.credit_mbit_per_j.tolist()}
 
 
 def reset_ue_layout(config: AeBSConfig, options: object) -> np.ndarray | None:

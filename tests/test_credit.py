@@ -69,3 +69,68 @@ def test_bad_input_is_a_clear_error() -> None:
         marginal_contributions(aebs[:1], ue, tx[:1], CFG)
     with pytest.raises(ValueError, match="tx_power_w"):
         marginal_contributions(aebs, ue, tx[:3], CFG)
+
+
+# ---------------------------------------------------------------------------------------------- the env option
+SMALL = AeBSConfig(n_aebs=4, n_ues=30, max_steps=4, collision_penalty=0.5, boundary_penalty=0.1)
+
+
+def _actions(steps: int, m: int = 4) -> np.ndarray:
+    return np.random.default_rng(7).uniform(-1.0, 1.0, (steps, m, 2))
+
+
+def test_the_simulator_rewards_each_agent_with_its_contribution_minus_the_team_penalties() -> None:
+    from env.simulator import AeBSSimulator
+
+    cfg = SMALL.replace(agent_reward="difference", max_step_m=400.0)  # long moves: some reach the boundary
+    sim = AeBSSimulator(cfg)
+    sim.reset(np.random.default_rng(0))
+    clipped = 0
+    for action in np.random.default_rng(1).uniform(-1.0, 1.0, (12, 4, 2)):
+        out = sim.step(action)
+        want = marginal_contributions(sim.aebs_xy, sim.ue_xy, sim.tx_power_w, cfg, out.speed_mps) * 1e-6
+        np.testing.assert_array_equal(out.credit_mbit_per_j, want)
+        penalties = cfg.collision_penalty * out.collisions + cfg.boundary_penalty * out.clipped_m / 100.0
+        np.testing.assert_allclose(out.agent_reward, want - penalties, rtol=0, atol=1e-12)
+        assert sim.info(out)["marginal_contribution_mbit_per_j"] == want.tolist()
+        clipped += out.clipped_m > 0
+    assert clipped  # the boundary term was exercised
+
+
+def test_the_parallel_env_gives_every_agent_its_own_reward_and_the_joint_envs_keep_the_team_reward() -> None:
+    from env import MultiAeBSJointEnv, MultiAeBSParallelEnv
+    from env.vec_env import AeBSVecEnv
+
+    base = SMALL.replace(boundary_penalty=0.0)  # the infos carry the collisions, not the clipped distance
+    cfg = base.replace(agent_reward="difference")
+    par, joint, shared = MultiAeBSParallelEnv(cfg), MultiAeBSJointEnv(cfg), MultiAeBSJointEnv(base)
+    vec = AeBSVecEnv(cfg, n_envs=2)
+    vec.seed(5)
+    par.reset(seed=5)
+    joint.reset(seed=5)
+    shared.reset(seed=5)
+    vec.reset()
+    for action in _actions(cfg.max_steps):
+        _, rewards, _, _, infos = par.step({a: action[i] for i, a in enumerate(par.possible_agents)})
+        _, team, _, _, info = joint.step(action.ravel())
+        _, team_shared, _, _, info_shared = shared.step(action.ravel())
+        _, vec_rewards, _, vec_infos = vec.step(np.stack([action.ravel()] * 2))
+        penalties = cfg.collision_penalty * info["collisions"]
+        np.testing.assert_allclose(list(rewards.values()),
+                                   np.array(info["marginal_contribution_mbit_per_j"]) - penalties, atol=1e-12)
+        assert [infos[a]["marginal_contribution_mbit_per_j"] for a in par.possible_agents] \
+            == info["marginal_contribution_mbit_per_j"]
+        assert team == team_shared  # the team reward does not depend on the agents' rewards
+        assert {k: v for k, v in info.items() if k != "marginal_contribution_mbit_per_j"} == info_shared
+        assert "marginal_contribution_mbit_per_j" not in info_shared  # no cost under the default
+        # the batched env: copy 0 (seeded 5, as the others) goes through the same values bit for bit
+        assert vec_infos[0]["marginal_contribution_mbit_per_j"] == info["marginal_contribution_mbit_per_j"]
+        assert vec_rewards[0] == np.float32(team)
+        assert len(vec_infos[1]["marginal_contribution_mbit_per_j"]) == cfg.n_aebs
+
+
+def test_the_agent_reward_option_is_validated() -> None:
+    with pytest.raises(ValueError, match="agent_reward"):
+        AeBSConfig(agent_reward="individual")
+    with pytest.raises(ValueError, match="n_aebs >= 2"):
+        AeBSConfig(n_aebs=1, agent_reward="difference")
