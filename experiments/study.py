@@ -273,7 +273,7 @@ def tune(
     """Tune ``algo`` on ``config`` (default ``AeBSConfig()``): run trials until the study has ``n_trials`` finished.
 
     ``space``, ``timesteps``, ``eval_freq``, ``eval_episodes``, ``n_seeds``, ``seed``, ``fixed``, ``n_envs`` and
-    ``eval_layouts`` are the trial budget (:class:`TuneSettings`); everything else (``n_trials``, ``n_new_trials``,
+    ``eval_layouts`` are what each trial does (:class:`TuneSettings`); everything else (``n_trials``, ``n_new_trials``,
     ``workers``, ``storage``, ``study_name``, ``pruner``, ``sampler`` ...) is :func:`tuning.workers.run_study`'s.
 
     Raises:

@@ -38,7 +38,7 @@ def _add(parser: argparse.ArgumentParser, *flags: str, **kwargs: Any) -> None:
 def add_tune_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the options of ``tune`` to ``parser`` (config options already present are left alone)."""
     _add_study_options(parser.add_argument_group("study"))
-    _add_budget_options(parser.add_argument_group("trial budget"))
+    _add_trial_options(parser.add_argument_group("each trial"))
     _add_export_options(parser.add_argument_group("export"))
     c = parser.add_argument_group("environment (AeBSConfig)")
     add_config_options(c)  # the one table of sb3-hcmix's options (dest: the field's name)
@@ -95,7 +95,7 @@ def _add_study_options(g: Any) -> None:
     _add(g, "--list-spaces", action="store_true", help="print the search spaces and exit")
 
 
-def _add_budget_options(b: Any) -> None:
+def _add_trial_options(b: Any) -> None:
     """What one trial does: training steps, evaluations, seeds, heartbeats."""
     _add(b, "--timesteps", type=positive_int, default=3000, help="environment steps of training per seed")
     _add(b, "--eval-freq", type=non_negative_int, default=None,
@@ -162,7 +162,7 @@ def _warn_no_learning(algo: str, space: str | None, timesteps: int, fixed: dict[
         note = None if worst is None or timesteps > worst else (
             f"warning: --timesteps {timesteps} <= learning_starts {worst} that the space samples "
             f"(from {list(param.choices)}): those trials run no gradient step (pin --params learning_starts=N "
-            "below the budget, or raise --timesteps)")
+            "below --timesteps, or raise --timesteps)")
     if note:
         print(f"sb3-hcmix tune: {note}", file=sys.stderr)
 
@@ -184,7 +184,7 @@ def _study_options(args: argparse.Namespace) -> dict[str, Any]:
                 grace_period=args.grace_period, sampler=args.sampler, n_startup_trials=args.n_startup_trials)
 
 
-def _trial_budget(args: argparse.Namespace) -> dict[str, Any]:
+def _trial_settings(args: argparse.Namespace) -> dict[str, Any]:
     """What each trial does (the ``TuneSettings`` fields besides the algorithm and the config)."""
     eval_freq = args.eval_freq if args.eval_freq is not None else 1000
     if getattr(args, "n_evaluations", None) is not None:
@@ -241,17 +241,17 @@ def run_tune(args: argparse.Namespace) -> int:
             raise ValueError("--max-trials N or --n-trials N is required (or --export-best / --report for an existing "
                              "study)")
         common = _study_options(args)
-        budget = _trial_budget(args)
+        trial = _trial_settings(args)
         if running:
-            _warn_no_learning(args.algo, args.space, args.timesteps, budget["fixed"])
+            _warn_no_learning(args.algo, args.space, args.timesteps, trial["fixed"])
         _configure_logging()
         if running:
             study = tune(args.algo, config, n_trials=max_trials, n_new_trials=args.n_trials,
                               workers=args.workers, timeout=getattr(args, "timeout", None),
                               progress=getattr(args, "progress", None),
-                              ray_address=getattr(args, "ray_address", None), **common, **budget)
+                              ray_address=getattr(args, "ray_address", None), **common, **trial)
         else:
-            settings = TuneSettings(algo=args.algo, config=config, **budget)
+            settings = TuneSettings(algo=args.algo, config=config, **trial)
             study = open_study(settings, create=False, **common)
         _export_and_report(args, study)
     except (ValueError, TypeError, FileNotFoundError, FileExistsError, ClusterError) as exc:
