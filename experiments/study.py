@@ -6,7 +6,7 @@ The deployment objective is the configured one (``AeBSConfig.objective``): the d
 ``"ee"``, so "deployment EE" below means it; the trial also records the final models' deployment EE, coverage, Jain's
 index and median / 5th-percentile rate (user attributes, means over the seeds, and ``seed_per_user``).
 
-- Budget knobs (:class:`TuneSettings`): environment steps per seed, evaluation frequency and episodes, seeds.
+- What each trial does (:class:`TuneSettings`): environment steps per seed, evaluation frequency and episodes, seeds.
 - Every ``eval_freq`` environment steps the trial evaluates the deployment EE (hover EE of the final layout,
   docs/MODEL.md §9) with deterministic actions on ``eval_episodes`` fixed episodes and reports it for pruning.
 - The objective is the mean over the seeds of the deployment EE after training.
