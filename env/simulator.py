@@ -46,7 +46,7 @@ class StepOutcome:
     speed_mps: np.ndarray  #: (M,) realised horizontal speed
     clipped_m: float  #: total distance cut off by the area boundary
     #: ``agent_reward="difference"``: (M,) each AeBS's marginal contribution to the objective, Mbit/J (else None)
-    credit_mbit_per_j: np.ndarray | None = None
+    marginal_contribution_mbit_per_j: np.ndarray | None = None
     #: ``agent_reward="difference"``: (M,) each agent's reward, its contribution minus the team's penalties
     agent_reward: np.ndarray | None = None
 
@@ -300,7 +300,7 @@ class BatchedStepOutcome:
     collisions: np.ndarray  #: (n,) int, attempted colliding pairs (before reverting)
     speed_mps: np.ndarray  #: (n, M) realised horizontal speed
     clipped_m: np.ndarray  #: (n,) distance cut off by the area boundary
-    credit_mbit_per_j: np.ndarray | None = None  #: (n, M), ``agent_reward="difference"`` (see StepOutcome)
+    marginal_contribution_mbit_per_j: np.ndarray | None = None  #: (n, M), ``agent_reward="difference"`` (see StepOutcome)
     agent_reward: np.ndarray | None = None  #: (n, M), ``agent_reward="difference"`` (see StepOutcome)
 
 
@@ -431,9 +431,9 @@ _METRIC_FIELDS = tuple(f.name for f in fields(physics.DeploymentMetrics))
 def _credit_info(outcome: StepOutcome | BatchedStepOutcome | None) -> dict[str, Any]:
     """``{"marginal_contribution_mbit_per_j": M floats}`` (a list, per copy) after a step under
     ``agent_reward="difference"``; nothing otherwise, and nothing at a reset."""
-    if outcome is None or outcome.credit_mbit_per_j is None:
+    if outcome is None or outcome.marginal_contribution_mbit_per_j is None:
         return {}
-    return {"marginal_contribution_mbit_per_j": outcome.credit_mbit_per_j.tolist()}
+    return {"marginal_contribution_mbit_per_j": outcome.marginal_contribution_mbit_per_j.tolist()}
 
 
 def reset_ue_layout(config: AeBSConfig, options: object) -> np.ndarray | None:

@@ -89,7 +89,7 @@ def test_the_simulator_rewards_each_agent_with_its_contribution_minus_the_team_p
     for action in np.random.default_rng(1).uniform(-1.0, 1.0, (12, 4, 2)):
         out = sim.step(action)
         want = marginal_contributions(sim.aebs_xy, sim.ue_xy, sim.tx_power_w, cfg, out.speed_mps) * 1e-6
-        np.testing.assert_array_equal(out.credit_mbit_per_j, want)
+        np.testing.assert_array_equal(out.marginal_contribution_mbit_per_j, want)
         penalties = cfg.collision_penalty * out.collisions + cfg.boundary_penalty * out.clipped_m / 100.0
         np.testing.assert_allclose(out.agent_reward, want - penalties, rtol=0, atol=1e-12)
         assert sim.info(out)["marginal_contribution_mbit_per_j"] == want.tolist()
