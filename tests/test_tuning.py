@@ -687,7 +687,7 @@ def test_report_writes_csv_and_plots_and_never_overwrites_foreign_files(tmp_path
 def test_tune_progress_bar_shows_trials_and_the_best_value(tmp_path, capsys):
     assert tune_main([*QUICK, "--n-trials", "2", "--run-dir", str(tmp_path), "--progress"]) == 0
     err = capsys.readouterr().err
-    assert "2/2" in err and "trial" in err and "best " in err and "Mbit/J" in err
+    assert "2/2" in err and "trial" in err and "best " in err and "best deployment_ee_mbit_per_j " in err
     assert tune_main([*QUICK, "--n-trials", "1", "--run-dir", str(tmp_path)]) == 0  # --no-progress: no bar
     assert "trial/s" not in capsys.readouterr().err and "1/1" not in capsys.readouterr().err
 

@@ -231,7 +231,8 @@ class StudyProgress:
         self.bar.n = min(sum(map(is_finished, trials)), self.bar.total)
         values = [t.value for t in trials if t.state == TrialState.COMPLETE and t.value is not None]
         if values:
-            self.bar.set_postfix_str(f"best {max(values):.4f} Mbit/J", refresh=False)
+            name = (study.metric_names or ["objective"])[0]  # the AeBS studies': deployment_ee_mbit_per_j
+            self.bar.set_postfix_str(f"best {name} {max(values):.4f}", refresh=False)
         self.bar.refresh()
 
     def close(self) -> None:
