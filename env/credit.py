@@ -25,6 +25,8 @@ def marginal_contributions(
     tx_power_w: np.ndarray,
     config: AeBSConfig,
     speed_mps: np.ndarray | None = None,
+    *,
+    full: physics.DeploymentMetrics | None = None,
 ) -> np.ndarray:
     """D_m, bit/J, of every AeBS of one or many layouts: the objective minus the objective without AeBS m.
 
@@ -34,6 +36,8 @@ def marginal_contributions(
         tx_power_w: (..., M) transmit powers in W.
         config: the model parameters and the objective (``config.objective``).
         speed_mps: (..., M) horizontal speeds in m/s, or None to hover.
+        full: the metrics of this very layout, when the caller has them (the env's step evaluated it already):
+            they stand for the first of the M + 1 evaluations.
 
     Returns:
         (..., M) float64: positive where the layout is better with AeBS m than without it.
@@ -45,7 +49,8 @@ def marginal_contributions(
     if aebs.ndim < 2 or aebs.shape[-1] != 2 or aebs.shape[-2] < 2:
         raise ValueError(f"aebs_xy must have shape (..., M, 2) with M >= 2, got {aebs.shape}")
     m = aebs.shape[-2]
-    full = physics.evaluate_deployment(aebs, ue_xy, tx_power_w, config, speed_mps)
+    if full is None:
+        full = physics.evaluate_deployment(aebs, ue_xy, tx_power_w, config, speed_mps)
     # the M counterfactual layouts of M - 1 AeBSs as one more leading axis: (..., M, M - 1, ...)
     others = np.array([[j for j in range(m) if j != i] for i in range(m)], dtype=np.intp)
     tx = np.broadcast_to(np.asarray(tx_power_w, dtype=np.float64), aebs.shape[:-1])

@@ -154,10 +154,13 @@ def _reward(cfg: AeBSConfig, metrics: physics.DeploymentMetrics, collisions, cli
     return reward
 
 
-def _difference_rewards(cfg: AeBSConfig, sim: Any, speed_mps: np.ndarray, collisions, clipped_m):
+def _difference_rewards(cfg: AeBSConfig, sim: Any, metrics: physics.DeploymentMetrics, speed_mps: np.ndarray,
+                        collisions, clipped_m):
     """(..., M) marginal contributions in Mbit/J and the agents' rewards under ``agent_reward="difference"``: the
-    contribution with the shared reward's penalties (in the same order of operations as :func:`_reward`)."""
-    contribution = credit.marginal_contributions(sim.aebs_xy, sim.ue_xy, sim.tx_power_w, cfg, speed_mps) * 1e-6
+    contribution with the shared reward's penalties (in the same order of operations as :func:`_reward`). The
+    step's own ``metrics`` are the full layout's: only the M counterfactual layouts are evaluated."""
+    contribution = credit.marginal_contributions(sim.aebs_xy, sim.ue_xy, sim.tx_power_w, cfg, speed_mps,
+                                                 full=metrics) * 1e-6
     reward = contribution - cfg.collision_penalty * np.asarray(collisions)[..., None]
     if cfg.boundary_penalty:
         reward = reward - cfg.boundary_penalty * np.asarray(clipped_m)[..., None] / 100.0
@@ -228,7 +231,7 @@ class AeBSSimulator:
         collisions, clipped_m = int(collisions), float(clipped_m)
         reward = float(_reward(self.config, metrics, collisions, clipped_m))
         if self.config.agent_reward == "difference":
-            contribution, agent_reward = _difference_rewards(self.config, self, speed_mps, collisions, clipped_m)
+            contribution, agent_reward = _difference_rewards(self.config, self, metrics, speed_mps, collisions, clipped_m)
             return StepOutcome(reward, metrics, collisions, speed_mps, clipped_m, contribution, agent_reward)
         return StepOutcome(reward, metrics, collisions, speed_mps, clipped_m)
 
@@ -382,7 +385,7 @@ class BatchedAeBSSimulator:
         metrics, collisions, speed_mps, clipped_m = _advance(self, actions)
         reward = _reward(self.config, metrics, collisions, clipped_m)
         if self.config.agent_reward == "difference":
-            contribution, agent_reward = _difference_rewards(self.config, self, speed_mps, collisions, clipped_m)
+            contribution, agent_reward = _difference_rewards(self.config, self, metrics, speed_mps, collisions, clipped_m)
             return BatchedStepOutcome(reward, collisions, speed_mps, clipped_m, contribution, agent_reward)
         return BatchedStepOutcome(reward, collisions, speed_mps, clipped_m)
 
