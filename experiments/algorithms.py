@@ -11,6 +11,12 @@ classes: HCMIX/QMIX/VDN-DDPG (``sb3_hcmix.hcmix``), ``sb3_hcmix.iddpg.make_iddpg
 take an object), and a ``learning_rate`` spelled ``"lin_<float>"`` (rl-baselines3-zoo's spelling) stands for a rate
 decaying linearly from that value to 0 over ``learn()`` (:func:`learning_rate_schedule`). A key the preset leaves out
 takes the class's default. :func:`resolve_preset` is the one place where a preset name or file becomes such a set.
+
+Two keys are the experiment's, not the class's: ``demonstration_steps`` (an int, 0: none) and
+``demonstration_sites`` (``"kmeans_snapped"`` or ``"kmeans"``) fill a mixing learner's replay buffer, before
+learning, with that many env steps of the energy-aware heuristic flying to those sites
+(:func:`env.evaluation.energy_aware_vec_policy`, :meth:`sb3_hcmix.HCMIXDDPG.add_demonstrations`); ``bc_coef``
+then adds a behaviour-cloning term on them.
 """
 
 from __future__ import annotations
@@ -26,6 +32,7 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.noise import NormalActionNoise
 
 from env import AeBSConfig, MultiAeBSParallelEnv
+from env.evaluation import DEMONSTRATION_SITES, energy_aware_vec_policy
 from env.vec_env import make_aebs_vec_env
 from sb3_hcmix.presets import (
     LINEAR_PREFIX,
@@ -252,6 +259,14 @@ def build_model(
         return make_iddpg(parallel_env, n_copies=n_envs, **common, **kwargs)
 
     # all copies in one batched simulation: the same transitions as n MultiAeBSJointEnvs (tested), one physics call
+    demonstration_steps = kwargs.pop("demonstration_steps", 0)
+    demonstration_sites = kwargs.pop("demonstration_sites", DEMONSTRATION_SITES[0])
+    if (demonstration_steps or "demonstration_sites" in (hyperparams or {})) and algo not in MIXER_OF:
+        raise ValueError(f"hyperparameters demonstration_steps/demonstration_sites apply to {sorted(MIXER_OF)}, "
+                         f"not {algo}")
+    if demonstration_sites not in DEMONSTRATION_SITES:
+        raise ValueError(f"hyperparameter demonstration_sites={demonstration_sites!r}: must be one of "
+                         f"{list(DEMONSTRATION_SITES)}")
     env = make_aebs_vec_env(config, n_envs=n_envs, seed=seed)
     action_dim = 2 * config.n_aebs
     if algo in MIXER_OF:
@@ -260,7 +275,12 @@ def build_model(
         if "action_noise_sigma" in kwargs:
             _noise(float(kwargs["action_noise_sigma"]), action_dim)  # validates
         cls = {"hcmix": HCMIXDDPG, "qmix": QMIXDDPG, "vdn": VDNDDPG}[algo]
-        return cls("MlpPolicy", env, **common, **kwargs)
+        model = cls("MlpPolicy", env, **common, **kwargs)
+        if demonstration_steps:
+            # the energy-aware heuristic's episodes in the replay buffer before learning (docs/ALGORITHMS.md)
+            policy = energy_aware_vec_policy(model.env, demonstration_sites, seed=0 if seed is None else seed)
+            model.add_demonstrations(policy, demonstration_steps)
+        return model
     noise_std = float(kwargs.pop("action_noise_sigma", 0.0))
     if algo == "sac":
         if noise_std:
@@ -288,6 +308,7 @@ _RANGES: dict[str, tuple[type, float | None, float | None, bool]] = {
     "learning_starts": (int, 0, None, False),
     "action_noise_sigma": (float, 0.0, None, False),
     "epsilon": (float, 0.0, 1.0, False),
+    "demonstration_steps": (int, 0, None, False),
 }
 
 
@@ -341,6 +362,8 @@ def check_hyperparams(algo: str, config: AeBSConfig, hyperparams: Mapping[str, A
         try:
             build({**default, key: value})
         except Exception as exc:
+            if str(exc).startswith(f"hyperparameter {key}="):  # already names it
+                raise ValueError(str(exc)) from None
             raise ValueError(f"hyperparameter {key}={value!r}: {_one_line(exc)}") from None
     raise ValueError(f"hyperparameters of {algo} do not build a model: {_one_line(error)}") from None
 

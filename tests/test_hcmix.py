@@ -698,6 +698,42 @@ def test_reward_centering_tracks_the_mean_reward_and_leaves_the_rewards_alone() 
     assert fast_model().reward_offset is None  # off by default: no offset
 
 
+def test_clip_td_target_clamps_the_bootstrap_to_the_value_range_of_the_sampled_rewards(tmp_path) -> None:
+    model = fast_model(clip_td_target=True, gamma=0.9)
+    model.learn(120)
+    low, high = model.reward_range
+    rewards = model.replay_buffer.rewards[: model.replay_buffer.size()]
+    assert rewards.min() <= low <= high <= rewards.max()  # the extremes of what was sampled, not more
+    obs = th.as_tensor(joint_obs(6))
+    r, dones = th.full((6, 1), 0.5), th.zeros((6, 1))
+    model.reward_range = (-1.0, -0.5)  # every reward negative: no value may be above -0.5 / (1 - 0.9) = -5
+    with th.no_grad():
+        model.critic_target.q_net.net[-1].bias.add_(100.0)  # a run-away bootstrap
+        raw = model.critic_target.q_tot(obs, model.actor_target(obs))
+    assert (raw > -5.0).all()
+    assert th.allclose(model.td_target(obs, r, dones, 0.9), r + 0.9 * th.full_like(raw, -5.0))
+    model.clip_td_target = False
+    assert th.allclose(model.td_target(obs, r, dones, 0.9), r + 0.9 * raw)
+    model.clip_td_target = True
+    model.save(tmp_path / "m")
+    loaded = HCMIXDDPG.load(tmp_path / "m", env=make_env())
+    assert loaded.clip_td_target and tuple(loaded.reward_range) == (-1.0, -0.5)  # JSON gives a list
+    loaded.learn(20, reset_num_timesteps=False)
+    plain = fast_model()
+    plain.learn(120)
+    assert not plain.clip_td_target and plain.reward_range is None  # off by default
+
+
+@pytest.mark.parametrize(("kwargs", "error", "match"), [
+    ({"clip_td_target": 1}, TypeError, "clip_td_target must be a bool"),
+    ({"clip_td_target": True, "n_steps": 3}, ValueError, "n_steps=1"),
+    ({"clip_td_target": True, "gamma": 1.0}, ValueError, "gamma < 1"),
+])
+def test_clip_td_target_is_validated(kwargs: dict, error: type, match: str) -> None:
+    with pytest.raises(error, match=match):
+        fast_model(**kwargs)
+
+
 @pytest.mark.parametrize(("kwargs", "name"), [
     ({"max_grad_norm": 0.0}, "max_grad_norm"), ({"max_grad_norm": float("nan")}, "max_grad_norm"),
     ({"max_grad_norm": True}, "max_grad_norm"), ({"reward_centering": -0.1}, "reward_centering"),

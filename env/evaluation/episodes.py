@@ -337,6 +337,56 @@ def fly_to_layout_policy(target_xy: Any) -> Callable[[np.ndarray, Any], np.ndarr
     return policy
 
 
+#: Site choices of :func:`energy_aware_vec_policy`: the reference layouts a demonstration can fly to.
+DEMONSTRATION_SITES: tuple[str, ...] = ("kmeans_snapped", "kmeans")
+
+
+def energy_aware_vec_policy(venv: Any, sites: str = "kmeans_snapped", seed: int = 0,
+                            speed_mps: float | None = None) -> Callable[[np.ndarray], np.ndarray]:
+    """The energy-aware heuristic for every copy of a vectorized AeBS env, as ``policy(obs) -> actions``.
+
+    The policy callable of :func:`sb3_hcmix.demonstrations.fill_replay_buffer` (the demonstrations of
+    docs/ALGORITHMS.md): at each episode start it computes the ``sites`` of every copy's UE layout (k-means snapped,
+    or k-means) and an :class:`env.references.EnergyAwareController` flies the copy's AeBSs there. The copies'
+    positions and UEs are read with ``venv.get_attr`` (an :class:`env.AeBSVecEnv`, or a ``DummyVecEnv`` of
+    :class:`env.MultiAeBSJointEnv`, under any VecEnv wrapper). Episodes end by the time limit only, so the policy
+    counts steps: make a fresh one for each rollout that starts from a reset.
+
+    Args:
+        venv: the vectorized env the policy acts in.
+        sites: one of :data:`DEMONSTRATION_SITES`.
+        seed: seed of the k-means initialisations.
+        speed_mps: cruise speed (None: the speed of least propulsion energy per metre).
+
+    Raises:
+        ValueError: an unknown ``sites``, or a ``venv`` that is not an AeBS env.
+    """
+    if sites not in DEMONSTRATION_SITES:
+        raise ValueError(f"sites must be one of {list(DEMONSTRATION_SITES)}, got {sites!r}")
+    try:
+        config = venv.get_attr("config")[0]
+    except AttributeError:
+        config = None
+    if not isinstance(config, AeBSConfig):
+        raise ValueError(f"venv must be a vectorized AeBS env (its copies have an AeBSConfig), got {type(venv).__name__}")
+    layout = refs.kmeans_snapped_layout if sites == "kmeans_snapped" else refs.kmeans_layout
+    rng = np.random.default_rng(seed)
+    n_envs = venv.num_envs
+    controllers: list[refs.EnergyAwareController | None] = [None] * n_envs
+    state = {"t": 0}
+
+    def policy(observation: np.ndarray) -> np.ndarray:
+        aebs_xy = venv.get_attr("aebs_xy")
+        if state["t"] % config.max_steps == 0:  # every copy starts an episode: new sites from its UEs
+            for c, ue_xy in enumerate(venv.get_attr("ue_xy")):
+                controllers[c] = refs.EnergyAwareController(layout(ue_xy, config, rng), config, speed_mps)
+                controllers[c].reset(aebs_xy[c])
+        state["t"] += 1
+        return np.stack([controllers[c].actions(aebs_xy[c]).ravel() for c in range(n_envs)])
+
+    return policy
+
+
 def energy_aware_policy(sites_xy: Any, speed_mps: float | None = None) -> Callable[[np.ndarray, Any], np.ndarray]:
     """A callable policy for the energy-aware heuristic reference (:class:`env.references.EnergyAwareController`).
 

@@ -35,6 +35,7 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedul
 from stable_baselines3.common.utils import polyak_update
 from torch.nn import functional as F
 
+from sb3_hcmix.demonstrations import DemonstrationPolicy, copy_transitions, fill_replay_buffer
 from sb3_hcmix.hcmix import export
 from sb3_hcmix.hcmix.policies import HCMIXPolicy, MlpPolicy
 from sb3_hcmix.layout import JointLayout, as_joint_layout
@@ -92,6 +93,16 @@ class HCMIXDDPG(DDPG):
         (time limits bootstrap) and removes the common part r_mean / (1 - gamma) of every value. Measured, it does
         not stop the QMIX/HGCN collapse that clipping and ``tau=0.001`` stop, so it is off by default
         (docs/ALGORITHMS.md).
+    :param clip_td_target: Clamp the bootstrapped value Q_tot^target(s') of the TD target to
+        [r_min / (1 - gamma), r_max / (1 - gamma)], where r_min and r_max are the smallest and largest rewards
+        sampled in training so far: the discounted value of any policy lies in that range, so the clamp only
+        removes values no policy can reach (an over-estimated far field, docs/ALGORITHMS.md). Needs ``n_steps=1``.
+    :param bc_coef: Weight of a behaviour-cloning term on the actors, the mean squared difference between the
+        actors' and the demonstrated actions on a minibatch of the demonstrations of :meth:`add_demonstrations`
+        (DDPGfD, Nair et al. 2018): a float >= 0 or ``"lin_<value>"`` for a weight decaying linearly to 0 over
+        ``learn()``; 0 (the default) switches it off, and without demonstrations it has no effect.
+    :param bc_q_filter: Clone a demonstrated action only where the critic values it above the actors' own action
+        (Nair et al.'s Q-filter), so the actors can improve on the demonstrator.
     :param replay_buffer_class: Replay buffer class (default :class:`ReplayBuffer`).
     :param replay_buffer_kwargs: Keyword arguments of the replay buffer on creation.
     :param optimize_memory_usage: SB3's memory-efficient replay buffer (incompatible with timeout handling).
@@ -136,6 +147,9 @@ class HCMIXDDPG(DDPG):
         target_noise_clip: float = 0.5,
         max_grad_norm: float | None = 0.5,
         reward_centering: float = 0.0,
+        clip_td_target: bool = False,
+        bc_coef: float | str = 0.0,
+        bc_q_filter: bool = True,
         replay_buffer_class: type[ReplayBuffer] | None = None,
         replay_buffer_kwargs: dict[str, Any] | None = None,
         optimize_memory_usage: bool = False,
@@ -152,6 +166,14 @@ class HCMIXDDPG(DDPG):
         _check_action_space(env)
         _check_exploration_and_stabilizers(epsilon, action_noise_sigma, max_grad_norm, reward_centering)
         _check_td3_options(policy_delay, target_policy_noise, target_noise_clip)
+        if not isinstance(clip_td_target, bool):
+            raise TypeError(f"clip_td_target must be a bool, got {clip_td_target!r}")
+        if clip_td_target and n_steps != 1:
+            # an n-step reward is a discounted sum, so its extremes do not bound the one-step rewards' value
+            raise ValueError(f"clip_td_target=True needs n_steps=1, got n_steps={n_steps!r}")
+        if clip_td_target and not (isinstance(gamma, (int, float)) and gamma < 1):
+            raise ValueError(f"clip_td_target=True needs gamma < 1 (the bounds are r / (1 - gamma)), got gamma={gamma!r}")
+        _check_behaviour_cloning(bc_coef, bc_q_filter)
         policy_kwargs = _mixer_in_policy_kwargs(policy_kwargs, mixer, mixer_class, mixer_kwargs, self.default_mixer)
         super().__init__(
             policy=policy,
@@ -187,6 +209,13 @@ class HCMIXDDPG(DDPG):
         self.reward_centering = float(reward_centering)
         #: running mean of the rewards subtracted in the TD target (None until the first gradient step)
         self.reward_offset: float | None = None
+        self.clip_td_target = clip_td_target
+        #: (smallest, largest) reward sampled in training so far, the bounds of ``clip_td_target`` (None before)
+        self.reward_range: tuple[float, float] | None = None
+        self.bc_coef = bc_coef
+        self.bc_q_filter = bc_q_filter
+        #: the demonstrations of :meth:`add_demonstrations` (not saved with the model, as the replay buffer)
+        self.demo_buffer: ReplayBuffer | None = None
         self.action_noise_sigma = float(action_noise_sigma)
         if not (isinstance(self.policy_class, type) and issubclass(self.policy_class, HCMIXPolicy)):
             raise TypeError(f"{type(self).__name__} needs an HCMIXPolicy (or 'MlpPolicy'), got {self.policy_class!r}")
@@ -239,6 +268,7 @@ class HCMIXDDPG(DDPG):
             self.action_noise = NormalActionNoise(np.zeros(dim), self.action_noise_sigma * np.ones(dim))
         if getattr(self, "_epsilon_rng", None) is None:
             self._epsilon_rng = np.random.default_rng(self.seed)
+        self._bc_schedule = learning_rate_schedule(self.bc_coef, "bc_coef")
         super()._setup_model()
         # cached once: building these lists walks every submodule, which costs more than the small updates themselves
         self._actor_params = list(self.actor.parameters())
@@ -274,6 +304,8 @@ class HCMIXDDPG(DDPG):
             "_critic_target_params",
             "_polyak_params",
             "_polyak_target_params",
+            "demo_buffer",
+            "_bc_schedule",
         ]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
@@ -332,12 +364,17 @@ class HCMIXDDPG(DDPG):
         self.policy.set_training_mode(True)
         self._update_learning_rate([self.actor.optimizer, self.critic.optimizer])
 
-        actor_losses, critic_losses = [], []
+        actor_losses, critic_losses, bc_losses = [], [], []
         for _ in range(gradient_steps):
             self._n_updates += 1
             replay_data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
             discounts = replay_data.discounts if replay_data.discounts is not None else self.gamma
             rewards = replay_data.rewards
+            if self.clip_td_target:
+                low, high = float(rewards.min()), float(rewards.max())
+                if self.reward_range is not None:
+                    low, high = min(low, self.reward_range[0]), max(high, self.reward_range[1])
+                self.reward_range = (low, high)
             if self.reward_centering > 0:
                 batch_mean = float(rewards.mean())
                 if self.reward_offset is None:
@@ -368,6 +405,11 @@ class HCMIXDDPG(DDPG):
             actor_loss = -self.critic.q_tot(replay_data.observations, policy_actions, frozen_mixer=True).mean()
             if self.actor_reg_coef > 0:
                 actor_loss = actor_loss + self.actor_reg_coef * pre_tanh.pow(2).mean()
+            bc_weight = self.bc_weight()
+            if bc_weight > 0 and self.demo_buffer is not None:
+                bc_loss = self.behaviour_cloning_loss(batch_size)
+                bc_losses.append(bc_loss.detach())
+                actor_loss = actor_loss + bc_weight * bc_loss
             actor_losses.append(actor_loss.detach())
             self.actor.optimizer.zero_grad()
             # only the actor's gradients: skips the critic weight gradients this loss would otherwise accumulate
@@ -388,6 +430,60 @@ class HCMIXDDPG(DDPG):
             self.logger.record("train/critic_loss", th.stack(critic_losses).mean().item())
         if self.reward_offset is not None:
             self.logger.record("train/reward_offset", self.reward_offset)
+        if len(bc_losses) > 0:
+            self.logger.record("train/bc_loss", th.stack(bc_losses).mean().item())
+            self.logger.record("train/bc_coef", self.bc_weight())
+
+    # ------------------------------------------------------------------ demonstrations
+    def add_demonstrations(self, policy: DemonstrationPolicy, n_steps: int) -> int:
+        """Run ``policy`` for ``n_steps`` env steps in the model's env and store them for training.
+
+        The transitions go into the replay buffer (the critic learns from them as from its own; see
+        :func:`sb3_hcmix.demonstrations.fill_replay_buffer`) and into :attr:`demo_buffer`, which nothing overwrites,
+        for the behaviour-cloning term (``bc_coef``). A second call adds to the first. The demonstration steps do
+        not count as training steps; neither buffer is saved with the model.
+
+        :param policy: ``policy(obs) -> actions`` on the (n_envs, ...) joint observations of the model's env.
+        :param n_steps: Number of env steps (rounded up to whole vector steps).
+        :return: The number of transitions stored.
+        """
+        if isinstance(n_steps, bool) or not isinstance(n_steps, (int, np.integer)) or n_steps < 1:
+            raise ValueError(f"n_steps must be a positive int, got {n_steps!r}")
+
+        def buffer(n_transitions: int) -> ReplayBuffer:
+            return ReplayBuffer(n_transitions, self.observation_space, self.action_space, device=self.device,
+                                n_envs=self.n_envs, handle_timeout_termination=True)
+
+        new = buffer(-(-int(n_steps) // self.n_envs) * self.n_envs)
+        added = fill_replay_buffer(self, policy, n_steps, replay_buffer=new)
+        copy_transitions(new, self.replay_buffer)  # type: ignore[arg-type]
+        if self.demo_buffer is not None:
+            combined = buffer(self.demo_buffer.size() * self.n_envs + added)
+            copy_transitions(self.demo_buffer, combined)
+            copy_transitions(new, combined)
+            new = combined
+        self.demo_buffer = new
+        return added
+
+    def bc_weight(self) -> float:
+        """The behaviour-cloning weight now (``bc_coef``, or its linear schedule at the current progress)."""
+        schedule = self._bc_schedule
+        return float(schedule(self._current_progress_remaining) if callable(schedule) else schedule)
+
+    def behaviour_cloning_loss(self, batch_size: int) -> th.Tensor:
+        """Mean squared difference between the actors' and the demonstrated actions on a demonstration minibatch,
+        with the Q-filter where ``bc_q_filter`` (only where Q_tot(s, a_demo) > Q_tot(s, mu(o)))."""
+        if self.demo_buffer is None:
+            raise ValueError("no demonstrations: call add_demonstrations(policy, n_steps) first")
+        demo = self.demo_buffer.sample(batch_size, env=self._vec_normalize_env)
+        actions = self.actor(demo.observations)
+        error = (actions - demo.actions).pow(2)  # (B, action_dim)
+        if self.bc_q_filter:
+            with th.no_grad():
+                better = self.critic.q_tot(demo.observations, demo.actions) > self.critic.q_tot(demo.observations,
+                                                                                               actions)
+            error = error * better.to(error.dtype)
+        return error.mean()
 
     @th.no_grad()
     def td_target(self, next_observations: th.Tensor, rewards: th.Tensor, dones: th.Tensor,
@@ -396,7 +492,9 @@ class HCMIXDDPG(DDPG):
 
         ``dones`` is 0 at time-limit truncations (timeout handling), so those bootstrap. With ``n_critics=2`` the
         target is the smaller of the two target factorisations' Q_tot (TD3's clipped double Q); with
-        ``target_policy_noise > 0`` the target actions are smoothed by clipped Gaussian noise (TD3).
+        ``target_policy_noise > 0`` the target actions are smoothed by clipped Gaussian noise (TD3); with
+        ``clip_td_target`` the bootstrapped value is clamped to the value range of the rewards sampled so far (shifted
+        by the reward centering offset, as the rewards passed here are).
 
         :return: (B, 1) targets.
         """
@@ -410,6 +508,10 @@ class HCMIXDDPG(DDPG):
             next_q = th.min(th.cat(next_qs, dim=1), dim=1, keepdim=True).values
         else:
             next_q = self.critic_target.q_tot(next_observations, next_actions)
+        if self.clip_td_target and self.reward_range is not None:
+            offset = self.reward_offset if self.reward_centering > 0 and self.reward_offset is not None else 0.0
+            low, high = ((r - offset) / (1.0 - self.gamma) for r in self.reward_range)
+            next_q = next_q.clamp(low, high)
         return rewards + (1 - dones) * discounts * next_q
 
     def _sample_action(
@@ -497,6 +599,20 @@ def _check_exploration_and_stabilizers(epsilon: float, action_noise_sigma: float
         0.0 <= reward_centering <= 1.0
     ):
         raise ValueError(f"reward_centering must be a step size in [0, 1] (0: off), got {reward_centering!r}")
+
+
+def _check_behaviour_cloning(bc_coef: Any, bc_q_filter: Any) -> None:
+    """ValueError/TypeError naming the argument for a bad behaviour-cloning setting."""
+    if isinstance(bc_coef, str):
+        learning_rate_schedule(bc_coef, "bc_coef")  # raises on a malformed "lin_" string
+        if not bc_coef.startswith("lin_"):
+            raise ValueError(f"bc_coef must be a float >= 0 or 'lin_<value>', got {bc_coef!r}")
+    elif isinstance(bc_coef, bool) or not isinstance(bc_coef, (int, float)) or not (
+        np.isfinite(bc_coef) and bc_coef >= 0
+    ):
+        raise ValueError(f"bc_coef must be a float >= 0 or 'lin_<value>', got {bc_coef!r}")
+    if not isinstance(bc_q_filter, bool):
+        raise TypeError(f"bc_q_filter must be a bool, got {bc_q_filter!r}")
 
 
 def _check_td3_options(policy_delay: int, target_policy_noise: float, target_noise_clip: float) -> None:

@@ -104,8 +104,8 @@ YAML_SUFFIXES = (".yml", ".yaml")
 LINEAR_PREFIX = "lin_"
 
 
-def learning_rate_schedule(value: Any) -> Any:
-    """A preset's ``learning_rate`` as the algorithm's constructor takes it.
+def learning_rate_schedule(value: Any, parameter: str = "learning_rate") -> Any:
+    """A preset's ``learning_rate`` (or another scheduled coefficient, ``parameter``) as the algorithm takes it.
 
     ``"lin_<float>"`` becomes SB3's :class:`~stable_baselines3.common.utils.LinearSchedule` from that rate at the start
     of ``learn()`` to 0 at its end (what rl-baselines3-zoo's ``lin_`` does); anything else is returned as it is.
@@ -120,8 +120,8 @@ def learning_rate_schedule(value: Any) -> Any:
     except ValueError:
         start = float("nan")
     if not (math.isfinite(start) and start > 0):
-        raise ValueError(f"hyperparameter learning_rate={value!r}: a linear schedule must be 'lin_<rate>' with a "
-                         "finite rate > 0, e.g. 'lin_1e-3'")
+        raise ValueError(f"hyperparameter {parameter}={value!r}: a linear schedule must be 'lin_<value>' with a "
+                         "finite value > 0, e.g. 'lin_1e-3'")
     from stable_baselines3.common.utils import LinearSchedule  # presets stay readable without SB3 loaded
 
     return LinearSchedule(start, 0.0, 1.0)
