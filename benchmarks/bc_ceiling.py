@@ -7,7 +7,7 @@ minibatches of 256, and the deterministic policy is scored every quarter on the 
 100000..). What the copy reaches bounds what demonstrations can give these actors: each agent sees its own local
 observation, while the heuristic assigns the sites from every AeBS's position at once. One torch thread::
 
-    python benchmarks/bc_ceiling.py --seeds 0 1 2 3 4 --bc-steps 8000
+    python benchmarks/bc_ceiling.py --seeds 0 1 2 3 4 --bc-steps 4000
 """
 
 from __future__ import annotations

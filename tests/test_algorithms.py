@@ -196,7 +196,7 @@ def test_a_lin_learning_rate_decays_linearly_to_zero_over_learn(algo: str, tmp_p
 def test_a_bad_lin_learning_rate_is_refused_naming_the_key(bad: str) -> None:
     from experiments.algorithms import check_hyperparams
 
-    with pytest.raises(ValueError, match=f"learning_rate='{bad}'.*'lin_<rate>'"):
+    with pytest.raises(ValueError, match=f"learning_rate='{bad}'.*'lin_<value>'"):
         check_hyperparams("vdn", TINY, {"learning_rate": bad})
     with pytest.raises(ValueError, match="learning_rate"):
         build_model("ddpg", TINY, {"learning_rate": bad})
