@@ -241,6 +241,16 @@ def build_model(
     if "learning_rate" in kwargs:
         kwargs["learning_rate"] = learning_rate_schedule(kwargs["learning_rate"])
     common = dict(seed=seed, device=device, tensorboard_log=tensorboard_log, verbose=verbose)
+    # the experiment's keys (module docstring), taken out before any class sees them
+    sites_given = "demonstration_sites" in kwargs
+    demonstration_steps = kwargs.pop("demonstration_steps", 0)
+    demonstration_sites = kwargs.pop("demonstration_sites", DEMONSTRATION_SITES[0])
+    if (demonstration_steps or sites_given) and algo not in MIXER_OF:
+        raise ValueError(f"hyperparameters demonstration_steps/demonstration_sites apply to {sorted(MIXER_OF)}, "
+                         f"not {algo}")
+    if demonstration_sites not in DEMONSTRATION_SITES:
+        raise ValueError(f"hyperparameter demonstration_sites={demonstration_sites!r}: must be one of "
+                         f"{list(DEMONSTRATION_SITES)}")
 
     if algo in PER_AGENT_SLOT_ALGOS:
         parallel_env = MultiAeBSParallelEnv(config)
@@ -259,14 +269,6 @@ def build_model(
         return make_iddpg(parallel_env, n_copies=n_envs, **common, **kwargs)
 
     # all copies in one batched simulation: the same transitions as n MultiAeBSJointEnvs (tested), one physics call
-    demonstration_steps = kwargs.pop("demonstration_steps", 0)
-    demonstration_sites = kwargs.pop("demonstration_sites", DEMONSTRATION_SITES[0])
-    if (demonstration_steps or "demonstration_sites" in (hyperparams or {})) and algo not in MIXER_OF:
-        raise ValueError(f"hyperparameters demonstration_steps/demonstration_sites apply to {sorted(MIXER_OF)}, "
-                         f"not {algo}")
-    if demonstration_sites not in DEMONSTRATION_SITES:
-        raise ValueError(f"hyperparameter demonstration_sites={demonstration_sites!r}: must be one of "
-                         f"{list(DEMONSTRATION_SITES)}")
     env = make_aebs_vec_env(config, n_envs=n_envs, seed=seed)
     action_dim = 2 * config.n_aebs
     if algo in MIXER_OF:

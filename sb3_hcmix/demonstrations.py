@@ -41,6 +41,13 @@ def _check_actions(actions: Any, action_space: spaces.Box, n_envs: int) -> np.nd
     return np.clip(actions, low, high)  # only float rounding is left to clip
 
 
+def check_n_steps(n_steps: Any) -> int:
+    """``n_steps`` as an int, or a ``ValueError`` naming it unless it is a positive int."""
+    if isinstance(n_steps, bool) or not isinstance(n_steps, (int, np.integer)) or n_steps < 1:
+        raise ValueError(f"n_steps must be a positive int, got {n_steps!r}")
+    return int(n_steps)
+
+
 def fill_replay_buffer(model: OffPolicyAlgorithm, policy: DemonstrationPolicy, n_steps: int,
                        replay_buffer: ReplayBuffer | None = None) -> int:
     """Store ``n_steps`` env steps of ``policy`` in the model's replay buffer (or in ``replay_buffer``).
@@ -64,8 +71,7 @@ def fill_replay_buffer(model: OffPolicyAlgorithm, policy: DemonstrationPolicy, n
                         f"got {type(model).__name__}")
     if not callable(policy):
         raise TypeError(f"policy must be a callable obs -> action, got {type(policy).__name__}")
-    if isinstance(n_steps, bool) or not isinstance(n_steps, (int, np.integer)) or n_steps < 1:
-        raise ValueError(f"n_steps must be a positive int, got {n_steps!r}")
+    n_steps = check_n_steps(n_steps)
     if model.env is None:
         raise ValueError("model has no env to collect demonstrations in: pass env= or call set_env() first")
     if not isinstance(model.action_space, spaces.Box):
@@ -78,7 +84,7 @@ def fill_replay_buffer(model: OffPolicyAlgorithm, policy: DemonstrationPolicy, n
     model._last_obs = env.reset()  # type: ignore[assignment]
     if model._vec_normalize_env is not None:
         model._last_original_obs = model._vec_normalize_env.get_original_obs()
-    n_vector_steps = -(-int(n_steps) // n_envs)
+    n_vector_steps = -(-n_steps // n_envs)
     for _ in range(n_vector_steps):
         actions = _check_actions(policy(model._last_obs), model.action_space, n_envs)  # type: ignore[arg-type]
         buffer_actions = model.policy.scale_action(actions)  # in [-1, 1], as learn() stores a Box action

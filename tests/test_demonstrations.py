@@ -215,6 +215,8 @@ def test_build_model_fills_the_demonstrations_of_its_hyperparameters() -> None:
     assert model.bc_coef == 0.1
     model.learn(40)
     for algo, hp, match in (("td3", {"demonstration_steps": 10}, "apply to"),
+                            ("iddpg", {"demonstration_steps": 10}, "apply to"),
+                            ("ippo", {"demonstration_sites": "kmeans"}, "apply to"),
                             ("vdn", {"demonstration_steps": -5}, "demonstration_steps=-5"),
                             ("vdn", {"demonstration_steps": 10, "demonstration_sites": "grid"},
                              "demonstration_sites='grid'")):

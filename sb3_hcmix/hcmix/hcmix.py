@@ -35,7 +35,7 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedul
 from stable_baselines3.common.utils import polyak_update
 from torch.nn import functional as F
 
-from sb3_hcmix.demonstrations import DemonstrationPolicy, copy_transitions, fill_replay_buffer
+from sb3_hcmix.demonstrations import DemonstrationPolicy, check_n_steps, copy_transitions, fill_replay_buffer
 from sb3_hcmix.hcmix import export
 from sb3_hcmix.hcmix.policies import HCMIXPolicy, MlpPolicy
 from sb3_hcmix.layout import JointLayout, as_joint_layout
@@ -371,7 +371,7 @@ class HCMIXDDPG(DDPG):
             discounts = replay_data.discounts if replay_data.discounts is not None else self.gamma
             rewards = replay_data.rewards
             if self.clip_td_target:
-                low, high = float(rewards.min()), float(rewards.max())
+                low, high = th.stack(th.aminmax(rewards)).tolist()  # one reduction, one device sync
                 if self.reward_range is not None:
                     low, high = min(low, self.reward_range[0]), max(high, self.reward_range[1])
                 self.reward_range = (low, high)
@@ -447,14 +447,13 @@ class HCMIXDDPG(DDPG):
         :param n_steps: Number of env steps (rounded up to whole vector steps).
         :return: The number of transitions stored.
         """
-        if isinstance(n_steps, bool) or not isinstance(n_steps, (int, np.integer)) or n_steps < 1:
-            raise ValueError(f"n_steps must be a positive int, got {n_steps!r}")
+        n_steps = check_n_steps(n_steps)
 
         def buffer(n_transitions: int) -> ReplayBuffer:
             return ReplayBuffer(n_transitions, self.observation_space, self.action_space, device=self.device,
                                 n_envs=self.n_envs, handle_timeout_termination=True)
 
-        new = buffer(-(-int(n_steps) // self.n_envs) * self.n_envs)
+        new = buffer(-(-n_steps // self.n_envs) * self.n_envs)
         added = fill_replay_buffer(self, policy, n_steps, replay_buffer=new)
         copy_transitions(new, self.replay_buffer)  # type: ignore[arg-type]
         if self.demo_buffer is not None:
