@@ -291,8 +291,8 @@ def test_the_mpe_preset_learns_to_beat_the_zero_action_on_a_tiny_simple_spread(c
     """Regression for "Learners that do not collapse" (docs/ALGORITHMS.md): 2 agents, a few thousand steps of the
     ``mpe`` preset with a faster rate and target and smaller networks (a tiny configuration; ~17 s and ~38 s of CPU).
     The learned deterministic policy must beat doing nothing (the zero action, -20.3 here) on 10 held-out episodes by
-    1 per agent, on the same episodes (measured when written: VDN-DDPG -18.5 at 4,000 steps, HCMIX-DDPG -20.7 at
-    4,000 and -17.6 at 8,000)."""
+    1 per agent, on the same episodes (measured with the preset of hypothesis 6: VDN-DDPG -17.9 at 4,000 steps,
+    HCMIX-DDPG -17.1 at 8,000)."""
     simple_spread_v4 = pytest.importorskip("mpe2.simple_spread_v4", reason="mpe2 is a test extra (Python >= 3.11)")
 
     def make() -> ParallelJointEnv:
