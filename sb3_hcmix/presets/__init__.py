@@ -16,16 +16,17 @@ Built in (:data:`PRESETS`, for :class:`sb3_hcmix.HCMIXDDPG` and QMIX/VDN-DDPG):
   noise 0.1, 1,000 warm-up steps, a gradient step per env step. :func:`experiments.algorithms.resolve_preset` derives
   every other algorithm's built-in presets from these (docs/ALGORITHMS.md says why these values).
 
-- ``"mpe"``: for PettingZoo tasks of your own and for AeBS layouts that change every episode (each measured over 5
-  seeds for HCMIX/QMIX/VDN-DDPG: mpe2's ``simple_spread_v4`` and ``simple_reference_v3``, ``resample_ues=True`` on 1
-  and 16 copies, and the fixed AeBS layout): the defaults with one gradient step every 4 env steps
+- ``"mpe"``: for PettingZoo tasks of your own (measured over 5 seeds for HCMIX/QMIX/VDN-DDPG on mpe2's
+  ``simple_spread_v4`` and ``simple_reference_v3``): the defaults with one gradient step every 4 env steps
   (``train_freq=4``), TD3's clipped double Q, target smoothing and delayed policy updates (``n_critics=2``,
   ``target_policy_noise=0.2``, ``policy_delay=2``), a shorter horizon and a faster target (``gamma=0.95``,
   ``tau=0.005``) and the bootstrap bounded to the value range of the rewards (``clip_td_target=True``). With the
-  defaults VDN-DDPG lost what it learned on simple_spread by 120,000 steps (one seed, the issue's run) and one
-  HCMIX-DDPG seed in three parked its AeBSs at the edge of resampled layouts (docs/ALGORITHMS.md, "Learners that
-  do not collapse", hypotheses 1-6). On a VecEnv of n copies ``train_freq`` counts steps of all copies at once
-  (SB3's convention): ``train_freq=1, gradient_steps=n // 4`` keeps the same ratio.
+  defaults VDN-DDPG lost what it learned on simple_spread by 120,000 steps (one seed, the issue's run;
+  docs/ALGORITHMS.md, "Learners that do not collapse", hypotheses 1-6). It is not the AeBS preset: on AeBS
+  layouts that change every episode it loses one seed of five of HCMIX-DDPG and of QMIX-DDPG, where the
+  constructor defaults on 16 copies with ``gradient_steps=4`` learn on every seed. On a VecEnv of n copies
+  ``train_freq`` counts steps of all copies at once (SB3's convention): ``train_freq=1, gradient_steps=n // 4``
+  keeps the same ratio.
 
 The paper's preset leaves what Table 2 does not name (gradient clipping among them) at these defaults. ReLU is the
 policies' default activation, so no preset names it (a class is not JSON).
