@@ -5,7 +5,8 @@ algorithm is configured the same way everywhere.
 
 A preset (:mod:`sb3_hcmix.presets`) is the keyword arguments of the algorithm's class as JSON data:
 ``VDNDDPG("MlpPolicy", env, **resolve_preset("vdn", "tuned"))`` is the model ``build_model("vdn", ...)`` builds. The
-classes: HCMIX/QMIX/VDN-DDPG (``sb3_hcmix.hcmix``), ``sb3_hcmix.iddpg.make_iddpg``, ``sb3_hcmix.ippo.make_ippo``
+classes: HCMIX/QMIX/VDN-DDPG (``sb3_hcmix.hcmix``), ``sb3_hcmix.iddpg.make_iddpg``, ``sb3_hcmix.ippo.make_ippo``,
+``sb3_hcmix.isac.make_isac``
 (SB3's PPO with parameter sharing), SB3's ``DDPG`` / ``TD3`` /
 ``SAC``; for DDPG and TD3 ``action_noise_sigma`` stands for ``NormalActionNoise`` of that scale (their constructors
 take an object), and a ``learning_rate`` spelled ``"lin_<float>"`` (rl-baselines3-zoo's spelling) stands for a rate
@@ -47,12 +48,12 @@ from sb3_hcmix.presets import get_preset as get_hcmix_preset
 #: The paper's four multi-agent algorithms (Figs. 3–7 compare these).
 PAPER_ALGOS = ("hcmix", "qmix", "vdn", "iddpg")
 #: Baselines with one policy shared by all agents that are not the paper's (SuperSuit parameter sharing).
-SHARED_POLICY_ALGOS = ("ippo",)
+SHARED_POLICY_ALGOS = ("ippo", "isac")
 #: Stock single-agent SB3 algorithms on the joint env (centralised baselines).
 CENTRALIZED_ALGOS = ("ddpg", "td3", "sac")
 ALGOS = PAPER_ALGOS + SHARED_POLICY_ALGOS + CENTRALIZED_ALGOS
 #: Algorithms whose SB3 model counts one timestep per agent slot (one env step is ``n_aebs`` SB3 timesteps).
-PER_AGENT_SLOT_ALGOS = ("iddpg", "ippo")
+PER_AGENT_SLOT_ALGOS = ("iddpg", "ippo", "isac")
 MIXER_OF = {"hcmix": "hgcn", "qmix": "qmix", "vdn": "vdn"}
 DISPLAY_NAMES = {
     "hcmix": "HCMIX-DDPG",
@@ -60,6 +61,7 @@ DISPLAY_NAMES = {
     "vdn": "VDN-DDPG",
     "iddpg": "IDDPG",
     "ippo": "IPPO",
+    "isac": "ISAC",
     "ddpg": "DDPG (joint)",
     "td3": "TD3 (joint)",
     "sac": "SAC (joint)",
@@ -101,6 +103,7 @@ _BUILTIN: dict[str, dict[str, dict[str, Any]]] = {
         "vdn": dict(_MIXING_DEFAULT),
         "iddpg": {**_COMMON_DEFAULT, **_NOISE_DEFAULT},
         "ippo": copy.deepcopy(_IPPO_DEFAULT),
+        "isac": {**_COMMON_DEFAULT},
         "ddpg": {**_COMMON_DEFAULT, **_NOISE_DEFAULT},
         "td3": {**_COMMON_DEFAULT, **_NOISE_DEFAULT},
         "sac": {**_COMMON_DEFAULT},
@@ -111,6 +114,7 @@ _BUILTIN: dict[str, dict[str, dict[str, Any]]] = {
         "vdn": dict(_PAPER_MIXING),
         "iddpg": dict(_PAPER),
         "ippo": copy.deepcopy(_IPPO_DEFAULT),
+        "isac": {k: v for k, v in _PAPER.items() if k != "action_noise_sigma"},
         "ddpg": dict(_PAPER),
         "td3": dict(_PAPER),
         "sac": {k: v for k, v in _PAPER.items() if k != "action_noise_sigma"},
@@ -224,7 +228,7 @@ def build_model(
         config: the environment.
         hyperparams: a preset (module docstring; earlier spellings are read too); ``None`` means "default".
         seed: seed of the model and its env(s).
-        n_envs: parallel env copies (for IDDPG and IPPO: copies of the whole multi-agent env).
+        n_envs: parallel env copies (for IDDPG, IPPO and ISAC: copies of the whole multi-agent env).
         device: torch device.
         tensorboard_log: directory for TensorBoard logs, or ``None``.
         verbose: SB3 verbosity.
@@ -261,6 +265,13 @@ def build_model(
                 raise ValueError("action_noise_sigma does not apply to IPPO (it explores with its own stochastic "
                                  "policy)")
             return make_ippo(parallel_env, n_copies=n_envs, **common, **kwargs)
+        if algo == "isac":
+            from sb3_hcmix.isac import make_isac
+
+            if "action_noise_sigma" in kwargs:
+                raise ValueError("action_noise_sigma does not apply to ISAC (it explores with its own stochastic "
+                                 "policy)")
+            return make_isac(parallel_env, n_copies=n_envs, **common, **kwargs)
         from sb3_hcmix.iddpg import make_iddpg
 
         if "action_noise_sigma" in kwargs:
@@ -399,7 +410,7 @@ def load_model(algo: str, path: str, device: str = "auto") -> BaseAlgorithm:
         return {"hcmix": HCMIXDDPG, "qmix": QMIXDDPG, "vdn": VDNDDPG}[algo].load(path, device=device)
     from sb3_hcmix.utils import read_model_file
 
-    cls = {"iddpg": DDPG, "ippo": PPO, "ddpg": DDPG, "td3": TD3, "sac": SAC}[algo]
+    cls = {"iddpg": DDPG, "ippo": PPO, "isac": SAC, "ddpg": DDPG, "td3": TD3, "sac": SAC}[algo]
     data, _saved = read_model_file(path)  # one-line errors for a missing or damaged file
     expected = cls.policy_aliases["MlpPolicy"]
     if not (isinstance(data["policy_class"], type) and issubclass(data["policy_class"], expected)):
@@ -417,8 +428,9 @@ def _noise(std: float, dim: int) -> NormalActionNoise | None:
 def to_sb3_units(algo: str, config: AeBSConfig, timesteps: int, hyperparams: Mapping[str, Any]) -> tuple[int, dict]:
     """SB3 ``total_timesteps`` and the hyperparameters as SB3 must see them, for ``timesteps`` env steps.
 
-    Only IDDPG and IPPO differ: their SB3 counters run in agent slots (one env step is ``n_aebs`` SB3 timesteps),
-    so the budget is scaled by ``n_aebs``, and IDDPG's ``learning_starts`` and ``buffer_size`` too, to keep every
+    Only IDDPG, IPPO and ISAC differ: their SB3 counters run in agent slots (one env step is ``n_aebs`` SB3
+    timesteps), so the budget is scaled by ``n_aebs``, and IDDPG's and ISAC's ``learning_starts`` and ``buffer_size``
+    too, to keep every
     algorithm on the same environment-step footing (IPPO's ``n_steps`` is per slot, i.e. already in env steps of
     each copy). Experiments and tuning studies both convert through here.
 
@@ -434,11 +446,11 @@ def to_sb3_units(algo: str, config: AeBSConfig, timesteps: int, hyperparams: Map
     m = config.n_aebs
     if algo == "ippo":
         return int(timesteps) * m, hp
-    hp["learning_starts"] = int(hp.get("learning_starts", 100)) * m  # 100: SB3 DDPG's default
+    hp["learning_starts"] = int(hp.get("learning_starts", 100)) * m  # 100: SB3's default for DDPG and SAC
     hp["buffer_size"] = int(hp.get("buffer_size", 1_000_000)) * m
     return int(timesteps) * m, hp
 
 
 def steps_per_env_step(algo: str, config: AeBSConfig) -> int:
-    """SB3 timesteps per environment step (``n_aebs`` agent slots for IDDPG and IPPO, 1 otherwise)."""
+    """SB3 timesteps per environment step (``n_aebs`` agent slots for IDDPG, IPPO and ISAC, 1 otherwise)."""
     return config.n_aebs if check_algo(algo) in PER_AGENT_SLOT_ALGOS else 1

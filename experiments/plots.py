@@ -38,6 +38,7 @@ STYLE: dict[str, tuple[str, str]] = {
     "ippo": ("tab:pink", "*"),
     "td3": ("tab:brown", "P"),
     "sac": ("tab:gray", "X"),
+    "isac": ("tab:olive", "h"),
 }
 REF_STYLE = {"random": ("black", ":"), "kmeans": ("black", "--"), "optimized": ("black", "-.")}
 REF_LABEL = {"random": "random layout", "kmeans": "k-means layout", "optimized": "optimized layout"}

@@ -191,7 +191,8 @@ def train_and_evaluate(
     """Train one model of ``settings.algo`` with ``hyperparams`` and return its final deployment objective
     (:func:`train_and_score` on the AeBS env, evaluated by :func:`deployment_objective`)."""
     algo, cfg = settings.algo, settings.config
-    # IDDPG and IPPO count agent slots: the budget (and IDDPG's warm-up and buffer) converted as the experiments do
+    # IDDPG, IPPO and ISAC count agent slots: the budget (and IDDPG's and ISAC's warm-up and buffer) converted as
+    # the experiments do
     total_timesteps, sb3_hyperparams = to_sb3_units(algo, cfg, settings.timesteps, hyperparams)
     evals_per_seed = settings.timesteps // settings.eval_freq if settings.eval_freq else 0
     model = build_model(algo, cfg, sb3_hyperparams, seed=seed, n_envs=settings.n_envs, device="cpu")

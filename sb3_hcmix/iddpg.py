@@ -26,10 +26,8 @@ from pettingzoo.utils.env import ParallelEnv
 from stable_baselines3 import DDPG
 from stable_baselines3.common.noise import NormalActionNoise, VectorizedActionNoise
 
-from sb3_hcmix.vec_env import make_shared_policy_env
+from sb3_hcmix.vec_env import make_shared_policy_env, make_shared_policy_model
 
-#: Paper Table 2: actor and critic with hidden layers [64, 64] (ReLU, SB3's default activation).
-DEFAULT_NET_ARCH: tuple[int, ...] = (64, 64)
 #: Std of the Gaussian exploration noise added to the [-1, 1] actions (SB3's DDPG has none by default).
 DEFAULT_ACTION_NOISE_SIGMA = 0.1
 
@@ -71,9 +69,7 @@ def make_iddpg(
         n_act = int(np.prod(venv.action_space.shape))
         base = NormalActionNoise(mean=np.zeros(n_act), sigma=np.full(n_act, float(action_noise_sigma)))
         ddpg_kwargs["action_noise"] = VectorizedActionNoise(base, n_envs=venv.num_envs)
-    policy_kwargs = dict(ddpg_kwargs.pop("policy_kwargs", None) or {})
-    policy_kwargs.setdefault("net_arch", list(DEFAULT_NET_ARCH))
-    return DDPG(policy, venv, seed=seed, policy_kwargs=policy_kwargs, **ddpg_kwargs)
+    return make_shared_policy_model(DDPG, venv, seed, policy=policy, **ddpg_kwargs)
 
 
 def iddpg_actions(model: Any, agent_observations: np.ndarray, deterministic: bool = True) -> np.ndarray:

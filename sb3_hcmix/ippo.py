@@ -23,8 +23,7 @@ from typing import Any
 from pettingzoo.utils.env import ParallelEnv
 from stable_baselines3 import PPO
 
-from sb3_hcmix.iddpg import DEFAULT_NET_ARCH  # the paper's widths, as for every learner here
-from sb3_hcmix.vec_env import make_shared_policy_env
+from sb3_hcmix.vec_env import make_shared_policy_env, make_shared_policy_model
 
 
 def make_ippo(
@@ -52,7 +51,5 @@ def make_ippo(
     Returns:
         The untrained model; ``model.learn(total_timesteps)`` counts agent slots (module docstring).
     """
-    venv = make_shared_policy_env(parallel_env, n_copies, seed)
-    policy_kwargs = dict(ppo_kwargs.pop("policy_kwargs", None) or {})
-    policy_kwargs.setdefault("net_arch", list(DEFAULT_NET_ARCH))
-    return PPO(policy, venv, seed=seed, policy_kwargs=policy_kwargs, **ppo_kwargs)
+    return make_shared_policy_model(PPO, make_shared_policy_env(parallel_env, n_copies, seed), seed, policy=policy,
+                                    **ppo_kwargs)

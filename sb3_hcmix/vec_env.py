@@ -37,8 +37,13 @@ import numpy as np
 import supersuit
 from pettingzoo import ParallelEnv
 from pettingzoo.utils.wrappers import BaseParallelWrapper
+from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.vec_env import VecEnv
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvObs, VecEnvStepReturn
+
+#: The networks of the shared-policy learners (IDDPG, IPPO, ISAC): hidden layers [64, 64] (paper Table 2; ReLU, SB3's
+#: default activation), the widths of every learner here.
+DEFAULT_NET_ARCH: tuple[int, ...] = (64, 64)
 
 #: Key under which :class:`_NestResetInfos` hides the reset infos from SuperSuit's info merge.
 _RESET_INFO_KEY = "_sb3_hcmix_reset_info"
@@ -278,9 +283,27 @@ class SuperSuitVecEnv(VecEnv):
 
 
 def make_shared_policy_env(parallel_env: ParallelEnv, n_copies: int = 1, seed: int | None = None) -> SuperSuitVecEnv:
-    """The training env of a shared-policy learner (IDDPG, IPPO): ``n_copies`` copies of ``parallel_env``, one slot
+    """The training env of a shared-policy learner (IDDPG, IPPO, ISAC): ``n_copies`` copies of ``parallel_env``, one slot
     per agent, copy c reset with ``seed + c`` at the first reset (``None``: an OS-entropy seed per copy)."""
     venv = SuperSuitVecEnv(parallel_env, n_copies=n_copies)
     if seed is not None:
         venv.seed(seed)
     return venv
+
+
+def make_shared_policy_model(
+    algo_class: type[BaseAlgorithm],
+    venv: SuperSuitVecEnv,
+    seed: int | None = None,
+    *,
+    policy: str | type = "MlpPolicy",
+    **kwargs: Any,
+) -> BaseAlgorithm:
+    """Stock SB3 ``algo_class`` on ``venv`` (:func:`make_shared_policy_env`): one policy shared by every agent slot.
+
+    The networks default to :data:`DEFAULT_NET_ARCH`; ``kwargs`` (``policy_kwargs`` included) override them. IDDPG,
+    IPPO and ISAC are this with DDPG (and per-slot noise), PPO and SAC.
+    """
+    policy_kwargs = dict(kwargs.pop("policy_kwargs", None) or {})
+    policy_kwargs.setdefault("net_arch", list(DEFAULT_NET_ARCH))
+    return algo_class(policy, venv, seed=seed, policy_kwargs=policy_kwargs, **kwargs)

@@ -21,11 +21,11 @@ def test_every_algo_builds_and_learns_a_few_steps(algo: str) -> None:
     else:
         hp.update(learning_starts=10, buffer_size=500, batch_size=8)
     model = build_model(algo, TINY, hp, seed=0, n_envs=2, device="cpu")
-    expected = {"iddpg": DDPG, "ippo": PPO, "ddpg": DDPG, "td3": TD3, "sac": SAC}.get(algo, HCMIXDDPG)
+    expected = {"iddpg": DDPG, "ippo": PPO, "isac": SAC, "ddpg": DDPG, "td3": TD3, "sac": SAC}.get(algo, HCMIXDDPG)
     assert isinstance(model, expected)
     if algo in MIXER_OF:
         assert model.policy_kwargs["mixer"] == MIXER_OF[algo]
-    # IDDPG and IPPO: one VecEnv slot per agent of each copy
+    # IDDPG, IPPO and ISAC: one VecEnv slot per agent of each copy
     assert model.get_env().num_envs == (2 * TINY.n_aebs if algo in PER_AGENT_SLOT_ALGOS else 2)
     model.learn(30)
     assert model.num_timesteps >= 30

@@ -56,7 +56,7 @@ class TrialEvalCallback(BaseCallback):
         evaluate: ``evaluate(model)`` -> the objective (higher is better), or ``(objective, {name: value})``; the
             named values of the last evaluation are kept in :attr:`per_user` (the AeBS objective's per-user metrics).
         eval_freq: environment steps between evaluations (0: none).
-        steps_per_env_step: SB3 timesteps per environment step (``n_envs``, times ``n_aebs`` for IDDPG and IPPO;
+        steps_per_env_step: SB3 timesteps per environment step (``n_envs``, times ``n_aebs`` for IDDPG, IPPO and ISAC;
             1 to count in SB3's timesteps).
         step_offset: added to the evaluation index in ``trial.report`` (``seed_index * evals_per_seed``).
     """

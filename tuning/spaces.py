@@ -235,6 +235,7 @@ SEARCH_SPACES: dict[str, SearchSpace] = {
     "ddpg": SearchSpace("ddpg", (*COMMON, NOISE), ("ddpg", "td3")),
     "td3": SearchSpace("td3", (*COMMON, NOISE, *TD3_EXTRA), ("td3",)),
     "sac": SearchSpace("sac", (*COMMON, *SAC_EXTRA), ("sac",)),
+    "isac": SearchSpace("isac", (*COMMON, *SAC_EXTRA), ("isac",)),
 }
 
 
