@@ -10,7 +10,8 @@ so the table can say when the normalised score (EE - EE_random) / (EE_kmeans - E
   layout of the default configuration; seeds 100000..),
 * held-out uniform and held-out hotspot layouts (:func:`env.evaluation.evaluate_held_out`, seeds 9,000,000..),
 
-and the wall time to deploy (the policy's decisions over one episode) is set against computing the k-means layout
+each with its deployment EE and what its users get (coverage at ``min_rate_bps``, Jain's index and the
+5th-percentile UE rate of the final layouts), and the wall time to deploy (the policy's decisions over one episode) is set against computing the k-means layout
 (every episode) and the optimized layout (``--optimizer-episodes`` episodes of each set, budget 8).
 
 Means over seeds with a 95 % t-interval. One torch thread. Usage::
@@ -132,27 +133,37 @@ def main() -> None:
         # the collapse of docs/ALGORITHMS.md ("Learners that do not collapse"): actors at their bounds park the
         # AeBSs on the area's edge (within 1 m of it)
         edge = {dist: edge_fraction(held[dist].result.final_layouts, config) for dist in ("uniform", "hotspots")}
+        # what the users of the final layouts get (issue 20): the same per-user metrics as every other table
+        users = {name: user_metrics(r) for name, r in
+                 ((training, res), *((f"held-out {d}", held[d].result) for d in ("uniform", "hotspots")))}
         for name, value in scores.items():
             rows[name].append(value)
         inference.append(float(np.mean(np.concatenate([res.inference_wall_s] +
                                                       [h.result.inference_wall_s for h in held.values()]))))
         per_seed.append({"seed": seed, "train_wall_s": wall, "train_cpu_s": cpu, "scores": scores,
                          "curve": curve.points, "first_score_1_wall_s": hit, "updates": model._n_updates,
-                         "hotspot_coverage": coverage, "edge_frac": edge})
+                         "hotspot_coverage": coverage, "edge_frac": edge, "users": users})
         print(f"seed {seed}: train {wall:.0f} s wall ({cpu:.0f} s CPU), {model._n_updates} gradient steps, "
               f"scores {json.dumps({k: round(v, 3) for k, v in scores.items()})}, curve "
               f"{[(p[0], round(p[1]), round(p[2], 2)) for p in curve.points]}", flush=True)
         print(f"  held-out hotspots, where the AeBSs end: {json.dumps(coverage)}; AeBSs at the edge {json.dumps(edge)}",
               flush=True)
+        print(f"  users: {json.dumps(users)}", flush=True)
 
-    print("\n| layouts | normalized score (mean ± 95% CI over seeds) | per seed | AeBSs at the edge (mean, max) |")
-    print("|---|---|---|---|")
+    print("\n| layouts | normalized score (mean ± 95% CI over seeds) | per seed | AeBSs at the edge (mean, max) | "
+          "EE (Mbit/J) | coverage (%) | Jain's index | 5th pct rate (Mbit/s) |")
+    print("|---|---|---|---|---|---|---|---|")
     for name, values in rows.items():
         s = mean_confidence_interval(values)
         dist = sets[name]
         at_edge = [p["edge_frac"][dist] for p in per_seed] if dist else []
         edge_cell = f"{np.mean(at_edge):.0%}, {np.max(at_edge):.0%}" if at_edge else "-"
-        print(f"| {name} | {s.mean:.2f} ± {s.half_width:.2f} | {', '.join(f'{v:.2f}' for v in values)} | {edge_cell} |")
+        user_cells = []
+        for key, scale, fmt in USER_COLUMNS:
+            u = mean_confidence_interval([p["users"][name][key] * scale for p in per_seed])
+            user_cells.append(f"{u.mean:{fmt}} ± {u.half_width:{fmt}}")
+        print(f"| {name} | {s.mean:.2f} ± {s.half_width:.2f} | {', '.join(f'{v:.2f}' for v in values)} | {edge_cell} | "
+              + " | ".join(user_cells) + " |")
     hits = [h for h in first_hit if h is not None]
     print(f"\nnormalized score >= 1.0 on the training distribution ({args.curve_episodes} episodes) first reached "
           f"by {len(hits)}/{len(first_hit)} seeds" + (f", after {np.median(hits):.0f} s training wall time (median)"
@@ -180,6 +191,20 @@ def main() -> None:
         with open(args.json, "w") as fh:
             json.dump({"args": vars(args), "per_seed": per_seed, "inference_s": inference, "kmeans_s": kmeans_s,
                        "optimizer_s": opt_s}, fh, indent=1)
+
+
+#: (key of :func:`user_metrics`, scale, format) of the table's per-user columns.
+USER_COLUMNS = (("ee_mbit_per_j", 1.0, ".2f"), ("coverage", 100.0, ".1f"), ("jain_index", 1.0, ".2f"),
+                ("p5_rate_mbps", 1.0, ".1f"))
+
+
+def user_metrics(result) -> dict[str, float]:
+    """Deployment EE and what the users of the final layouts get, averaged over the episodes of ``result``."""
+    return {"ee_mbit_per_j": float(np.mean(result.deployment_ee_mbit_per_j)),
+            "coverage": float(np.mean(result.deployment_coverage)),
+            "jain_index": float(np.mean(result.deployment_jain_index)),
+            "median_rate_mbps": float(np.mean(result.deployment_median_rate_mbps)),
+            "p5_rate_mbps": float(np.mean(result.deployment_p5_rate_mbps))}
 
 
 def layout_coverage(result, config: AeBSConfig, idle_radius_m: float = 200.0) -> dict[str, dict[str, float]]:
