@@ -614,6 +614,37 @@ def test_td3_options_round_trip_through_save_load(tmp_path, mixer: str) -> None:
     loaded.learn(20, reset_num_timesteps=False)  # and it trains on
 
 
+@pytest.mark.parametrize("share", [True, False])
+def test_critic_layer_norm_normalises_the_critics_hidden_layers_and_round_trips(tmp_path, share: bool) -> None:
+    plain = fast_model()
+    assert not any(isinstance(m, th.nn.LayerNorm) for m in plain.policy.modules())  # off by default
+    model = fast_model(policy_kwargs=dict(critic_layer_norm=True, n_critics=2, share_critic_params=share))
+    for critic in (model.critic, model.critic_target):
+        for q_net in (critic.q_net, *critic.twin_q_nets):
+            norms = [m for m in q_net.net if isinstance(m, th.nn.LayerNorm)]
+            assert [n.normalized_shape for n in norms] == [(16,), (16,)]  # every hidden layer, not the output
+    assert not any(isinstance(m, th.nn.LayerNorm) for m in model.actor.modules())  # the actors are unchanged
+    # each hidden pre-activation of each agent's critic has mean 0 and variance 1 before the learned gain and bias
+    q_net = model.critic.q_net
+    captured = []
+    hook = q_net.net[1].register_forward_hook(lambda _m, _i, out: captured.append(out))
+    with th.no_grad():
+        obs = th.as_tensor(joint_obs(4))
+        model.critic.q_tot(obs, model.actor(obs))
+    hook.remove()
+    out = captured[0]
+    th.testing.assert_close(out.mean(-1), th.zeros_like(out.mean(-1)), atol=1e-5, rtol=0)
+    th.testing.assert_close(out.var(-1, unbiased=False), th.ones_like(out.mean(-1)), atol=1e-3, rtol=0)
+    model.learn(80)
+    model.save(tmp_path / "m")
+    loaded = HCMIXDDPG.load(tmp_path / "m", env=make_env())
+    assert loaded.policy.critic_layer_norm is True
+    state_dicts_equal(model.policy.state_dict(), loaded.policy.state_dict())
+    loaded.learn(20, reset_num_timesteps=False)
+    with pytest.raises(TypeError, match="critic_layer_norm must be a bool"):
+        fast_model(policy_kwargs=dict(critic_layer_norm=1))
+
+
 def test_twin_critics_with_several_copies() -> None:
     model = fast_model(env=make_vec_env(2), policy_kwargs=dict(n_critics=2), target_policy_noise=0.2)
     model.learn(100)

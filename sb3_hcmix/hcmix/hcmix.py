@@ -111,7 +111,8 @@ class HCMIXDDPG(DDPG):
     :param tensorboard_log: The log location for tensorboard (if None, no logging).
     :param policy_kwargs: Keyword arguments of the policy (see :class:`HCMIXPolicy`: ``net_arch``, ``n_critics``
         (2: TD3's twin critics, the TD target takes the smaller Q_tot), ``share_actor_params``,
-        ``share_critic_params``, ``critic_agent_id``; the mixer's sizes go in ``mixer_kwargs``).
+        ``share_critic_params``, ``critic_agent_id``, ``critic_layer_norm``; the mixer's sizes go in
+        ``mixer_kwargs``).
     :param verbose: Verbosity level: 0 none, 1 info, 2 debug.
     :param seed: Seed for the pseudo random generators.
     :param device: Device (``"cpu"``, ``"cuda"``, ``"auto"``).

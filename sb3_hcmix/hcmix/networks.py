@@ -65,6 +65,8 @@ class AgentMLP(nn.Module):
     :param activation_fn: Activation between layers (none after the last layer).
     :param shared: Share the weights across agents.
     :param agent_id: Condition the shared network on the agent id (ignored with separate weights).
+    :param layer_norm: Normalise every hidden layer's pre-activations (:class:`torch.nn.LayerNorm` over the layer's
+        width, one learned gain and bias shared by the agents), as in the critics of RLPD (Ball et al. 2023).
     """
 
     def __init__(
@@ -76,6 +78,7 @@ class AgentMLP(nn.Module):
         activation_fn: type[nn.Module] = nn.ReLU,
         shared: bool = True,
         agent_id: bool = False,
+        layer_norm: bool = False,
     ) -> None:
         super().__init__()
         self.n_agents, self.in_dim, self.out_dim, self.shared = n_agents, in_dim, out_dim, shared
@@ -85,6 +88,8 @@ class AgentMLP(nn.Module):
         for i, (w_in, w_out) in enumerate(zip(widths[:-1], widths[1:])):
             layers.append(nn.Linear(w_in, w_out) if shared else BatchedLinear(n_agents, w_in, w_out))
             if i < len(widths) - 2:
+                if layer_norm:
+                    layers.append(nn.LayerNorm(w_out))
                 layers.append(activation_fn())
         self.net = nn.Sequential(*layers)
         if self.agent_id:
@@ -130,6 +135,10 @@ class AgentMLP(nn.Module):
                     with th.no_grad():
                         copy.bias.add_(self.agent_bias[agent])
                 layers.append(copy)
+            elif isinstance(layer, nn.LayerNorm):
+                norm = nn.LayerNorm(layer.normalized_shape, eps=layer.eps)
+                norm.load_state_dict(layer.state_dict())
+                layers.append(norm)
             else:
                 layers.append(type(layer)())
         return nn.Sequential(*layers).cpu()

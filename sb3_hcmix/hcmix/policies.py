@@ -115,6 +115,7 @@ class FactoredCritic(BaseModel):
     :param mixer_kwargs: Keyword arguments of the mixer class (besides the three sizes, see
         :func:`sb3_hcmix.mixers.build_mixer`).
     :param n_critics: Number of independent value factorisations (1, or 2 for TD3's twin critics).
+    :param layer_norm: Layer normalisation in the hidden layers of the per-agent critics (:class:`AgentMLP`).
     :param normalize_images: Unused (SB3 signature compatibility).
     """
 
@@ -130,6 +131,7 @@ class FactoredCritic(BaseModel):
         agent_id: bool = False,
         mixer_kwargs: dict[str, Any] | None = None,
         n_critics: int = 1,
+        layer_norm: bool = False,
         normalize_images: bool = True,
     ) -> None:
         super().__init__(observation_space, action_space, normalize_images=normalize_images)
@@ -144,7 +146,8 @@ class FactoredCritic(BaseModel):
         mixer_class = MIXERS[check_mixer_name(mixer)] if isinstance(mixer, str) else mixer
 
         def q_net() -> AgentMLP:
-            return AgentMLP(n, in_dim, 1, list(net_arch), activation_fn, shared=share_params, agent_id=self.agent_id)
+            return AgentMLP(n, in_dim, 1, list(net_arch), activation_fn, shared=share_params, agent_id=self.agent_id,
+                            layer_norm=layer_norm)
 
         def build() -> Mixer:
             return build_mixer(mixer_class, n, joint_layout.state_dim, joint_layout.agent_obs_dim, mixer_kwargs)
@@ -219,6 +222,8 @@ class HCMIXPolicy(BasePolicy):
     :param share_actor_params: One actor network for all agents (agent-id one-hot appended) instead of separate weights.
     :param share_critic_params: One per-agent critic network for all agents (FACMAC) instead of separate weights.
     :param critic_agent_id: Append the agent-id one-hot to the shared critic's input.
+    :param critic_layer_norm: Layer normalisation in the hidden layers of the per-agent critics (off: the paper's
+        critics).
     :param normalize_images: Unused (SB3 signature compatibility).
     :param optimizer_class: The optimizer, ``th.optim.Adam`` by default.
     :param optimizer_kwargs: Extra keyword arguments of the optimizer (not the learning rate); default for Adam:
@@ -246,6 +251,7 @@ class HCMIXPolicy(BasePolicy):
         share_actor_params: bool = True,
         share_critic_params: bool = True,
         critic_agent_id: bool = False,
+        critic_layer_norm: bool = False,
         normalize_images: bool = True,
         optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
         optimizer_kwargs: dict[str, Any] | None = None,
@@ -270,6 +276,7 @@ class HCMIXPolicy(BasePolicy):
             ("share_actor_params", share_actor_params),
             ("share_critic_params", share_critic_params),
             ("critic_agent_id", critic_agent_id),
+            ("critic_layer_norm", critic_layer_norm),
         ):
             if not isinstance(value, bool):
                 raise TypeError(f"{name} must be a bool, got {value!r}")
@@ -284,6 +291,7 @@ class HCMIXPolicy(BasePolicy):
         self.share_actor_params = share_actor_params
         self.share_critic_params = share_critic_params
         self.critic_agent_id = critic_agent_id
+        self.critic_layer_norm = critic_layer_norm
         self.mixer_class = mixer_class
         self.mixer_kwargs = None if mixer_kwargs is None else dict(mixer_kwargs)
         self.n_critics = n_critics
@@ -292,7 +300,8 @@ class HCMIXPolicy(BasePolicy):
         self.actor_kwargs = dict(**common, net_arch=actor_arch, share_params=share_actor_params)
         self.critic_kwargs = dict(**common, net_arch=critic_arch, mixer=mixer_class if mixer_class is not None else mixer,
                                   share_params=share_critic_params, agent_id=critic_agent_id,
-                                  mixer_kwargs=dict(mixer_kwargs or {}), n_critics=n_critics)
+                                  mixer_kwargs=dict(mixer_kwargs or {}), n_critics=n_critics,
+                                  layer_norm=critic_layer_norm)
         self._build(lr_schedule)
 
     def _build(self, lr_schedule: Schedule) -> None:
@@ -340,6 +349,7 @@ class HCMIXPolicy(BasePolicy):
                 share_actor_params=self.share_actor_params,
                 share_critic_params=self.share_critic_params,
                 critic_agent_id=self.critic_agent_id,
+                critic_layer_norm=self.critic_layer_norm,
                 lr_schedule=self._dummy_schedule,  # not needed to load the policy alone
                 optimizer_class=self.optimizer_class,
                 optimizer_kwargs=self.optimizer_kwargs,
