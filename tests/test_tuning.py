@@ -329,6 +329,29 @@ def test_copies_space_samples_updates_per_round_beyond_train_freq():
         get_space("iddpg", "copies")
 
 
+@pytest.mark.parametrize("algo", ["iddpg", "isac"])
+def test_shared_copies_spaces_sample_many_updates_per_vector_step_and_build(algo):
+    """IDDPG's and ISAC's many-copies spaces keep train_freq at 1 and sample up to 16 updates per vector step (the
+    off-policy spaces stop at one), without a gradient-norm clip (SB3's DDPG and SAC have none)."""
+    from experiments.algorithms import to_sb3_units
+
+    space = get_space(algo, f"{algo}-copies")
+    study = optuna.create_study(sampler=optuna.samplers.RandomSampler(seed=0))
+    sampled = []
+    for _ in range(12):
+        trial = study.ask()
+        hp = space.sample(trial, base=resolve_preset(algo))
+        assert hp["train_freq"] == 1 and 1 <= hp["gradient_steps"] <= 16 and "max_grad_norm" not in hp
+        assert ("action_noise_sigma" in hp) == (algo == "iddpg") and ("ent_coef" in hp) == (algo == "isac")
+        sampled.append(hp["gradient_steps"])
+        study.tell(trial, 0.0)
+    assert max(sampled) > 8
+    model = build_model(algo, TINY, to_sb3_units(algo, TINY, 100, hp)[1], seed=0, n_envs=2)
+    assert model.gradient_steps == hp["gradient_steps"]
+    with pytest.raises(ValueError, match="applies to"):
+        get_space("hcmix", f"{algo}-copies")
+
+
 def test_export_best_writes_a_preset_build_model_accepts(tmp_path, capsys):
     study = tune("vdn", TINY, n_trials=2, run_dir=tmp_path, study_name="exp", pruner="none",
                       timesteps=100, eval_freq=0, eval_episodes=1, fixed=FAST)

@@ -153,6 +153,17 @@ COPIES = (
     Param("action_noise_sigma", "float", 0.05, 0.3, log=True),
 )
 SAC_EXTRA = (Param("ent_coef", "categorical", choices=("auto", "0.1", "0.01", "0.001")),)
+#: The shared-policy learners (IDDPG, ISAC) on many copies, around the settings that learn there: one vector step
+#: holds n_copies x M agent slots, so the updates per vector step range up to 16 (IDDPG learns with 10 at the paper
+#: budget, docs/ALGORITHMS.md, "Why IDDPG ends below random"; the off-policy spaces above stop at one). SB3's DDPG
+#: and SAC have no gradient-norm clip, so it is not sampled.
+SHARED_COPIES = (
+    Param("learning_rate", "float", 1e-4, 3e-3, log=True),
+    Param("tau", "float", 5e-4, 1e-2, log=True),
+    Param("gamma", "categorical", choices=(0.95, 0.98, 0.99)),
+    Param("batch_size", "categorical", choices=(128, 256)),
+    Param("gradient_steps", "int", 1, 16, log=True),
+)
 #: IPPO (SB3's PPO, on-policy: no replay, warm-up or target rate), rl-baselines3-zoo's ``sample_ppo_params``
 #: narrowed to rollouts that fit an AeBS episode of 50 steps on 1-16 copies of M = 10 agents.
 PPO_SPACE = (
@@ -236,6 +247,8 @@ SEARCH_SPACES: dict[str, SearchSpace] = {
     "td3": SearchSpace("td3", (*COMMON, NOISE, *TD3_EXTRA), ("td3",)),
     "sac": SearchSpace("sac", (*COMMON, *SAC_EXTRA), ("sac",)),
     "isac": SearchSpace("isac", (*COMMON, *SAC_EXTRA), ("isac",)),
+    "iddpg-copies": SearchSpace("iddpg-copies", (*SHARED_COPIES, COPIES[-1]), ("iddpg",)),
+    "isac-copies": SearchSpace("isac-copies", (*SHARED_COPIES, *SAC_EXTRA), ("isac",)),
 }
 
 
