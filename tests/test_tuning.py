@@ -33,7 +33,7 @@ TINY = AeBSConfig(n_aebs=3, n_ues=20, max_steps=10)
 #: Pinned hyperparameters that make a tiny trial take about a second.
 FAST = {"learning_starts": 100, "batch_size": 64, "train_freq": 4, "gradient_steps": 1}
 TINY_ARGS = ["--n-aebs", "3", "--n-ues", "20", "--max-steps", "10", "--eval-episodes", "2", "--pruner", "none"]
-SHIPPED = ("hcmix", "qmix", "ippo", "ddpg")
+SHIPPED = ("hcmix", "qmix", "vdn", "ippo", "ddpg")
 
 optuna.logging.set_verbosity(optuna.logging.WARNING)
 
@@ -386,9 +386,9 @@ def test_export_without_completed_trials_is_an_error(tmp_path):
 def test_shipped_tuned_presets_build(algo):
     assert algo in preset_files.available_tuned_presets()
     doc = preset_files.read_preset_file(preset_files.tuned_preset_path(algo))
-    # tuned on the default scenario: HCMIX-DDPG, QMIX-DDPG and IPPO in the local mode on 16 copies (docs/TUNING.md),
-    # joint DDPG in the paper's observation mode (before the local mode existed)
-    local = algo in ("hcmix", "qmix", "ippo")
+    # tuned on the default scenario: HCMIX-DDPG, QMIX-DDPG, VDN-DDPG and IPPO in the local mode on 16 copies
+    # (docs/TUNING.md), joint DDPG in the paper's observation mode (before the local mode existed)
+    local = algo in ("hcmix", "qmix", "vdn", "ippo")
     tuned_on = AeBSConfig() if local else AeBSConfig(obs_mode="paper")
     assert doc["algo"] == algo and AeBSConfig.from_dict(doc["config"]) == tuned_on
     assert doc["budget"].get("n_envs", 1) == (16 if local else 1)
