@@ -123,7 +123,8 @@ _BUILTIN: dict[str, dict[str, dict[str, Any]]] = {
 
 
 #: ``"long"``: the tuned keywords whose learning rate decays (:func:`long_run_preset`). VDN-DDPG takes HCMIX-DDPG's
-#: tuned keywords (it has no study of its own), IDDPG ten updates per vector step (docs/ALGORITHMS.md, "Why IDDPG
+#: tuned keywords (the paper-budget results were measured with them; its own study's are level with them at 20,000
+#: steps, docs/TUNING.md), IDDPG ten updates per vector step (docs/ALGORITHMS.md, "Why IDDPG
 #: ends below random").
 _LONG_BASE = {"hcmix": "hcmix", "qmix": "qmix", "vdn": "hcmix"}
 _LONG_EXTRA: dict[str, dict[str, Any]] = {"iddpg": {"gradient_steps": 10}}
