@@ -11,8 +11,9 @@ so the table can say when the normalised score (EE - EE_random) / (EE_kmeans - E
 * held-out uniform and held-out hotspot layouts (:func:`env.evaluation.evaluate_held_out`, seeds 9,000,000..),
 
 each with its deployment EE and what its users get (coverage at ``min_rate_bps``, Jain's index and the
-5th-percentile UE rate of the final layouts), and the wall time to deploy (the policy's decisions over one episode) is set against computing the k-means layout
-(every episode) and the optimized layout (``--optimizer-episodes`` episodes of each set, budget 8).
+5th-percentile UE rate of the final layouts), and the wall time to deploy (the policy's decisions over one episode)
+is set against computing the k-means layout (every episode) and the optimized layout (``--optimizer-episodes``
+episodes of each set, budget 8).
 
 Means over seeds with a 95 % t-interval. One torch thread. Usage::
 

@@ -5,9 +5,8 @@ algorithm is configured the same way everywhere.
 
 A preset (:mod:`sb3_hcmix.presets`) is the keyword arguments of the algorithm's class as JSON data:
 ``VDNDDPG("MlpPolicy", env, **resolve_preset("vdn", "tuned"))`` is the model ``build_model("vdn", ...)`` builds. The
-classes: HCMIX/QMIX/VDN-DDPG (``sb3_hcmix.hcmix``), ``sb3_hcmix.iddpg.make_iddpg``, ``sb3_hcmix.ippo.make_ippo``,
-``sb3_hcmix.isac.make_isac``
-(SB3's PPO with parameter sharing), SB3's ``DDPG`` / ``TD3`` /
+classes: HCMIX/QMIX/VDN-DDPG (``sb3_hcmix.hcmix``), ``sb3_hcmix.iddpg.make_iddpg``, ``sb3_hcmix.ippo.make_ippo``
+and ``sb3_hcmix.isac.make_isac`` (SB3's DDPG, PPO and SAC with parameter sharing), SB3's ``DDPG`` / ``TD3`` /
 ``SAC``; for DDPG and TD3 ``action_noise_sigma`` stands for ``NormalActionNoise`` of that scale (their constructors
 take an object), and a ``learning_rate`` spelled ``"lin_<float>"`` (rl-baselines3-zoo's spelling) stands for a rate
 decaying linearly from that value to 0 over ``learn()`` (:func:`learning_rate_schedule`). A key the preset leaves out
@@ -124,8 +123,7 @@ _BUILTIN: dict[str, dict[str, dict[str, Any]]] = {
 
 #: ``"long"``: the tuned keywords whose learning rate decays (:func:`long_run_preset`). VDN-DDPG takes HCMIX-DDPG's
 #: tuned keywords (the paper-budget results were measured with them; its own study's are level with them at 20,000
-#: steps, docs/TUNING.md), IDDPG ten updates per vector step (docs/ALGORITHMS.md, "Why IDDPG
-#: ends below random").
+#: steps, docs/TUNING.md), IDDPG ten updates per vector step (docs/ALGORITHMS.md, "Why IDDPG ends below random").
 _LONG_BASE = {"hcmix": "hcmix", "qmix": "qmix", "vdn": "hcmix"}
 _LONG_EXTRA: dict[str, dict[str, Any]] = {"iddpg": {"gradient_steps": 10}}
 
@@ -259,20 +257,15 @@ def build_model(
 
     if algo in PER_AGENT_SLOT_ALGOS:
         parallel_env = MultiAeBSParallelEnv(config)
-        if algo == "ippo":
+        if algo in SHARED_POLICY_ALGOS:
             from sb3_hcmix.ippo import make_ippo
-
-            if "action_noise_sigma" in kwargs:
-                raise ValueError("action_noise_sigma does not apply to IPPO (it explores with its own stochastic "
-                                 "policy)")
-            return make_ippo(parallel_env, n_copies=n_envs, **common, **kwargs)
-        if algo == "isac":
             from sb3_hcmix.isac import make_isac
 
             if "action_noise_sigma" in kwargs:
-                raise ValueError("action_noise_sigma does not apply to ISAC (it explores with its own stochastic "
-                                 "policy)")
-            return make_isac(parallel_env, n_copies=n_envs, **common, **kwargs)
+                raise ValueError(f"action_noise_sigma does not apply to {DISPLAY_NAMES[algo]} (it explores with its "
+                                 "own stochastic policy)")
+            make = {"ippo": make_ippo, "isac": make_isac}[algo]
+            return make(parallel_env, n_copies=n_envs, **common, **kwargs)
         from sb3_hcmix.iddpg import make_iddpg
 
         if "action_noise_sigma" in kwargs:
@@ -431,9 +424,8 @@ def to_sb3_units(algo: str, config: AeBSConfig, timesteps: int, hyperparams: Map
 
     Only IDDPG, IPPO and ISAC differ: their SB3 counters run in agent slots (one env step is ``n_aebs`` SB3
     timesteps), so the budget is scaled by ``n_aebs``, and IDDPG's and ISAC's ``learning_starts`` and ``buffer_size``
-    too, to keep every
-    algorithm on the same environment-step footing (IPPO's ``n_steps`` is per slot, i.e. already in env steps of
-    each copy). Experiments and tuning studies both convert through here.
+    too, to keep every algorithm on the same environment-step footing (IPPO's ``n_steps`` is per slot, i.e. already
+    in env steps of each copy). Experiments and tuning studies both convert through here.
 
     :param algo: Algorithm name.
     :param config: The environment configuration.

@@ -283,8 +283,8 @@ class SuperSuitVecEnv(VecEnv):
 
 
 def make_shared_policy_env(parallel_env: ParallelEnv, n_copies: int = 1, seed: int | None = None) -> SuperSuitVecEnv:
-    """The training env of a shared-policy learner (IDDPG, IPPO, ISAC): ``n_copies`` copies of ``parallel_env``, one slot
-    per agent, copy c reset with ``seed + c`` at the first reset (``None``: an OS-entropy seed per copy)."""
+    """The training env of a shared-policy learner (IDDPG, IPPO, ISAC): ``n_copies`` copies of ``parallel_env``, one
+    slot per agent, copy c reset with ``seed + c`` at the first reset (``None``: an OS-entropy seed per copy)."""
     venv = SuperSuitVecEnv(parallel_env, n_copies=n_copies)
     if seed is not None:
         venv.seed(seed)

@@ -143,27 +143,26 @@ TD3_EXTRA = (
 #: Many env copies (``--n-envs``): ``train_freq`` stays the default preset's 1 (one round of updates per step of
 #: every copy) and ``gradient_steps`` is the number of updates per round, so it is not capped by ``train_freq``; the
 #: ranges surround the stabilised defaults (clipping 0.5, tau 0.001; docs/ALGORITHMS.md), not Table 2's.
-COPIES = (
+#: The rate, target and batch ranges of every many-copies space (around the stabilised defaults).
+_COPIES_RATES = (
     Param("learning_rate", "float", 1e-4, 3e-3, log=True),
     Param("tau", "float", 5e-4, 1e-2, log=True),
     Param("gamma", "categorical", choices=(0.95, 0.98, 0.99)),
     Param("batch_size", "categorical", choices=(128, 256)),
+)
+_COPIES_NOISE = Param("action_noise_sigma", "float", 0.05, 0.3, log=True)
+COPIES = (
+    *_COPIES_RATES,
     Param("gradient_steps", "int", 1, 8, log=True),
     Param("max_grad_norm", "categorical", choices=(0.25, 0.5, 1.0, 2.0)),
-    Param("action_noise_sigma", "float", 0.05, 0.3, log=True),
+    _COPIES_NOISE,
 )
 SAC_EXTRA = (Param("ent_coef", "categorical", choices=("auto", "0.1", "0.01", "0.001")),)
 #: The shared-policy learners (IDDPG, ISAC) on many copies, around the settings that learn there: one vector step
 #: holds n_copies x M agent slots, so the updates per vector step range up to 16 (IDDPG learns with 10 at the paper
 #: budget, docs/ALGORITHMS.md, "Why IDDPG ends below random"; the off-policy spaces above stop at one). SB3's DDPG
 #: and SAC have no gradient-norm clip, so it is not sampled.
-SHARED_COPIES = (
-    Param("learning_rate", "float", 1e-4, 3e-3, log=True),
-    Param("tau", "float", 5e-4, 1e-2, log=True),
-    Param("gamma", "categorical", choices=(0.95, 0.98, 0.99)),
-    Param("batch_size", "categorical", choices=(128, 256)),
-    Param("gradient_steps", "int", 1, 16, log=True),
-)
+SHARED_COPIES = (*_COPIES_RATES, Param("gradient_steps", "int", 1, 16, log=True))
 #: IPPO (SB3's PPO, on-policy: no replay, warm-up or target rate), rl-baselines3-zoo's ``sample_ppo_params``
 #: narrowed to rollouts that fit an AeBS episode of 50 steps on 1-16 copies of M = 10 agents.
 PPO_SPACE = (
@@ -247,7 +246,7 @@ SEARCH_SPACES: dict[str, SearchSpace] = {
     "td3": SearchSpace("td3", (*COMMON, NOISE, *TD3_EXTRA), ("td3",)),
     "sac": SearchSpace("sac", (*COMMON, *SAC_EXTRA), ("sac",)),
     "isac": SearchSpace("isac", (*COMMON, *SAC_EXTRA), ("isac",)),
-    "iddpg-copies": SearchSpace("iddpg-copies", (*SHARED_COPIES, COPIES[-1]), ("iddpg",)),
+    "iddpg-copies": SearchSpace("iddpg-copies", (*SHARED_COPIES, _COPIES_NOISE), ("iddpg",)),
     "isac-copies": SearchSpace("isac-copies", (*SHARED_COPIES, *SAC_EXTRA), ("isac",)),
 }
 
