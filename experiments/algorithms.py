@@ -66,8 +66,9 @@ DISPLAY_NAMES = {
     "sac": "SAC (joint)",
 }
 #: Names of the built-in presets; ``"tuned"`` and a file name are the other sources :func:`resolve_preset` reads.
-#: ``"long"`` is derived from the tuned presets (:func:`long_run_preset`), the others are :data:`_BUILTIN`.
-BUILTIN_PRESETS = ("default", "paper", "long")
+#: ``"long"`` is derived from the tuned presets (:func:`long_run_preset`), ``"resampled"`` (changing layouts) is
+#: :func:`sb3_hcmix.get_preset`'s, for the mixing learners only, the others are :data:`_BUILTIN`.
+BUILTIN_PRESETS = ("default", "paper", "long", "resampled")
 
 #: One source of defaults: the mixing learners' "default" is HCMIXDDPG's constructor defaults
 #: (:data:`sb3_hcmix.presets.PRESETS`), and every other algorithm takes the same values of the arguments it shares.
@@ -167,10 +168,12 @@ def check_algo(algo: str) -> str:
     return algo
 
 
-def resolve_preset(algo: str, source: str = "default") -> dict[str, Any]:
+def resolve_preset(algo: str, source: str = "default", *, n_envs: int = 1) -> dict[str, Any]:
     """The preset of ``algo`` from ``source`` (a fresh copy, in the preset format of the module docstring).
 
-    ``source`` is a built-in name (``default``, ``paper``, ``long``: :func:`long_run_preset`), ``tuned`` (the shipped
+    ``source`` is a built-in name (``default``, ``paper``, ``long``: :func:`long_run_preset`; ``resampled``:
+    ``sb3_hcmix.get_preset("resampled", n_envs=n_envs)``, for HCMIX/QMIX/VDN-DDPG on layouts that change every
+    episode, the one built-in stated per env step, so ``n_envs`` scales its update schedule), ``tuned`` (the shipped
     ``sb3_hcmix/presets/tuned/<algo>.json``) or a JSON / YAML file: an export of ``sb3-hcmix tune --export-best``
     (complete, for one algorithm), a bare hyperparameter dict (applied to every algorithm, over ``default``), or
     ``{"<algo>": {...}, ...}`` (per algorithm, each over ``default``; algorithms the file does not name get
@@ -182,6 +185,11 @@ def resolve_preset(algo: str, source: str = "default") -> dict[str, Any]:
     check_algo(algo)
     if source in _BUILTIN:
         return copy.deepcopy(_BUILTIN[source][algo])
+    if source == "resampled":
+        if algo not in MIXER_OF:
+            raise ValueError(f"preset 'resampled' is for {list(MIXER_OF)} (measured on changing layouts), not "
+                             f"{algo!r}; use default, tuned or a file")
+        return get_hcmix_preset("resampled", n_envs=n_envs)
     if source == "long":
         return long_run_preset(algo)
     if source == "tuned":

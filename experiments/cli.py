@@ -112,7 +112,7 @@ def resolve_and_check_hyperparams(algo: str, config: AeBSConfig, source: str, pa
     from sb3_hcmix.presets import tuned_config_note
 
     try:
-        base = resolve_preset(algo, source)
+        base = resolve_preset(algo, source, n_envs=n_envs or 1)
     except (ValueError, TypeError, FileNotFoundError) as exc:
         parser.error(f"argument --hyperparams: {exc}")
     hp = merge_hyperparams(base, params)
@@ -202,9 +202,10 @@ def add_experiment_options(parser: argparse.ArgumentParser, command: str) -> Non
                    help="training seeds per algorithm and setting (default: the budget's)")
     g.add_argument("--timesteps", type=positive_int, default=None, metavar="N",
                    help="environment steps per run (default: the budget's)")
-    g.add_argument("--hyperparams", default=None, metavar="default|paper|long|tuned|FILE",
+    g.add_argument("--hyperparams", default=None, metavar="default|paper|long|resampled|tuned|FILE",
                    help="the preset (constructor keywords of each algorithm): built-in default, the paper's Table 2, "
-                        "long (the tuned keywords with a decaying rate, for ~100k-step runs), the tuned presets, or "
+                        "long (the tuned keywords with a decaying rate, for ~100k-step runs), resampled (HCMIX/QMIX/"
+                        "VDN-DDPG on layouts that change every episode), the tuned presets, or "
                         "a JSON / YAML file (one dict for every algorithm, or {algo: dict}) (default: long for "
                         "compare --budget paper, default otherwise)")
     add_params_option(g)
@@ -263,9 +264,10 @@ def _add_train_parser(sub: Any) -> None:
                    help="env copies trained on at once, stepped in one batched simulation; --timesteps counts the "
                         "steps of all copies (default 1)")
     p.add_argument("--out", required=True, metavar="DIR", help="run directory to create")
-    p.add_argument("--hyperparams", default="default", metavar="default|paper|long|tuned|FILE",
+    p.add_argument("--hyperparams", default="default", metavar="default|paper|long|resampled|tuned|FILE",
                    help="the preset (constructor keywords of the algorithm): built-in default, the paper's Table 2, "
-                        "long (the tuned keywords with a decaying rate, for ~100k-step runs), the tuned preset, or a "
+                        "long (the tuned keywords with a decaying rate, for ~100k-step runs), resampled (HCMIX/QMIX/"
+                        "VDN-DDPG on layouts that change every episode, scaled to --n-envs), the tuned preset, or a "
                         "JSON / YAML file, e.g. an --export-best preset (default: default)")
     add_params_option(p)
     p.add_argument("--device", type=torch_device, default="cpu",

@@ -28,9 +28,10 @@ from experiments.sweeps import ExperimentOptions, Sweep, default_out, execute_sw
 def build_compare_sweep(opts: ExperimentOptions) -> tuple[Sweep, dict[str, Any]]:
     """The jobs of ``compare`` and the settings they were built from (for the run record)."""
     budget = get_budget(opts.budget)
-    plan = plan_sweep(opts, budget.compare_algos, "seeds", "timesteps", default_preset=budget.compare_preset)
+    n_envs = opts.n_envs if opts.n_envs is not None else budget.n_envs
+    plan = plan_sweep(opts, budget.compare_algos, "seeds", "timesteps", default_preset=budget.compare_preset,
+                      n_envs=n_envs)
     sweep = Sweep(name=f"compare-{plan.budget.name}")
-    n_envs = opts.n_envs if opts.n_envs is not None else plan.budget.n_envs
     sweep.add_setting(plan.config, plan.algos, range(plan.n_seeds), plan.timesteps, plan.hyperparams, plan.source,
                       plan.eval, plan.references, n_envs=n_envs)
     info = {"budget": plan.budget.name, "algos": list(plan.algos), "seeds": plan.n_seeds, "timesteps": plan.timesteps,

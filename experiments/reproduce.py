@@ -69,10 +69,10 @@ def variant(algo: str, obs_mode: str) -> str:
 
 def build_reproduce_sweep(figures: Sequence[str], opts: ExperimentOptions) -> tuple[Sweep, dict[str, Any]]:
     """One sweep over the settings of all requested figures (shared settings once), in every observation mode."""
-    plan = plan_sweep(opts, PAPER_ALGOS, "reproduce_seeds", "reproduce_timesteps")
-    modes = obs_modes_of(opts)
     # 1 unless asked: the budgets' reproduce_timesteps (and the figures in docs/RESULTS.md) are for one copy
     n_envs = 1 if opts.n_envs is None else opts.n_envs
+    plan = plan_sweep(opts, PAPER_ALGOS, "reproduce_seeds", "reproduce_timesteps", n_envs=n_envs)
+    modes = obs_modes_of(opts)
     sweep = Sweep(name=f"reproduce-{'-'.join(figures)}-{plan.budget.name}")
     points: dict[str, list[tuple[dict[str, Any], Any, Any]]] = {}
     for name in figures:

@@ -204,9 +204,10 @@ class SweepPlan:
 
 
 def plan_sweep(opts: ExperimentOptions, default_algos: Sequence[str], seeds_field: str, timesteps_field: str,
-               default_preset: str = "default") -> SweepPlan:
+               default_preset: str = "default", n_envs: int = 1) -> SweepPlan:
     """Options over budget: ``seeds_field`` / ``timesteps_field`` name the budget's defaults for this command,
-    ``default_preset`` the preset when ``opts.hyperparams`` is ``None``."""
+    ``default_preset`` the preset when ``opts.hyperparams`` is ``None``, ``n_envs`` the copies each run trains on
+    (:func:`experiments.algorithms.resolve_preset` scales the ``resampled`` preset to them)."""
     budget = get_budget(opts.budget)
     algos = tuple(opts.algos) if opts.algos else tuple(default_algos)
     source = opts.hyperparams or default_preset
@@ -219,7 +220,7 @@ def plan_sweep(opts: ExperimentOptions, default_algos: Sequence[str], seeds_fiel
         timesteps=opts.timesteps if opts.timesteps is not None else getattr(budget, timesteps_field),
         # the source names the overrides too (run_info.json, tables); the hash of the runs covers the values
         source=source + "".join(f" {k}={json.dumps(v)}" for k, v in params.items()),
-        hyperparams={a: merge_hyperparams(resolve_preset(a, source), params) for a in algos},
+        hyperparams={a: merge_hyperparams(resolve_preset(a, source, n_envs=n_envs), params) for a in algos},
         eval=ev,
         references=refs,
         config=base_config(opts, budget),

@@ -479,6 +479,25 @@ def test_train_with_a_preset_tuned_on_another_configuration_warns(tmp_path: Path
     assert "was tuned on another configuration" in err and "obs_mode='paper' (this run: 'local')" in err
 
 
+def test_train_with_the_resampled_preset_scales_it_to_the_copies(tmp_path: Path,
+                                                                 capsys: pytest.CaptureFixture[str]) -> None:
+    """--hyperparams resampled on --n-envs 4: one gradient step per vector step (4 env steps), the saved model's;
+    an algorithm it was not measured for is one argparse error naming --hyperparams."""
+    from experiments.algorithms import load_model
+
+    run = tmp_path / "run"
+    assert main(["train", "--algo", "vdn", "--hyperparams", "resampled", "--n-envs", "4", "--timesteps", "200",
+                 "--params", "learning_starts=100", "--out", str(run), "--eval-episodes", "1", "--no-progress",
+                 *TINY]) == 0
+    model = load_model("vdn", str(run / "model.zip"), device="cpu")
+    assert model.train_freq.frequency == 1 and model.gradient_steps == 1 and model.policy.critic_layer_norm
+    capsys.readouterr()
+    assert _exit_code(["train", "--algo", "ippo", "--hyperparams", "resampled", "--timesteps", "20", "--out",
+                       str(tmp_path / "bad"), "--no-progress", *TINY]) == 2
+    line = capsys.readouterr().err.strip().splitlines()[-1]
+    assert "argument --hyperparams" in line and "'resampled' is for" in line, line
+
+
 def test_cli_without_the_tune_and_cluster_extras(tmp_path: Path) -> None:
     """The README's main job installs only [experiments]: without optuna and ray every command but tune parses, and
     tune says in one line what to install (this was a traceback when the tune parser imported optuna)."""

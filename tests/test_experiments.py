@@ -229,6 +229,8 @@ def test_compare_paper_budget_trains_long_runs_with_the_long_preset() -> None:
     assert info["hyperparams"] == "default" and chosen.train[0].hyperparams == resolve_preset("vdn")
     quick, _ = build_compare_sweep(ExperimentOptions(budget="quick", algos=["vdn"]))
     assert quick.train[0].hyperparams == resolve_preset("vdn") and quick.train[0].n_envs == 4
+    changing, _ = build_compare_sweep(ExperimentOptions(budget="paper", algos=["vdn"], hyperparams="resampled"))
+    assert changing.train[0].hyperparams == resolve_preset("vdn", "resampled", n_envs=16)  # scaled to the 16 copies
     figure, _ = build_reproduce_sweep(["fig4"], ExperimentOptions(budget="paper", algos=["vdn"], obs_modes=["paper"]))
     assert {spec.timesteps for spec in figure.train} == {30_000}
     assert all(spec.hyperparams == resolve_preset("vdn") for spec in figure.train)
@@ -236,6 +238,13 @@ def test_compare_paper_budget_trains_long_runs_with_the_long_preset() -> None:
 
 def test_resolve_preset_sources(tmp_path: Path) -> None:
     assert resolve_preset("hcmix", "paper")["learning_rate"] == 0.01
+    from sb3_hcmix import get_preset
+
+    assert resolve_preset("qmix", "resampled") == get_preset("resampled")
+    assert resolve_preset("vdn", "resampled", n_envs=16) == get_preset("resampled", n_envs=16)
+    assert resolve_preset("vdn", "default", n_envs=16) == resolve_preset("vdn")  # only resampled is per env step
+    with pytest.raises(ValueError, match="'resampled' is for"):
+        resolve_preset("iddpg", "resampled")
     flat = tmp_path / "flat.json"
     flat.write_text(json.dumps({"learning_rate": 3e-4}))
     assert resolve_preset("vdn", str(flat))["learning_rate"] == 3e-4

@@ -786,6 +786,49 @@ def test_paper_preset_is_table_2() -> None:
         get_preset("fast")
 
 
+def test_resampled_preset_is_hypothesis_2_with_critic_layer_norm_and_scales_to_copies() -> None:
+    """The changing-layouts preset: the defaults with TD3's options, critic layer norm and a gradient step every 4 env
+    steps, the defaults' slow target kept; on n copies the same gradient steps per env step."""
+    one = get_preset("resampled")
+    default = get_preset("default")
+    assert one["train_freq"] == 4 and one["gradient_steps"] == 1
+    assert one["policy_delay"] == 2 and one["target_policy_noise"] == 0.2
+    assert one["policy_kwargs"] == {"net_arch": [64, 64], "n_critics": 2, "critic_layer_norm": True}
+    assert one["tau"] == default["tau"] == 0.001 and one["gamma"] == default["gamma"]
+    assert get_preset("resampled", n_envs=1) == one
+    sixteen = get_preset("resampled", n_envs=16)
+    assert (sixteen["train_freq"], sixteen["gradient_steps"]) == (1, 4)
+    assert {k: v for k, v in sixteen.items() if k not in ("train_freq", "gradient_steps")} == \
+        {k: v for k, v in one.items() if k not in ("train_freq", "gradient_steps")}
+    two = get_preset("resampled", n_envs=2)
+    assert (two["train_freq"], two["gradient_steps"]) == (2, 1)  # 1 update per 4 env steps, as on one copy
+    assert (get_preset("default", n_envs=4)["train_freq"], get_preset("default", n_envs=4)["gradient_steps"]) == (1, 4)
+
+
+def test_per_copies_rejects_what_cannot_keep_the_ratio() -> None:
+    from sb3_hcmix.presets import per_copies
+
+    with pytest.raises(ValueError, match="n_envs=3"):
+        get_preset("resampled", n_envs=3)  # 3 env steps per vector step; 1 update per 4 has no whole schedule
+    with pytest.raises(ValueError, match="n_envs must be >= 1, got 0"):
+        get_preset("resampled", n_envs=0)
+    with pytest.raises(TypeError, match="n_envs must be an int"):
+        get_preset("resampled", n_envs=2.0)
+    with pytest.raises(TypeError, match="train_freq"):
+        per_copies({"train_freq": (1, "episode")}, 4)
+
+
+def test_resampled_preset_trains_on_copies_and_round_trips(tmp_path) -> None:
+    kwargs = get_preset("resampled", n_envs=2)
+    kwargs["learning_starts"] = 20
+    model = HCMIXDDPG("MlpPolicy", make_vec_env(2), **kwargs)
+    model.learn(60)
+    assert model.train_freq.frequency == 2 and model.critic.n_critics == 2 and model.policy.critic_layer_norm
+    model.save(tmp_path / "m.zip")
+    loaded = HCMIXDDPG.load(tmp_path / "m.zip")
+    assert loaded.policy_delay == 2 and loaded.policy.critic_layer_norm and loaded.target_policy_noise == 0.2
+
+
 def test_torch_threads(monkeypatch) -> None:
     monkeypatch.delenv(TORCH_THREADS_ENV_VAR, raising=False)
     assert resolve_torch_threads(None) == 1

@@ -26,7 +26,16 @@ Built in (:data:`PRESETS`, for :class:`sb3_hcmix.HCMIXDDPG` and QMIX/VDN-DDPG):
   layouts that change every episode it loses one seed of five of HCMIX-DDPG and of QMIX-DDPG, where the
   constructor defaults on 16 copies with ``gradient_steps=4`` learn on every seed. On a VecEnv of n copies
   ``train_freq`` counts steps of all copies at once (SB3's convention): ``train_freq=1, gradient_steps=n // 4``
-  keeps the same ratio.
+  keeps the same ratio (``get_preset("mpe", n_envs=n)`` gives it).
+- ``"resampled"``: for AeBS layouts that change every episode (``AeBSConfig(resample_ues=True)``), on one copy or
+  many: the defaults with one gradient step every 4 env steps, TD3's clipped double Q, target smoothing and delayed
+  policy updates, and layer normalisation in the per-agent critics (``critic_layer_norm=True``); unlike ``"mpe"`` it
+  keeps the defaults' slow target and long horizon (``tau=0.001``, ``gamma=0.99``), which lose seeds on changing
+  layouts. With the defaults on one copy one HCMIX-DDPG seed in four collapsed with its AeBSs at the edge
+  (docs/ALGORITHMS.md, "Learners that do not collapse"). On n copies use ``get_preset("resampled", n_envs=n)``.
+
+:func:`get_preset` with ``n_envs`` keeps a preset's gradient steps per env step on a VecEnv of ``n_envs`` copies
+(:func:`per_copies`); the built-in presets are stated for one copy.
 
 The paper's preset leaves what Table 2 does not name (gradient clipping among them) at these defaults. ReLU is the
 policies' default activation, so no preset names it (a class is not JSON).
@@ -100,6 +109,14 @@ PRESETS["mpe"] = {
     "clip_td_target": True,
 }
 
+PRESETS["resampled"] = {
+    **copy.deepcopy(PRESETS["default"]),
+    "train_freq": 4,
+    "policy_delay": 2,
+    "target_policy_noise": 0.2,
+    "policy_kwargs": {"net_arch": [64, 64], "n_critics": 2, "critic_layer_norm": True},
+}
+
 #: Directory of the shipped tuned presets (package data).
 TUNED_DIR = Path(__file__).resolve().parent / "tuned"
 #: Suffixes read as YAML (rl-baselines3-zoo's hyperparameter files); anything else is JSON.
@@ -133,16 +150,54 @@ def learning_rate_schedule(value: Any, parameter: str = "learning_rate") -> Any:
     return LinearSchedule(start, 0.0, 1.0)
 
 
-def get_preset(name: str) -> dict[str, Any]:
+def get_preset(name: str, n_envs: int = 1) -> dict[str, Any]:
     """A fresh copy of the keyword arguments of a built-in HCMIX/QMIX/VDN-DDPG preset.
 
-    :param name: ``"paper"``, ``"default"`` or ``"mpe"``.
+    :param name: ``"paper"``, ``"default"``, ``"mpe"`` or ``"resampled"``.
+    :param n_envs: copies of the env the model trains on; the preset's gradient steps per env step are kept
+        (:func:`per_copies`). With the default 1 the preset is returned as it is stated.
     :return: Keyword arguments accepted by :class:`sb3_hcmix.HCMIXDDPG` (a deep copy: safe to modify).
-    :raises ValueError: On an unknown name.
+    :raises ValueError: On an unknown name, or an ``n_envs`` that cannot keep the preset's ratio.
     """
     if name not in PRESETS:
         raise ValueError(f"preset must be one of {sorted(PRESETS)}, got {name!r}")
-    return copy.deepcopy(PRESETS[name])
+    return per_copies(PRESETS[name], n_envs)
+
+
+def per_copies(preset: Mapping[str, Any], n_envs: int) -> dict[str, Any]:
+    """A copy of ``preset`` (stated for one env copy) with the same gradient steps per env step on ``n_envs`` copies.
+
+    SB3's ``train_freq`` counts steps of the VecEnv, each of which is ``n_envs`` env steps, so a preset's one-copy
+    ``train_freq=f, gradient_steps=g`` becomes ``train_freq=1, gradient_steps=n_envs * g / f`` when that is a whole
+    number, else ``train_freq=f / (n_envs * g), gradient_steps=1`` (e.g. ``train_freq=4`` on 16 copies: 4 gradient
+    steps per vector step). ``n_envs=1`` returns the copy unchanged.
+
+    Raises:
+        TypeError: ``n_envs`` not an int, or the preset's ``train_freq`` / ``gradient_steps`` not ints.
+        ValueError: ``n_envs < 1``, or no whole ``train_freq`` / ``gradient_steps`` keeps the ratio.
+    """
+    if isinstance(n_envs, bool) or not isinstance(n_envs, int):
+        raise TypeError(f"n_envs must be an int, got {type(n_envs).__name__}")
+    if n_envs < 1:
+        raise ValueError(f"n_envs must be >= 1, got {n_envs}")
+    out = copy.deepcopy(dict(preset))
+    if n_envs == 1:
+        return out
+    freq, steps = out.get("train_freq", 1), out.get("gradient_steps", 1)
+    if any(isinstance(v, bool) or not isinstance(v, int) or v < 1 for v in (freq, steps)):
+        raise TypeError(f"per_copies needs an int train_freq and gradient_steps >= 1 (env steps), got "
+                        f"train_freq={freq!r}, gradient_steps={steps!r}")
+    updates, rem = divmod(n_envs * steps, freq)
+    if updates >= 1 and rem == 0:
+        out["train_freq"], out["gradient_steps"] = 1, updates
+        return out
+    every, rem = divmod(freq, n_envs * steps)
+    if rem == 0:
+        out["train_freq"], out["gradient_steps"] = every, 1
+        return out
+    raise ValueError(f"n_envs={n_envs}: no whole train_freq and gradient_steps give the preset's {steps} gradient "
+                     f"step(s) every {freq} env steps on {n_envs} copies; pick n_envs dividing or divided by "
+                     f"{freq // math.gcd(freq, steps)}")
 
 
 # ============================================================================================== spelling
