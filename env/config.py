@@ -34,6 +34,12 @@ OBJECTIVES = ("ee", "ee_qos")
 #: What each agent is rewarded with (docs/MODEL.md §8): "shared" = the team reward, the same for every agent (the
 #: paper); "difference" = its marginal contribution to the objective (``env.credit``), with the team's penalties.
 AGENT_REWARDS = ("shared", "difference")
+#: What an agent is told of its site (docs/MODEL.md §6, "the site hint"): "none" (the default); "kmeans_snapped" =
+#: the offset to the site the energy-aware heuristic would fly it to (k-means snapped, assigned at reset by minimum
+#: total distance). "local" mode only.
+SITE_HINTS = ("none", "kmeans_snapped")
+#: Length of the site hint in an agent's observation: (dx, dy) / area_m and clip((dx, dy) / max_step_m, -1, 1).
+SITE_HINT_DIM = 4
 #: How UE layouts are drawn (docs/DESIGN.md "UE layouts"): "uniform" = i.i.d. on the square (docs/MODEL.md §2.4);
 #: "hotspots" = a Gaussian mixture, ``hotspot_fraction`` of the UEs around ``n_hotspots`` uniform centres.
 UE_DISTRIBUTIONS = ("uniform", "hotspots")
@@ -130,6 +136,7 @@ class AeBSConfig:
     sensing_range_m: float = 1000.0  #: "local": UEs within this horizontal distance are counted (inclusive)
     sensing_sectors: int = 8  #: "local": angular sectors of the UE counts
     sensing_rings: int = 3  #: "local": rings of the UE counts, outer radii sensing_range_m * (k / rings)^2
+    site_hint: str = "none"  #: "local": "kmeans_snapped" adds the offset to the heuristic's site (SITE_HINTS)
 
     def __post_init__(self) -> None:
         self._check_choice("scenario", SCENARIOS)
@@ -139,6 +146,7 @@ class AeBSConfig:
         self._check_choice("ue_distribution", UE_DISTRIBUTIONS)
         self._check_choice("objective", OBJECTIVES)
         self._check_choice("agent_reward", AGENT_REWARDS)
+        self._check_choice("site_hint", SITE_HINTS)
         for name in ("n_aebs", "n_ues", "n_beams", "max_steps", "sensing_sectors", "sensing_rings", "n_hotspots"):
             self._check_int(name, minimum=1)
         self._check_int("ue_seed", minimum=0)
@@ -206,6 +214,9 @@ class AeBSConfig:
                 "obs_visibility_bits applies to obs_mode='paper' only (obs_mode='local' always carries a presence "
                 "bit per neighbour slot)"
             )
+        if self.site_hint != "none" and self.obs_mode != "local":
+            raise ValueError(f"site_hint={self.site_hint!r} applies to obs_mode='local' only, got "
+                             f"obs_mode={self.obs_mode!r} (use site_hint='none')")
         if self.min_separation_m >= self.area_m:
             raise ValueError(f"min_separation_m must be below area_m={self.area_m}, got {self.min_separation_m!r}")
         # Rejection sampling of the initial layout needs room: n discs of radius d_min/2 must fit easily.
@@ -264,10 +275,12 @@ class AeBSConfig:
         """Length of one agent's observation.
 
         "paper" (docs/MODEL.md §6): 2M, plus M - 1 visibility bits if enabled. "local": own position (2), UE counts
-        (sectors x rings), own N_m and rate share (2), and M - 1 neighbour slots of (dx, dy, present) (3 each).
+        (sectors x rings), own N_m and rate share (2), M - 1 neighbour slots of (dx, dy, present) (3 each), and with
+        a ``site_hint`` the offset to the site twice (4: over the area and over ``max_step_m``, clipped).
         """
         if self.obs_mode == "local":
-            return 2 + self.sensing_sectors * self.sensing_rings + 2 + 3 * (self.n_aebs - 1)
+            hint = SITE_HINT_DIM if self.site_hint != "none" else 0
+            return 2 + self.sensing_sectors * self.sensing_rings + 2 + 3 * (self.n_aebs - 1) + hint
         return 2 * self.n_aebs + (self.n_aebs - 1 if self.obs_visibility_bits else 0)
 
     @property

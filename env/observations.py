@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from env import physics, qos
-from env.config import UE_HISTOGRAM_BINS, AeBSConfig
+from env.config import SITE_HINT_DIM, UE_HISTOGRAM_BINS, AeBSConfig
 
 
 @dataclass(frozen=True)
@@ -166,6 +166,15 @@ def local_observations(
     neighbours[..., 2] = present
 
 
+def site_hint_observations(cfg: AeBSConfig, aebs_xy: np.ndarray, site_xy: np.ndarray, out: np.ndarray) -> None:
+    """The site hint (``cfg.site_hint``, docs/MODEL.md §6) of every agent into ``out`` (..., M, 4): the offset from
+    its position to its site over the area (coarse, in [-1, 1]) and over ``max_step_m`` clipped to [-1, 1] (fine:
+    within a step of the site it is the move that lands there, as an action)."""
+    offset_m = site_xy - aebs_xy
+    np.divide(offset_m, cfg.area_m, out=out[..., :2])
+    np.clip(offset_m / cfg.max_step_m, -1.0, 1.0, out=out[..., 2:])
+
+
 def state_parts(
     cfg: AeBSConfig, pos: np.ndarray, tx_power_w: np.ndarray, metrics: physics.DeploymentMetrics,
     histogram: np.ndarray,
@@ -193,6 +202,7 @@ def agent_observation_bounds(cfg: AeBSConfig) -> tuple[np.ndarray, np.ndarray]:
     m = cfg.n_aebs
     n_cells = cfg.sensing_sectors * cfg.sensing_rings
     # a count, the load and the rate share are each at most all UEs (all capacity) against an equal share: M
-    low = np.concatenate([np.zeros(2 + n_cells + 2), np.tile([-1.0, -1.0, 0.0], m - 1)])
-    high = np.concatenate([np.ones(2), np.full(n_cells + 2, float(m)), np.ones(3 * (m - 1))])
+    hint = SITE_HINT_DIM if cfg.site_hint != "none" else 0
+    low = np.concatenate([np.zeros(2 + n_cells + 2), np.tile([-1.0, -1.0, 0.0], m - 1), np.full(hint, -1.0)])
+    high = np.concatenate([np.ones(2), np.full(n_cells + 2, float(m)), np.ones(3 * (m - 1)), np.ones(hint)])
     return low.astype(np.float32), high.astype(np.float32)

@@ -17,16 +17,18 @@ from typing import Any
 import numpy as np
 
 from env import credit, physics, qos
-from env.config import AeBSConfig
+from env.config import SITE_HINT_DIM, AeBSConfig
 from env.observations import (
     Tables,
     agent_observation_bounds,
     local_observations,
+    site_hint_observations,
     state_parts,
     tables_of,
     ue_cell_counts,
     ue_histogram,
 )
+from env.references import heuristic as refs
 from env.sampling import (
     check_ue_layout,
     pairwise_distance_m,
@@ -105,7 +107,13 @@ def _agent_observations(
     in float64, rounded once on writing); ``pos`` (..., 2M) are the flattened positions / area."""
     assert sim.metrics is not None, "call reset() first"
     if cfg.obs_mode == "local":
-        local_observations(cfg, tables, sim.aebs_xy, _current_ue_counts(sim), sim._dist_m, sim.metrics, pos, out)
+        if cfg.site_hint == "none":
+            local_observations(cfg, tables, sim.aebs_xy, _current_ue_counts(sim), sim._dist_m, sim.metrics, pos, out)
+            return
+        base = cfg.agent_obs_dim - SITE_HINT_DIM
+        local_observations(cfg, tables, sim.aebs_xy, _current_ue_counts(sim), sim._dist_m, sim.metrics, pos,
+                           out[..., :base])
+        site_hint_observations(cfg, sim.aebs_xy, sim._site_xy, out[..., base:])
         return
     lead = sim.aebs_xy.shape[:-2]
     m = cfg.n_aebs
@@ -167,6 +175,14 @@ def _difference_rewards(cfg: AeBSConfig, sim: Any, metrics: physics.DeploymentMe
     return contribution, reward
 
 
+def _fixed_hint_sites(config: AeBSConfig, fixed_ue_xy: np.ndarray) -> np.ndarray | None:
+    """The site hint's sites of the fixed UE layout, computed once (None without a hint, or with a layout that
+    changes every episode)."""
+    if config.site_hint == "none" or config.resample_ues:
+        return None
+    return refs.hint_sites(fixed_ue_xy, config)
+
+
 def _fixed_ues(config: AeBSConfig) -> np.ndarray:
     """The layout of ``config.ue_seed`` (read-only): what an episode deploys over without resampling or a given one."""
     ue = sample_ues(config, np.random.default_rng(config.ue_seed))
@@ -197,6 +213,9 @@ class AeBSSimulator:
         self._fixed_ue_xy = _fixed_ues(config)
         self.ue_xy = self._fixed_ue_xy
         self._ue_histogram = ue_histogram(config, self.ue_xy)
+        self._fixed_sites = _fixed_hint_sites(config, self._fixed_ue_xy)
+        self._sites = self._fixed_sites  #: the site hint's sites of the present UE layout (None: no hint)
+        self._site_xy: np.ndarray | None = None  #: (M, 2) m, the site each AeBS is hinted to, set at reset
         self.aebs_xy = np.zeros((m, 2))
         self.tx_power_w = np.full(m, config.tx_power_mean_w)
         self.t = 0
@@ -220,6 +239,10 @@ class AeBSSimulator:
         if layout is not self.ue_xy:
             self.ue_xy = layout
             self._ue_histogram = ue_histogram(cfg, layout)
+            if cfg.site_hint != "none":
+                self._sites = self._fixed_sites if layout is self._fixed_ue_xy else refs.hint_sites(layout, cfg)
+        if cfg.site_hint != "none":
+            self._site_xy = self._sites[refs.assign_sites(self.aebs_xy, self._sites)]
         self.t = 0
         self._dist_m = pairwise_distance_m(self.aebs_xy)
         self.metrics = physics._evaluate(self.aebs_xy, self.ue_xy, self.tx_power_w, cfg, None)
@@ -335,6 +358,8 @@ class BatchedAeBSSimulator:
         self.ue_xy = np.repeat(self._fixed_ue_xy[None], n, axis=0)  #: (n, U, 2) m
         self._ue_histogram = np.repeat(fixed_histogram[None], n, axis=0)
         self._fixed_histogram = fixed_histogram
+        self._fixed_sites = _fixed_hint_sites(config, self._fixed_ue_xy)
+        self._site_xy = np.zeros((n, m, 2)) if config.site_hint != "none" else None  #: (n, M, 2) m, the hinted sites
         self.aebs_xy = np.zeros((n, m, 2))  #: (n, M, 2) m
         self.tx_power_w = np.full((n, m), config.tx_power_mean_w)  #: (n, M) W
         self.t = np.zeros(n, dtype=np.int64)  #: (n,) steps taken in the current episode
@@ -366,6 +391,9 @@ class BatchedAeBSSimulator:
             else:  # the fixed layout (again, after an episode over a given one)
                 self.ue_xy[i] = self._fixed_ue_xy
                 self._ue_histogram[i] = self._fixed_histogram
+            if self._site_xy is not None:
+                sites = self._fixed_sites if layout is None else refs.hint_sites(layout, cfg)
+                self._site_xy[i] = sites[refs.assign_sites(self.aebs_xy[i], sites)]
         self.t[idx] = 0
         if self._pairs is not None:  # the positions changed in place: the next observation recomputes the pairs
             self._pairs.aebs_xy = None

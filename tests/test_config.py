@@ -66,6 +66,7 @@ INVALID: dict[str, tuple[list, list]] = {
     "boundary_penalty": NON_NEGATIVE,
     "objective": (["EE", "qos", ""], [None, 1, ["ee"]]),
     "agent_reward": (["difference ", "individual", ""], [None, 1, ["shared"]]),
+    "site_hint": (["kmeans", "optimizer", ""], [None, 1, ["none"]]),
     "min_rate_bps": NON_NEGATIVE,
     "qos_penalty_mbit_per_j": NON_NEGATIVE,
     "obs_visibility_bits": BOOL,

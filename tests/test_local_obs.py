@@ -221,3 +221,68 @@ def test_bad_local_fields_name_the_field(field, value, error):
 def test_visibility_bits_belong_to_the_paper_mode():
     with pytest.raises(ValueError, match="obs_visibility_bits"):
         AeBSConfig(obs_mode="local", obs_visibility_bits=True)
+
+
+# ---------------------------------------------------------------------------------------------- the site hint
+def test_site_hint_is_the_offset_to_the_heuristics_assigned_site_and_leads_there():
+    """site_hint="kmeans_snapped": the last 4 features are (site - position) / area and clip(... / max_step_m)
+    to the site the energy-aware heuristic assigns that AeBS; following the fine part lands every AeBS on it."""
+    from env import references as refs
+
+    config = AeBSConfig(n_aebs=4, n_ues=30, site_hint="kmeans_snapped", max_step_m=50.0)
+    plain = config.replace(site_hint="none")
+    assert config.agent_obs_dim == plain.agent_obs_dim + 4
+    env = MultiAeBSParallelEnv(config)
+    obs, _ = env.reset(seed=3)
+    sim = env.sim
+    sites = refs.kmeans_snapped_layout(sim.ue_xy, config, np.random.default_rng(0))
+    expected_site = sites[refs.assign_sites(sim.aebs_xy, sites)]
+    controller = refs.EnergyAwareController(sites, config)
+    np.testing.assert_allclose(controller.reset(sim.aebs_xy), expected_site)  # the heuristic's own assignment
+    offset = expected_site - sim.aebs_xy
+    for i, agent in enumerate(env.agents):
+        row = obs[agent].astype(np.float64)
+        np.testing.assert_allclose(row[-4:-2], offset[i] / config.area_m, rtol=1e-6, atol=1e-7)
+        np.testing.assert_allclose(row[-2:], np.clip(offset[i] / 50.0, -1.0, 1.0), rtol=1e-6, atol=1e-7)
+    # the rest of the observation is the plain local one
+    env_plain = MultiAeBSParallelEnv(plain)
+    obs_plain, _ = env_plain.reset(seed=3)
+    for agent in env.agents:
+        np.testing.assert_array_equal(obs[agent][:-4], obs_plain[agent])
+    low, high = sim.agent_observation_bounds()
+    assert low.shape == (config.agent_obs_dim,) and np.all(low[-4:] == -1.0) and np.all(high[-4:] == 1.0)
+    for _ in range(config.max_steps):
+        obs, *_ = env.step({a: obs[a][-2:] for a in env.agents})
+        if not env.agents:
+            break
+    np.testing.assert_allclose(sim.aebs_xy, expected_site, atol=1e-6)  # the sites are 1-1, so no collision
+    for agent in env.agents:
+        np.testing.assert_allclose(obs[agent][-4:], 0.0, atol=1e-6)
+
+
+def test_site_hint_follows_a_resampled_layout_and_passes_the_api_checks():
+    from env import references as refs
+
+    config = AeBSConfig(n_aebs=3, n_ues=20, max_steps=5, site_hint="kmeans_snapped", resample_ues=True)
+    env = MultiAeBSJointEnv(config)
+    check_env(env, skip_render_check=True)
+    sb3_check_env(MultiAeBSJointEnv(config))
+    parallel_api_test(MultiAeBSParallelEnv(config), num_cycles=10)
+    hints = []
+    for seed in (0, 1):
+        env.reset(seed=seed)
+        sim = env.sim
+        sites = refs.hint_sites(sim.ue_xy, config)
+        np.testing.assert_allclose(sim._site_xy, sites[refs.assign_sites(sim.aebs_xy, sites)])
+        hints.append(sim._site_xy.copy())
+    assert not np.allclose(hints[0], hints[1])  # a new layout, new sites
+
+
+def test_site_hint_is_validated_and_off_by_default():
+    assert AeBSConfig().site_hint == "none"
+    with pytest.raises(ValueError, match="site_hint must be one of"):
+        AeBSConfig(site_hint="optimizer")
+    with pytest.raises(TypeError, match="site_hint must be a str"):
+        AeBSConfig(site_hint=1)
+    with pytest.raises(ValueError, match="site_hint='kmeans_snapped' applies to obs_mode='local' only"):
+        AeBSConfig(site_hint="kmeans_snapped", obs_mode="paper")

@@ -23,6 +23,7 @@ in printed output).
 from env.references.heuristic import (
     EnergyAwareController,
     assign_sites,
+    hint_sites,
     max_speed_mps,
     min_energy_speed_mps,
     propulsion_energy_per_m,
@@ -38,6 +39,7 @@ __all__ = [
     "OptimizationResult",
     "RngLike",
     "assign_sites",
+    "hint_sites",
     "kmeans_layout",
     "kmeans_snapped_layout",
     "max_speed_mps",

@@ -11,6 +11,7 @@ from scipy.optimize import linear_sum_assignment, minimize_scalar
 
 from env.config import AeBSConfig
 from env.physics import propulsion_power
+from env.references.kmeans import kmeans_snapped_layout
 from env.references.validation import _check_config, _check_points
 
 #: Points of the coarse scan of P(v)/v over (0, v_max] that brackets its minimum before the bounded refinement
@@ -75,6 +76,18 @@ def assign_sites(aebs_xy: np.ndarray, sites_xy: np.ndarray) -> np.ndarray:
     out = np.empty(start.shape[0], dtype=np.intp)
     out[rows] = cols
     return out
+
+
+#: Seed of the k-means of :func:`hint_sites`: the hint is a fixed function of the UE layout, and drawing it from
+#: the env's generator would change every episode after it.
+HINT_KMEANS_SEED = 0
+
+
+def hint_sites(ue_xy: np.ndarray, config: AeBSConfig) -> np.ndarray:
+    """The sites (M, 2) m that ``site_hint="kmeans_snapped"`` points the AeBSs to (docs/MODEL.md §6): the
+    k-means-snapped layout of ``ue_xy`` (:func:`env.references.kmeans_snapped_layout`) from a generator seeded with
+    :data:`HINT_KMEANS_SEED`; the env gives each AeBS its site with :func:`assign_sites`, as the heuristic does."""
+    return kmeans_snapped_layout(ue_xy, _check_config(config), np.random.default_rng(HINT_KMEANS_SEED))
 
 
 class EnergyAwareController:
