@@ -76,6 +76,11 @@ class MultiAeBSJointEnv(gym.Env):
         return self.sim.ue_xy
 
     @property
+    def site_xy(self) -> np.ndarray | None:
+        """(M, 2) m: the site each AeBS's site hint points to this episode (None without ``site_hint``)."""
+        return self.sim.site_xy
+
+    @property
     def tx_power_w(self) -> np.ndarray:
         return self.sim.tx_power_w
 

@@ -113,7 +113,7 @@ def _agent_observations(
         base = cfg.agent_obs_dim - SITE_HINT_DIM
         local_observations(cfg, tables, sim.aebs_xy, _current_ue_counts(sim), sim._dist_m, sim.metrics, pos,
                            out[..., :base])
-        site_hint_observations(cfg, sim.aebs_xy, sim._site_xy, out[..., base:])
+        site_hint_observations(cfg, sim.aebs_xy, sim.site_xy, out[..., base:])
         return
     lead = sim.aebs_xy.shape[:-2]
     m = cfg.n_aebs
@@ -215,7 +215,7 @@ class AeBSSimulator:
         self._ue_histogram = ue_histogram(config, self.ue_xy)
         self._fixed_sites = _fixed_hint_sites(config, self._fixed_ue_xy)
         self._sites = self._fixed_sites  #: the site hint's sites of the present UE layout (None: no hint)
-        self._site_xy: np.ndarray | None = None  #: (M, 2) m, the site each AeBS is hinted to, set at reset
+        self.site_xy: np.ndarray | None = None  #: (M, 2) m, the site each AeBS is hinted to, set at reset
         self.aebs_xy = np.zeros((m, 2))
         self.tx_power_w = np.full(m, config.tx_power_mean_w)
         self.t = 0
@@ -242,7 +242,7 @@ class AeBSSimulator:
             if cfg.site_hint != "none":
                 self._sites = self._fixed_sites if layout is self._fixed_ue_xy else refs.hint_sites(layout, cfg)
         if cfg.site_hint != "none":
-            self._site_xy = self._sites[refs.assign_sites(self.aebs_xy, self._sites)]
+            self.site_xy = self._sites[refs.assign_sites(self.aebs_xy, self._sites)]
         self.t = 0
         self._dist_m = pairwise_distance_m(self.aebs_xy)
         self.metrics = physics._evaluate(self.aebs_xy, self.ue_xy, self.tx_power_w, cfg, None)
@@ -359,7 +359,7 @@ class BatchedAeBSSimulator:
         self._ue_histogram = np.repeat(fixed_histogram[None], n, axis=0)
         self._fixed_histogram = fixed_histogram
         self._fixed_sites = _fixed_hint_sites(config, self._fixed_ue_xy)
-        self._site_xy = np.zeros((n, m, 2)) if config.site_hint != "none" else None  #: (n, M, 2) m, the hinted sites
+        self.site_xy = np.zeros((n, m, 2)) if config.site_hint != "none" else None  #: (n, M, 2) m, the hinted sites
         self.aebs_xy = np.zeros((n, m, 2))  #: (n, M, 2) m
         self.tx_power_w = np.full((n, m), config.tx_power_mean_w)  #: (n, M) W
         self.t = np.zeros(n, dtype=np.int64)  #: (n,) steps taken in the current episode
@@ -391,9 +391,9 @@ class BatchedAeBSSimulator:
             else:  # the fixed layout (again, after an episode over a given one)
                 self.ue_xy[i] = self._fixed_ue_xy
                 self._ue_histogram[i] = self._fixed_histogram
-            if self._site_xy is not None:
+            if self.site_xy is not None:
                 sites = self._fixed_sites if layout is None else refs.hint_sites(layout, cfg)
-                self._site_xy[i] = sites[refs.assign_sites(self.aebs_xy[i], sites)]
+                self.site_xy[i] = sites[refs.assign_sites(self.aebs_xy[i], sites)]
         self.t[idx] = 0
         if self._pairs is not None:  # the positions changed in place: the next observation recomputes the pairs
             self._pairs.aebs_xy = None

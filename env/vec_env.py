@@ -29,7 +29,7 @@ from env.joint_env import joint_layout, joint_spaces
 from env.simulator import BatchedAeBSSimulator, reset_ue_layout, validate_actions
 
 #: Attributes with one value per copy (read from the batched simulation).
-_PER_COPY_ATTRS = ("aebs_xy", "ue_xy", "tx_power_w")
+_PER_COPY_ATTRS = ("aebs_xy", "ue_xy", "tx_power_w", "site_xy")  # site_xy: None per copy without a site hint
 #: Attributes all copies share.
 _SHARED_ATTRS = ("config", "joint_layout", "render_mode", "observation_space", "action_space")
 
@@ -121,7 +121,7 @@ class AeBSVecEnv(VecEnv):
         copies = self._indices(indices)
         if attr_name in _PER_COPY_ATTRS:
             values = getattr(self.sim, attr_name)
-            return [values[c].copy() for c in copies]
+            return [None if values is None else values[c].copy() for c in copies]
         if attr_name in _SHARED_ATTRS:
             value = getattr(self, attr_name)
             return [value for _ in copies]

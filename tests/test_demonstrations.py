@@ -196,6 +196,27 @@ def test_energy_aware_vec_policy_flies_every_copy_towards_its_sites() -> None:
     assert (distance_to_sites() < 0.5 * start).all()
 
 
+@pytest.mark.parametrize("batched", [True, False])
+def test_energy_aware_vec_policy_flies_to_the_hinted_sites_when_the_env_shows_them(batched: bool) -> None:
+    """With site_hint="kmeans_snapped" the teacher flies each AeBS to the site its observation points to, on either
+    vectorized env (its own k-means could settle in another optimum)."""
+    from env.evaluation import energy_aware_vec_policy
+    from env.vec_env import make_aebs_vec_env
+
+    config = TINY.replace(site_hint="kmeans_snapped", resample_ues=True, max_steps=170)  # 18 m/s across 2 km
+    venv = (make_aebs_vec_env(config, n_envs=2, seed=0) if batched
+            else DummyVecEnv([lambda: MultiAeBSJointEnv(config) for _ in range(2)]))
+    venv.seed(0)
+    obs = venv.reset()
+    hinted = venv.get_attr("site_xy")
+    policy = energy_aware_vec_policy(venv, "kmeans_snapped", seed=123)
+    for _ in range(config.max_steps - 1):
+        obs, *_ = venv.step(policy(obs))
+    for aebs_xy, site_xy in zip(venv.get_attr("aebs_xy"), hinted, strict=True):
+        np.testing.assert_allclose(aebs_xy, site_xy, atol=1e-6)
+    assert make_aebs_vec_env(TINY, n_envs=2).get_attr("site_xy") == [None, None]  # no hint, no sites
+
+
 def test_energy_aware_vec_policy_refuses_bad_input() -> None:
     from env.evaluation import energy_aware_vec_policy
     from env.vec_env import make_aebs_vec_env

@@ -273,8 +273,8 @@ def test_site_hint_follows_a_resampled_layout_and_passes_the_api_checks():
         env.reset(seed=seed)
         sim = env.sim
         sites = refs.hint_sites(sim.ue_xy, config)
-        np.testing.assert_allclose(sim._site_xy, sites[refs.assign_sites(sim.aebs_xy, sites)])
-        hints.append(sim._site_xy.copy())
+        np.testing.assert_allclose(sim.site_xy, sites[refs.assign_sites(sim.aebs_xy, sites)])
+        hints.append(sim.site_xy.copy())
     assert not np.allclose(hints[0], hints[1])  # a new layout, new sites
 
 

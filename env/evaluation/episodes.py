@@ -347,7 +347,8 @@ def energy_aware_vec_policy(venv: Any, sites: str = "kmeans_snapped", seed: int 
 
     The policy callable of :func:`sb3_hcmix.demonstrations.fill_replay_buffer` (the demonstrations of
     docs/ALGORITHMS.md): at each episode start it computes the ``sites`` of every copy's UE layout (k-means snapped,
-    or k-means) and an :class:`env.references.EnergyAwareController` flies the copy's AeBSs there. The copies'
+    or k-means; with the env's ``site_hint`` on the same sites, the sites the hint shows each agent) and an
+    :class:`env.references.EnergyAwareController` flies the copy's AeBSs there. The copies'
     positions and UEs are read with ``venv.get_attr`` (an :class:`env.AeBSVecEnv`, or a ``DummyVecEnv`` of
     :class:`env.MultiAeBSJointEnv`, under any VecEnv wrapper). Episodes end by the time limit only, so the policy
     counts steps: make a fresh one for each rollout that starts from a reset.
@@ -370,6 +371,9 @@ def energy_aware_vec_policy(venv: Any, sites: str = "kmeans_snapped", seed: int 
     if not isinstance(config, AeBSConfig):
         raise ValueError(f"venv must be a vectorized AeBS env (its copies have an AeBSConfig), got {type(venv).__name__}")
     layout = refs.kmeans_snapped_layout if sites == "kmeans_snapped" else refs.kmeans_layout
+    # with the env's site hint on these sites, fly to the sites it shows each agent (one k-means, not two that may
+    # settle in different optima): the teacher is then a function of what the actors observe
+    hinted = config.site_hint == sites
     rng = np.random.default_rng(seed)
     n_envs = venv.num_envs
     controllers: list[refs.EnergyAwareController | None] = [None] * n_envs
@@ -378,8 +382,10 @@ def energy_aware_vec_policy(venv: Any, sites: str = "kmeans_snapped", seed: int 
     def policy(observation: np.ndarray) -> np.ndarray:
         aebs_xy = venv.get_attr("aebs_xy")
         if state["t"] % config.max_steps == 0:  # every copy starts an episode: new sites from its UEs
-            for c, ue_xy in enumerate(venv.get_attr("ue_xy")):
-                controllers[c] = refs.EnergyAwareController(layout(ue_xy, config, rng), config, speed_mps)
+            site_xys = venv.get_attr("site_xy") if hinted else [None] * n_envs
+            for c, (ue_xy, site_xy) in enumerate(zip(venv.get_attr("ue_xy"), site_xys, strict=True)):
+                sites_xy = site_xy if hinted else layout(ue_xy, config, rng)
+                controllers[c] = refs.EnergyAwareController(sites_xy, config, speed_mps)
                 controllers[c].reset(aebs_xy[c])
         state["t"] += 1
         return np.stack([controllers[c].actions(aebs_xy[c]).ravel() for c in range(n_envs)])
