@@ -14,6 +14,7 @@ on which the critic values the demonstrated joint action above the actors' own. 
 
     python benchmarks/bc_ceiling.py --seeds 0 1 2 3 4 --bc-steps 4000
     python benchmarks/bc_ceiling.py --seeds 0 1 2 3 4 --q-filter-after 6000
+    python benchmarks/bc_ceiling.py --seeds 0 1 2 3 4 --bc-steps 4000 --site-hint kmeans_snapped
 """
 
 from __future__ import annotations
@@ -80,10 +81,12 @@ def main() -> None:
     parser.add_argument("--q-filter-after", type=int, default=0, metavar="N",
                         help="measure the Q-filter's pass share after N env steps of reinforcement instead")
     parser.add_argument("--obs-mode", default="local", choices=("local", "paper"))
+    parser.add_argument("--site-hint", default="none", choices=("none", "kmeans_snapped"),
+                        help="AeBSConfig.site_hint: the agents observe the offset to their heuristic site")
     parser.add_argument("--episodes", type=int, default=5)
     args = parser.parse_args()
     th.set_num_threads(1)
-    config = AeBSConfig(obs_mode=args.obs_mode)
+    config = AeBSConfig(obs_mode=args.obs_mode, site_hint=args.site_hint)
     if args.q_filter_after > 0:
         print("| seed | env steps of reinforcement | share of demonstrations the Q-filter passes |")
         print("|---|---|---|")

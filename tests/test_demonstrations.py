@@ -160,6 +160,28 @@ def test_the_q_filter_drops_demonstrated_actions_the_critic_values_less() -> Non
     assert float(model.behaviour_cloning_loss(16).detach()) == 0.0  # the critic prefers the actors' action: nothing cloned
 
 
+def test_bc_normalize_q_makes_the_actors_q_term_scale_free_and_round_trips(tmp_path) -> None:
+    """TD3+BC's normalisation: the Q term's gradient is that of Q / mean|Q|, the same for Q and 100 Q."""
+    plain = HCMIXDDPG("MlpPolicy", make_vec_env(), **FAST)
+    model = HCMIXDDPG("MlpPolicy", make_vec_env(), bc_normalize_q=True, bc_coef=0.4, **FAST)
+    assert plain.bc_normalize_q is False  # off by default
+    q = th.tensor([[1.0], [-3.0], [2.0]], requires_grad=True)
+    assert float(plain.actor_q_loss(q)) == pytest.approx(0.0)  # -mean
+    grads = []
+    for scale in (1.0, 100.0):
+        leaf = th.tensor([[1.0], [-3.0], [2.0]], requires_grad=True)
+        model.actor_q_loss(scale * leaf).backward()
+        grads.append(leaf.grad.clone())
+    th.testing.assert_close(grads[0], grads[1])
+    th.testing.assert_close(grads[0], th.full((3, 1), -1.0 / 3.0 / 2.0))  # mean |q| = 2
+    model.add_demonstrations(constant_policy(0.8), 20)
+    model.learn(40)
+    model.save(tmp_path / "m")
+    assert HCMIXDDPG.load(tmp_path / "m", env=make_vec_env()).bc_normalize_q is True
+    with pytest.raises(TypeError, match="bc_normalize_q must be a bool"):
+        HCMIXDDPG("MlpPolicy", make_vec_env(), bc_normalize_q=1, **FAST)
+
+
 @pytest.mark.parametrize(("kwargs", "error", "match"), [
     ({"bc_coef": -1.0}, ValueError, "bc_coef"),
     ({"bc_coef": float("inf")}, ValueError, "bc_coef"),

@@ -103,6 +103,9 @@ class HCMIXDDPG(DDPG):
         ``learn()``; 0 (the default) switches it off, and without demonstrations it has no effect.
     :param bc_q_filter: Clone a demonstrated action only where the critic values it above the actors' own action
         (Nair et al.'s Q-filter), so the actors can improve on the demonstrator.
+    :param bc_normalize_q: Divide the actors' Q_tot term by the minibatch's mean |Q_tot| (no gradient through the
+        divisor; TD3+BC, Fujimoto & Gu 2021), so that ``bc_coef`` weighs the cloning against a Q term of unit
+        scale whatever the rewards' scale: ``bc_coef=0.4`` is TD3+BC's alpha = 2.5. Off by default.
     :param replay_buffer_class: Replay buffer class (default :class:`ReplayBuffer`).
     :param replay_buffer_kwargs: Keyword arguments of the replay buffer on creation.
     :param optimize_memory_usage: SB3's memory-efficient replay buffer (incompatible with timeout handling).
@@ -151,6 +154,7 @@ class HCMIXDDPG(DDPG):
         clip_td_target: bool = False,
         bc_coef: float | str = 0.0,
         bc_q_filter: bool = True,
+        bc_normalize_q: bool = False,
         replay_buffer_class: type[ReplayBuffer] | None = None,
         replay_buffer_kwargs: dict[str, Any] | None = None,
         optimize_memory_usage: bool = False,
@@ -175,6 +179,8 @@ class HCMIXDDPG(DDPG):
         if clip_td_target and not (isinstance(gamma, (int, float)) and gamma < 1):
             raise ValueError(f"clip_td_target=True needs gamma < 1 (the bounds are r / (1 - gamma)), got gamma={gamma!r}")
         _check_behaviour_cloning(bc_coef, bc_q_filter)
+        if not isinstance(bc_normalize_q, bool):
+            raise TypeError(f"bc_normalize_q must be a bool, got {bc_normalize_q!r}")
         policy_kwargs = _mixer_in_policy_kwargs(policy_kwargs, mixer, mixer_class, mixer_kwargs, self.default_mixer)
         super().__init__(
             policy=policy,
@@ -215,6 +221,7 @@ class HCMIXDDPG(DDPG):
         self.reward_range: tuple[float, float] | None = None
         self.bc_coef = bc_coef
         self.bc_q_filter = bc_q_filter
+        self.bc_normalize_q = bc_normalize_q
         #: the demonstrations of :meth:`add_demonstrations` (not saved with the model, as the replay buffer)
         self.demo_buffer: ReplayBuffer | None = None
         self.action_noise_sigma = float(action_noise_sigma)
@@ -403,7 +410,8 @@ class HCMIXDDPG(DDPG):
             pre_tanh = self.actor.forward_preactivation(replay_data.observations)
             policy_actions = th.tanh(pre_tanh).flatten(1)
             # the mixer is a constant here (its weights get no actor gradient): the frozen path skips its graph
-            actor_loss = -self.critic.q_tot(replay_data.observations, policy_actions, frozen_mixer=True).mean()
+            actor_loss = self.actor_q_loss(self.critic.q_tot(replay_data.observations, policy_actions,
+                                                             frozen_mixer=True))
             if self.actor_reg_coef > 0:
                 actor_loss = actor_loss + self.actor_reg_coef * pre_tanh.pow(2).mean()
             bc_weight = self.bc_weight()
@@ -469,6 +477,12 @@ class HCMIXDDPG(DDPG):
         """The behaviour-cloning weight now (``bc_coef``, or its linear schedule at the current progress)."""
         schedule = self._bc_schedule
         return float(schedule(self._current_progress_remaining) if callable(schedule) else schedule)
+
+    def actor_q_loss(self, q_tot: th.Tensor) -> th.Tensor:
+        """The actors' Q term, -mean Q_tot, divided by the minibatch's mean |Q_tot| with ``bc_normalize_q``."""
+        if self.bc_normalize_q:
+            return -(q_tot / q_tot.detach().abs().mean().clamp_min(1e-8)).mean()
+        return -q_tot.mean()
 
     def behaviour_cloning_loss(self, batch_size: int) -> th.Tensor:
         """Mean squared difference between the actors' and the demonstrated actions on a demonstration minibatch,
