@@ -173,7 +173,7 @@ def resolve_preset(algo: str, source: str = "default", *, n_envs: int = 1) -> di
 
     ``source`` is a built-in name (``default``, ``paper``, ``long``: :func:`long_run_preset`; ``resampled``:
     ``sb3_hcmix.get_preset("resampled", n_envs=n_envs)``, for HCMIX/QMIX/VDN-DDPG on layouts that change every
-    episode, the one built-in stated per env step, so ``n_envs`` scales its update schedule), ``tuned`` (the shipped
+    episode: its settings for ``n_envs`` copies; the other built-ins ignore ``n_envs``), ``tuned`` (the shipped
     ``sb3_hcmix/presets/tuned/<algo>.json``) or a JSON / YAML file: an export of ``sb3-hcmix tune --export-best``
     (complete, for one algorithm), a bare hyperparameter dict (applied to every algorithm, over ``default``), or
     ``{"<algo>": {...}, ...}`` (per algorithm, each over ``default``; algorithms the file does not name get

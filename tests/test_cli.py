@@ -481,8 +481,8 @@ def test_train_with_a_preset_tuned_on_another_configuration_warns(tmp_path: Path
 
 def test_train_with_the_resampled_preset_scales_it_to_the_copies(tmp_path: Path,
                                                                  capsys: pytest.CaptureFixture[str]) -> None:
-    """--hyperparams resampled on --n-envs 4: one gradient step per vector step (4 env steps), the saved model's;
-    an algorithm it was not measured for is one argparse error naming --hyperparams."""
+    """--hyperparams resampled on --n-envs 4: the many-copies settings, one gradient step per vector step (4 env
+    steps), the saved model's; an algorithm it was not measured for is one argparse error naming --hyperparams."""
     from experiments.algorithms import load_model
 
     run = tmp_path / "run"
@@ -490,7 +490,7 @@ def test_train_with_the_resampled_preset_scales_it_to_the_copies(tmp_path: Path,
                  "--params", "learning_starts=100", "--out", str(run), "--eval-episodes", "1", "--no-progress",
                  *TINY]) == 0
     model = load_model("vdn", str(run / "model.zip"), device="cpu")
-    assert model.train_freq.frequency == 1 and model.gradient_steps == 1 and model.policy.critic_layer_norm
+    assert model.train_freq.frequency == 1 and model.gradient_steps == 1 and not model.policy.critic_layer_norm
     capsys.readouterr()
     assert _exit_code(["train", "--algo", "ippo", "--hyperparams", "resampled", "--timesteps", "20", "--out",
                        str(tmp_path / "bad"), "--no-progress", *TINY]) == 2

@@ -786,9 +786,9 @@ def test_paper_preset_is_table_2() -> None:
         get_preset("fast")
 
 
-def test_resampled_preset_is_hypothesis_2_with_critic_layer_norm_and_scales_to_copies() -> None:
-    """The changing-layouts preset: the defaults with TD3's options, critic layer norm and a gradient step every 4 env
-    steps, the defaults' slow target kept; on n copies the same gradient steps per env step."""
+def test_resampled_preset_is_hypothesis_2_with_critic_layer_norm_on_one_copy_and_the_defaults_on_many() -> None:
+    """The changing-layouts preset: on one copy the defaults with TD3's options, critic layer norm and a gradient
+    step every 4 env steps, the slow target kept; on n copies the defaults at one gradient step per 4 env steps."""
     one = get_preset("resampled")
     default = get_preset("default")
     assert one["train_freq"] == 4 and one["gradient_steps"] == 1
@@ -797,12 +797,12 @@ def test_resampled_preset_is_hypothesis_2_with_critic_layer_norm_and_scales_to_c
     assert one["tau"] == default["tau"] == 0.001 and one["gamma"] == default["gamma"]
     assert get_preset("resampled", n_envs=1) == one
     sixteen = get_preset("resampled", n_envs=16)
-    assert (sixteen["train_freq"], sixteen["gradient_steps"]) == (1, 4)
-    assert {k: v for k, v in sixteen.items() if k not in ("train_freq", "gradient_steps")} == \
-        {k: v for k, v in one.items() if k not in ("train_freq", "gradient_steps")}
+    assert sixteen == {**default, "train_freq": 1, "gradient_steps": 4}  # the measured 16-copy setting
     two = get_preset("resampled", n_envs=2)
     assert (two["train_freq"], two["gradient_steps"]) == (2, 1)  # 1 update per 4 env steps, as on one copy
-    assert (get_preset("default", n_envs=4)["train_freq"], get_preset("default", n_envs=4)["gradient_steps"]) == (1, 4)
+    four = get_preset("default", n_envs=4)
+    assert (four["train_freq"], four["gradient_steps"]) == (1, 4)  # any preset: the same updates per env step
+    assert get_preset("mpe", n_envs=16)["gradient_steps"] == 4 and get_preset("mpe", n_envs=16)["gamma"] == 0.95
 
 
 def test_per_copies_rejects_what_cannot_keep_the_ratio() -> None:
@@ -823,7 +823,12 @@ def test_resampled_preset_trains_on_copies_and_round_trips(tmp_path) -> None:
     kwargs["learning_starts"] = 20
     model = HCMIXDDPG("MlpPolicy", make_vec_env(2), **kwargs)
     model.learn(60)
-    assert model.train_freq.frequency == 2 and model.critic.n_critics == 2 and model.policy.critic_layer_norm
+    assert model.train_freq.frequency == 2 and model.critic.n_critics == 1
+    one = get_preset("resampled")
+    one["learning_starts"] = 20
+    model = HCMIXDDPG("MlpPolicy", make_env(), **one)
+    model.learn(60)
+    assert model.train_freq.frequency == 4 and model.critic.n_critics == 2 and model.policy.critic_layer_norm
     model.save(tmp_path / "m.zip")
     loaded = HCMIXDDPG.load(tmp_path / "m.zip")
     assert loaded.policy_delay == 2 and loaded.policy.critic_layer_norm and loaded.target_policy_noise == 0.2

@@ -27,12 +27,15 @@ Built in (:data:`PRESETS`, for :class:`sb3_hcmix.HCMIXDDPG` and QMIX/VDN-DDPG):
   constructor defaults on 16 copies with ``gradient_steps=4`` learn on every seed. On a VecEnv of n copies
   ``train_freq`` counts steps of all copies at once (SB3's convention): ``train_freq=1, gradient_steps=n // 4``
   keeps the same ratio (``get_preset("mpe", n_envs=n)`` gives it).
-- ``"resampled"``: for AeBS layouts that change every episode (``AeBSConfig(resample_ues=True)``), on one copy or
-  many: the defaults with one gradient step every 4 env steps, TD3's clipped double Q, target smoothing and delayed
-  policy updates, and layer normalisation in the per-agent critics (``critic_layer_norm=True``); unlike ``"mpe"`` it
-  keeps the defaults' slow target and long horizon (``tau=0.001``, ``gamma=0.99``), which lose seeds on changing
-  layouts. With the defaults on one copy one HCMIX-DDPG seed in four collapsed with its AeBSs at the edge
-  (docs/ALGORITHMS.md, "Learners that do not collapse"). On n copies use ``get_preset("resampled", n_envs=n)``.
+- ``"resampled"``: for AeBS layouts that change every episode (``AeBSConfig(resample_ues=True)``), measured on one
+  copy and on 16 (docs/ALGORITHMS.md, "Learners that do not collapse"); ``get_preset("resampled", n_envs=n)`` gives
+  the one for ``n`` copies. On one copy: the defaults with one gradient step every 4 env steps, TD3's clipped double
+  Q, target smoothing and delayed policy updates, and layer normalisation in the per-agent critics
+  (``critic_layer_norm=True``); unlike ``"mpe"`` it keeps the defaults' slow target and long horizon
+  (``tau=0.001``, ``gamma=0.99``), which lose seeds on changing layouts. With the defaults on one copy one
+  HCMIX-DDPG seed in four collapsed with its AeBSs at the edge. On n > 1 copies: the constructor defaults at the
+  same gradient steps per env step (one every 4; ``train_freq=1, gradient_steps=4`` on 16 copies), which beat the
+  one-copy settings there (2 to 8 copies were not measured).
 
 :func:`get_preset` with ``n_envs`` keeps a preset's gradient steps per env step on a VecEnv of ``n_envs`` copies
 (:func:`per_copies`); the built-in presets are stated for one copy.
@@ -117,6 +120,12 @@ PRESETS["resampled"] = {
     "policy_kwargs": {"net_arch": [64, 64], "n_critics": 2, "critic_layer_norm": True},
 }
 
+#: Presets whose measured settings on n > 1 copies are not their one-copy settings (stated for one copy as well;
+#: :func:`get_preset` scales them to the copies).
+MANY_COPIES: dict[str, dict[str, Any]] = {
+    "resampled": {**copy.deepcopy(PRESETS["default"]), "train_freq": 4},
+}
+
 #: Directory of the shipped tuned presets (package data).
 TUNED_DIR = Path(__file__).resolve().parent / "tuned"
 #: Suffixes read as YAML (rl-baselines3-zoo's hyperparameter files); anything else is JSON.
@@ -155,13 +164,15 @@ def get_preset(name: str, n_envs: int = 1) -> dict[str, Any]:
 
     :param name: ``"paper"``, ``"default"``, ``"mpe"`` or ``"resampled"``.
     :param n_envs: copies of the env the model trains on; the preset's gradient steps per env step are kept
-        (:func:`per_copies`). With the default 1 the preset is returned as it is stated.
+        (:func:`per_copies`), and a preset measured differently on many copies (:data:`MANY_COPIES`) gives those
+        settings for ``n_envs > 1``. With the default 1 the preset is returned as it is stated.
     :return: Keyword arguments accepted by :class:`sb3_hcmix.HCMIXDDPG` (a deep copy: safe to modify).
     :raises ValueError: On an unknown name, or an ``n_envs`` that cannot keep the preset's ratio.
     """
     if name not in PRESETS:
         raise ValueError(f"preset must be one of {sorted(PRESETS)}, got {name!r}")
-    return per_copies(PRESETS[name], n_envs)
+    many = not (isinstance(n_envs, int) and n_envs == 1) and name in MANY_COPIES  # per_copies checks n_envs
+    return per_copies(MANY_COPIES[name] if many else PRESETS[name], n_envs)
 
 
 def per_copies(preset: Mapping[str, Any], n_envs: int) -> dict[str, Any]:
