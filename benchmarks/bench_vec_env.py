@@ -19,6 +19,8 @@ Usage::
     python benchmarks/bench_vec_env.py
     python benchmarks/bench_vec_env.py --n-envs 1 64 --train-steps 0
     python benchmarks/bench_vec_env.py --n-envs 64 --train-steps 0 --breakdown
+    python benchmarks/bench_vec_env.py --n-envs 1 16 --train-steps 0 --env-set resample_ues=true \
+        site_hint='"kmeans_snapped"'      # any AeBSConfig field (value parsed as JSON)
 """
 
 from __future__ import annotations
@@ -164,11 +166,16 @@ def main() -> None:
     parser.add_argument("--algo", default="vdn")
     parser.add_argument("--learning-starts", type=int, default=256)
     parser.add_argument("--breakdown", action="store_true", help="where a simulation step's time goes (largest n)")
+    parser.add_argument("--env-set", nargs="*", default=[], metavar="FIELD=JSON", help="AeBSConfig fields")
     args = parser.parse_args()
     th.set_num_threads(1)
-    config = AeBSConfig()
+    from experiments.options import parse_assignments
+
+    overrides = parse_assignments(args.env_set)
+    config = AeBSConfig.from_dict(overrides)
     print(f"# {platform.processor() or platform.machine()}, numpy {np.__version__}, torch {th.__version__}, "
-          f"M={config.n_aebs}, {config.n_ues} UEs, obs_mode={config.obs_mode}")
+          f"M={config.n_aebs}, {config.n_ues} UEs, obs_mode={config.obs_mode}"
+          + "".join(f", {k}={v!r}" for k, v in overrides.items()))
     print(f"# load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores; env steps per wall second (per CPU "
           "second in brackets)")
     print("\n| n_envs | simulation alone (env steps/s) | AeBSVecEnv (env steps/s) | DummyVecEnv (env steps/s) |")
