@@ -37,6 +37,12 @@ from tuning.workers import run_study
 EVAL_SEED = 1_000_000
 
 
+#: AeBSConfig fields added after studies were first stored, with their defaults: left out of a study's stored
+#: settings while at the default, so that a study stored before the field existed still resumes (a value other than
+#: the default is stored and compared).
+LATE_CONFIG_FIELDS: dict[str, Any] = {"site_hint": "none"}
+
+
 @dataclasses.dataclass(frozen=True)
 class TuneSettings:
     """What a study optimises and with which budget (stored in the study; a resumed study must match).
@@ -123,7 +129,7 @@ class TuneSettings:
     def to_dict(self) -> dict[str, Any]:
         """JSON-friendly form (stored as the study's ``settings`` user attribute)."""
         out = dataclasses.asdict(self)
-        out["config"] = self.config.to_dict()
+        out["config"] = stored_config(self.config)
         out["fixed"] = dict(self.fixed)
         if self.eval_layouts == "training":  # the default: absent, so studies stored before it resume
             del out["eval_layouts"]
@@ -220,9 +226,15 @@ def settings_objective(settings: TuneSettings) -> Objective:
 
 
 # ============================================================================================== names
+def stored_config(config: AeBSConfig) -> dict[str, Any]:
+    """``config`` as a study stores it (and its default name hashes it): every field but the
+    :data:`LATE_CONFIG_FIELDS` at their defaults."""
+    return {k: v for k, v in config.to_dict().items() if not (k in LATE_CONFIG_FIELDS and v == LATE_CONFIG_FIELDS[k])}
+
+
 def _config_digest(config: AeBSConfig) -> str:
     # json's default separators: the names of studies created by earlier versions must not change
-    return content_hash(config.to_dict(), 8, separators=DEFAULT_SEPARATORS)
+    return content_hash(stored_config(config), 8, separators=DEFAULT_SEPARATORS)
 
 
 def config_summary(config: AeBSConfig, max_len: int = 48) -> str:

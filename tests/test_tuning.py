@@ -237,6 +237,26 @@ def test_resume_with_other_settings_is_refused(tmp_path):
                   eval_freq=0, eval_episodes=1, fixed=FAST)
 
 
+def test_a_study_stored_before_a_config_field_existed_resumes(tmp_path):
+    """A study whose stored config lacks a field added since (site_hint, at its default) resumes; the field set to
+    another value is a difference, and the refusal names the raw setting when the readable forms agree."""
+    from experiments.study import default_study_name
+
+    settings = TuneSettings(algo="vdn", config=TINY, timesteps=100)
+    assert "site_hint" not in settings.to_dict()["config"]  # stored as before the field existed
+    hinted = TuneSettings(algo="vdn", config=TINY.replace(site_hint="kmeans_snapped"), timesteps=100)
+    assert hinted.to_dict()["config"]["site_hint"] == "kmeans_snapped"
+    assert default_study_name("vdn", TINY) != default_study_name("vdn", TINY.replace(site_hint="kmeans_snapped"))
+    kwargs = dict(run_dir=tmp_path, study_name="s", pruner="none", timesteps=100, eval_freq=0, eval_episodes=1,
+                  fixed=FAST)
+    tune("vdn", TINY, n_trials=1, **kwargs)
+    study = optuna.load_study(study_name="s", storage=resolve_storage(None, tmp_path / "s" / "study.journal"))
+    assert "site_hint" not in study.user_attrs["settings"]["config"]
+    assert len(tune("vdn", TINY, n_trials=2, **kwargs).trials) == 2  # resumed, not refused
+    with pytest.raises(ValueError, match="different settings.*site_hint"):
+        tune("vdn", TINY.replace(site_hint="kmeans_snapped"), n_trials=3, **kwargs)
+
+
 # ============================================================================================== errors
 @pytest.mark.parametrize(
     ("argv", "message"),

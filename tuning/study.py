@@ -223,6 +223,9 @@ def open_study(
     elif stored != wanted:
         old, new = settings.readable(stored), settings.readable(wanted)
         diff = sorted(k for k in set(old) | set(new) if old.get(k) != new.get(k))
+        if not diff:  # the readable forms agree (e.g. a field at its default on one side, absent on the other)
+            old, new = stored, wanted
+            diff = sorted(k for k in set(old) | set(new) if old.get(k) != new.get(k))
         raise ValueError(
             f"study {name!r} was created with different settings ({', '.join(diff)} differ): "
             f"stored {_pick(old, diff)}, requested {_pick(new, diff)}; "
