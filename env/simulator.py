@@ -175,6 +175,14 @@ def _difference_rewards(cfg: AeBSConfig, sim: Any, metrics: physics.DeploymentMe
     return contribution, reward
 
 
+def _hinted_sites(cfg: AeBSConfig, fixed_sites: np.ndarray | None, layout: np.ndarray | None,
+                  aebs_xy: np.ndarray) -> np.ndarray:
+    """(M, 2) m: the site hint of each AeBS at reset, the sites of ``layout`` (None: the fixed layout, whose sites
+    are computed once) given out by the heuristic's assignment from the positions ``aebs_xy``."""
+    sites = fixed_sites if layout is None else refs.hint_sites(layout, cfg)
+    return sites[refs.assign_sites(aebs_xy, sites)]
+
+
 def _fixed_hint_sites(config: AeBSConfig, fixed_ue_xy: np.ndarray) -> np.ndarray | None:
     """The site hint's sites of the fixed UE layout, computed once (None without a hint, or with a layout that
     changes every episode)."""
@@ -214,7 +222,6 @@ class AeBSSimulator:
         self.ue_xy = self._fixed_ue_xy
         self._ue_histogram = ue_histogram(config, self.ue_xy)
         self._fixed_sites = _fixed_hint_sites(config, self._fixed_ue_xy)
-        self._sites = self._fixed_sites  #: the site hint's sites of the present UE layout (None: no hint)
         self.site_xy: np.ndarray | None = None  #: (M, 2) m, the site each AeBS is hinted to, set at reset
         self.aebs_xy = np.zeros((m, 2))
         self.tx_power_w = np.full(m, config.tx_power_mean_w)
@@ -239,10 +246,9 @@ class AeBSSimulator:
         if layout is not self.ue_xy:
             self.ue_xy = layout
             self._ue_histogram = ue_histogram(cfg, layout)
-            if cfg.site_hint != "none":
-                self._sites = self._fixed_sites if layout is self._fixed_ue_xy else refs.hint_sites(layout, cfg)
         if cfg.site_hint != "none":
-            self.site_xy = self._sites[refs.assign_sites(self.aebs_xy, self._sites)]
+            fixed = layout is self._fixed_ue_xy
+            self.site_xy = _hinted_sites(cfg, self._fixed_sites, None if fixed else layout, self.aebs_xy)
         self.t = 0
         self._dist_m = pairwise_distance_m(self.aebs_xy)
         self.metrics = physics._evaluate(self.aebs_xy, self.ue_xy, self.tx_power_w, cfg, None)
@@ -392,8 +398,7 @@ class BatchedAeBSSimulator:
                 self.ue_xy[i] = self._fixed_ue_xy
                 self._ue_histogram[i] = self._fixed_histogram
             if self.site_xy is not None:
-                sites = self._fixed_sites if layout is None else refs.hint_sites(layout, cfg)
-                self.site_xy[i] = sites[refs.assign_sites(self.aebs_xy[i], sites)]
+                self.site_xy[i] = _hinted_sites(cfg, self._fixed_sites, layout, self.aebs_xy[i])
         self.t[idx] = 0
         if self._pairs is not None:  # the positions changed in place: the next observation recomputes the pairs
             self._pairs.aebs_xy = None

@@ -38,8 +38,9 @@ EVAL_SEED = 1_000_000
 
 
 #: AeBSConfig fields added after studies were first stored, with their defaults: left out of a study's stored
-#: settings while at the default, so that a study stored before the field existed still resumes (a value other than
-#: the default is stored and compared).
+#: settings and of the digest in its default name while at the default, so that a study stored (and named) before
+#: the field existed is found and stored as before. Resuming does not need the list: :func:`tuning.study.open_study`
+#: compares the readable settings, where an absent config field reads as its default.
 LATE_CONFIG_FIELDS: dict[str, Any] = {"site_hint": "none"}
 
 

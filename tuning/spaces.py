@@ -140,9 +140,6 @@ TD3_EXTRA = (
     Param("policy_delay", "categorical", choices=(1, 2)),
     Param("target_policy_noise", "categorical", choices=(0.1, 0.2, 0.3)),
 )
-#: Many env copies (``--n-envs``): ``train_freq`` stays the default preset's 1 (one round of updates per step of
-#: every copy) and ``gradient_steps`` is the number of updates per round, so it is not capped by ``train_freq``; the
-#: ranges surround the stabilised defaults (clipping 0.5, tau 0.001; docs/ALGORITHMS.md), not Table 2's.
 #: The rate, target and batch ranges of every many-copies space (around the stabilised defaults).
 _COPIES_RATES = (
     Param("learning_rate", "float", 1e-4, 3e-3, log=True),
@@ -151,6 +148,9 @@ _COPIES_RATES = (
     Param("batch_size", "categorical", choices=(128, 256)),
 )
 _COPIES_NOISE = Param("action_noise_sigma", "float", 0.05, 0.3, log=True)
+#: Many env copies (``--n-envs``): ``train_freq`` stays the default preset's 1 (one round of updates per step of
+#: every copy) and ``gradient_steps`` is the number of updates per round, so it is not capped by ``train_freq``; the
+#: ranges surround the stabilised defaults (clipping 0.5, tau 0.001; docs/ALGORITHMS.md), not Table 2's.
 COPIES = (
     *_COPIES_RATES,
     Param("gradient_steps", "int", 1, 8, log=True),

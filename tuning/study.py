@@ -207,7 +207,9 @@ def open_study(
     stored = study.user_attrs.get("settings")
     wanted = json.loads(json.dumps(settings.to_dict()))
     live = [t for t in study.get_trials(deepcopy=False) if is_finished(t) or t.state == TrialState.RUNNING]
-    if stored is not None and stored != wanted and create and not live:
+    # compared as the readable settings: a config field added since the study was stored reads as its default
+    differs = stored is not None and settings.readable(stored) != settings.readable(wanted)
+    if differs and create and not live:
         # nothing finished or running under the stored settings (e.g. the first trial failed on a bad --set):
         # the corrected command takes the study over instead of being refused as "different settings"
         log.warning("study %r has no finished trial: its settings are replaced by the requested ones", name)
@@ -216,16 +218,13 @@ def open_study(
         study.set_user_attr("settings", wanted)
         study.set_user_attr("created", _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"))
         _set_readable_attrs(study, settings, wanted)
-    elif stored != wanted and not create and stored.get("algo") == wanted.get("algo"):
+    elif differs and not create and stored.get("algo") == wanted.get("algo"):
         # only read (--export-best / --report): what the study holds does not depend on the budget options, so
         # its own settings stand instead of requiring the command that created it to be repeated
         log.info("study %r: reading it with its stored settings", name)
-    elif stored != wanted:
+    elif differs:
         old, new = settings.readable(stored), settings.readable(wanted)
         diff = sorted(k for k in set(old) | set(new) if old.get(k) != new.get(k))
-        if not diff:  # the readable forms agree (e.g. a field at its default on one side, absent on the other)
-            old, new = stored, wanted
-            diff = sorted(k for k in set(old) | set(new) if old.get(k) != new.get(k))
         raise ValueError(
             f"study {name!r} was created with different settings ({', '.join(diff)} differ): "
             f"stored {_pick(old, diff)}, requested {_pick(new, diff)}; "

@@ -171,8 +171,8 @@ def get_preset(name: str, n_envs: int = 1) -> dict[str, Any]:
     """
     if name not in PRESETS:
         raise ValueError(f"preset must be one of {sorted(PRESETS)}, got {name!r}")
-    many = not (isinstance(n_envs, int) and n_envs == 1) and name in MANY_COPIES  # per_copies checks n_envs
-    return per_copies(MANY_COPIES[name] if many else PRESETS[name], n_envs)
+    base = MANY_COPIES[name] if name in MANY_COPIES and n_envs != 1 else PRESETS[name]
+    return per_copies(base, n_envs)  # which checks n_envs
 
 
 def per_copies(preset: Mapping[str, Any], n_envs: int) -> dict[str, Any]:
