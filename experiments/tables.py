@@ -45,6 +45,14 @@ METRICS: tuple[tuple[str, str, str], ...] = (
     ("train_wall_s", "Train time (s)", "{:.0f}"),
     ("train_cpu_s", "Train CPU time (s)", "{:.0f}"),
 )
+#: When a run's learning curve first reaches k-means' deployment EE on the curve's episodes: (row key, header, format),
+#: the mean over the seeds that reach it (``kmeans_reached`` of ``n_seeds``). The times are training wall and CPU
+#: seconds without the curve's own evaluations; curves recorded before the points carried times have NaN there.
+REACH_COLUMNS: tuple[tuple[str, str, str], ...] = (
+    ("steps_to_kmeans", "Steps to k-means", "{:,.0f}"),
+    ("train_wall_s_to_kmeans", "Train time to k-means (s)", "{:.0f}"),
+    ("train_cpu_s_to_kmeans", "Train CPU to k-means (s)", "{:.0f}"),
+)
 #: Columns shown on the console (the CSV has all of :data:`METRICS`); what each user gets sits beside the EE.
 CONSOLE_COLUMNS = ("deployment_ee", "coverage", "jain_index", "p5_rate", "episode_ee", "fraction_of_optimized",
                    "normalized_score", "train_wall_s")
@@ -153,7 +161,7 @@ def _algorithm_row(setting: str, algo: str, specs: Sequence[TrainSpec], results:
     per-seed means, or over the episodes of a single seed."""
     per_seed: dict[str, list[float]] = {name: [] for name, *_ in METRICS}
     episodes: dict[str, list[float]] = {name: [] for name, *_ in METRICS}
-    seeds, curves = [], []
+    seeds, curves, reaches = [], [], []
     for spec in sorted(specs, key=lambda s: s.seed):
         metrics = results.get(spec.key)
         if metrics is None:
@@ -164,6 +172,9 @@ def _algorithm_row(setting: str, algo: str, specs: Sequence[TrainSpec], results:
             per_seed[name].append(float(np.mean(em[name])))
             episodes[name].extend(em[name].tolist())
         curves.append(metrics.get("learning_curve", []))
+        reached = first_reach(metrics.get("learning_curve", []), _curve_kmeans_ee(spec, refs))
+        if reached is not None:
+            reaches.append(reached)
     if not seeds:
         return None
     config = specs[0].config
@@ -182,8 +193,38 @@ def _algorithm_row(setting: str, algo: str, specs: Sequence[TrainSpec], results:
         if name in ("train_wall_s", "train_cpu_s"):
             sample = per_seed[name]  # one value per run: its spread over episodes would be zero
         row[f"{name}_mean"], row[f"{name}_ci95"] = _ci(sample)
+    row["kmeans_reached"] = len(reaches)
+    for name, *_ in REACH_COLUMNS:
+        sample = [r[name] for r in reaches]
+        row[f"{name}_mean"], row[f"{name}_ci95"] = _ci(sample) if sample else (math.nan, math.nan)
     row["learning_curve"] = aggregate_curves(curves)
     return row
+
+
+def _curve_kmeans_ee(spec: TrainSpec, refs: Mapping[str, Any] | None) -> float:
+    """k-means' mean deployment EE on the episodes of ``spec``'s learning curve (its first ``curve_episodes``
+    evaluation episodes); NaN where the references do not hold those episodes."""
+    k = spec.eval.curve_episodes
+    if refs is None or k <= 0 or "kmeans_ee_mbit_per_j" not in refs:
+        return math.nan
+    ref_seeds = _arr(refs["seeds"])[:k].tolist()
+    if ref_seeds != list(range(spec.eval.seed, spec.eval.seed + k)):
+        return math.nan
+    return float(np.mean(_arr(refs["kmeans_ee_mbit_per_j"])[:k]))
+
+
+def first_reach(curve: Sequence[Mapping[str, float]], threshold_mbit_per_j: float) -> dict[str, float] | None:
+    """The first point of a learning curve whose deployment EE is at least ``threshold_mbit_per_j``, as
+    ``{"steps_to_kmeans", "train_wall_s_to_kmeans", "train_cpu_s_to_kmeans"}`` (times NaN on a curve recorded
+    without them); None if no point reaches it or the threshold is NaN."""
+    if not math.isfinite(threshold_mbit_per_j):
+        return None
+    for point in sorted(curve, key=lambda p: int(p["env_steps"])):
+        if float(point["deployment_ee_mbit_per_j"]) >= threshold_mbit_per_j:
+            return {"steps_to_kmeans": float(point["env_steps"]),
+                    "train_wall_s_to_kmeans": float(point.get("train_wall_s", math.nan)),
+                    "train_cpu_s_to_kmeans": float(point.get("train_cpu_s", math.nan))}
+    return None
 
 
 def _reference_rows(setting: str, ref_spec: ReferenceSpec, refs: Mapping[str, Any]) -> list[dict[str, Any]]:
@@ -286,20 +327,21 @@ def print_table(rows: Sequence[Mapping[str, Any]], ref_rows: Sequence[Mapping[st
     shown = set(CONSOLE_COLUMNS)
     if any((r.get("config") or {}).get("objective") == "ee_qos" for r in (*rows, *ref_rows)):
         shown.update(QOS_OBJECTIVE_COLUMNS)
-    headers = ["Algorithm", "Seeds"] + [h for name, h, _ in METRICS if name in shown]
+    headers = ["Algorithm", "Seeds"] + [h for name, h, _ in METRICS if name in shown] + ["Reached k-means (CPU s)"]
     body = []
     for r in sorted(rows, key=lambda r: -(r["deployment_ee_mean"] if math.isfinite(r["deployment_ee_mean"]) else -1e9)):
         cells = [r["name"], str(r["n_seeds"])]
         for name, _, pattern in METRICS:
             if name in shown:
                 cells.append(fmt(r[f"{name}_mean"], r[f"{name}_ci95"], pattern))
+        cells.append(_reach_cell(r))
         body.append(cells)
     for r in ref_rows:
         cells = [f"reference: {REFERENCE_LABELS.get(r['reference'], r['reference'])}", "-"]
         for name, _, pattern in METRICS:  # the columns a reference row has (EEs and what its users get)
             if name in shown:
                 cells.append(fmt(r[f"{name}_mean"], r.get(f"{name}_ci95"), pattern) if f"{name}_mean" in r else "-")
-        body.append(cells)
+        body.append(cells + ["-"])
     note = ("mean ± 95% CI over seeds" if all(r["ci_over"] == "seeds" for r in rows)
             else "mean ± 95% CI (over episodes where only one seed)")
     try:
@@ -316,6 +358,17 @@ def print_table(rows: Sequence[Mapping[str, Any]], ref_rows: Sequence[Mapping[st
         Console(file=file, width=None if is_tty else 180).print(table)
     except ImportError:  # rich is a dependency, but a plain table is enough if it is missing
         print(plain_table(headers, body, title, note), file=file)
+
+
+def _reach_cell(row: Mapping[str, Any]) -> str:
+    """``"k/n: cpu"``: how many seeds' curves reached k-means, and the training CPU seconds it took them."""
+    reached = row.get("kmeans_reached")
+    if reached is None:
+        return "-"
+    text = f"{reached}/{row['n_seeds']}"
+    if reached:
+        text += ": " + fmt(row["train_cpu_s_to_kmeans_mean"], row["train_cpu_s_to_kmeans_ci95"], "{:.0f}")
+    return text
 
 
 def plain_table(headers: Sequence[str], body: Sequence[Sequence[str]], title: str = "", note: str = "") -> str:

@@ -50,7 +50,8 @@ from sb3_hcmix.serialization import atomic_path
 
 
 class LearningCurveCallback(BaseCallback):
-    """Every ``curve_every`` env steps: deterministic deployment and episode EE on ``curve_episodes`` fixed episodes.
+    """Every ``curve_every`` env steps: deterministic deployment and episode EE on ``curve_episodes`` fixed episodes,
+    with the training wall and CPU seconds spent to get there (the curve's evaluations not counted).
 
     Args:
         config: the environment.
@@ -68,6 +69,7 @@ class LearningCurveCallback(BaseCallback):
         self.points: list[dict[str, float]] = []
         self.eval_wall_s = 0.0
         self.eval_cpu_s = 0.0
+        self._start_wall_s, self._start_cpu_s = time.perf_counter(), time.process_time()
         self._next = eval_settings.curve_every if eval_settings.curve_every > 0 else math.inf
         self._last_reported = 0
 
@@ -78,15 +80,23 @@ class LearningCurveCallback(BaseCallback):
         from env.evaluation import evaluate_deployment_policy
 
         t0, c0 = time.perf_counter(), time.process_time()
+        train_wall_s, train_cpu_s = self.train_times(t0, c0)
         res = evaluate_deployment_policy(self.model, self.config, n_episodes=self.eval_settings.curve_episodes,
                                          seed=self.eval_settings.seed)
         self.eval_wall_s += time.perf_counter() - t0
         self.eval_cpu_s += time.process_time() - c0
         self.points.append({"env_steps": self.env_steps(),
                             "deployment_ee_mbit_per_j": res.mean("deployment_ee_mbit_per_j"),
-                            "episode_ee_mbit_per_j": res.mean("episode_ee_mbit_per_j")})
+                            "episode_ee_mbit_per_j": res.mean("episode_ee_mbit_per_j"),
+                            "train_wall_s": train_wall_s, "train_cpu_s": train_cpu_s})
+
+    def train_times(self, wall_s: float, cpu_s: float) -> tuple[float, float]:
+        """Training wall and CPU seconds from the start of learning to the clock readings ``wall_s`` / ``cpu_s``,
+        without the curve's own evaluations: what a point of the curve cost to reach."""
+        return (wall_s - self._start_wall_s - self.eval_wall_s, cpu_s - self._start_cpu_s - self.eval_cpu_s)
 
     def _on_training_start(self) -> None:
+        self._start_wall_s, self._start_cpu_s = time.perf_counter(), time.process_time()
         self.record()  # the untrained policy: where every curve starts
 
     def _on_step(self) -> bool:
@@ -108,6 +118,9 @@ class _Trained:
     curve: LearningCurveCallback
     learn_wall_s: float
     learn_cpu_s: float
+    #: the same without the curve's evaluations, from the callback's clock (the last point of the curve)
+    train_wall_s: float
+    train_cpu_s: float
 
 
 def _write_spec_files(tmp: Path, spec: TrainSpec, sb3_hp: dict[str, Any], total_timesteps: int) -> None:
@@ -149,7 +162,8 @@ def _train(spec: TrainSpec, cfg: AeBSConfig, sb3_hp: dict[str, Any], total_times
     t_learn, cpu_learn = time.perf_counter(), time.process_time()
     model.learn(total_timesteps, callback=callbacks, tb_log_name=f"{spec.algo}-seed{spec.seed}")
     # CPU time as well: on a loaded machine it still says what the run costs on an idle core (1 torch thread)
-    trained = _Trained(model, curve, time.perf_counter() - t_learn, time.process_time() - cpu_learn)
+    t_end, cpu_end = time.perf_counter(), time.process_time()
+    trained = _Trained(model, curve, t_end - t_learn, cpu_end - cpu_learn, *curve.train_times(t_end, cpu_end))
     with atomic_path(tmp / "model.zip") as path:  # SB3's save writes the zip in place
         model.save(path)
     return trained
@@ -165,7 +179,8 @@ def _evaluate(spec: TrainSpec, cfg: AeBSConfig, trained: _Trained, t_start: floa
     curve, k = trained.curve, spec.eval.curve_episodes
     curve.points.append({"env_steps": spec.timesteps,
                          "deployment_ee_mbit_per_j": float(np.mean(result.deployment_ee_mbit_per_j[:k])),
-                         "episode_ee_mbit_per_j": float(np.mean(result.episode_ee_mbit_per_j[:k]))})
+                         "episode_ee_mbit_per_j": float(np.mean(result.episode_ee_mbit_per_j[:k])),
+                         "train_wall_s": trained.train_wall_s, "train_cpu_s": trained.train_cpu_s})
     return {
         "key": spec.key, "algo": spec.algo, "seed": spec.seed, "setting": spec.setting, "timesteps": spec.timesteps,
         "config": spec.config,

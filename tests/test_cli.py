@@ -96,7 +96,13 @@ def test_train_evaluate_compare_end_to_end(tmp_path: Path, fast_hp: str, capsys:
         assert (run / name).is_file(), name
     metrics = read_json(run / "metrics.json")
     assert metrics["timesteps"] == 300 and len(metrics["evaluation"]["deployment_ee_mbit_per_j"]) == 3
-    assert len(metrics["learning_curve"]) >= 3  # start, periodic points, end
+    curve = metrics["learning_curve"]
+    assert len(curve) >= 3  # start, periodic points, end
+    # each point says what training had cost by then, the curve's evaluations not counted
+    cpu = [p["train_cpu_s"] for p in curve]
+    wall = [p["train_wall_s"] for p in curve]
+    assert cpu[0] == pytest.approx(0.0, abs=0.05) and cpu == sorted(cpu) and wall == sorted(wall)
+    assert wall[-1] == pytest.approx(metrics["train_wall_s"], rel=0.1, abs=0.5)
     assert read_json(run / "config.json")["n_aebs"] == 3
     out = capsys.readouterr().out
     assert "VDN-DDPG" in out and "deployment EE" in out

@@ -335,6 +335,45 @@ def test_aggregate_mean_and_t_interval_over_seeds(tmp_path: Path) -> None:
         assert path.stat().st_size > 1000
 
 
+def test_aggregate_time_to_kmeans_on_the_curve_episodes() -> None:
+    """The first curve point at or above k-means' EE on the curve's own episodes, averaged over the seeds that
+    reach it, with the training steps, wall and CPU seconds that point carries."""
+    ev = EvalSettings(n_episodes=2, curve_every=100, curve_episodes=1)
+    sweep = Sweep(name="t")
+    sweep.add_setting(TINY, ["vdn"], [0, 1, 2], 200, {"vdn": resolve_preset("vdn")}, "test", ev,
+                      ReferenceSettings(n_random_layouts=10, optimizer_starts=None))
+    ref = next(iter(sweep.references.values()))
+    curves = [[(0, 1.0, 0.0), (100, 5.5, 4.0), (200, 6.5, 8.0)],   # 5.5 >= 5.0 (episode 1's k-means, not the mean 6.0)
+              [(0, 1.0, 0.0), (100, 4.0, 5.0), (200, 5.0, 10.0)],  # equal counts as reached
+              [(0, 1.0, 0.0), (100, 2.0, 5.0), (200, 3.0, 10.0)]]  # never
+    results = {}
+    for spec, curve in zip(sweep.train, curves):
+        metrics = _fake_metrics(spec, [3.0, 3.0])
+        metrics["evaluation"]["seeds"] = [ev.seed, ev.seed + 1]
+        metrics["learning_curve"] = [{"env_steps": s, "deployment_ee_mbit_per_j": e, "episode_ee_mbit_per_j": e,
+                                      "train_cpu_s": c, "train_wall_s": 2 * c} for s, e, c in curve]
+        results[spec.key] = metrics
+    results[ref.key] = {"seeds": [ev.seed, ev.seed + 1], "random_ee_mbit_per_j": [1.0, 1.0],
+                        "kmeans_ee_mbit_per_j": [5.0, 7.0], "optimized_ee_mbit_per_j": [10.0, 10.0]}
+    (row,), _ = tables.aggregate(sweep.train, sweep.references, results)
+    assert row["kmeans_reached"] == 2
+    assert row["steps_to_kmeans_mean"] == pytest.approx(150.0)
+    assert row["train_cpu_s_to_kmeans_mean"] == pytest.approx(7.0)
+    assert row["train_wall_s_to_kmeans_mean"] == pytest.approx(14.0)
+    assert tables._reach_cell(row).startswith("2/3: 7")
+    # references of other episodes give no threshold, so no seed counts as reaching it
+    results[ref.key]["seeds"] = [0, 1]
+    (row,), _ = tables.aggregate(sweep.train, sweep.references, results)
+    assert row["kmeans_reached"] == 0 and math.isnan(row["steps_to_kmeans_mean"])
+
+
+def test_first_reach_on_a_curve_without_times() -> None:
+    curve = [{"env_steps": 200, "deployment_ee_mbit_per_j": 4.0}, {"env_steps": 100, "deployment_ee_mbit_per_j": 3.0}]
+    reached = tables.first_reach(curve, 3.5)
+    assert reached["steps_to_kmeans"] == 200 and math.isnan(reached["train_cpu_s_to_kmeans"])
+    assert tables.first_reach(curve, 4.5) is None and tables.first_reach(curve, math.nan) is None
+
+
 def test_plot_figure_layouts(tmp_path: Path) -> None:
     def row(algo: str, x: float, series: str | None = None) -> dict:
         r = {"algo": algo, "x": x, "series": series}
