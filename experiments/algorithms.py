@@ -124,9 +124,10 @@ _BUILTIN: dict[str, dict[str, dict[str, Any]]] = {
 
 #: ``"long"``: the tuned keywords whose learning rate decays (:func:`long_run_preset`). VDN-DDPG takes HCMIX-DDPG's
 #: tuned keywords (the paper-budget results were measured with them; its own study's are level with them at 20,000
-#: steps, docs/TUNING.md), IDDPG ten updates per vector step (docs/ALGORITHMS.md, "Why IDDPG ends below random").
+#: steps, docs/TUNING.md), IDDPG and ISAC ten updates per vector step (docs/ALGORITHMS.md, "Why IDDPG ends below
+#: random"; every good trial of both studies makes 6-15, docs/TUNING.md).
 _LONG_BASE = {"hcmix": "hcmix", "qmix": "qmix", "vdn": "hcmix"}
-_LONG_EXTRA: dict[str, dict[str, Any]] = {"iddpg": {"gradient_steps": 10}}
+_LONG_EXTRA: dict[str, dict[str, Any]] = {"iddpg": {"gradient_steps": 10}, "isac": {"gradient_steps": 10}}
 
 
 def long_run_preset(algo: str) -> dict[str, Any]:
@@ -135,7 +136,7 @@ def long_run_preset(algo: str) -> dict[str, Any]:
     A constant rate tuned over 20,000 steps loses seeds later on, and a rate decaying linearly to 0 over the run
     keeps them (docs/RESULTS.md, "Long runs"); so ``"long"`` is the tuned keywords of HCMIX-DDPG (also for VDN-DDPG)
     and QMIX-DDPG, and the defaults of every other algorithm (their tuned presets do not learn in the local mode), with
-    the learning rate spelled ``lin_<rate>``. IDDPG also makes ten updates per vector step.
+    the learning rate spelled ``lin_<rate>``. IDDPG and ISAC also make ten updates per vector step.
     """
     check_algo(algo)
     base = load_tuned_preset(_LONG_BASE[algo]) if algo in _LONG_BASE else copy.deepcopy(_BUILTIN["default"][algo])

@@ -49,7 +49,7 @@ def test_long_preset_is_the_tuned_keywords_with_a_decaying_rate(algo: str) -> No
             "vdn": load_tuned_preset("hcmix")}.get(algo, resolve_preset(algo, "default"))
     assert long["learning_rate"] == f"lin_{base['learning_rate']!r}"
     assert float(long["learning_rate"][len("lin_"):]) == base["learning_rate"]
-    assert long.get("gradient_steps") == (10 if algo == "iddpg" else base.get("gradient_steps"))
+    assert long.get("gradient_steps") == (10 if algo in ("iddpg", "isac") else base.get("gradient_steps"))
     rest = {k for k in base if k not in ("learning_rate", "gradient_steps")}
     assert {k: long[k] for k in rest} == {k: base[k] for k in rest}
     assert resolve_preset(algo, "long") is not long  # a fresh copy each time
