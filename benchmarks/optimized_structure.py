@@ -8,9 +8,17 @@ and which share of the capacity the 10 best-served UEs carry. ``--run-dirs`` add
 (``sb3-hcmix train`` / ``compare`` run directories; deterministic episodes on the same episode seeds), one row per
 algorithm over its runs.
 
+``--refine R ...`` asks how far the k-means-snapped layout (the site hint's teacher, docs/MODEL.md §6) is from the
+optimum by small moves and by relocations (issue 21): rows for the k-means-snapped layout improved by compass moves
+that keep every AeBS within R m of its k-means-snapped site (what a policy that stays near its teacher can find),
+and improved by relocations of one AeBS onto any UE alternated with compass moves, without a radius (a local search
+like the optimizer's, from that one start). Every move is the best improving one of its kind, scored in one batched
+physics call; compass steps halve from 50 m down to 3 m.
+
     python benchmarks/optimized_structure.py                      # the 5 episodes of learning_diagnostics.py
     python benchmarks/optimized_structure.py --seed 100000 --episodes 10
     python benchmarks/optimized_structure.py --run-dirs results/compare-paper/runs/*/hcmix-*/seed*
+    python benchmarks/optimized_structure.py --seed 100000 --episodes 10 --refine 10 25 50 100
 """
 
 from __future__ import annotations
@@ -35,12 +43,68 @@ def snap_to_nearest_ue(aebs_xy: np.ndarray, ue_xy: np.ndarray) -> np.ndarray:
     return ue_xy[d.argmin(axis=1)].copy()
 
 
-def structure(aebs_xy: np.ndarray, ue_xy: np.ndarray, tx_w: np.ndarray, config: AeBSConfig) -> dict[str, float]:
+#: Compass directions of :func:`refine` (axes and diagonals, unit length) and its step schedule (m).
+_DIRECTIONS = np.array([[1, 0], [-1, 0], [0, 1], [0, -1], [1, 1], [1, -1], [-1, 1], [-1, -1]]) / np.array(
+    [1, 1, 1, 1, np.sqrt(2), np.sqrt(2), np.sqrt(2), np.sqrt(2)])[:, None]
+_STEP_START_M, _STEP_MIN_M = 50.0, 3.0
+
+
+def _best_move(xy: np.ndarray, ks: np.ndarray, new_xy: np.ndarray, ue: np.ndarray, tx: np.ndarray,
+               config: AeBSConfig, ee_now: float) -> tuple[np.ndarray, float] | None:
+    """The best of the layouts that move AeBS ``ks[c]`` to ``new_xy[c]``, if it beats ``ee_now`` and keeps every
+    AeBS ``min_separation_m`` from the others; None otherwise."""
+    others = np.linalg.norm(new_xy[:, None] - xy[None], axis=-1)  # (C, M)
+    others[np.arange(ks.size), ks] = np.inf
+    ok = np.flatnonzero(others.min(axis=1) >= config.min_separation_m)
+    if ok.size == 0:
+        return None
+    cands = np.repeat(xy[None], ok.size, axis=0)
+    cands[np.arange(ok.size), ks[ok]] = new_xy[ok]
+    ee = evaluate_deployment(cands, ue, tx, config).energy_efficiency
+    best = int(np.argmax(ee))
+    return (cands[best], float(ee[best])) if ee[best] > ee_now * (1 + 1e-12) else None
+
+
+def refine(start_xy: np.ndarray, ue: np.ndarray, tx: np.ndarray, config: AeBSConfig, radius_m: float = np.inf,
+           relocate: bool = False, max_moves: int = 1000) -> np.ndarray:
+    """``start_xy`` improved by best-improvement moves (module docstring): compass moves that keep every AeBS
+    within ``radius_m`` of its start; with ``relocate``, also moves of one AeBS onto any UE, alternated with them."""
+    xy = np.array(start_xy, dtype=np.float64)
+    m = xy.shape[0]
+    ee_now = float(evaluate_deployment(xy, ue, tx, config).energy_efficiency)
+    ks_compass = np.repeat(np.arange(m), len(_DIRECTIONS))
+    ks_hop, hop_xy = np.repeat(np.arange(m), ue.shape[0]), np.tile(ue, (m, 1))
+    for _ in range(max_moves):
+        moved = False
+        if relocate:
+            found = _best_move(xy, ks_hop, hop_xy, ue, tx, config, ee_now)
+            if found is not None:
+                (xy, ee_now), moved = found, True
+        step_m = _STEP_START_M
+        while step_m >= _STEP_MIN_M:
+            new_xy = np.clip(xy[ks_compass] + step_m * np.tile(_DIRECTIONS, (m, 1)), 0.0, config.area_m)
+            inside = np.linalg.norm(new_xy - start_xy[ks_compass], axis=1) <= radius_m
+            found = (_best_move(xy, ks_compass[inside], new_xy[inside], ue, tx, config, ee_now)
+                     if inside.any() else None)
+            if found is None:
+                step_m *= 0.5
+            else:
+                (xy, ee_now), moved = found, True
+        if not moved:
+            break
+    return xy
+
+
+def structure(aebs_xy: np.ndarray, ue_xy: np.ndarray, tx_w: np.ndarray, config: AeBSConfig,
+              start_xy: np.ndarray | None = None) -> dict[str, float]:
     m = evaluate_deployment(aebs_xy, ue_xy, tx_w, config)
     d = np.linalg.norm(aebs_xy[:, None] - ue_xy[None], axis=-1)
     rates = np.sort(m.ue_rate_bps)[::-1]
+    moved = np.linalg.norm(aebs_xy - start_xy, axis=1) if start_xy is not None else np.full(1, np.nan)
     return {
         "ee": float(m.energy_efficiency) / 1e6,
+        "coverage": float(m.coverage),
+        "moved_m": float(moved.mean()),
         "nearest_ue_m": float(np.median(d.min(axis=1))),
         "within_30m": float((d.min(axis=1) <= 30.0).mean()),
         "median_n_m": float(np.median(m.ues_per_aebs)),
@@ -54,9 +118,13 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=10_000, help="reset seed of the first episode (default 10000)")
     parser.add_argument("--episodes", type=int, default=5)
     parser.add_argument("--optimizer-starts", type=int, default=8)
+    parser.add_argument("--refine", type=float, nargs="*", default=[], metavar="R",
+                        help="rows for k-means snapped refined within R m of its sites, and by relocations")
     parser.add_argument("--run-dirs", type=Path, nargs="*", default=[], metavar="DIR",
                         help="run directories (model.zip, spec.json) of any learner on the default configuration")
     args = parser.parse_args()
+    if any(not np.isfinite(r) or r <= 0 for r in args.refine):
+        parser.error(f"--refine: every radius must be a finite number of metres > 0, got {args.refine}")
     config = AeBSConfig()
     models = []
     for run in args.run_dirs:
@@ -91,18 +159,27 @@ def main() -> None:
             learned = final[i]
             layouts.setdefault(name, []).append(learned)
             layouts.setdefault(f"{name}, snapped to the nearest UE", []).append(snap_to_nearest_ue(learned, ue))
+        starts: dict[str, np.ndarray] = {}
+        if args.refine:
+            snapped = scores.kmeans_snapped_layouts[i]
+            layouts["k-means snapped (the reference)"] = [snapped]
+            for r in args.refine:
+                name = f"k-means snapped, compass moves within {r:g} m of its sites"
+                layouts[name], starts[name] = [refine(snapped, ue, tx, config, radius_m=r)], snapped
+            name = "k-means snapped, relocations onto UEs and compass moves"
+            layouts[name], starts[name] = [refine(snapped, ue, tx, config, relocate=True)], snapped
         for name, batch in layouts.items():
-            stats.setdefault(name, []).append([structure(lay, ue, tx, config) for lay in batch])
+            stats.setdefault(name, []).append([structure(lay, ue, tx, config, starts.get(name)) for lay in batch])
     opt_ee = np.mean([episode[0]["ee"] for episode in stats["optimized"]])
     print(f"{args.episodes} episodes from reset seed {args.seed}, M = {config.n_aebs}, {config.n_ues} UEs, "
           f"optimizer budget {args.optimizer_starts}; means over episodes, for the learners mean ± 95% t-interval "
           "over runs (each run averaged over the episodes)")
     print("| layout | runs | EE (Mbit/J) | fraction of optimized | median distance AeBS to nearest UE (m) "
           "| AeBSs within 30 m of a UE | median UEs per AeBS | UEs on the 3 busiest AeBSs "
-          "| capacity share of the 10 best-served UEs |")
-    print("|---|---|---|---|---|---|---|---|---|")
+          "| capacity share of the 10 best-served UEs | coverage | mean move from the start (m) |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     formats = {"ee": ".2f", "fraction": ".2f", "nearest_ue_m": ".0f", "within_30m": ".0%", "median_n_m": ".1f",
-               "busiest3_share": ".0%", "top10_share": ".0%"}
+               "busiest3_share": ".0%", "top10_share": ".0%", "coverage": ".1%", "moved_m": ".0f"}
     for name, per_episode in stats.items():
         learned = name.startswith("learned")
         cells = []
@@ -112,7 +189,9 @@ def main() -> None:
             values = np.array([[item[field] for item in episode] for episode in per_episode]).mean(axis=0)
             if key == "fraction":
                 values = values / opt_ee
-            if learned and len(values) > 1:
+            if not np.isfinite(values).all():
+                cells.append("-")
+            elif learned and len(values) > 1:
                 summary = mean_confidence_interval(values)
                 cells.append(f"{summary.mean:{fmt}} ± {summary.half_width:{fmt}}")
             else:

@@ -137,6 +137,9 @@ class AeBSConfig:
     sensing_sectors: int = 8  #: "local": angular sectors of the UE counts
     sensing_rings: int = 3  #: "local": rings of the UE counts, outer radii sensing_range_m * (k / rings)^2
     site_hint: str = "none"  #: "local": "kmeans_snapped" adds the offset to the heuristic's site (SITE_HINTS)
+    #: with a site_hint, > 0: the action is a residual of at most this many m per axis around the move onto the
+    #: hinted site (docs/MODEL.md §6); 0: the action is the move itself
+    hint_residual_m: float = 0.0
 
     def __post_init__(self) -> None:
         self._check_choice("scenario", SCENARIOS)
@@ -167,7 +170,7 @@ class AeBSConfig:
         non_negative = (
             "tx_power_std_w", "ue_height_m", "min_separation_m", "fuselage_drag_ratio",
             "collision_penalty", "boundary_penalty", "noise_figure_db", "hotspot_fraction", "min_rate_bps",
-            "qos_penalty_mbit_per_j",
+            "qos_penalty_mbit_per_j", "hint_residual_m",
         )
         for name in non_negative:
             self._check_float(name, minimum=0.0)
@@ -217,6 +220,11 @@ class AeBSConfig:
         if self.site_hint != "none" and self.obs_mode != "local":
             raise ValueError(f"site_hint={self.site_hint!r} applies to obs_mode='local' only, got "
                              f"obs_mode={self.obs_mode!r} (use site_hint='none')")
+        if self.hint_residual_m > 0.0 and self.site_hint == "none":
+            raise ValueError(f"hint_residual_m={self.hint_residual_m!r} is a residual around the move onto the hinted "
+                             "site: it needs a site_hint (e.g. site_hint='kmeans_snapped'), or hint_residual_m=0")
+        if self.hint_residual_m > self.area_m:
+            raise ValueError(f"hint_residual_m must be in [0, area_m={self.area_m}] m, got {self.hint_residual_m!r}")
         if self.min_separation_m >= self.area_m:
             raise ValueError(f"min_separation_m must be below area_m={self.area_m}, got {self.min_separation_m!r}")
         # Rejection sampling of the initial layout needs room: n discs of radius d_min/2 must fit easily.

@@ -493,6 +493,8 @@ def _advance(sim: AeBSSimulator | BatchedAeBSSimulator, actions: np.ndarray) -> 
     speed, store the new state; returns (metrics, collisions, speed_mps, clipped_m)."""
     cfg = sim.config
     previous = sim.aebs_xy
+    if cfg.hint_residual_m > 0.0:
+        actions = residual_to_move(cfg, previous, sim.site_xy, actions)
     proposed, dist, collisions, clipped_m = _move(previous, actions, cfg, sim._tables)
     speed_mps = _speed_mps(previous, proposed, cfg)
     # the (AeBS, UE) offsets and distances of the new positions, once for the physics and the local observation;
@@ -503,6 +505,16 @@ def _advance(sim: AeBSSimulator | BatchedAeBSSimulator, actions: np.ndarray) -> 
     sim.aebs_xy, sim._dist_m, sim.metrics, sim._pairs = proposed, dist, metrics, pairs
     sim.t += 1
     return metrics, collisions, speed_mps, clipped_m
+
+
+def residual_to_move(cfg: AeBSConfig, aebs_xy: np.ndarray, site_xy: np.ndarray, residual: np.ndarray) -> np.ndarray:
+    """The move actions (..., M, 2) in [-1, 1] of residual actions under ``hint_residual_m`` (docs/MODEL.md §6):
+    the move onto the hinted site (clipped to ``max_step_m`` per axis) plus ``hint_residual_m`` m per axis times the
+    residual, clipped to ``max_step_m`` again. A zero residual flies to the site at full speed and hovers on it; an
+    AeBS can hover anywhere within ``hint_residual_m`` per axis of its site, and nowhere farther."""
+    scale = cfg.hint_residual_m / cfg.max_step_m
+    move = np.clip((site_xy - aebs_xy) / cfg.max_step_m, -1.0, 1.0) + scale * residual
+    return np.clip(move, -1.0, 1.0, out=move)
 
 
 def validate_actions(actions: object, n_aebs: int, name: str = "actions") -> np.ndarray:

@@ -286,3 +286,58 @@ def test_site_hint_is_validated_and_off_by_default():
         AeBSConfig(site_hint=1)
     with pytest.raises(ValueError, match="site_hint='kmeans_snapped' applies to obs_mode='local' only"):
         AeBSConfig(site_hint="kmeans_snapped", obs_mode="paper")
+
+
+def test_hint_residual_is_a_bounded_offset_around_the_move_onto_the_site():
+    """hint_residual_m=R: the zero action flies every AeBS onto its hinted site and hovers there; a constant residual
+    a holds it R * a per axis off its site; the residual never makes a move longer than max_step_m per axis."""
+    config = AeBSConfig(n_aebs=4, n_ues=30, site_hint="kmeans_snapped", max_step_m=50.0, hint_residual_m=20.0,
+                        max_steps=60)
+    with pytest.raises(ValueError, match="hint_residual_m=20.0 is a residual.*needs a site_hint"):
+        config.replace(site_hint="none")
+    env = MultiAeBSParallelEnv(config)
+    obs, _ = env.reset(seed=3)
+    sim = env.sim
+    sites = sim.site_xy.copy()
+    start = sim.aebs_xy.copy()
+    obs, *_ = env.step({a: np.ones(2, dtype=np.float32) for a in env.agents})
+    step = sim.aebs_xy - start
+    assert np.all(np.abs(step) <= 50.0 + 1e-9)  # the residual adds nothing beyond the speed limit
+    # one step, exactly the residual transform: clip(clip(offset / 50, -1, 1) + 20 / 50 * 1, -1, 1) * 50
+    expected = np.clip(np.clip((sites - start) / 50.0, -1, 1) + 0.4, -1, 1) * 50.0
+    np.testing.assert_allclose(step, expected, atol=1e-9)
+    env.reset(seed=3)
+    residual = np.array([0.5, -1.0], dtype=np.float32)
+    for _ in range(config.max_steps - 1):
+        env.step({a: residual for a in env.agents})
+    np.testing.assert_allclose(sim.aebs_xy - sites, np.tile([10.0, -20.0], (4, 1)), atol=1e-6)
+    env.reset(seed=3)
+    for _ in range(config.max_steps - 1):
+        env.step({a: np.zeros(2, dtype=np.float32) for a in env.agents})
+    np.testing.assert_allclose(sim.aebs_xy, sites, atol=1e-6)
+
+
+def test_the_move_acting_heuristic_refuses_an_env_of_residual_actions():
+    """The energy-aware heuristic flies moves, which a hint_residual_m env would misread: both of its policies say so
+    (its reference rows fly it in the same config with hint_residual_m=0)."""
+    from env.evaluation import energy_aware_policy, energy_aware_vec_policy
+    from env.vec_env import AeBSVecEnv
+
+    config = AeBSConfig(n_aebs=3, n_ues=20, max_steps=5, site_hint="kmeans_snapped", hint_residual_m=30.0)
+    with pytest.raises(ValueError, match="hint_residual_m=30.0"):
+        energy_aware_vec_policy(AeBSVecEnv(config, n_envs=2))
+    env = MultiAeBSJointEnv(config)
+    obs, _ = env.reset(seed=0)
+    with pytest.raises(ValueError, match="hint_residual_m=30.0"):
+        energy_aware_policy(np.zeros((3, 2)))(obs, env)
+
+
+def test_reference_flights_under_residual_actions_are_the_heuristic_flying_moves():
+    from env.evaluation import reference_scores
+
+    config = AeBSConfig(n_aebs=3, n_ues=20, max_steps=5, site_hint="kmeans_snapped", hint_residual_m=30.0)
+    kwargs = dict(n_episodes=1, seed=5, n_random_layouts=2, optimizer_starts=None)
+    residual, moves = reference_scores(config, **kwargs), reference_scores(config.replace(hint_residual_m=0.0), **kwargs)
+    for key in ("heuristic_kmeans_deployment_ee_mbit_per_j", "heuristic_kmeans_episode_ee_mbit_per_j",
+                "kmeans_snapped_ee_mbit_per_j"):
+        np.testing.assert_array_equal(getattr(residual, key), getattr(moves, key))

@@ -341,6 +341,15 @@ def fly_to_layout_policy(target_xy: Any) -> Callable[[np.ndarray, Any], np.ndarr
 DEMONSTRATION_SITES: tuple[str, ...] = ("kmeans_snapped", "kmeans")
 
 
+def _check_move_actions(config: AeBSConfig) -> None:
+    """The heuristic's actions are moves: an env that reads actions as residuals (``hint_residual_m``) would
+    misread them."""
+    if config.hint_residual_m > 0.0:
+        raise ValueError(f"the energy-aware heuristic acts with moves, and this env has hint_residual_m="
+                         f"{config.hint_residual_m!r} (its actions are residuals around the hinted move); fly it in "
+                         "the same config with hint_residual_m=0")
+
+
 def energy_aware_vec_policy(venv: Any, sites: str = "kmeans_snapped", seed: int = 0,
                             speed_mps: float | None = None) -> Callable[[np.ndarray], np.ndarray]:
     """The energy-aware heuristic for every copy of a vectorized AeBS env, as ``policy(obs) -> actions``.
@@ -370,6 +379,7 @@ def energy_aware_vec_policy(venv: Any, sites: str = "kmeans_snapped", seed: int 
         config = None
     if not isinstance(config, AeBSConfig):
         raise ValueError(f"venv must be a vectorized AeBS env (its copies have an AeBSConfig), got {type(venv).__name__}")
+    _check_move_actions(config)
     layout = refs.kmeans_snapped_layout if sites == "kmeans_snapped" else refs.kmeans_layout
     # with the env's site hint on these sites, fly to the sites it shows each agent (one k-means, not two that may
     # settle in different optima): the teacher is then a function of what the actors observe
@@ -404,6 +414,7 @@ def energy_aware_policy(sites_xy: Any, speed_mps: float | None = None) -> Callab
     state: dict[str, refs.EnergyAwareController] = {}
 
     def policy(observation: np.ndarray, env: Any) -> np.ndarray:
+        _check_move_actions(env.config)
         controller = state.get("controller")
         if controller is None or controller.config != env.config:
             controller = state["controller"] = refs.EnergyAwareController(sites_xy, env.config, speed_mps)
