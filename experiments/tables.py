@@ -355,7 +355,7 @@ def print_table(rows: Sequence[Mapping[str, Any]], ref_rows: Sequence[Mapping[st
             table.add_row(*cells)
         # a pipe or log file gets a fixed wide layout instead of rich's 80 columns, which would wrap every cell
         is_tty = hasattr(file, "isatty") and file.isatty()
-        Console(file=file, width=None if is_tty else 180).print(table)
+        Console(file=file, width=None if is_tty else 220).print(table)
     except ImportError:  # rich is a dependency, but a plain table is enough if it is missing
         print(plain_table(headers, body, title, note), file=file)
 
