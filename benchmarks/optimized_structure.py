@@ -34,6 +34,7 @@ from env import references as refs
 from env.evaluation import evaluate_deployment_policy, reference_scores
 from env.evaluation.statistics import mean_confidence_interval
 from env.physics import evaluate_deployment
+from env.references.optimizer import _DIRECTIONS, _PATTERN_STEP_MIN_M, _PATTERN_STEP_START_M
 from experiments.algorithms import display_name, load_model
 
 
@@ -41,12 +42,6 @@ def snap_to_nearest_ue(aebs_xy: np.ndarray, ue_xy: np.ndarray) -> np.ndarray:
     """Each AeBS moved onto its nearest UE (two AeBSs may share one: the layout is a probe, not a deployment)."""
     d = np.linalg.norm(aebs_xy[:, None] - ue_xy[None], axis=-1)
     return ue_xy[d.argmin(axis=1)].copy()
-
-
-#: Compass directions of :func:`refine` (axes and diagonals, unit length) and its step schedule (m).
-_DIRECTIONS = np.array([[1, 0], [-1, 0], [0, 1], [0, -1], [1, 1], [1, -1], [-1, 1], [-1, -1]]) / np.array(
-    [1, 1, 1, 1, np.sqrt(2), np.sqrt(2), np.sqrt(2), np.sqrt(2)])[:, None]
-_STEP_START_M, _STEP_MIN_M = 50.0, 3.0
 
 
 def _best_move(xy: np.ndarray, ks: np.ndarray, new_xy: np.ndarray, ue: np.ndarray, tx: np.ndarray,
@@ -68,7 +63,8 @@ def _best_move(xy: np.ndarray, ks: np.ndarray, new_xy: np.ndarray, ue: np.ndarra
 def refine(start_xy: np.ndarray, ue: np.ndarray, tx: np.ndarray, config: AeBSConfig, radius_m: float = np.inf,
            relocate: bool = False, max_moves: int = 1000) -> np.ndarray:
     """``start_xy`` improved by best-improvement moves (module docstring): compass moves that keep every AeBS
-    within ``radius_m`` of its start; with ``relocate``, also moves of one AeBS onto any UE, alternated with them."""
+    within ``radius_m`` of its start; with ``relocate``, also moves of one AeBS onto any UE, alternated with them.
+    The compass moves are the optimizer's (its directions and step schedule), restricted to the radius."""
     xy = np.array(start_xy, dtype=np.float64)
     m = xy.shape[0]
     ee_now = float(evaluate_deployment(xy, ue, tx, config).energy_efficiency)
@@ -80,8 +76,8 @@ def refine(start_xy: np.ndarray, ue: np.ndarray, tx: np.ndarray, config: AeBSCon
             found = _best_move(xy, ks_hop, hop_xy, ue, tx, config, ee_now)
             if found is not None:
                 (xy, ee_now), moved = found, True
-        step_m = _STEP_START_M
-        while step_m >= _STEP_MIN_M:
+        step_m = _PATTERN_STEP_START_M
+        while step_m >= _PATTERN_STEP_MIN_M:
             new_xy = np.clip(xy[ks_compass] + step_m * np.tile(_DIRECTIONS, (m, 1)), 0.0, config.area_m)
             inside = np.linalg.norm(new_xy - start_xy[ks_compass], axis=1) <= radius_m
             found = (_best_move(xy, ks_compass[inside], new_xy[inside], ue, tx, config, ee_now)
@@ -104,6 +100,8 @@ def structure(aebs_xy: np.ndarray, ue_xy: np.ndarray, tx_w: np.ndarray, config: 
     return {
         "ee": float(m.energy_efficiency) / 1e6,
         "coverage": float(m.coverage),
+        "jain": float(m.jain_index),
+        "p5_mbps": float(m.p5_rate_bps) / 1e6,
         "moved_m": float(moved.mean()),
         "nearest_ue_m": float(np.median(d.min(axis=1))),
         "within_30m": float((d.min(axis=1) <= 30.0).mean()),
@@ -168,6 +166,8 @@ def main() -> None:
                 layouts[name], starts[name] = [refine(snapped, ue, tx, config, radius_m=r)], snapped
             name = "k-means snapped, relocations onto UEs and compass moves"
             layouts[name], starts[name] = [refine(snapped, ue, tx, config, relocate=True)], snapped
+            layouts["the hinted sites (site_hint's k-means snapped: where a zero residual lands)"] = [
+                refs.hint_sites(ue, config)]
         for name, batch in layouts.items():
             stats.setdefault(name, []).append([structure(lay, ue, tx, config, starts.get(name)) for lay in batch])
     opt_ee = np.mean([episode[0]["ee"] for episode in stats["optimized"]])
@@ -176,10 +176,12 @@ def main() -> None:
           "over runs (each run averaged over the episodes)")
     print("| layout | runs | EE (Mbit/J) | fraction of optimized | median distance AeBS to nearest UE (m) "
           "| AeBSs within 30 m of a UE | median UEs per AeBS | UEs on the 3 busiest AeBSs "
-          "| capacity share of the 10 best-served UEs | coverage | mean move from the start (m) |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|")
+          "| capacity share of the 10 best-served UEs | coverage | Jain's index | 5th pct rate (Mbit/s) "
+          "| mean move from the start (m) |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     formats = {"ee": ".2f", "fraction": ".2f", "nearest_ue_m": ".0f", "within_30m": ".0%", "median_n_m": ".1f",
-               "busiest3_share": ".0%", "top10_share": ".0%", "coverage": ".1%", "moved_m": ".0f"}
+               "busiest3_share": ".0%", "top10_share": ".0%", "coverage": ".1%", "jain": ".2f", "p5_mbps": ".1f",
+               "moved_m": ".0f"}
     for name, per_episode in stats.items():
         learned = name.startswith("learned")
         cells = []
@@ -198,6 +200,21 @@ def main() -> None:
                 cells.append(f"{values.mean():{fmt}}")
         runs = len(per_episode[0]) if learned else "-"
         print(f"| {name} | {runs} | " + " | ".join(cells) + " |")
+    if args.refine:
+        print(zero_residual_flight(config, args.seed, args.episodes))
+
+
+def zero_residual_flight(config: AeBSConfig, seed: int, n_episodes: int) -> str:
+    """The residual learners' untrained start (``hint_residual_m``, docs/MODEL.md §6): every action zero, so every
+    AeBS flies onto its hinted site at full speed and hovers; its deployment and episode EE and coverage."""
+    flying = config.replace(site_hint="kmeans_snapped", hint_residual_m=25.0)  # any radius: the residual is 0
+    result = evaluate_deployment_policy(lambda obs, env: np.zeros(env.action_space.shape, dtype=np.float32), flying,
+                                        n_episodes=n_episodes, seed=seed)
+    cells = []
+    for key in ("deployment_ee_mbit_per_j", "episode_ee_mbit_per_j", "deployment_coverage"):
+        summary = mean_confidence_interval(getattr(result, key))
+        cells.append(f"{key} {summary.mean:.3f} ± {summary.half_width:.3f}")
+    return "the zero residual flown onto the hinted sites (over the episodes): " + ", ".join(cells)
 
 
 if __name__ == "__main__":

@@ -30,7 +30,7 @@ import numpy as np
 from env import AeBSConfig
 from env.evaluation import reference_scores
 from experiments.budgets import get_budget
-from experiments.tables import fmt
+from experiments.tables import REACH_COLUMNS, first_reach, fmt
 
 
 def kmeans_on_curve_episodes(config: dict[str, Any], curve_episodes: int, seed: int) -> float:
@@ -41,11 +41,12 @@ def kmeans_on_curve_episodes(config: dict[str, Any], curve_episodes: int, seed: 
 
 
 def mean_curve_reach(curve: dict[str, list[float]], threshold: float) -> float:
-    """The env steps of the first point of a mean curve at or above ``threshold`` (NaN: none)."""
-    for step, ee in zip(curve["env_steps"], curve["deployment_ee_mean"]):
-        if ee is not None and ee >= threshold:
-            return float(step)
-    return math.nan
+    """The env steps of the first point of a mean curve (``compare.json``'s form) at or above ``threshold``
+    (NaN: none)."""
+    points = [{"env_steps": step, "deployment_ee_mbit_per_j": ee}
+              for step, ee in zip(curve["env_steps"], curve["deployment_ee_mean"]) if ee is not None]
+    reached = first_reach(points, threshold)
+    return math.nan if reached is None else reached["steps_to_kmeans"]
 
 
 def rows_of(path: Path) -> tuple[list[dict[str, Any]], dict[str, Any]]:
@@ -78,9 +79,7 @@ def main(argv: list[str] | None = None) -> int:
             estimate = steps / timesteps * row["train_cpu_s_mean"] if math.isfinite(steps) else math.nan
             if "kmeans_reached" in row:
                 reached = f"{row['kmeans_reached']}/{row['n_seeds']}"
-                cells = [fmt(row[f"{name}_mean"], row[f"{name}_ci95"], pattern) for name, pattern in
-                         (("steps_to_kmeans", "{:,.0f}"), ("train_wall_s_to_kmeans", "{:.0f}"),
-                          ("train_cpu_s_to_kmeans", "{:.0f}"))]
+                cells = [fmt(row[f"{name}_mean"], row[f"{name}_ci95"], pattern) for name, _, pattern in REACH_COLUMNS]
             else:
                 reached, cells = "not recorded", ["-", "-", "-"]
             print(f"| {row['name']} ({d.name}) | {reached} | {' | '.join(cells)} | "

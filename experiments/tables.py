@@ -171,8 +171,9 @@ def _algorithm_row(setting: str, algo: str, specs: Sequence[TrainSpec], results:
         for name in per_seed:
             per_seed[name].append(float(np.mean(em[name])))
             episodes[name].extend(em[name].tolist())
-        curves.append(metrics.get("learning_curve", []))
-        reached = first_reach(metrics.get("learning_curve", []), _curve_kmeans_ee(spec, refs))
+        curve = metrics.get("learning_curve", [])
+        curves.append(curve)
+        reached = first_reach(curve, _curve_kmeans_ee(spec, refs))
         if reached is not None:
             reaches.append(reached)
     if not seeds:
