@@ -15,16 +15,25 @@ and improved by relocations of one AeBS onto any UE alternated with compass move
 like the optimizer's, from that one start). Every move is the best improving one of its kind, scored in one batched
 physics call; compass steps halve from 50 m down to 3 m.
 
+``--relocations K ...`` asks how many role changes the gap needs: rows for the k-means-snapped layout after K greedy
+relocations (each the best move of one AeBS onto any UE, M x N layouts in one batched call; no compass moves), and
+the CPU time the relocations took per layout: a heuristic a user could run instead of a learner. For the first
+relocation it also prints what a policy would fly through: the EE with the moved AeBS at 0%, 5%, ..., 100% of the
+straight path from its site to its new one (the others hovering), the flight's length and how many UEs the AeBS
+serves at the end.
+
     python benchmarks/optimized_structure.py                      # the 5 episodes of learning_diagnostics.py
     python benchmarks/optimized_structure.py --seed 100000 --episodes 10
     python benchmarks/optimized_structure.py --run-dirs results/compare-paper/runs/*/hcmix-*/seed*
     python benchmarks/optimized_structure.py --seed 100000 --episodes 10 --refine 10 25 50 100
+    python benchmarks/optimized_structure.py --seed 100000 --episodes 10 --relocations 1 2 3 5 10
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import time
 from pathlib import Path
 
 import numpy as np
@@ -91,6 +100,39 @@ def refine(start_xy: np.ndarray, ue: np.ndarray, tx: np.ndarray, config: AeBSCon
     return xy
 
 
+def relocations(start_xy: np.ndarray, ue: np.ndarray, tx: np.ndarray, config: AeBSConfig,
+                counts: list[int]) -> tuple[dict[int, np.ndarray], dict[int, float]]:
+    """``start_xy`` after each of ``counts`` greedy relocations (the best improving move of one AeBS onto any UE),
+    and the CPU seconds the first K of them took; a layout no relocation improves any more stays as it is."""
+    xy = np.array(start_xy, dtype=np.float64)
+    m = xy.shape[0]
+    ee_now = float(evaluate_deployment(xy, ue, tx, config).energy_efficiency)
+    ks_hop, hop_xy = np.repeat(np.arange(m), ue.shape[0]), np.tile(ue, (m, 1))
+    layouts, cpu_s = {}, {}
+    t0 = time.process_time()
+    for k in range(max(counts) + 1):
+        if k in counts:
+            layouts[k], cpu_s[k] = xy.copy(), time.process_time() - t0
+        if k < max(counts):
+            found = _best_move(xy, ks_hop, hop_xy, ue, tx, config, ee_now)
+            if found is not None:
+                xy, ee_now = found
+    return layouts, cpu_s
+
+
+def relocation_path(start_xy: np.ndarray, moved_xy: np.ndarray, ue: np.ndarray, tx: np.ndarray,
+                    config: AeBSConfig) -> dict[str, object]:
+    """The one AeBS ``moved_xy`` moved from ``start_xy``, flown in 21 points along the straight line between its two
+    sites while the others hover: the EE (Mbit/J) at each point, the length (m), the UEs it serves at the end."""
+    (k,) = np.flatnonzero(np.any(moved_xy != start_xy, axis=1))
+    fractions = np.linspace(0.0, 1.0, 21)
+    path = np.repeat(start_xy[None], fractions.size, axis=0)
+    path[:, k] = (1 - fractions[:, None]) * start_xy[k] + fractions[:, None] * moved_xy[k]
+    return {"ee": evaluate_deployment(path, ue, tx, config).energy_efficiency / 1e6,
+            "length_m": float(np.linalg.norm(moved_xy[k] - start_xy[k])),
+            "served": float(evaluate_deployment(moved_xy, ue, tx, config).ues_per_aebs[k])}
+
+
 def structure(aebs_xy: np.ndarray, ue_xy: np.ndarray, tx_w: np.ndarray, config: AeBSConfig,
               start_xy: np.ndarray | None = None) -> dict[str, float]:
     m = evaluate_deployment(aebs_xy, ue_xy, tx_w, config)
@@ -118,11 +160,15 @@ def main() -> None:
     parser.add_argument("--optimizer-starts", type=int, default=8)
     parser.add_argument("--refine", type=float, nargs="*", default=[], metavar="R",
                         help="rows for k-means snapped refined within R m of its sites, and by relocations")
+    parser.add_argument("--relocations", type=int, nargs="*", default=[], metavar="K",
+                        help="rows for k-means snapped after K greedy relocations of one AeBS onto a UE")
     parser.add_argument("--run-dirs", type=Path, nargs="*", default=[], metavar="DIR",
                         help="run directories (model.zip, spec.json) of any learner on the default configuration")
     args = parser.parse_args()
     if any(not np.isfinite(r) or r <= 0 for r in args.refine):
         parser.error(f"--refine: every radius must be a finite number of metres > 0, got {args.refine}")
+    if any(k < 1 for k in args.relocations):
+        parser.error(f"--relocations: every count must be an integer >= 1, got {args.relocations}")
     config = AeBSConfig()
     models = []
     for run in args.run_dirs:
@@ -140,6 +186,8 @@ def main() -> None:
     scores = reference_scores(config, seed=args.seed, n_episodes=args.episodes, optimizer_starts=args.optimizer_starts)
     # name -> per episode -> per layout (random layouts, or one per run for the learners) -> the structure's numbers
     stats: dict[str, list[list[dict[str, float]]]] = {}
+    relocation_cpu_s: dict[str, list[float]] = {}  # name -> per episode, the CPU time of its relocations
+    first_paths: list[dict[str, object]] = []  # per episode, the flight of the first relocation
     for i in range(args.episodes):
         seed = args.seed + i
         env.reset(seed=seed)
@@ -158,6 +206,16 @@ def main() -> None:
             layouts.setdefault(name, []).append(learned)
             layouts.setdefault(f"{name}, snapped to the nearest UE", []).append(snap_to_nearest_ue(learned, ue))
         starts: dict[str, np.ndarray] = {}
+        if args.relocations:
+            snapped = scores.kmeans_snapped_layouts[i]
+            layouts["k-means snapped (the reference)"] = [snapped]
+            moved, cpu_s = relocations(snapped, ue, tx, config, sorted(args.relocations))
+            for k, lay in moved.items():
+                name = f"k-means snapped, {k} greedy relocation(s) onto UEs"
+                layouts[name], starts[name] = [lay], snapped
+                relocation_cpu_s.setdefault(name, []).append(cpu_s[k])
+            if 1 in moved and np.any(moved[1] != snapped):
+                first_paths.append(relocation_path(snapped, moved[1], ue, tx, config))
         if args.refine:
             snapped = scores.kmeans_snapped_layouts[i]
             layouts["k-means snapped (the reference)"] = [snapped]
@@ -200,6 +258,17 @@ def main() -> None:
                 cells.append(f"{values.mean():{fmt}}")
         runs = len(per_episode[0]) if learned else "-"
         print(f"| {name} | {runs} | " + " | ".join(cells) + " |")
+    for name, per_episode_s in relocation_cpu_s.items():
+        print(f"{name}: {1e3 * np.mean(per_episode_s):.0f} CPU ms per layout for the relocations (mean over episodes)")
+    if first_paths:
+        ee = np.array([p["ee"] for p in first_paths])  # (episodes, 21)
+        lengths = [p["length_m"] for p in first_paths]
+        print(f"the first relocation, over {len(first_paths)} episodes: flight {np.min(lengths):.0f}-{np.max(lengths):.0f} m "
+              f"(mean {np.mean(lengths):.0f}), the moved AeBS serves {sorted({int(p['served']) for p in first_paths})} "
+              f"UEs at the end; EE along the path (mean over episodes, 0% to 100% in 5% steps): "
+              + " ".join(f"{v:.2f}" for v in ee.mean(axis=0))
+              + f"; the lowest point per episode {ee.min(axis=1).min():.2f}-{ee.min(axis=1).max():.2f} Mbit/J; "
+              f"points before the end below the start: {np.mean(ee[:, 1:-1] < ee[:, :1]):.0%}")
     if args.refine:
         print(zero_residual_flight(config, args.seed, args.episodes))
 

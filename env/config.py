@@ -140,6 +140,9 @@ class AeBSConfig:
     #: with a site_hint, > 0: the action is a residual of at most this many m per axis around the move onto the
     #: hinted site (docs/MODEL.md §6); 0: the action is the move itself
     hint_residual_m: float = 0.0
+    #: with hint_residual_m > 0: the residual's target (the site plus hint_residual_m m per axis times the action)
+    #: is moved onto its nearest UE, and the AeBS flies there at full speed (docs/MODEL.md §6)
+    hint_snap_to_ue: bool = False
 
     def __post_init__(self) -> None:
         self._check_choice("scenario", SCENARIOS)
@@ -156,7 +159,7 @@ class AeBSConfig:
         if self.agent_reward == "difference" and self.n_aebs < 2:
             raise ValueError(f"agent_reward='difference' needs n_aebs >= 2 (an AeBS's contribution is the objective "
                              f"with it minus without it), got n_aebs={self.n_aebs}")
-        for name in ("resample_ues", "idle_aebs_transmit", "obs_visibility_bits"):
+        for name in ("resample_ues", "idle_aebs_transmit", "obs_visibility_bits", "hint_snap_to_ue"):
             if not isinstance(getattr(self, name), bool):
                 raise TypeError(f"{name} must be a bool, got {getattr(self, name)!r}")
         positive = (
@@ -223,6 +226,9 @@ class AeBSConfig:
         if self.hint_residual_m > 0.0 and self.site_hint == "none":
             raise ValueError(f"hint_residual_m={self.hint_residual_m!r} is a residual around the move onto the hinted "
                              "site: it needs a site_hint (e.g. site_hint='kmeans_snapped'), or hint_residual_m=0")
+        if self.hint_snap_to_ue and self.hint_residual_m == 0.0:
+            raise ValueError("hint_snap_to_ue=True moves the residual's target onto a UE: it needs hint_residual_m > 0 "
+                             "(and a site_hint), got hint_residual_m=0.0")
         if self.hint_residual_m > self.area_m:
             raise ValueError(f"hint_residual_m must be in [0, area_m={self.area_m}] m, got {self.hint_residual_m!r}")
         if self.min_separation_m >= self.area_m:

@@ -493,7 +493,9 @@ def _advance(sim: AeBSSimulator | BatchedAeBSSimulator, actions: np.ndarray) -> 
     speed, store the new state; returns (metrics, collisions, speed_mps, clipped_m)."""
     cfg = sim.config
     previous = sim.aebs_xy
-    if cfg.hint_residual_m > 0.0:
+    if cfg.hint_snap_to_ue:
+        actions = snapped_residual_to_move(cfg, previous, sim.site_xy, sim.ue_xy, actions)
+    elif cfg.hint_residual_m > 0.0:
         actions = residual_to_move(cfg, previous, sim.site_xy, actions)
     proposed, dist, collisions, clipped_m = _move(previous, actions, cfg, sim._tables)
     speed_mps = _speed_mps(previous, proposed, cfg)
@@ -514,6 +516,20 @@ def residual_to_move(cfg: AeBSConfig, aebs_xy: np.ndarray, site_xy: np.ndarray, 
     AeBS can hover anywhere within ``hint_residual_m`` per axis of its site, and nowhere farther."""
     scale = cfg.hint_residual_m / cfg.max_step_m
     move = np.clip((site_xy - aebs_xy) / cfg.max_step_m, -1.0, 1.0) + scale * residual
+    return np.clip(move, -1.0, 1.0, out=move)
+
+
+def snapped_residual_to_move(cfg: AeBSConfig, aebs_xy: np.ndarray, site_xy: np.ndarray, ue_xy: np.ndarray,
+                             residual: np.ndarray) -> np.ndarray:
+    """The move actions (..., M, 2) in [-1, 1] under ``hint_snap_to_ue`` (docs/MODEL.md §6): the residual's target,
+    the site plus ``hint_residual_m`` m per axis times the residual, moved onto its nearest UE of ``ue_xy``
+    ((..., U, 2), ties to the lower index); the move is the offset to it, clipped to ``max_step_m`` per axis. Every
+    action hovers the AeBS right above a UE, so a policy chooses among the UEs rather than steering to a point; the
+    zero residual chooses the hinted site (k-means snapped sites are UEs)."""
+    target = site_xy + cfg.hint_residual_m * residual
+    d2 = np.sum((target[..., :, None, :] - ue_xy[..., None, :, :]) ** 2, axis=-1)  # (..., M, U)
+    nearest = np.take_along_axis(ue_xy[..., None, :, :], np.argmin(d2, axis=-1)[..., None, None], axis=-2)[..., 0, :]
+    move = (nearest - aebs_xy) / cfg.max_step_m
     return np.clip(move, -1.0, 1.0, out=move)
 
 

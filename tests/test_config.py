@@ -69,6 +69,8 @@ INVALID: dict[str, tuple[list, list]] = {
     "site_hint": (["kmeans", "optimizer", ""], [None, 1, ["none"]]),
     # 25 m is a residual around a hinted move, and the default config has no site hint
     "hint_residual_m": ([-1.0, NAN, INF, 25.0], ["1", None, False, [1.0]]),
+    # snapping moves a residual's target: the default config has none
+    "hint_snap_to_ue": ([True], BOOL[1]),
     "min_rate_bps": NON_NEGATIVE,
     "qos_penalty_mbit_per_j": NON_NEGATIVE,
     "obs_visibility_bits": BOOL,

@@ -317,6 +317,30 @@ def test_hint_residual_is_a_bounded_offset_around_the_move_onto_the_site():
     np.testing.assert_allclose(sim.aebs_xy, sites, atol=1e-6)
 
 
+def test_snapped_residual_hovers_above_the_ue_nearest_to_its_target():
+    """hint_snap_to_ue: a constant residual a ends every AeBS on the UE nearest to its site + R * a (a brute-force
+    search over the UEs), at most max_step_m per axis a step; the zero residual ends on the hinted site."""
+    config = AeBSConfig(n_aebs=4, n_ues=30, site_hint="kmeans_snapped", max_step_m=50.0, hint_residual_m=400.0,
+                        hint_snap_to_ue=True, max_steps=80, min_separation_m=1.0)
+    with pytest.raises(ValueError, match="hint_snap_to_ue=True .* needs hint_residual_m > 0"):
+        config.replace(hint_residual_m=0.0)
+    env = MultiAeBSParallelEnv(config)
+    for residual in (np.zeros(2), np.array([0.5, -0.25]), np.array([-1.0, 1.0])):
+        env.reset(seed=3)
+        sim = env.sim
+        sites, ues = sim.site_xy.copy(), sim.ue_xy.copy()
+        targets = sites + 400.0 * residual
+        expected = np.array([ues[np.argmin(np.sum((ues - t) ** 2, axis=1))] for t in targets])
+        for _ in range(config.max_steps - 1):
+            before = sim.aebs_xy.copy()
+            env.step({a: residual.astype(np.float32) for a in env.agents})
+            assert np.all(np.abs(sim.aebs_xy - before) <= 50.0 + 1e-9)
+        if len({tuple(x) for x in expected}) == len(expected):  # two AeBSs on one UE: C4 keeps one off it
+            np.testing.assert_allclose(sim.aebs_xy, expected, atol=1e-6)
+        if not residual.any():
+            np.testing.assert_allclose(sim.aebs_xy, sites, atol=1e-6)
+
+
 def test_the_move_acting_heuristic_refuses_an_env_of_residual_actions():
     """The energy-aware heuristic flies moves, which a hint_residual_m env would misread: both of its policies say so
     (its reference rows fly it in the same config with hint_residual_m=0)."""
@@ -337,7 +361,9 @@ def test_reference_flights_under_residual_actions_are_the_heuristic_flying_moves
 
     config = AeBSConfig(n_aebs=3, n_ues=20, max_steps=5, site_hint="kmeans_snapped", hint_residual_m=30.0)
     kwargs = dict(n_episodes=1, seed=5, n_random_layouts=2, optimizer_starts=None)
-    residual, moves = reference_scores(config, **kwargs), reference_scores(config.replace(hint_residual_m=0.0), **kwargs)
-    for key in ("heuristic_kmeans_deployment_ee_mbit_per_j", "heuristic_kmeans_episode_ee_mbit_per_j",
-                "kmeans_snapped_ee_mbit_per_j"):
-        np.testing.assert_array_equal(getattr(residual, key), getattr(moves, key))
+    moves = reference_scores(config.replace(hint_residual_m=0.0), **kwargs)
+    for residual_config in (config, config.replace(hint_snap_to_ue=True)):
+        residual = reference_scores(residual_config, **kwargs)
+        for key in ("heuristic_kmeans_deployment_ee_mbit_per_j", "heuristic_kmeans_episode_ee_mbit_per_j",
+                    "kmeans_snapped_ee_mbit_per_j"):
+            np.testing.assert_array_equal(getattr(residual, key), getattr(moves, key))

@@ -163,7 +163,7 @@ def _heuristic_episode(config: AeBSConfig, episode_seed: int, sites_xy: np.ndarr
     """((episode EE, deployment EE) in Mbit/J, per-user metrics of where it ended) of :func:`energy_aware_policy`
     to ``sites_xy`` in one episode."""
     # the heuristic flies moves: under hint_residual_m the same physics with the action read as the move itself
-    flight_config = replace(config, hint_residual_m=0.0)
+    flight_config = replace(config, hint_residual_m=0.0, hint_snap_to_ue=False)
     result = evaluate_deployment_policy(energy_aware_policy(sites_xy), flight_config, n_episodes=1, seed=episode_seed)
     per_user = {k: float(getattr(result, f"deployment_{k}")[0]) for k in qos.PER_USER_METRICS}
     per_user["objective_mbit_per_j"] = float(result.deployment_objective_mbit_per_j[0])
