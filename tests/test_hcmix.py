@@ -541,6 +541,9 @@ def test_other_bad_arguments() -> None:
     (dict(policy_kwargs=dict(n_critics=2.0)), "n_critics"),
     (dict(policy_delay=0), "policy_delay"),
     (dict(policy_delay=1.5), "policy_delay"),
+    (dict(actor_learning_starts=-1), "actor_learning_starts"),
+    (dict(actor_learning_starts=2.0), "actor_learning_starts"),
+    (dict(actor_learning_starts=True), "actor_learning_starts"),
     (dict(target_policy_noise=-0.1), "target_policy_noise"),
     (dict(target_policy_noise=float("nan")), "target_policy_noise"),
     (dict(target_noise_clip=float("inf")), "target_noise_clip"),
@@ -598,6 +601,24 @@ def test_policy_delay_updates_actor_and_targets_every_other_step() -> None:
     assert steps(model.critic.optimizer) - critic0 == 4
     assert steps(model.actor.optimizer) - actor0 == 2
     assert any(not th.equal(a, b) for a, b in zip(target_before, model.actor_target.parameters()))
+
+
+def test_actor_learning_starts_holds_the_actors_while_the_critic_and_its_targets_learn(tmp_path) -> None:
+    model = fast_model(cls=VDNDDPG, actor_learning_starts=20)
+    model.learn(60)  # past learning_starts: the first gradient steps ran
+    assert 0 < model._n_updates < 20, "the test needs the warm-up started and still running after learn()"
+    steps = lambda opt: int(next(iter(opt.state.values()), {"step": 0})["step"])  # noqa: E731
+    actor_before = [p.clone() for p in model.actor.parameters()]
+    critic_target_before = [p.clone() for p in model.critic_target.parameters()]
+    done = model._n_updates
+    model.train(gradient_steps=20 - done, batch_size=16)  # the rest of the warm-up
+    assert all(th.equal(a, b) for a, b in zip(actor_before, model.actor.parameters()))
+    assert steps(model.actor.optimizer) == 0
+    assert any(not th.equal(a, b) for a, b in zip(critic_target_before, model.critic_target.parameters()))
+    model.train(gradient_steps=3, batch_size=16)  # after it, every gradient step updates the actors
+    assert steps(model.actor.optimizer) == 3
+    model.save(tmp_path / "m")
+    assert VDNDDPG.load(tmp_path / "m", env=make_env()).actor_learning_starts == 20
 
 
 @pytest.mark.parametrize("mixer", ["hgcn", "qmix", "vdn"])

@@ -82,6 +82,9 @@ class HCMIXDDPG(DDPG):
     :param actor_reg_coef: Weight of FACMAC's mean squared pre-tanh action penalty in the actor loss.
     :param policy_delay: Update the actors and the targets once every ``policy_delay`` critic updates (TD3's delayed
         policy update; 1: every update, as DDPG).
+    :param actor_learning_starts: Gradient steps of the critic (and the Polyak updates of the targets) before the
+        actors' first update: a critic warm-up, so that the actors are first moved by a critic fitted to the data of
+        the policy they start from, not by an untrained one (0, the default: from the first gradient step).
     :param target_policy_noise: Standard deviation of the Gaussian noise added to the target actions in the TD
         target (TD3's target policy smoothing, in [-1, 1] action units); 0 disables it (DDPG).
     :param target_noise_clip: Limit of the absolute value of the target policy smoothing noise.
@@ -147,6 +150,7 @@ class HCMIXDDPG(DDPG):
         mixer_kwargs: dict[str, Any] | None = None,
         actor_reg_coef: float = 1e-3,
         policy_delay: int = 1,
+        actor_learning_starts: int = 0,
         target_policy_noise: float = 0.0,
         target_noise_clip: float = 0.5,
         max_grad_norm: float | None = 0.5,
@@ -171,6 +175,9 @@ class HCMIXDDPG(DDPG):
         _check_action_space(env)
         _check_exploration_and_stabilizers(epsilon, action_noise_sigma, max_grad_norm, reward_centering)
         _check_td3_options(policy_delay, target_policy_noise, target_noise_clip)
+        if (isinstance(actor_learning_starts, bool) or not isinstance(actor_learning_starts, (int, np.integer))
+                or actor_learning_starts < 0):
+            raise ValueError(f"actor_learning_starts must be an integer >= 0 (gradient steps), got {actor_learning_starts!r}")
         if not isinstance(clip_td_target, bool):
             raise TypeError(f"clip_td_target must be a bool, got {clip_td_target!r}")
         if clip_td_target and n_steps != 1:
@@ -208,6 +215,7 @@ class HCMIXDDPG(DDPG):
         self._stats_window_size = stats_window_size
         # DDPG's constructor fixed TD3's three options; these are HCMIX-DDPG's own
         self.policy_delay = int(policy_delay)
+        self.actor_learning_starts = int(actor_learning_starts)
         self.target_policy_noise = float(target_policy_noise)
         self.target_noise_clip = float(target_noise_clip)
         self.epsilon = float(epsilon)
@@ -405,6 +413,9 @@ class HCMIXDDPG(DDPG):
             self.critic.optimizer.step()
             if self._n_updates % self.policy_delay != 0:  # TD3's delayed actor and target updates
                 continue
+            if self._n_updates <= self.actor_learning_starts:  # the critic's warm-up: its targets follow it
+                self._update_targets()
+                continue
 
             # FACMAC: every agent's action from the current actors, the gradient reaches each actor through the mixer
             pre_tanh = self.actor.forward_preactivation(replay_data.observations)
@@ -426,11 +437,7 @@ class HCMIXDDPG(DDPG):
             if self.max_grad_norm is not None:
                 th.nn.utils.clip_grad_norm_(self._actor_params, self.max_grad_norm, foreach=True)
             self.actor.optimizer.step()
-
-            _polyak_update_foreach(self._polyak_params, self._polyak_target_params, self.tau)
-            if self.critic_batch_norm_stats or self.actor_batch_norm_stats:
-                polyak_update(self.critic_batch_norm_stats, self.critic_batch_norm_stats_target, 1.0)
-                polyak_update(self.actor_batch_norm_stats, self.actor_batch_norm_stats_target, 1.0)
+            self._update_targets()
 
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
         if len(actor_losses) > 0:
@@ -442,6 +449,13 @@ class HCMIXDDPG(DDPG):
         if len(bc_losses) > 0:
             self.logger.record("train/bc_loss", th.stack(bc_losses).mean().item())
             self.logger.record("train/bc_coef", self.bc_weight())
+
+    def _update_targets(self) -> None:
+        """Polyak step of every target network (rate ``tau``); batch-norm statistics are copied."""
+        _polyak_update_foreach(self._polyak_params, self._polyak_target_params, self.tau)
+        if self.critic_batch_norm_stats or self.actor_batch_norm_stats:
+            polyak_update(self.critic_batch_norm_stats, self.critic_batch_norm_stats_target, 1.0)
+            polyak_update(self.actor_batch_norm_stats, self.actor_batch_norm_stats_target, 1.0)
 
     # ------------------------------------------------------------------ demonstrations
     def add_demonstrations(self, policy: DemonstrationPolicy, n_steps: int) -> int:
