@@ -349,6 +349,35 @@ def test_epsilon_replaces_whole_agent_actions_with_probability_epsilon() -> None
     assert abs(np.mean(replaced) - 0.3) < 0.05
 
 
+def test_epsilon_held_for_the_episode_keeps_agents_and_actions_until_the_episode_ends() -> None:
+    """epsilon_hold="episode": the same agents act with the same random actions every step of an episode (the
+    policy's own actions are kept for the others); a new episode draws anew, with probability epsilon per agent."""
+    with pytest.raises(ValueError, match="epsilon_hold must be one of"):
+        fast_model(epsilon_hold="trajectory")
+    model = fast_model(epsilon=0.4, epsilon_hold="episode", action_noise_sigma=0.0, learning_starts=0)
+    env = model.env
+    model._last_obs = env.reset()
+    replaced = []
+    for _episode in range(60):
+        first = None
+        for _ in range(TINY.max_steps):
+            policy_action, _ = model.predict(model._last_obs, deterministic=True)
+            env_action, buffer_action = model._sample_action(0, None, 1)
+            agents = buffer_action.reshape(TINY.n_aebs, 2)
+            random_agents = ~np.isclose(agents, policy_action.reshape(TINY.n_aebs, 2), atol=1e-6).all(axis=1)
+            if first is None:
+                first = (random_agents, agents[random_agents].copy())
+                replaced.append(random_agents)
+            else:  # held: the same agents, the same actions
+                np.testing.assert_array_equal(random_agents, first[0])
+                np.testing.assert_array_equal(agents[random_agents], first[1])
+            new_obs, rewards, dones, infos = env.step(env_action)
+            model._store_transition(model.replay_buffer, buffer_action, new_obs, rewards, dones, infos)
+        assert dones.all()  # the episode's last step
+    assert abs(np.mean(replaced) - 0.4) < 0.08
+    assert len({tuple(mask) for mask in replaced}) > 1  # episodes drew anew which agents act randomly
+
+
 def test_warmup_is_uniform_and_noise_is_gaussian_by_default() -> None:
     model = fast_model()
     assert isinstance(model.action_noise, NormalActionNoise)

@@ -71,6 +71,9 @@ class HCMIXDDPG(DDPG):
         0 disables it. Ignored when ``action_noise`` is given.
     :param epsilon: The paper's epsilon-greedy: after the warm-up, each agent's action is replaced, with probability
         ``epsilon`` and independently per agent and env, by a uniform random action in [-1, 1].
+    :param epsilon_hold: How long an epsilon choice lasts: ``"step"`` (the paper's; drawn anew every step) or
+        ``"episode"`` (drawn when an env's episode starts, the same agents acting with the same random action until it
+        ends: committed exploration, for envs where an action pays only when held, such as a target to fly to).
     :param mixer: A built-in mixer by name, ``"hgcn"`` (HCMIX), ``"qmix"`` or ``"vdn"``; stored in
         ``policy_kwargs["mixer"]``.
     :param mixer_class: Your own :class:`sb3_hcmix.mixers.Mixer` subclass instead of a built-in name (then
@@ -145,6 +148,7 @@ class HCMIXDDPG(DDPG):
         action_noise: ActionNoise | None = None,
         action_noise_sigma: float = 0.1,
         epsilon: float = 0.0,
+        epsilon_hold: str = "step",
         mixer: str | None = None,
         mixer_class: type[Mixer] | None = None,
         mixer_kwargs: dict[str, Any] | None = None,
@@ -174,6 +178,8 @@ class HCMIXDDPG(DDPG):
         # SB3 would only assert; say what is wrong before it does
         _check_action_space(env)
         _check_exploration_and_stabilizers(epsilon, action_noise_sigma, max_grad_norm, reward_centering)
+        if epsilon_hold not in EPSILON_HOLDS:
+            raise ValueError(f"epsilon_hold must be one of {EPSILON_HOLDS}, got {epsilon_hold!r}")
         _check_td3_options(policy_delay, target_policy_noise, target_noise_clip)
         if (isinstance(actor_learning_starts, bool) or not isinstance(actor_learning_starts, (int, np.integer))
                 or actor_learning_starts < 0):
@@ -219,6 +225,10 @@ class HCMIXDDPG(DDPG):
         self.target_policy_noise = float(target_policy_noise)
         self.target_noise_clip = float(target_noise_clip)
         self.epsilon = float(epsilon)
+        self.epsilon_hold = epsilon_hold
+        #: epsilon_hold="episode": (which agents act randomly (n_envs, M), their actions (n_envs, M, d)) this episode
+        self._held_epsilon: tuple[np.ndarray, np.ndarray] | None = None
+        self._episode_ended: np.ndarray | None = None  #: (n_envs,) which envs' episodes ended at the last step
         self.actor_reg_coef = float(actor_reg_coef)
         self.max_grad_norm = None if max_grad_norm is None else float(max_grad_norm)
         self.reward_centering = float(reward_centering)
@@ -558,17 +568,41 @@ class HCMIXDDPG(DDPG):
         action, buffer_action = super()._sample_action(learning_starts, action_noise, n_envs)
         if self.epsilon > 0 and self.num_timesteps >= learning_starts:
             layout = self.joint_layout
-            rng = self._epsilon_rng
-            replace = rng.random((n_envs, layout.n_agents)) < self.epsilon
+            shape = (n_envs, layout.n_agents, layout.agent_action_dim)
+            if self.epsilon_hold == "step":
+                replace, uniform = self._epsilon_rng.random(shape[:2]) < self.epsilon, None
+            else:
+                replace, uniform = self._held_epsilon_now(shape)
             if replace.any():
-                scaled = np.array(buffer_action, dtype=np.float32).reshape(
-                    n_envs, layout.n_agents, layout.agent_action_dim
-                )
-                uniform = rng.uniform(-1.0, 1.0, size=scaled.shape).astype(np.float32)
+                if uniform is None:  # drawn only when used: the paper's runs keep their random stream
+                    uniform = self._epsilon_rng.uniform(-1.0, 1.0, size=shape).astype(np.float32)
+                scaled = np.array(buffer_action, dtype=np.float32).reshape(shape)
                 scaled[replace] = uniform[replace]
                 buffer_action = scaled.reshape(n_envs, layout.action_dim)
                 action = self.policy.unscale_action(buffer_action)
         return action, buffer_action
+
+    def _draw_epsilon(self, shape: tuple[int, int, int]) -> tuple[np.ndarray, np.ndarray]:
+        rng = self._epsilon_rng
+        replace = rng.random(shape[:2]) < self.epsilon
+        return replace, rng.uniform(-1.0, 1.0, size=shape).astype(np.float32)
+
+    def _held_epsilon_now(self, shape: tuple[int, int, int]) -> tuple[np.ndarray, np.ndarray]:
+        """``epsilon_hold="episode"``: this episode's choice, drawn anew for the envs whose episode just started."""
+        held = self._held_epsilon
+        if held is None or held[1].shape != shape:
+            self._held_epsilon = held = self._draw_epsilon(shape)
+        elif self._episode_ended is not None and self._episode_ended.any():
+            fresh = self._draw_epsilon(shape)
+            rows = self._episode_ended
+            held[0][rows], held[1][rows] = fresh[0][rows], fresh[1][rows]
+        self._episode_ended = None
+        return held
+
+    def _store_transition(self, replay_buffer, buffer_action, new_obs, reward, dones, infos) -> None:  # noqa: ANN001
+        if self.epsilon_hold == "episode":
+            self._episode_ended = np.asarray(dones, dtype=bool).copy()
+        super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
 
     def learn(
         self: SelfHCMIXDDPG,
@@ -609,6 +643,10 @@ class HCMIXDDPG(DDPG):
         :param method: ``"script"`` (torch.jit.script), ``"trace"`` (torch.jit.trace) or ``"export"`` (torch.export).
         """
         export.export_actor(self, path, agent=agent, method=method)
+
+
+#: How long an epsilon-random action lasts (``epsilon_hold``).
+EPSILON_HOLDS = ("step", "episode")
 
 
 def _check_exploration_and_stabilizers(epsilon: float, action_noise_sigma: float, max_grad_norm: float | None,
