@@ -20,7 +20,10 @@ relocations (each the best move of one AeBS onto any UE, M x N layouts in one ba
 the CPU time the relocations took per layout: a heuristic a user could run instead of a learner. For the first
 relocation it also prints what a policy would fly through: the EE with the moved AeBS at 0%, 5%, ..., 100% of the
 straight path from its site to its new one (the others hovering), the flight's length and how many UEs the AeBS
-serves at the end.
+serves at the end. And it asks how often exploration would find such a move: of all single relocations of one
+AeBS from the hinted sites onto a UE, the share that raises the EE (by > 0, 0.2, 0.4 Mbit/J), and the chance that
+a uniform random target within 1,000 m per axis of an AeBS's site, moved onto its nearest UE (``hint_snap_to_ue``),
+is one of them.
 
     python benchmarks/optimized_structure.py                      # the 5 episodes of learning_diagnostics.py
     python benchmarks/optimized_structure.py --seed 100000 --episodes 10
@@ -133,6 +136,33 @@ def relocation_path(start_xy: np.ndarray, moved_xy: np.ndarray, ue: np.ndarray, 
             "served": float(evaluate_deployment(moved_xy, ue, tx, config).ues_per_aebs[k])}
 
 
+#: Radius (m per axis) of the random held targets whose odds ``--relocations`` prints (the snapped runs' R).
+_ODDS_RADIUS_M = 1000.0
+#: EE gains (Mbit/J) of a single relocation the odds are counted for.
+_ODDS_GAINS = (0.0, 0.2, 0.4)
+
+
+def relocation_odds(sites_xy: np.ndarray, ue: np.ndarray, tx: np.ndarray, config: AeBSConfig,
+                    rng: np.random.Generator, n_targets: int = 4000) -> dict[float, tuple[float, float]]:
+    """For each gain g of :data:`_ODDS_GAINS`: (the share of the single relocations of one AeBS from ``sites_xy``
+    onto a UE that raise the EE by more than g Mbit/J, the chance that a uniform target within
+    :data:`_ODDS_RADIUS_M` per axis of an AeBS's site, moved onto its nearest UE, is one of them; mean over AeBSs).
+    Relocations that come within ``min_separation_m`` of another AeBS count as not raising it."""
+    m, n_ue = sites_xy.shape[0], ue.shape[0]
+    ks, hop_xy = np.repeat(np.arange(m), n_ue), np.tile(ue, (m, 1))
+    layouts = np.repeat(sites_xy[None], ks.size, axis=0)
+    layouts[np.arange(ks.size), ks] = hop_xy
+    others = np.linalg.norm(hop_xy[:, None] - sites_xy[None], axis=-1)
+    others[np.arange(ks.size), ks] = np.inf
+    base = float(evaluate_deployment(sites_xy, ue, tx, config).energy_efficiency)
+    gain = (evaluate_deployment(layouts, ue, tx, config).energy_efficiency - base) / 1e6
+    gain = np.where(others.min(axis=1) >= config.min_separation_m, gain, -np.inf).reshape(m, n_ue)
+    targets = sites_xy[:, None] + _ODDS_RADIUS_M * rng.uniform(-1.0, 1.0, (m, n_targets, 2))
+    nearest = np.argmin(np.sum((targets[:, :, None] - ue[None, None]) ** 2, axis=-1), axis=-1)  # (M, targets)
+    return {g: (float(np.mean(gain > g)), float(np.mean(np.take_along_axis(gain, nearest, axis=1) > g)))
+            for g in _ODDS_GAINS}
+
+
 def structure(aebs_xy: np.ndarray, ue_xy: np.ndarray, tx_w: np.ndarray, config: AeBSConfig,
               start_xy: np.ndarray | None = None) -> dict[str, float]:
     m = evaluate_deployment(aebs_xy, ue_xy, tx_w, config)
@@ -188,6 +218,7 @@ def main() -> None:
     stats: dict[str, list[list[dict[str, float]]]] = {}
     relocation_cpu_s: dict[str, list[float]] = {}  # name -> per episode, the CPU time of its relocations
     first_paths: list[dict[str, object]] = []  # per episode, the flight of the first relocation
+    odds: list[dict[float, tuple[float, float]]] = []  # per episode, relocation_odds from the hinted sites
     for i in range(args.episodes):
         seed = args.seed + i
         env.reset(seed=seed)
@@ -216,6 +247,7 @@ def main() -> None:
                 relocation_cpu_s.setdefault(name, []).append(cpu_s[k])
             if 1 in moved and np.any(moved[1] != snapped):
                 first_paths.append(relocation_path(snapped, moved[1], ue, tx, config))
+            odds.append(relocation_odds(refs.hint_sites(ue, config), ue, tx, config, np.random.default_rng(seed)))
         if args.refine:
             snapped = scores.kmeans_snapped_layouts[i]
             layouts["k-means snapped (the reference)"] = [snapped]
@@ -269,6 +301,11 @@ def main() -> None:
               + " ".join(f"{v:.2f}" for v in ee.mean(axis=0))
               + f"; the lowest point per episode {ee.min(axis=1).min():.2f}-{ee.min(axis=1).max():.2f} Mbit/J; "
               f"points before the end below the start: {np.mean(ee[:, 1:-1] < ee[:, :1]):.0%}")
+    for g in _ODDS_GAINS if odds else ():
+        share, chance = (np.mean([episode[g][i] for episode in odds]) for i in (0, 1))
+        print(f"single relocations from the hinted sites raising the EE by > {g:g} Mbit/J: {share:.1%} of them; "
+              f"a random target within {_ODDS_RADIUS_M:g} m per axis, snapped, is one with chance {chance:.1%} "
+              f"(means over the episodes and AeBSs)")
     if args.refine:
         print(zero_residual_flight(config, args.seed, args.episodes))
 
