@@ -1,0 +1,87 @@
+"""Paired differences of trained runs from the references on the same evaluation episodes.
+
+For each ``compare`` output folder and each algorithm in it: per seed, the mean over the evaluation episodes of the
+run's deployment EE minus a reference's on the same episode, then the mean ± 95% t-interval of those over the seeds.
+The references are k-means snapped (from the folder's stored ``references/``) and, for runs with residual actions
+(``hint_residual_m`` > 0), the zero residual: every action zero, flown with ``evaluate_deployment_policy`` on the same
+reset seeds (the learner's untrained start, the teacher's layout). Pairing removes the episode-to-episode spread that
+the unpaired intervals carry (docs/ALGORITHMS.md, issue 21).
+
+    python benchmarks/paired_references.py docs/results/compare-quick-hint-residual25-warmup-vdn
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+from env import AeBSConfig
+from env.evaluation import evaluate_deployment_policy
+from env.evaluation.statistics import mean_confidence_interval
+
+
+def zero_residual_ee(config: AeBSConfig, seeds: list[int]) -> np.ndarray:
+    """Deployment EE (Mbit/J) per episode of the all-zero policy on consecutive reset seeds from ``seeds[0]``."""
+    if seeds != list(range(seeds[0], seeds[0] + len(seeds))):
+        raise ValueError(f"the reference episodes must have consecutive reset seeds, got {seeds}")
+    result = evaluate_deployment_policy(lambda obs, env: np.zeros(env.action_space.shape, dtype=np.float32), config,
+                                        n_episodes=len(seeds), seed=seeds[0])
+    return np.asarray(result.deployment_ee_mbit_per_j)
+
+
+def paired_rows(folder: Path) -> list[str]:
+    rows = []
+    for setting in sorted((folder / "runs").iterdir()):
+        ref_files = sorted((folder / "references" / setting.name).glob("*.json"))
+        if not ref_files:
+            raise SystemExit(f"{folder}: no stored references for {setting.name}")
+        refs = json.loads(ref_files[0].read_text())
+        snapped = np.asarray(refs["kmeans_snapped_ee_mbit_per_j"])
+        for algo_dir in sorted(p for p in setting.iterdir() if p.is_dir()):
+            metrics = [json.loads(f.read_text()) for f in sorted(algo_dir.glob("seed*/metrics.json"))]
+            if not metrics:
+                continue
+            config = AeBSConfig.from_dict(metrics[0]["config"])
+            zero = zero_residual_ee(config, refs["seeds"]) if config.hint_residual_m > 0 else None
+            vs_snapped, vs_zero = [], []
+            for m in metrics:
+                ee = np.asarray(m["evaluation"]["deployment_ee_mbit_per_j"])
+                if ee.shape != snapped.shape:
+                    raise SystemExit(f"{algo_dir}: {ee.size} evaluation episodes against {snapped.size} references")
+                vs_snapped.append(float(np.mean(ee - snapped)))
+                if zero is not None:
+                    vs_zero.append(float(np.mean(ee - zero)))
+            cells = []
+            for values in (vs_snapped, vs_zero):
+                if len(values) < 2:
+                    cells.append("–")
+                    continue
+                summary = mean_confidence_interval(np.asarray(values))
+                cells.append(f"{summary.mean:+.3f} ± {summary.half_width:.3f}")
+            zero_mean = f"{zero.mean():.3f}" if zero is not None else "–"
+            rows.append(f"| {metrics[0]['algo']} ({folder.name}) | {len(metrics)} | {snapped.mean():.3f} | {zero_mean} "
+                        f"| {cells[0]} | {cells[1]} |")
+    return rows
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("folders", type=Path, nargs="+", metavar="DIR", help="compare output folders")
+    args = parser.parse_args()
+    for folder in args.folders:
+        if not (folder / "runs").is_dir():
+            parser.error(f"{folder} is not a compare output folder (no runs/ in it)")
+    print("deployment EE (Mbit/J), per seed the mean over the evaluation episodes of the difference on each episode; "
+          "mean ± 95% t-interval over seeds")
+    print("| algorithm (folder) | seeds | k-means snapped | zero residual | run − k-means snapped | run − zero residual |")
+    print("|---|---|---|---|---|---|")
+    for folder in args.folders:
+        for row in paired_rows(folder):
+            print(row)
+
+
+if __name__ == "__main__":
+    main()
