@@ -378,6 +378,26 @@ def test_epsilon_held_for_the_episode_keeps_agents_and_actions_until_the_episode
     assert len({tuple(mask) for mask in replaced}) > 1  # episodes drew anew which agents act randomly
 
 
+def test_epsilon_held_per_env_redraws_only_the_envs_whose_episode_ended() -> None:
+    model = fast_model(env=make_vec_env(2), epsilon=0.5, epsilon_hold="episode", action_noise_sigma=0.0,
+                       learning_starts=0)
+    model._last_obs = model.env.reset()
+    shape = (2, TINY.n_aebs, 2)
+    mask, actions = (a.copy() for a in model._held_epsilon_now(shape))
+    for _ in range(20):  # no episode ended: held in both envs
+        model._episode_ended = np.array([False, False])
+        now = model._held_epsilon_now(shape)
+        np.testing.assert_array_equal(now[0], mask)
+        np.testing.assert_array_equal(now[1], actions)
+    model._episode_ended = np.array([True, False])  # env 0's episode ended
+    now = model._held_epsilon_now(shape)
+    np.testing.assert_array_equal(now[0][1], mask[1])
+    np.testing.assert_array_equal(now[1][1], actions[1])
+    assert not np.array_equal(now[1][0], actions[0])
+    env_action, buffer_action = model._sample_action(0, None, 2)  # and it acts on both envs
+    assert buffer_action.shape == (2, TINY.n_aebs * 2)
+
+
 def test_warmup_is_uniform_and_noise_is_gaussian_by_default() -> None:
     model = fast_model()
     assert isinstance(model.action_noise, NormalActionNoise)
