@@ -10,6 +10,11 @@ Reads the ``compare.json`` of finished ``sb3-hcmix compare`` runs and prints one
   the run's training CPU seconds, which holds when every env step costs the same (a fixed number of updates per
   vector step; the measured rows check it).
 
+For the older rows the seeds' own curves were not kept, but the mean curve's 95% t-interval bounds them: n values
+with mean x̄ and sample standard deviation s lie within x̄ ± s (n − 1) / √n (Samuelson's inequality), and the
+interval's half-width is t s / √n, so no seed exceeded x̄ + half-width (n − 1) / t at any point. Where that bound
+stays below k-means at every point the row says "0/n (bound)": no seed reached it.
+
 k-means is scored on the curve's episodes (the first ``curve_episodes`` evaluation episodes of the budget), as the
 learners are.
 
@@ -26,6 +31,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from scipy import stats
 
 from env import AeBSConfig
 from env.evaluation import reference_scores
@@ -47,6 +53,18 @@ def mean_curve_reach(curve: dict[str, list[float]], threshold: float) -> float:
               for step, ee in zip(curve["env_steps"], curve["deployment_ee_mean"]) if ee is not None]
     reached = first_reach(points, threshold)
     return math.nan if reached is None else reached["steps_to_kmeans"]
+
+
+def seed_bound(curve: dict[str, list[float]], n_seeds: int) -> float:
+    """The highest deployment EE any of ``n_seeds`` seeds can have had at a point of the mean curve (module
+    docstring: Samuelson's inequality through the 95% t-interval); NaN with fewer than 2 seeds or no interval."""
+    if n_seeds < 2:
+        return math.nan
+    t = float(stats.t.ppf(0.975, df=n_seeds - 1))
+    bounds = [mean + half * (n_seeds - 1) / t
+              for mean, half in zip(curve["deployment_ee_mean"], curve["deployment_ee_ci95"])
+              if mean is not None and half is not None and math.isfinite(half)]
+    return max(bounds) if bounds else math.nan
 
 
 def rows_of(path: Path) -> tuple[list[dict[str, Any]], dict[str, Any]]:
@@ -81,7 +99,9 @@ def main(argv: list[str] | None = None) -> int:
                 reached = f"{row['kmeans_reached']}/{row['n_seeds']}"
                 cells = [fmt(row[f"{name}_mean"], row[f"{name}_ci95"], pattern) for name, _, pattern in REACH_COLUMNS]
             else:
-                reached, cells = "not recorded", ["-", "-", "-"]
+                bound = seed_bound(row["learning_curve"], row["n_seeds"])
+                reached = f"0/{row['n_seeds']} (bound {bound:.2f})" if bound < thresholds[key] else "not recorded"
+                cells = ["-", "-", "-"]
             print(f"| {row['name']} ({d.name}) | {reached} | {' | '.join(cells)} | "
                   f"{fmt(steps, None, '{:,.0f}') if math.isfinite(steps) else 'never'} | {fmt(estimate, None, '{:.0f}')} | "
                   f"{fmt(row['train_cpu_s_mean'], row['train_cpu_s_ci95'], '{:.0f}')} |")
