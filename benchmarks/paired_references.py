@@ -5,7 +5,9 @@ run's deployment EE minus a reference's on the same episode, then the mean ± 95
 The references are k-means snapped (from the folder's stored ``references/``) and, for runs with residual actions
 (``hint_residual_m`` > 0), the zero residual: every action zero, flown with ``evaluate_deployment_policy`` on the same
 reset seeds (the learner's untrained start, the teacher's layout). Pairing removes the episode-to-episode spread that
-the unpaired intervals carry (docs/ALGORITHMS.md, issue 21).
+the unpaired intervals carry (docs/ALGORITHMS.md, issue 21). Runs evaluated on held-out layouts (``compare
+--eval-layouts held-out``: ``evaluation_held_out.json``) get one more row per held-out distribution, against the
+references stored for those layouts and the zero residual flown on them.
 
     python benchmarks/paired_references.py docs/results/compare-quick-hint-residual25-warmup-vdn
 """
@@ -20,6 +22,7 @@ import numpy as np
 
 from env import AeBSConfig
 from env.evaluation import evaluate_deployment_policy
+from env.evaluation.held_out import held_out_config
 from env.evaluation.statistics import mean_confidence_interval
 
 
@@ -32,6 +35,29 @@ def zero_residual_ee(config: AeBSConfig, seeds: list[int]) -> np.ndarray:
     return np.asarray(result.deployment_ee_mbit_per_j)
 
 
+def paired_row(label: str, runs_ee: list[np.ndarray], refs: dict, config: AeBSConfig) -> str:
+    """One table row: ``runs_ee`` (per seed, the deployment EE per episode) against the stored references ``refs``
+    of the same episodes and, under residual actions, the zero residual flown in ``config`` on them."""
+    snapped = np.asarray(refs["kmeans_snapped_ee_mbit_per_j"])
+    zero = zero_residual_ee(config, refs["seeds"]) if config.hint_residual_m > 0 else None
+    vs_snapped, vs_zero = [], []
+    for ee in runs_ee:
+        if ee.shape != snapped.shape:
+            raise SystemExit(f"{label}: {ee.size} evaluation episodes against {snapped.size} references")
+        vs_snapped.append(float(np.mean(ee - snapped)))
+        if zero is not None:
+            vs_zero.append(float(np.mean(ee - zero)))
+    cells = []
+    for values in (vs_snapped, vs_zero):
+        if len(values) < 2:
+            cells.append("–")
+            continue
+        summary = mean_confidence_interval(np.asarray(values))
+        cells.append(f"{summary.mean:+.3f} ± {summary.half_width:.3f}")
+    zero_mean = f"{zero.mean():.3f}" if zero is not None else "–"
+    return f"| {label} | {len(runs_ee)} | {snapped.mean():.3f} | {zero_mean} | {cells[0]} | {cells[1]} |"
+
+
 def paired_rows(folder: Path) -> list[str]:
     rows = []
     for setting in sorted((folder / "runs").iterdir()):
@@ -39,31 +65,23 @@ def paired_rows(folder: Path) -> list[str]:
         if not ref_files:
             raise SystemExit(f"{folder}: no stored references for {setting.name}")
         refs = json.loads(ref_files[0].read_text())
-        snapped = np.asarray(refs["kmeans_snapped_ee_mbit_per_j"])
         for algo_dir in sorted(p for p in setting.iterdir() if p.is_dir()):
             metrics = [json.loads(f.read_text()) for f in sorted(algo_dir.glob("seed*/metrics.json"))]
             if not metrics:
                 continue
             config = AeBSConfig.from_dict(metrics[0]["config"])
-            zero = zero_residual_ee(config, refs["seeds"]) if config.hint_residual_m > 0 else None
-            vs_snapped, vs_zero = [], []
-            for m in metrics:
-                ee = np.asarray(m["evaluation"]["deployment_ee_mbit_per_j"])
-                if ee.shape != snapped.shape:
-                    raise SystemExit(f"{algo_dir}: {ee.size} evaluation episodes against {snapped.size} references")
-                vs_snapped.append(float(np.mean(ee - snapped)))
-                if zero is not None:
-                    vs_zero.append(float(np.mean(ee - zero)))
-            cells = []
-            for values in (vs_snapped, vs_zero):
-                if len(values) < 2:
-                    cells.append("–")
-                    continue
-                summary = mean_confidence_interval(np.asarray(values))
-                cells.append(f"{summary.mean:+.3f} ± {summary.half_width:.3f}")
-            zero_mean = f"{zero.mean():.3f}" if zero is not None else "–"
-            rows.append(f"| {metrics[0]['algo']} ({folder.name}) | {len(metrics)} | {snapped.mean():.3f} | {zero_mean} "
-                        f"| {cells[0]} | {cells[1]} |")
+            label = f"{metrics[0]['algo']} ({folder.name})"
+            rows.append(paired_row(label, [np.asarray(m["evaluation"]["deployment_ee_mbit_per_j"]) for m in metrics],
+                                   refs, config))
+            held = [json.loads(f.read_text())["held_out"] for f in sorted(algo_dir.glob("seed*/evaluation_held_out.json"))]
+            for distribution in held[0] if held else ():
+                # the references file is named as written; the folder may have moved since (e.g. into docs/)
+                name = Path(held[0][distribution]["references_file"])
+                ref_path = folder / "references" / name.parent.name / name.name
+                rows.append(paired_row(
+                    f"{label}, held-out {distribution}",
+                    [np.asarray(h[distribution]["evaluation"]["deployment_ee_mbit_per_j"]) for h in held],
+                    json.loads(ref_path.read_text()), held_out_config(config, distribution)))
     return rows
 
 
