@@ -528,7 +528,7 @@ def snapped_residual_to_move(cfg: AeBSConfig, aebs_xy: np.ndarray, site_xy: np.n
     zero residual chooses the hinted site (k-means snapped sites are UEs)."""
     target = site_xy + cfg.hint_residual_m * residual
     d2 = np.sum((target[..., :, None, :] - ue_xy[..., None, :, :]) ** 2, axis=-1)  # (..., M, U)
-    nearest = np.take_along_axis(ue_xy[..., None, :, :], np.argmin(d2, axis=-1)[..., None, None], axis=-2)[..., 0, :]
+    nearest = np.take_along_axis(ue_xy, np.argmin(d2, axis=-1)[..., None], axis=-2)  # (..., M, 2)
     move = (nearest - aebs_xy) / cfg.max_step_m
     return np.clip(move, -1.0, 1.0, out=move)
 

@@ -385,11 +385,11 @@ def test_epsilon_held_per_env_redraws_only_the_envs_whose_episode_ended() -> Non
     shape = (2, TINY.n_aebs, 2)
     mask, actions = (a.copy() for a in model._held_epsilon_now(shape))
     for _ in range(20):  # no episode ended: held in both envs
-        model._episode_ended = np.array([False, False])
+        model._redraw_held_epsilon(np.array([False, False]))
         now = model._held_epsilon_now(shape)
         np.testing.assert_array_equal(now[0], mask)
         np.testing.assert_array_equal(now[1], actions)
-    model._episode_ended = np.array([True, False])  # env 0's episode ended
+    model._redraw_held_epsilon(np.array([True, False]))  # env 0's episode ended
     now = model._held_epsilon_now(shape)
     np.testing.assert_array_equal(now[0][1], mask[1])
     np.testing.assert_array_equal(now[1][1], actions[1])

@@ -228,7 +228,6 @@ class HCMIXDDPG(DDPG):
         self.epsilon_hold = epsilon_hold
         #: epsilon_hold="episode": (which agents act randomly (n_envs, M), their actions (n_envs, M, d)) this episode
         self._held_epsilon: tuple[np.ndarray, np.ndarray] | None = None
-        self._episode_ended: np.ndarray | None = None  #: (n_envs,) which envs' episodes ended at the last step
         self.actor_reg_coef = float(actor_reg_coef)
         self.max_grad_norm = None if max_grad_norm is None else float(max_grad_norm)
         self.reward_centering = float(reward_centering)
@@ -588,20 +587,22 @@ class HCMIXDDPG(DDPG):
         return replace, rng.uniform(-1.0, 1.0, size=shape).astype(np.float32)
 
     def _held_epsilon_now(self, shape: tuple[int, int, int]) -> tuple[np.ndarray, np.ndarray]:
-        """``epsilon_hold="episode"``: this episode's choice, drawn anew for the envs whose episode just started."""
-        held = self._held_epsilon
-        if held is None or held[1].shape != shape:
-            self._held_epsilon = held = self._draw_epsilon(shape)
-        elif self._episode_ended is not None and self._episode_ended.any():
-            fresh = self._draw_epsilon(shape)
-            rows = self._episode_ended
-            held[0][rows], held[1][rows] = fresh[0][rows], fresh[1][rows]
-        self._episode_ended = None
-        return held
+        """``epsilon_hold="episode"``: this episode's choice (drawn at the first call, then by
+        :meth:`_redraw_held_epsilon` as episodes end)."""
+        if self._held_epsilon is None or self._held_epsilon[1].shape != shape:
+            self._held_epsilon = self._draw_epsilon(shape)
+        return self._held_epsilon
+
+    def _redraw_held_epsilon(self, dones: np.ndarray) -> None:
+        """A fresh held choice for the envs whose episode ended (``dones``, (n_envs,))."""
+        rows = np.asarray(dones, dtype=bool)
+        if self._held_epsilon is not None and rows.any():
+            fresh = self._draw_epsilon(self._held_epsilon[1].shape)
+            self._held_epsilon[0][rows], self._held_epsilon[1][rows] = fresh[0][rows], fresh[1][rows]
 
     def _store_transition(self, replay_buffer, buffer_action, new_obs, reward, dones, infos) -> None:  # noqa: ANN001
         if self.epsilon_hold == "episode":
-            self._episode_ended = np.asarray(dones, dtype=bool).copy()
+            self._redraw_held_epsilon(dones)
         super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
 
     def learn(
