@@ -29,7 +29,12 @@ is one of them.
     python benchmarks/optimized_structure.py --seed 100000 --episodes 10
     python benchmarks/optimized_structure.py --run-dirs results/compare-paper/runs/*/hcmix-*/seed*
     python benchmarks/optimized_structure.py --seed 100000 --episodes 10 --refine 10 25 50 100
+``--restarts N ...`` asks what choosing among k-means's restarts buys: rows for k-means snapped with ``N``
+restarts, the one whose snapped layout has the highest objective kept (``kmeans_snapped_layout(select=
+"objective")`` at the episode's transmit powers, the reference keeps the best inertia), and the CPU time per layout.
+
     python benchmarks/optimized_structure.py --seed 100000 --episodes 10 --relocations 1 2 3 5 10
+    python benchmarks/optimized_structure.py --seed 100000 --episodes 10 --restarts 1 10 20 50
 """
 
 from __future__ import annotations
@@ -192,6 +197,8 @@ def main() -> None:
                         help="rows for k-means snapped refined within R m of its sites, and by relocations")
     parser.add_argument("--relocations", type=int, nargs="*", default=[], metavar="K",
                         help="rows for k-means snapped after K greedy relocations of one AeBS onto a UE")
+    parser.add_argument("--restarts", type=int, nargs="*", default=[], metavar="N",
+                        help="rows for k-means snapped keeping the best objective of N k-means restarts")
     parser.add_argument("--run-dirs", type=Path, nargs="*", default=[], metavar="DIR",
                         help="run directories (model.zip, spec.json) of any learner on the default configuration")
     args = parser.parse_args()
@@ -199,7 +206,10 @@ def main() -> None:
         parser.error(f"--refine: every radius must be a finite number of metres > 0, got {args.refine}")
     if any(k < 1 for k in args.relocations):
         parser.error(f"--relocations: every count must be an integer >= 1, got {args.relocations}")
+    if any(n < 1 for n in args.restarts):
+        parser.error(f"--restarts: every count must be an integer >= 1, got {args.restarts}")
     config = AeBSConfig()
+    hinted = config.replace(site_hint="kmeans_snapped")  # the sites a zero residual lands on
     models = []
     for run in args.run_dirs:
         spec_path = run / "spec.json"
@@ -216,7 +226,7 @@ def main() -> None:
     scores = reference_scores(config, seed=args.seed, n_episodes=args.episodes, optimizer_starts=args.optimizer_starts)
     # name -> per episode -> per layout (random layouts, or one per run for the learners) -> the structure's numbers
     stats: dict[str, list[list[dict[str, float]]]] = {}
-    relocation_cpu_s: dict[str, list[float]] = {}  # name -> per episode, the CPU time of its relocations
+    relocation_cpu_s: dict[str, list[float]] = {}  # name -> per episode, the CPU time of its search
     first_paths: list[dict[str, object]] = []  # per episode, the flight of the first relocation
     odds: list[dict[float, tuple[float, float]]] = []  # per episode, relocation_odds from the hinted sites
     for i in range(args.episodes):
@@ -247,7 +257,13 @@ def main() -> None:
                 relocation_cpu_s.setdefault(name, []).append(cpu_s[k])
             if 1 in moved and np.any(moved[1] != snapped):
                 first_paths.append(relocation_path(snapped, moved[1], ue, tx, config))
-            odds.append(relocation_odds(refs.hint_sites(ue, config), ue, tx, config, np.random.default_rng(seed)))
+            odds.append(relocation_odds(refs.hint_sites(ue, hinted), ue, tx, config, np.random.default_rng(seed)))
+        for n in args.restarts:
+            name = f"k-means snapped, the best objective of {n} restart(s)"
+            start_s = time.process_time()
+            layouts[name] = [refs.kmeans_snapped_layout(ue, config, np.random.default_rng(seed), n_init=n,
+                                                        select="objective", tx_power_w=tx)]
+            relocation_cpu_s.setdefault(name, []).append(time.process_time() - start_s)
         if args.refine:
             snapped = scores.kmeans_snapped_layouts[i]
             layouts["k-means snapped (the reference)"] = [snapped]
@@ -257,7 +273,7 @@ def main() -> None:
             name = "k-means snapped, relocations onto UEs and compass moves"
             layouts[name], starts[name] = [refine(snapped, ue, tx, config, relocate=True)], snapped
             layouts["the hinted sites (site_hint's k-means snapped: where a zero residual lands)"] = [
-                refs.hint_sites(ue, config)]
+                refs.hint_sites(ue, hinted)]
         for name, batch in layouts.items():
             stats.setdefault(name, []).append([structure(lay, ue, tx, config, starts.get(name)) for lay in batch])
     opt_ee = np.mean([episode[0]["ee"] for episode in stats["optimized"]])
@@ -291,7 +307,7 @@ def main() -> None:
         runs = len(per_episode[0]) if learned else "-"
         print(f"| {name} | {runs} | " + " | ".join(cells) + " |")
     for name, per_episode_s in relocation_cpu_s.items():
-        print(f"{name}: {1e3 * np.mean(per_episode_s):.0f} CPU ms per layout for the relocations (mean over episodes)")
+        print(f"{name}: {1e3 * np.mean(per_episode_s):.1f} CPU ms per layout for the search (mean over episodes)")
     if first_paths:
         ee = np.array([p["ee"] for p in first_paths])  # (episodes, 21)
         lengths = [p["length_m"] for p in first_paths]

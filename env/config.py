@@ -36,8 +36,9 @@ OBJECTIVES = ("ee", "ee_qos")
 AGENT_REWARDS = ("shared", "difference")
 #: What an agent is told of its site (docs/MODEL.md §6, "the site hint"): "none" (the default); "kmeans_snapped" =
 #: the offset to the site the energy-aware heuristic would fly it to (k-means snapped, assigned at reset by minimum
-#: total distance). "local" mode only.
-SITE_HINTS = ("none", "kmeans_snapped")
+#: total distance); "kmeans_snapped_best" = the same with the k-means restart whose snapped layout has the highest
+#: objective (``kmeans_snapped_layout(select="objective")``). "local" mode only.
+SITE_HINTS = ("none", "kmeans_snapped", "kmeans_snapped_best")
 #: Length of the site hint in an agent's observation: (dx, dy) / area_m and clip((dx, dy) / max_step_m, -1, 1).
 SITE_HINT_DIM = 4
 #: How UE layouts are drawn (docs/DESIGN.md "UE layouts"): "uniform" = i.i.d. on the square (docs/MODEL.md §2.4);
@@ -136,7 +137,7 @@ class AeBSConfig:
     sensing_range_m: float = 1000.0  #: "local": UEs within this horizontal distance are counted (inclusive)
     sensing_sectors: int = 8  #: "local": angular sectors of the UE counts
     sensing_rings: int = 3  #: "local": rings of the UE counts, outer radii sensing_range_m * (k / rings)^2
-    site_hint: str = "none"  #: "local": "kmeans_snapped" adds the offset to the heuristic's site (SITE_HINTS)
+    site_hint: str = "none"  #: "local": the offset to a heuristic's site is observed (SITE_HINTS)
     #: with a site_hint, > 0: the action is a residual of at most this many m per axis around the move onto the
     #: hinted site (docs/MODEL.md §6); 0: the action is the move itself
     hint_residual_m: float = 0.0

@@ -5,9 +5,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from env import sampling
+from env import physics, qos, sampling
 from env.config import AeBSConfig
-from env.references.validation import RngLike, _as_rng, _check_config, _check_points, _check_positive_int
+from env.references.validation import RngLike, _as_rng, _check_config, _check_points, _check_positive_int, _check_tx
+
+#: How :func:`kmeans_snapped_layout` picks one of its k-means restarts: ``"inertia"`` the best k-means (the
+#: reference), ``"objective"`` the snapped layout of highest hover objective (docs/MODEL.md §10).
+SNAP_SELECTIONS: tuple[str, ...] = ("inertia", "objective")
 
 
 def _separate(xy: np.ndarray, config: AeBSConfig, rng: np.random.Generator, max_iter: int = 200) -> np.ndarray:
@@ -65,8 +69,10 @@ def _kmeans_pp_init(points: np.ndarray, k: int, n_init: int, rng: np.random.Gene
     return centers
 
 
-def _kmeans(points: np.ndarray, k: int, rng: np.random.Generator, n_init: int, max_iter: int) -> np.ndarray:
-    """Lloyd's k-means with k-means++ init, all ``n_init`` restarts run side by side; best inertia wins."""
+def _kmeans_restarts(points: np.ndarray, k: int, rng: np.random.Generator, n_init: int, max_iter: int
+                     ) -> tuple[np.ndarray, np.ndarray]:
+    """Lloyd's k-means with k-means++ init, all ``n_init`` restarts run side by side: their centers (n_init, k, 2)
+    and inertias (n_init,)."""
     n_pts = points.shape[0]
     centers = _kmeans_pp_init(points, k, n_init, rng)
     rows = np.arange(n_init)[:, None]
@@ -89,7 +95,12 @@ def _kmeans(points: np.ndarray, k: int, rng: np.random.Generator, n_init: int, m
             break
         centers = new
     d2 = np.sum((points[None, :, None, :] - centers[:, None, :, :]) ** 2, axis=-1)
-    inertia = d2.min(axis=-1).sum(axis=-1)
+    return centers, d2.min(axis=-1).sum(axis=-1)
+
+
+def _kmeans(points: np.ndarray, k: int, rng: np.random.Generator, n_init: int, max_iter: int) -> np.ndarray:
+    """Lloyd's k-means with k-means++ init, all ``n_init`` restarts run side by side; best inertia wins."""
+    centers, inertia = _kmeans_restarts(points, k, rng, n_init, max_iter)
     return centers[int(np.argmin(inertia))]
 
 
@@ -125,17 +136,44 @@ def kmeans_snapped_layout(
     rng: RngLike,
     n_init: int = 10,
     max_iter: int = 100,
+    select: str = "inertia",
+    tx_power_w: np.ndarray | None = None,
 ) -> np.ndarray:
     """k-means, then each AeBS moved onto its nearest UE (M, 2) in m: the first heuristic a user writes.
 
     A centroid serves its cluster from its middle; right above a UE the path loss to that UE vanishes, and the
     energy efficiency rises well above k-means's (docs/MODEL.md §10) while the clusters stay served. Two AeBSs
     that snap onto the same UE are nudged ``min_separation_m`` apart.
+
+    ``select`` (:data:`SNAP_SELECTIONS`) says which of the ``n_init`` restarts is snapped. ``"inertia"`` (the
+    reference) snaps the best k-means. ``"objective"`` snaps every restart and keeps the layout of highest hover
+    objective (``config.objective``, :func:`env.qos.objective_value`) at the transmit powers ``tx_power_w`` (M,) W
+    (None: every AeBS at ``tx_power_mean_w``), the first of equals. Why: which UE each AeBS lands on decides whether
+    it carries a whole beam of close UEs, so the snapped layouts of equally good k-means differ by up to 20% in EE
+    (docs/MODEL.md §10); choosing among them costs one batched evaluation.
     """
     cfg = _check_config(config)
     ue = _check_points("ue_xy", ue_xy)
+    if not isinstance(select, str) or select not in SNAP_SELECTIONS:
+        raise ValueError(f"select must be one of {SNAP_SELECTIONS}, got {select!r}")
+    if select == "inertia" and tx_power_w is not None:
+        raise ValueError("tx_power_w applies to select='objective' only (the inertia ignores the powers), "
+                         "got select='inertia' with tx_power_w")
     gen = _as_rng(rng)
-    centres = kmeans_layout(ue, cfg, gen, n_init=n_init, max_iter=max_iter)
+    if select == "inertia" or ue.shape[0] <= cfg.n_aebs:
+        centres = kmeans_layout(ue, cfg, gen, n_init=n_init, max_iter=max_iter)
+        return _snap(centres, ue, cfg, gen)
+    tx = np.full(cfg.n_aebs, cfg.tx_power_mean_w) if tx_power_w is None else _check_tx(tx_power_w, cfg)
+    centres, _ = _kmeans_restarts(ue, cfg.n_aebs, gen, _check_positive_int("n_init", n_init),
+                                  _check_positive_int("max_iter", max_iter))
+    layouts = np.stack([_snap(c, ue, cfg, gen) for c in centres])
+    metrics = physics.evaluate_deployment(layouts, ue, np.broadcast_to(tx, layouts.shape[:-1]), cfg)
+    objective = qos.objective_value(metrics.energy_efficiency, metrics.rate_shortfall, cfg)
+    return layouts[int(np.argmax(objective))]
+
+
+def _snap(centres: np.ndarray, ue: np.ndarray, cfg: AeBSConfig, gen: np.random.Generator) -> np.ndarray:
+    """Each centre (M, 2) moved onto its nearest UE, then nudged ``min_separation_m`` apart."""
     offset_m = centres[:, None] - ue[None]  # (M, U, 2)
     nearest = np.argmin(np.einsum("mui,mui->mu", offset_m, offset_m), axis=1)
     return _separate(ue[nearest], cfg, gen)
