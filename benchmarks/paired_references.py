@@ -61,14 +61,17 @@ def paired_row(label: str, runs_ee: list[np.ndarray], refs: dict, config: AeBSCo
 def paired_rows(folder: Path) -> list[str]:
     rows = []
     for setting in sorted((folder / "runs").iterdir()):
-        ref_files = sorted((folder / "references" / setting.name).glob("*.json"))
-        if not ref_files:
-            raise SystemExit(f"{folder}: no stored references for {setting.name}")
-        refs = json.loads(ref_files[0].read_text())
+        stored = [json.loads(f.read_text()) for f in sorted((folder / "references" / setting.name).glob("*.json"))]
         for algo_dir in sorted(p for p in setting.iterdir() if p.is_dir()):
             metrics = [json.loads(f.read_text()) for f in sorted(algo_dir.glob("seed*/metrics.json"))]
             if not metrics:
                 continue
+            # a setting's folder can also hold the references of held-out layouts (a resampled uniform setting is
+            # named as the held-out uniform one): take those of the runs' own evaluation episodes
+            seeds = metrics[0]["evaluation"]["seeds"]
+            refs = next((r for r in stored if r["seeds"] == seeds), None)
+            if refs is None:
+                raise SystemExit(f"{folder}: no stored references for {setting.name} on reset seeds {seeds}")
             config = AeBSConfig.from_dict(metrics[0]["config"])
             label = f"{metrics[0]['algo']} ({folder.name})"
             rows.append(paired_row(label, [np.asarray(m["evaluation"]["deployment_ee_mbit_per_j"]) for m in metrics],
