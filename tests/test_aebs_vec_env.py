@@ -18,6 +18,8 @@ CONFIGS = {
                                      sensing_range_m=400.0),
     "site hint": AeBSConfig(n_aebs=4, n_ues=30, max_steps=6, site_hint="kmeans_snapped"),
     "site hint resampled": AeBSConfig(n_aebs=4, n_ues=30, max_steps=5, site_hint="kmeans_snapped", resample_ues=True),
+    "best site hint resampled": AeBSConfig(n_aebs=4, n_ues=30, max_steps=5, site_hint="kmeans_snapped_best",
+                                           resample_ues=True),
     "hint residual resampled": AeBSConfig(n_aebs=4, n_ues=30, max_steps=5, site_hint="kmeans_snapped",
                                           resample_ues=True, hint_residual_m=30.0),
     "hint snapped to UEs resampled": AeBSConfig(n_aebs=4, n_ues=30, max_steps=5, site_hint="kmeans_snapped",

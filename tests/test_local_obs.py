@@ -224,18 +224,20 @@ def test_visibility_bits_belong_to_the_paper_mode():
 
 
 # ---------------------------------------------------------------------------------------------- the site hint
-def test_site_hint_is_the_offset_to_the_heuristics_assigned_site_and_leads_there():
-    """site_hint="kmeans_snapped": the last 4 features are (site - position) / area and clip(... / max_step_m)
-    to the site the energy-aware heuristic assigns that AeBS; following the fine part lands every AeBS on it."""
+@pytest.mark.parametrize("hint, select", [("kmeans_snapped", "inertia"), ("kmeans_snapped_best", "objective")])
+def test_site_hint_is_the_offset_to_the_heuristics_assigned_site_and_leads_there(hint, select):
+    """site_hint: the last 4 features are (site - position) / area and clip(... / max_step_m) to the site the
+    energy-aware heuristic assigns that AeBS, the k-means-snapped restart chosen as the hint says (the objective at
+    the mean power for "kmeans_snapped_best"); following the fine part lands every AeBS on it."""
     from env import references as refs
 
-    config = AeBSConfig(n_aebs=4, n_ues=30, site_hint="kmeans_snapped", max_step_m=50.0)
+    config = AeBSConfig(n_aebs=4, n_ues=30, site_hint=hint, max_step_m=50.0)
     plain = config.replace(site_hint="none")
     assert config.agent_obs_dim == plain.agent_obs_dim + 4
     env = MultiAeBSParallelEnv(config)
     obs, _ = env.reset(seed=3)
     sim = env.sim
-    sites = refs.kmeans_snapped_layout(sim.ue_xy, config, np.random.default_rng(0))
+    sites = refs.kmeans_snapped_layout(sim.ue_xy, config, np.random.default_rng(0), select=select)
     expected_site = sites[refs.assign_sites(sim.aebs_xy, sites)]
     controller = refs.EnergyAwareController(sites, config)
     np.testing.assert_allclose(controller.reset(sim.aebs_xy), expected_site)  # the heuristic's own assignment
@@ -276,6 +278,24 @@ def test_site_hint_follows_a_resampled_layout_and_passes_the_api_checks():
         np.testing.assert_allclose(sim.site_xy, sites[refs.assign_sites(sim.aebs_xy, sites)])
         hints.append(sim.site_xy.copy())
     assert not np.allclose(hints[0], hints[1])  # a new layout, new sites
+
+
+def test_the_best_hint_is_the_objectives_choice_among_the_same_restarts():
+    """On the default scenario the two hints differ (the fixed layout's best-inertia restart is not its best
+    snapped layout), and the best hint's sites have the higher hover EE at the mean power: they are chosen from
+    the restarts that contain the inertia hint's."""
+    from env import physics
+    from env import references as refs
+
+    config = AeBSConfig(site_hint="kmeans_snapped_best")
+    ue = MultiAeBSJointEnv(config).sim.ue_xy
+    best, plain = refs.hint_sites(ue, config), refs.hint_sites(ue, config.replace(site_hint="kmeans_snapped"))
+    assert not np.allclose(best, plain)
+    power = np.full(config.n_aebs, config.tx_power_mean_w)
+    ee = [float(physics.evaluate_deployment(xy, ue, power, config).energy_efficiency) for xy in (best, plain)]
+    assert ee[0] > ee[1]
+    with pytest.raises(ValueError, match="hint_sites needs a config with a site_hint"):
+        refs.hint_sites(ue, config.replace(site_hint="none"))
 
 
 def test_site_hint_is_validated_and_off_by_default():

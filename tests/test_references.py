@@ -14,6 +14,7 @@ from env.references import (
     OptimizationResult,
     assign_sites,
     kmeans_layout,
+    kmeans_snapped_layout,
     max_speed_mps,
     mean_random_ee,
     min_energy_speed_mps,
@@ -130,6 +131,40 @@ def test_kmeans_layout_handles_few_or_coincident_ues(n_ues: int) -> None:
     _assert_feasible(kmeans_layout(ue, config, 0), config)
     corner = np.zeros((n_ues, 2))  # ... and at a corner, where clipping fights the nudge
     _assert_feasible(kmeans_layout(corner, config, 0), config)
+
+
+@pytest.mark.parametrize("objective", ["ee", "ee_qos"])
+def test_snapped_layout_chosen_by_objective_is_at_least_the_inertias(objective: str) -> None:
+    """select="objective" chooses among the same restarts as select="inertia" (one generator seed), so its snapped
+    layout's objective at the powers given is never below the inertia choice's; on some seed it is above, and every
+    AeBS sits on a UE."""
+    from env import qos
+
+    config = DEFAULT.replace(objective=objective)
+    gains = []
+    for seed in range(4):
+        ue, tx = _scenario(config, seed)
+        best = kmeans_snapped_layout(ue, config, np.random.default_rng(seed), select="objective", tx_power_w=tx)
+        plain = kmeans_snapped_layout(ue, config, np.random.default_rng(seed))
+        _assert_feasible(best, config)
+        assert np.min(np.linalg.norm(best[:, None] - ue[None], axis=-1), axis=1).max() < 1e-9
+        value = [float(qos.objective_value(m.energy_efficiency, m.rate_shortfall, config))
+                 for m in (evaluate_deployment(xy, ue, tx, config) for xy in (best, plain))]
+        assert value[0] >= value[1]
+        gains.append(value[0] - value[1])
+    assert max(gains) > 0.0
+
+
+def test_snapped_layout_selection_is_validated() -> None:
+    ue, tx = _scenario(DEFAULT, 0)
+    with pytest.raises(ValueError, match=r"select must be one of \('inertia', 'objective'\), got 'ee'"):
+        kmeans_snapped_layout(ue, DEFAULT, 0, select="ee")
+    with pytest.raises(ValueError, match="tx_power_w applies to select='objective' only"):
+        kmeans_snapped_layout(ue, DEFAULT, 0, tx_power_w=tx)
+    with pytest.raises(ValueError, match=r"tx_power_w must have shape \(10,\)"):
+        kmeans_snapped_layout(ue, DEFAULT, 0, select="objective", tx_power_w=tx[:3])
+    with pytest.raises(ValueError, match="n_init must be an int >= 1"):
+        kmeans_snapped_layout(ue, DEFAULT, 0, select="objective", n_init=0)
 
 
 # ---------------------------------------------------------------------------------------------- fast evaluator
