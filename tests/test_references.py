@@ -155,6 +155,13 @@ def test_snapped_layout_chosen_by_objective_is_at_least_the_inertias(objective: 
     assert max(gains) > 0.0
 
 
+def test_snapped_layout_selection_has_nothing_to_choose_with_few_ues() -> None:
+    config = DEFAULT.replace(n_ues=6)
+    ue, tx = _scenario(config, 0)
+    np.testing.assert_array_equal(kmeans_snapped_layout(ue, config, 3, select="objective", tx_power_w=tx),
+                                  kmeans_snapped_layout(ue, config, 3))
+
+
 def test_snapped_layout_selection_is_validated() -> None:
     ue, tx = _scenario(DEFAULT, 0)
     with pytest.raises(ValueError, match=r"select must be one of \('inertia', 'objective'\), got 'ee'"):

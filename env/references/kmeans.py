@@ -150,7 +150,8 @@ def kmeans_snapped_layout(
     objective (``config.objective``, :func:`env.qos.objective_value`) at the transmit powers ``tx_power_w`` (M,) W
     (None: every AeBS at ``tx_power_mean_w``), the first of equals. Why: which UE each AeBS lands on decides whether
     it carries a whole beam of close UEs, so the snapped layouts of equally good k-means differ by up to 20% in EE
-    (docs/MODEL.md §10); choosing among them costs one batched evaluation.
+    (docs/MODEL.md §10); choosing among them costs one batched evaluation. With no more UEs than AeBSs there is
+    nothing to choose (k-means places the AeBSs on the UEs), and both selections give the same layout.
     """
     cfg = _check_config(config)
     ue = _check_points("ue_xy", ue_xy)
