@@ -5,8 +5,8 @@ The relocations that close the gap to the optimum are single AeBSs moved a kilom
 find them. An action choice that evaluates the critic at candidate actions and takes the best (a pointer over the
 UEs) would, if the critic ranks those candidates as the simulator does. This script measures that ranking.
 
-For each run directory (a mixing learner trained with ``hint_residual_m`` = R and ``hint_snap_to_ue``, so that an
-action names a UE) and each evaluation episode: the policy flies its deterministic episode; at the last state, for
+For each run directory (a learner with a Q critic, a mixing learner or the joint DDPG / TD3, trained with
+``hint_residual_m`` = R and ``hint_snap_to_ue``, so that an action names a UE) and each evaluation episode: the policy flies its deterministic episode; at the last state, for
 every AeBS i and every UE j within R per axis of i's hinted site, the candidate joint action is the policy's own
 with agent i's action replaced by the one that names UE j. The critic's gain is Q_tot(s, candidate) − Q_tot(s,
 policy); the true gain is the hover objective with AeBS i moved onto UE j, the others where they are, minus the
@@ -93,7 +93,7 @@ def candidate_gains(model, config: AeBSConfig, seed: int) -> tuple[np.ndarray, n
     with th.no_grad():
         obs_t = th.as_tensor(np.repeat(obs[None], agent.size + 1, axis=0), dtype=th.float32)
         acts = np.concatenate([policy_action.reshape(1, -1), joint.reshape(agent.size, -1)]).astype(np.float32)
-        q = critic.q_tot(obs_t, th.as_tensor(acts)).squeeze(-1).numpy()
+        q = critic.q1_forward(obs_t, th.as_tensor(acts)).squeeze(-1).numpy()
     value = _objective_mbit_per_j(np.concatenate([xy[None], moved]), ue, tx, config)
     returns = return_gains(xy, agent, ue[target], ue, tx, config, float(model.gamma))
     return q[1:] - q[0], value[1:] - value[0], returns
