@@ -9,8 +9,9 @@ and which share of the capacity the 10 best-served UEs carry. ``--run-dirs`` add
 algorithm over its runs.
 
 ``--refine R ...`` asks how far the k-means-snapped layout (the site hint's teacher, docs/MODEL.md §6) is from the
-optimum by small moves and by relocations (issue 21): rows for the k-means-snapped layout improved by compass moves
-that keep every AeBS within R m of its k-means-snapped site (what a policy that stays near its teacher can find),
+optimum by small moves and by relocations (issue 21): rows for the k-means-snapped layout, and for the sites of
+``site_hint="kmeans_snapped_best"``, improved by compass moves that keep every AeBS within R m of its start site
+(what a policy that stays near its teacher can find),
 and improved by relocations of one AeBS onto any UE alternated with compass moves, without a radius (a local search
 like the optimizer's, from that one start). Every move is the best improving one of its kind, scored in one batched
 physics call; compass steps halve from 50 m down to 3 m.
@@ -274,6 +275,11 @@ def main() -> None:
             layouts[name], starts[name] = [refine(snapped, ue, tx, config, relocate=True)], snapped
             layouts["the hinted sites (site_hint's k-means snapped: where a zero residual lands)"] = [
                 refs.hint_sites(ue, hinted)]
+            best = refs.hint_sites(ue, config.replace(site_hint="kmeans_snapped_best"))
+            layouts["the best hinted sites (site_hint='kmeans_snapped_best')"] = [best]
+            for r in args.refine:
+                name = f"the best hinted sites, compass moves within {r:g} m of them"
+                layouts[name], starts[name] = [refine(best, ue, tx, config, radius_m=r)], best
         for name, batch in layouts.items():
             stats.setdefault(name, []).append([structure(lay, ue, tx, config, starts.get(name)) for lay in batch])
     opt_ee = np.mean([episode[0]["ee"] for episode in stats["optimized"]])
