@@ -11,9 +11,9 @@ algorithm over its runs.
 ``--refine R ...`` asks how far the k-means-snapped layout (the site hint's teacher, docs/MODEL.md §6) is from the
 optimum by small moves and by relocations (issue 21): rows for the k-means-snapped layout, and for the sites of
 ``site_hint="kmeans_snapped_best"``, improved by compass moves that keep every AeBS within R m of its start site
-(what a policy that stays near its teacher can find),
-and improved by relocations of one AeBS onto any UE alternated with compass moves, without a radius (a local search
-like the optimizer's, from that one start). Every move is the best improving one of its kind, scored in one batched
+(what a policy that stays near its teacher can find), and the k-means-snapped layout improved by relocations of one
+AeBS onto any UE alternated with compass moves, without a radius (a local search like the optimizer's, from that
+one start). Every move is the best improving one of its kind, scored in one batched
 physics call; compass steps halve from 50 m down to 3 m.
 
 ``--relocations K ...`` asks how many role changes the gap needs: rows for the k-means-snapped layout after K greedy
