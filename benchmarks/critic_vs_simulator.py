@@ -19,9 +19,11 @@ the model's gamma. Per run, over the episodes: Spearman's rank correlation of th
 and with the return gain, and of the two, the true gain of the critic's top choice and of its top 10, against the
 mean candidate's and the best one's, and the share of improving candidates.
 
-Runs without it (an action is an offset within R of the site): the local slope. For every AeBS, the critic's
-gradient with respect to its action (the position moves by R times the action) against the gradient of the hover
-objective with respect to its position (central differences of 1 m). Per run, over the AeBSs and episodes: the
+Runs without it (an action is an offset within R of the site): the local slope, at the layout the policy ends on
+and at the teacher's sites (the zero residual's, where the actor started: a trained actor sits where its critic is
+flat, so the first is the critic's maximum). For every AeBS, the critic's gradient with respect to its action (the
+position moves by R times the action) against the gradient of the hover objective with respect to its position
+(central differences of 1 m). Per run, over the AeBSs and episodes: the
 mean cosine of the two, the share of AeBSs where it is positive, and the true gain of moving that AeBS 5 m along
 the critic's gradient against 5 m along the objective's own.
 
@@ -74,18 +76,24 @@ def return_gains(xy: np.ndarray, agent: np.ndarray, target_xy: np.ndarray, ue: n
     return value - _objective_mbit_per_j(xy, ue, tx, config) / (1.0 - gamma)
 
 
-def _final_state(model, config: AeBSConfig, seed: int) -> tuple[MultiAeBSJointEnv, np.ndarray, np.ndarray]:
-    """The env after the policy's deterministic episode of reset ``seed``, its last observation and the policy's
-    joint action there, (M, 2)."""
+def _final_state(model, config: AeBSConfig, seed: int, at_teacher: bool = False
+                 ) -> tuple[MultiAeBSJointEnv, np.ndarray, np.ndarray]:
+    """The env after the deterministic episode of reset ``seed``, its last observation and the joint action there,
+    (M, 2): the policy's, or with ``at_teacher`` the zero residual's (every AeBS on its hinted site, where the actor
+    started from)."""
     env = MultiAeBSJointEnv(config)
     obs, _ = env.reset(seed=seed)
+
+    def act(o: np.ndarray) -> np.ndarray:
+        if at_teacher:
+            return np.zeros(env.action_space.shape, dtype=np.float32)
+        return np.asarray(model.predict(o, deterministic=True)[0], dtype=np.float32)
+
     for _ in range(config.max_steps):
-        action, _ = model.predict(obs, deterministic=True)
-        obs, _, terminated, truncated, _ = env.step(action)
+        obs, _, terminated, truncated, _ = env.step(act(obs))
         if terminated or truncated:
             break
-    action, _ = model.predict(obs, deterministic=True)
-    return env, obs, np.asarray(action, dtype=np.float32).reshape(config.n_aebs, 2)
+    return env, obs, act(obs).reshape(config.n_aebs, 2)
 
 
 def candidate_gains(model, config: AeBSConfig, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -117,10 +125,11 @@ _PROBE_M = 1.0  #: half-step of the central differences of the objective
 _STEP_M = 5.0  #: the local move whose true gain is reported
 
 
-def slope_alignment(model, config: AeBSConfig, seed: int) -> np.ndarray:
-    """(M, 3) per AeBS at the end of the episode of reset ``seed``: the cosine of the critic's action gradient with
-    the objective's position gradient, and the true gains (Mbit/J) of moving it ``_STEP_M`` along each."""
-    env, obs, policy_action = _final_state(model, config, seed)
+def slope_alignment(model, config: AeBSConfig, seed: int, at_teacher: bool = False) -> np.ndarray:
+    """(M, 3) per AeBS at the end of the episode of reset ``seed`` (flown by the policy, or with ``at_teacher`` by
+    the zero residual): the cosine of the critic's action gradient with the objective's position gradient, and the
+    true gains (Mbit/J) of moving it ``_STEP_M`` along each."""
+    env, obs, policy_action = _final_state(model, config, seed, at_teacher)
     sim = env.sim
     xy, ue, tx = sim.aebs_xy.copy(), sim.ue_xy, sim.tx_power_w
     m = config.n_aebs
@@ -171,13 +180,18 @@ _RANKING = ["Spearman's rho (critic gain, true gain)", "Spearman's rho (critic g
 
 
 def _slope_row(model, config: AeBSConfig, seed: int) -> list[float]:
-    per_aebs = slope_alignment(model, config, seed)
-    return [per_aebs[:, 0].mean(), float(np.mean(per_aebs[:, 0] > 0)), per_aebs[:, 1].mean(), per_aebs[:, 2].mean()]
+    row = []
+    for at_teacher in (False, True):
+        per_aebs = slope_alignment(model, config, seed, at_teacher)
+        row += [per_aebs[:, 0].mean(), float(np.mean(per_aebs[:, 0] > 0)), per_aebs[:, 1].mean(),
+                per_aebs[:, 2].mean()]
+    return row
 
 
-_SLOPE = ["cosine of the critic's gradient with the objective's", "share of AeBSs with a positive cosine",
-          f"true gain of {_STEP_M:g} m along the critic's gradient (Mbit/J, per AeBS)",
-          f"true gain of {_STEP_M:g} m along the objective's gradient (Mbit/J, per AeBS)"]
+_SLOPE = [f"{where}: {quantity}" for where in ("at the policy's layout", "at the teacher's sites") for quantity in (
+    "cosine of the critic's gradient with the objective's", "share of AeBSs with a positive cosine",
+    f"true gain of {_STEP_M:g} m along the critic's gradient (Mbit/J, per AeBS)",
+    f"true gain of {_STEP_M:g} m along the objective's gradient (Mbit/J, per AeBS)")]
 
 
 def main() -> None:
