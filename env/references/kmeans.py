@@ -149,7 +149,7 @@ def kmeans_snapped_layout(
     reference) snaps the best k-means. ``"objective"`` snaps every restart and keeps the layout of highest hover
     objective (``config.objective``, :func:`env.qos.objective_value`) at the transmit powers ``tx_power_w`` (M,) W
     (None: every AeBS at ``tx_power_mean_w``), the first of equals. Why: which UE each AeBS lands on decides whether
-    it carries a whole beam of close UEs, so the snapped layouts of equally good k-means differ by up to 20% in EE
+    it carries a whole beam of close UEs, so the snapped layouts of equally good k-means differ widely in EE
     (docs/MODEL.md §10); choosing among them costs one batched evaluation. With no more UEs than AeBSs there is
     nothing to choose (k-means places the AeBSs on the UEs), and both selections give the same layout.
     """
