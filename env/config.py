@@ -34,6 +34,10 @@ OBJECTIVES = ("ee", "ee_qos")
 #: What each agent is rewarded with (docs/MODEL.md §8): "shared" = the team reward, the same for every agent (the
 #: paper); "difference" = its marginal contribution to the objective (``env.credit``), with the team's penalties.
 AGENT_REWARDS = ("shared", "difference")
+#: What the team reward is measured against (docs/MODEL.md §6): "none" = the objective itself (the paper); "hint" =
+#: the objective minus the hover objective of the episode's hinted sites at its transmit powers, a constant per
+#: episode, so the best policy is unchanged and the reward is what the layout adds to its teacher.
+REWARD_BASELINES = ("none", "hint")
 #: What an agent is told of its site (docs/MODEL.md §6, "the site hint"): "none" (the default); "kmeans_snapped" =
 #: the offset to the site the energy-aware heuristic would fly it to (k-means snapped, assigned at reset by minimum
 #: total distance); "kmeans_snapped_best" = the same with the k-means restart whose snapped layout has the highest
@@ -126,6 +130,7 @@ class AeBSConfig:
     collision_penalty: float = 1.0
     boundary_penalty: float = 0.0
     agent_reward: str = "shared"  #: "shared" (the paper) or "difference" (AGENT_REWARDS); the team reward is unchanged
+    reward_baseline: str = "none"  #: "none" (the paper) or "hint": the team reward minus the hinted sites' (REWARD_BASELINES)
     # --- objective and per-user quality of service [D] (docs/MODEL.md §10)
     objective: str = "ee"  #: "ee" (the paper) or "ee_qos" (OBJECTIVES)
     min_rate_bps: float = 10e6  #: the per-UE minimum rate: coverage counts UEs at or above it; "ee_qos" enforces it
@@ -154,6 +159,7 @@ class AeBSConfig:
         self._check_choice("objective", OBJECTIVES)
         self._check_choice("agent_reward", AGENT_REWARDS)
         self._check_choice("site_hint", SITE_HINTS)
+        self._check_choice("reward_baseline", REWARD_BASELINES)
         for name in ("n_aebs", "n_ues", "n_beams", "max_steps", "sensing_sectors", "sensing_rings", "n_hotspots"):
             self._check_int(name, minimum=1)
         self._check_int("ue_seed", minimum=0)
@@ -224,6 +230,12 @@ class AeBSConfig:
         if self.site_hint != "none" and self.obs_mode != "local":
             raise ValueError(f"site_hint={self.site_hint!r} applies to obs_mode='local' only, got "
                              f"obs_mode={self.obs_mode!r} (use site_hint='none')")
+        if self.reward_baseline == "hint" and self.site_hint == "none":
+            raise ValueError("reward_baseline='hint' measures the reward against the hinted sites: it needs a site_hint "
+                             "(e.g. site_hint='kmeans_snapped_best'), or reward_baseline='none'")
+        if self.reward_baseline == "hint" and self.agent_reward == "difference":
+            raise ValueError("reward_baseline='hint' shifts the team reward, and agent_reward='difference' rewards each "
+                             "agent with its marginal contribution instead: use one of them")
         if self.hint_residual_m > 0.0 and self.site_hint == "none":
             raise ValueError(f"hint_residual_m={self.hint_residual_m!r} is a residual around the move onto the hinted "
                              "site: it needs a site_hint (e.g. site_hint='kmeans_snapped'), or hint_residual_m=0")

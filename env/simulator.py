@@ -151,7 +151,7 @@ def _current_ue_counts(sim: AeBSSimulator | BatchedAeBSSimulator) -> np.ndarray:
     return sim._ue_counts
 
 
-def _reward(cfg: AeBSConfig, metrics: physics.DeploymentMetrics, collisions, clipped_m):
+def _reward(cfg: AeBSConfig, metrics: physics.DeploymentMetrics, collisions, clipped_m, baseline=0.0):
     if cfg.objective == "ee":
         reward = metrics.energy_efficiency * 1e-6 - cfg.collision_penalty * collisions
     else:
@@ -159,7 +159,17 @@ def _reward(cfg: AeBSConfig, metrics: physics.DeploymentMetrics, collisions, cli
         reward = objective * 1e-6 - cfg.collision_penalty * collisions
     if cfg.boundary_penalty:
         reward = reward - cfg.boundary_penalty * clipped_m / 100.0
+    if cfg.reward_baseline != "none":
+        reward = reward - baseline
     return reward
+
+
+def _hint_baseline_mbit_per_j(cfg: AeBSConfig, site_xy: np.ndarray, ue_xy: np.ndarray,
+                              tx_power_w: np.ndarray) -> np.ndarray:
+    """(...) the hover objective in Mbit/J of the hinted sites ``site_xy`` (..., M, 2) at the powers ``tx_power_w``:
+    what ``reward_baseline="hint"`` subtracts from every step's reward of the episode."""
+    metrics = physics._evaluate(site_xy, ue_xy, tx_power_w, cfg, None)
+    return qos.objective_value(metrics.energy_efficiency, metrics.rate_shortfall, cfg) * 1e-6
 
 
 def _difference_rewards(cfg: AeBSConfig, sim: Any, metrics: physics.DeploymentMetrics, speed_mps: np.ndarray,
@@ -223,6 +233,8 @@ class AeBSSimulator:
         self._ue_histogram = ue_histogram(config, self.ue_xy)
         self._fixed_sites = _fixed_hint_sites(config, self._fixed_ue_xy)
         self.site_xy: np.ndarray | None = None  #: (M, 2) m, the site each AeBS is hinted to, set at reset
+        #: ``reward_baseline="hint"``: the hover objective of the sites, Mbit/J, set at reset (else 0)
+        self.reward_baseline_mbit_per_j = 0.0
         self.aebs_xy = np.zeros((m, 2))
         self.tx_power_w = np.full(m, config.tx_power_mean_w)
         self.t = 0
@@ -249,6 +261,9 @@ class AeBSSimulator:
         if cfg.site_hint != "none":
             fixed = layout is self._fixed_ue_xy
             self.site_xy = _hinted_sites(cfg, self._fixed_sites, None if fixed else layout, self.aebs_xy)
+        if cfg.reward_baseline == "hint":
+            self.reward_baseline_mbit_per_j = float(
+                _hint_baseline_mbit_per_j(cfg, self.site_xy, self.ue_xy, self.tx_power_w))
         self.t = 0
         self._dist_m = pairwise_distance_m(self.aebs_xy)
         self.metrics = physics._evaluate(self.aebs_xy, self.ue_xy, self.tx_power_w, cfg, None)
@@ -258,7 +273,7 @@ class AeBSSimulator:
         """Advance one Δt with ``actions`` (M, 2) in [-1, 1] (already validated and clipped by the caller)."""
         metrics, collisions, speed_mps, clipped_m = _advance(self, actions)
         collisions, clipped_m = int(collisions), float(clipped_m)
-        reward = float(_reward(self.config, metrics, collisions, clipped_m))
+        reward = float(_reward(self.config, metrics, collisions, clipped_m, self.reward_baseline_mbit_per_j))
         if self.config.agent_reward == "difference":
             contribution, agent_reward = _difference_rewards(self.config, self, metrics, speed_mps, collisions, clipped_m)
             return StepOutcome(reward, metrics, collisions, speed_mps, clipped_m, contribution, agent_reward)
@@ -366,6 +381,7 @@ class BatchedAeBSSimulator:
         self._fixed_histogram = fixed_histogram
         self._fixed_sites = _fixed_hint_sites(config, self._fixed_ue_xy)
         self.site_xy = np.zeros((n, m, 2)) if config.site_hint != "none" else None  #: (n, M, 2) m, the hinted sites
+        self.reward_baseline_mbit_per_j = np.zeros(n)  #: (n,) see :attr:`AeBSSimulator.reward_baseline_mbit_per_j`
         self.aebs_xy = np.zeros((n, m, 2))  #: (n, M, 2) m
         self.tx_power_w = np.full((n, m), config.tx_power_mean_w)  #: (n, M) W
         self.t = np.zeros(n, dtype=np.int64)  #: (n,) steps taken in the current episode
@@ -399,6 +415,9 @@ class BatchedAeBSSimulator:
                 self._ue_histogram[i] = self._fixed_histogram
             if self.site_xy is not None:
                 self.site_xy[i] = _hinted_sites(cfg, self._fixed_sites, layout, self.aebs_xy[i])
+        if cfg.reward_baseline == "hint":
+            self.reward_baseline_mbit_per_j[idx] = _hint_baseline_mbit_per_j(
+                cfg, self.site_xy[idx], self.ue_xy[idx], self.tx_power_w[idx])
         self.t[idx] = 0
         if self._pairs is not None:  # the positions changed in place: the next observation recomputes the pairs
             self._pairs.aebs_xy = None
@@ -416,7 +435,7 @@ class BatchedAeBSSimulator:
     def step(self, actions: np.ndarray) -> BatchedStepOutcome:
         """Advance every copy one Δt with ``actions`` (n, M, 2) in [-1, 1] (already validated and clipped)."""
         metrics, collisions, speed_mps, clipped_m = _advance(self, actions)
-        reward = _reward(self.config, metrics, collisions, clipped_m)
+        reward = _reward(self.config, metrics, collisions, clipped_m, self.reward_baseline_mbit_per_j)
         if self.config.agent_reward == "difference":
             contribution, agent_reward = _difference_rewards(self.config, self, metrics, speed_mps, collisions, clipped_m)
             return BatchedStepOutcome(reward, collisions, speed_mps, clipped_m, contribution, agent_reward)
