@@ -24,6 +24,9 @@ CONFIGS = {
                                           resample_ues=True, hint_residual_m=30.0),
     "hint snapped to UEs resampled": AeBSConfig(n_aebs=4, n_ues=30, max_steps=5, site_hint="kmeans_snapped",
                                                 resample_ues=True, hint_residual_m=300.0, hint_snap_to_ue=True),
+    "hint baseline resampled qos": AeBSConfig(n_aebs=4, n_ues=30, max_steps=5, site_hint="kmeans_snapped_best",
+                                              resample_ues=True, hint_residual_m=30.0, reward_baseline="hint",
+                                              objective="ee_qos"),
     # crowded: collisions (C4 reverts) and boundary clipping happen every few steps
     "collisions": AeBSConfig(n_aebs=6, n_ues=25, max_steps=7, area_m=600.0, min_separation_m=100.0,
                              boundary_penalty=0.5, dt_s=2.0, pc_mode="per_bs", idle_aebs_transmit=False),

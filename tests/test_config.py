@@ -67,6 +67,8 @@ INVALID: dict[str, tuple[list, list]] = {
     "objective": (["EE", "qos", ""], [None, 1, ["ee"]]),
     "agent_reward": (["difference ", "individual", ""], [None, 1, ["shared"]]),
     "site_hint": (["kmeans", "optimizer", ""], [None, 1, ["none"]]),
+    # "hint" measures against the hinted sites, and the default config has no site hint
+    "reward_baseline": (["kmeans", "", "hint"], [None, 1, ["none"]]),
     # 25 m is a residual around a hinted move, and the default config has no site hint
     "hint_residual_m": ([-1.0, NAN, INF, 25.0], ["1", None, False, [1.0]]),
     # snapping moves a residual's target: the default config has none

@@ -387,3 +387,45 @@ def test_reference_flights_under_residual_actions_are_the_heuristic_flying_moves
         for key in ("heuristic_kmeans_deployment_ee_mbit_per_j", "heuristic_kmeans_episode_ee_mbit_per_j",
                     "kmeans_snapped_ee_mbit_per_j"):
             np.testing.assert_array_equal(getattr(residual, key), getattr(moves, key))
+
+
+@pytest.mark.parametrize("objective", ["ee", "ee_qos"])
+def test_the_hint_baseline_shifts_every_reward_by_the_sites_hover_objective(objective):
+    """reward_baseline="hint": every step's reward is the plain reward (same seed, same actions) minus the hover
+    objective of the episode's hinted sites at its powers, recomputed here from the physics; hovering on the sites
+    is worth exactly 0."""
+    from env.qos import objective_value
+
+    plain = AeBSConfig(n_aebs=4, n_ues=30, site_hint="kmeans_snapped_best", hint_residual_m=25.0, max_steps=40,
+                       objective=objective)
+    shifted = MultiAeBSParallelEnv(plain.replace(reward_baseline="hint"))
+    base = MultiAeBSParallelEnv(plain)
+    rng = np.random.default_rng(0)
+    for seed in (3, 4):
+        shifted.reset(seed=seed)
+        base.reset(seed=seed)
+        sim = shifted.sim
+        hover = evaluate_deployment(sim.site_xy, sim.ue_xy, sim.tx_power_w, shifted.config)
+        expected = float(objective_value(hover.energy_efficiency, hover.rate_shortfall, shifted.config)) * 1e-6
+        assert sim.reward_baseline_mbit_per_j == pytest.approx(expected, rel=1e-12)
+        assert base.sim.reward_baseline_mbit_per_j == 0.0
+        for _ in range(5):
+            action = {a: rng.uniform(-1, 1, 2).astype(np.float32) for a in shifted.agents}
+            _, r_shifted, *_ = shifted.step(action)
+            _, r_base, *_ = base.step(action)
+            for a in shifted.agents:
+                assert r_shifted[a] == pytest.approx(r_base[a] - expected, abs=1e-12)
+        zero = {a: np.zeros(2, dtype=np.float32) for a in shifted.agents}
+        for _ in range(plain.max_steps - 6):
+            _, r_shifted, *_ = shifted.step(zero)
+        assert abs(r_shifted[shifted.agents[0]]) < 1e-9  # on the sites, at hover: what the teacher earns
+
+
+def test_the_hint_baseline_is_validated():
+    assert AeBSConfig().reward_baseline == "none"
+    with pytest.raises(ValueError, match="reward_baseline must be one of"):
+        AeBSConfig(site_hint="kmeans_snapped", reward_baseline="kmeans")
+    with pytest.raises(ValueError, match="reward_baseline='hint' .* needs a site_hint"):
+        AeBSConfig(reward_baseline="hint")
+    with pytest.raises(ValueError, match="reward_baseline='hint' shifts the team reward.*agent_reward='difference'"):
+        AeBSConfig(site_hint="kmeans_snapped", reward_baseline="hint", agent_reward="difference")
