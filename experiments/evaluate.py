@@ -58,7 +58,8 @@ _HEURISTIC_ROWS = (
 #: What the reference layouts give their users: key, label, unit, format.
 _REFERENCE_PER_USER_ROWS = tuple(
     (f"{ref}_{suffix}", f"{label}: {what} (reference)", unit, pattern)
-    for ref, label in (("kmeans", "k-means"), ("kmeans_snapped", "k-means snapped"), ("optimized", "Optimized"))
+    for ref, label in (("kmeans", "k-means"), ("kmeans_snapped", "k-means snapped"),
+                       ("kmeans_snapped_best", "k-means snapped, best restart"), ("optimized", "Optimized"))
     for suffix, what, unit, pattern in (("coverage", "coverage", "", "{:.1%}"),
                                         ("p5_rate_mbps", "5th-percentile UE rate", "Mbit/s", "{:.1f}"),
                                         ("objective_mbit_per_j", "objective", "Mbit/J", "{:.3f}"))
@@ -156,7 +157,7 @@ def _evaluate_on(run_dir: Path, spec: TrainSpec, cfg: AeBSConfig, n: int, seed: 
     for key, *_ in _ROWS:
         s = mean_confidence_interval(getattr(result, key))
         summary["metrics"][key] = {"mean": s.mean, "ci95": s.half_width}
-    later = ("kmeans_snapped_ee_mbit_per_j", *(key for key, _ in _HEURISTIC_ROWS),
+    later = ("kmeans_snapped_ee_mbit_per_j", "kmeans_snapped_best_ee_mbit_per_j", *(key for key, _ in _HEURISTIC_ROWS),
              *(key for key, *_ in _REFERENCE_PER_USER_ROWS))
     for key, values in (("random_ee_mbit_per_j", rnd), ("kmeans_ee_mbit_per_j", km), ("optimized_ee_mbit_per_j", opt),
                         ("fraction_of_optimized", frac), ("normalized_score", norm),
@@ -200,6 +201,8 @@ def print_evaluation(doc: dict[str, Any], file: Any = None) -> None:
         ["Random layout EE (reference)", cell("random_ee_mbit_per_j", "{:.3f}"), "Mbit/J"],
         ["k-means layout EE (reference)", cell("kmeans_ee_mbit_per_j", "{:.3f}"), "Mbit/J"],
         ["k-means snapped layout EE (reference)", cell("kmeans_snapped_ee_mbit_per_j", "{:.3f}"), "Mbit/J"],
+        ["k-means snapped, best restart: layout EE (reference)", cell("kmeans_snapped_best_ee_mbit_per_j", "{:.3f}"),
+         "Mbit/J"],
         ["Optimized layout EE (reference)", cell("optimized_ee_mbit_per_j", "{:.3f}"), "Mbit/J"],
         *([label, cell(key, "{:.3f}"), "Mbit/J"] for key, label in _HEURISTIC_ROWS),
         *([label, cell(key, pattern), unit] for key, label, unit, pattern in _REFERENCE_PER_USER_ROWS),

@@ -77,9 +77,11 @@ HEURISTIC_REFERENCES = {"heuristic_kmeans": "heuristic_kmeans", "heuristic_kmean
                         "heuristic_optimized": "heuristic_optimized"}
 #: The reference layouts: reference name -> its EE key in a reference file.
 LAYOUT_REFERENCES = {"random": "random_ee_mbit_per_j", "kmeans": "kmeans_ee_mbit_per_j",
-                     "kmeans_snapped": "kmeans_snapped_ee_mbit_per_j", "optimized": "optimized_ee_mbit_per_j"}
+                     "kmeans_snapped": "kmeans_snapped_ee_mbit_per_j",
+                     "kmeans_snapped_best": "kmeans_snapped_best_ee_mbit_per_j", "optimized": "optimized_ee_mbit_per_j"}
 #: How the console names a reference (default: its name).
-REFERENCE_LABELS = {"kmeans_snapped": "k-means snapped", "heuristic_kmeans": "heuristic→kmeans",
+REFERENCE_LABELS = {"kmeans_snapped": "k-means snapped", "kmeans_snapped_best": "k-means snapped, best restart",
+                    "heuristic_kmeans": "heuristic→kmeans",
                     "heuristic_kmeans_snapped": "heuristic→k-means snapped", "heuristic_optimized": "heuristic→optimized"}
 
 

@@ -184,7 +184,7 @@ def test_optimizer_reports_infeasibility_where_no_layout_serves_everybody() -> N
 def test_references_and_evaluation_report_what_each_user_gets() -> None:
     cfg = SMALL.replace(objective="ee_qos")
     scores = reference_scores(cfg, n_episodes=2, n_random_layouts=20, optimizer_starts=2)
-    for ref in ("random", "kmeans", "kmeans_snapped", "optimized", "heuristic_kmeans_snapped"):
+    for ref in ("random", "kmeans", "kmeans_snapped", "kmeans_snapped_best", "optimized", "heuristic_kmeans_snapped"):
         for metric in ("coverage", "jain_index", "median_rate_mbps", "p5_rate_mbps", "objective_mbit_per_j"):
             assert scores.per_user[f"{ref}_{metric}"].shape == (2,), (ref, metric)
     assert np.all(scores.kmeans_snapped_ee_mbit_per_j > 0) and scores.kmeans_snapped_layouts.shape == (2, 3, 2)
@@ -195,3 +195,27 @@ def test_references_and_evaluation_report_what_each_user_gets() -> None:
     assert result.deployment_p5_rate_mbps[0] == pytest.approx(float(final.p5_rate_bps) * 1e-6)
     expected = float(final.energy_efficiency) * 1e-6 - cfg.qos_penalty_mbit_per_j * float(final.rate_shortfall)
     assert result.deployment_objective_mbit_per_j[0] == pytest.approx(expected)
+
+
+@pytest.mark.parametrize("objective", ["ee", "ee_qos"])
+def test_the_best_snapped_reference_is_the_objectives_choice_among_k_means_snappeds_restarts(objective) -> None:
+    """The "kmeans_snapped_best" reference is kmeans_snapped_layout(select="objective") at the episode's powers on
+    the restarts k-means snapped drew: never below k-means snapped in the objective, and above it on some episode;
+    adding it left every other reference as it was (the same streams)."""
+    from env.evaluation.references import _REFERENCE_SALT, _episode_state
+
+    cfg = AeBSConfig(n_aebs=4, n_ues=40, objective=objective)
+    scores = reference_scores(cfg, seed=7, n_episodes=4, n_random_layouts=10, optimizer_starts=None)
+    best = scores.per_user["kmeans_snapped_best_objective_mbit_per_j"]
+    plain = scores.per_user["kmeans_snapped_objective_mbit_per_j"]
+    assert np.all(best >= plain - 1e-12) and np.any(best > plain + 1e-9)
+    for i, episode in enumerate(scores.seeds.tolist()):
+        ue, tx = _episode_state(cfg, episode)
+        stream = np.random.SeedSequence([_REFERENCE_SALT, episode]).spawn(4)[3]
+        np.testing.assert_array_equal(scores.kmeans_snapped_layouts[i],
+                                      refs.kmeans_snapped_layout(ue, cfg, np.random.default_rng(stream)))
+        expected = refs.kmeans_snapped_layout(ue, cfg, np.random.default_rng(stream), select="objective", tx_power_w=tx)
+        np.testing.assert_array_equal(scores.kmeans_snapped_best_layouts[i], expected)
+        ee = float(evaluate_deployment(expected, ue, tx, cfg).energy_efficiency) * 1e-6
+        assert scores.kmeans_snapped_best_ee_mbit_per_j[i] == pytest.approx(ee, rel=1e-12)
+    assert np.all(scores.kmeans_snapped_best_wall_s > 0)

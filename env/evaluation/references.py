@@ -1,6 +1,7 @@
-"""The references of every evaluation episode (random / k-means / k-means snapped / optimized layouts, the
-energy-aware heuristic flying to the k-means, snapped and optimized sites, and what each gives every user) and the scores against them (fraction of optimized, normalised
-score). See :mod:`env.evaluation`.
+"""The references of every evaluation episode (random / k-means / k-means snapped / its best restart by the
+objective / optimized layouts, the energy-aware heuristic flying to the k-means, snapped and optimized sites, and
+what each gives every user) and the scores against them (fraction of optimized, normalised score). See
+:mod:`env.evaluation`.
 """
 
 from __future__ import annotations
@@ -60,6 +61,11 @@ class ReferenceScores:
     heuristic_kmeans_snapped_episode_ee_mbit_per_j: np.ndarray = field(default_factory=lambda: np.zeros(0))
     heuristic_kmeans_snapped_deployment_ee_mbit_per_j: np.ndarray = field(default_factory=lambda: np.zeros(0))
     kmeans_snapped_wall_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    #: (n,) the best of the same restarts by the hover objective at the episode's powers
+    #: (``kmeans_snapped_layout(select="objective")``, issue 21): never below k-means snapped under "ee"
+    kmeans_snapped_best_ee_mbit_per_j: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    kmeans_snapped_best_layouts: np.ndarray = field(default_factory=lambda: np.zeros((0, 0, 2)))  #: (n, M, 2) m
+    kmeans_snapped_best_wall_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
     #: ``"<reference>_<metric>"`` -> (n,): for every reference of :data:`PER_USER_REFERENCES`, the per-user metrics
     #: (``env.qos.PER_USER_METRICS``) and the configured objective ``objective_mbit_per_j`` of its layout, hovering
     #: (random: the mean over its layouts); NaN for the optimized ones when the optimizer was skipped
@@ -67,6 +73,7 @@ class ReferenceScores:
 
     def summary(self, confidence: float = 0.95) -> dict[str, MetricSummary]:
         names = ("random_ee_mbit_per_j", "kmeans_ee_mbit_per_j", "kmeans_snapped_ee_mbit_per_j",
+                 "kmeans_snapped_best_ee_mbit_per_j",
                  "optimized_ee_mbit_per_j", "heuristic_kmeans_episode_ee_mbit_per_j",
                  "heuristic_kmeans_deployment_ee_mbit_per_j", "heuristic_kmeans_snapped_episode_ee_mbit_per_j",
                  "heuristic_kmeans_snapped_deployment_ee_mbit_per_j", "heuristic_optimized_episode_ee_mbit_per_j",
@@ -88,8 +95,8 @@ def _episode_state(config: AeBSConfig, episode_seed: int) -> tuple[np.ndarray, n
 
 
 #: The reference layouts and flights whose per-user metrics :class:`ReferenceScores` keeps (``per_user``).
-PER_USER_REFERENCES: tuple[str, ...] = ("random", "kmeans", "kmeans_snapped", "optimized", "heuristic_kmeans",
-                                        "heuristic_kmeans_snapped", "heuristic_optimized")
+PER_USER_REFERENCES: tuple[str, ...] = ("random", "kmeans", "kmeans_snapped", "kmeans_snapped_best", "optimized",
+                                        "heuristic_kmeans", "heuristic_kmeans_snapped", "heuristic_optimized")
 
 
 def _nan_per_user() -> dict[str, float]:
@@ -109,8 +116,8 @@ def _episode_references(
     optimizer_starts: int | None,
     optimizer_time_limit_s: float | None,
 ) -> dict[str, Any]:
-    """The references of one episode: the EE (bit/J) and the layout of random (mean EE), k-means, k-means snapped
-    and optimized, whether the optimizer timed out, the heuristic's episode and deployment EE (Mbit/J) to the
+    """The references of one episode: the EE (bit/J) and the layout of random (mean EE), k-means, k-means snapped,
+    its best restart by the objective and optimized, whether the optimizer timed out, the heuristic's episode and deployment EE (Mbit/J) to the
     k-means, snapped and optimized sites, the wall time of computing each layout (s; NaN when skipped), and the
     per-user metrics of each (``per_user``: reference -> metric -> value).
 
@@ -120,15 +127,18 @@ def _episode_references(
     :func:`evaluate_deployment_policy` with the episode's seed, as the learners are scored.
     """
     ue_xy, tx_power_w = _episode_state(config, episode_seed)
-    rng_random, rng_kmeans, rng_opt, rng_snapped = (
-        np.random.default_rng(s) for s in np.random.SeedSequence([_REFERENCE_SALT, episode_seed]).spawn(4)
-    )
+    streams = np.random.SeedSequence([_REFERENCE_SALT, episode_seed]).spawn(4)
+    rng_random, rng_kmeans, rng_opt, rng_snapped = (np.random.default_rng(s) for s in streams)
+    # the best snapped restart draws k-means snapped's stream again: the same restarts, so it is never below it
+    rng_best = np.random.default_rng(streams[3])
     random_xy = refs.random_layouts(config, rng_random, n_random_layouts)  # what refs.mean_random_ee draws
     random_metrics = evaluate_deployment(random_xy, ue_xy, tx_power_w, config)
     per_user = {"random": _per_user(random_metrics, config)}
     out: dict[str, Any] = {"random_ee": float(np.mean(random_metrics.energy_efficiency)), "per_user": per_user}
+    best_snapped = functools.partial(refs.kmeans_snapped_layout, select="objective", tx_power_w=tx_power_w)
     for name, make, rng in (("kmeans", refs.kmeans_layout, rng_kmeans),
-                            ("kmeans_snapped", refs.kmeans_snapped_layout, rng_snapped)):
+                            ("kmeans_snapped", refs.kmeans_snapped_layout, rng_snapped),
+                            ("kmeans_snapped_best", best_snapped, rng_best)):
         t0 = time.perf_counter()
         xy = make(ue_xy, config, rng)
         out[f"{name}_s"] = time.perf_counter() - t0
@@ -153,7 +163,7 @@ def _episode_references(
             continue
         out[f"heuristic_{name}"], per_user[f"heuristic_{name}"] = _heuristic_episode(
             config, episode_seed, out[f"{name}_xy"])
-    for name in ("kmeans", "kmeans_snapped", "optimized"):
+    for name in ("kmeans", "kmeans_snapped", "kmeans_snapped_best", "optimized"):
         out[f"{name}_xy"].setflags(write=False)  # cached: callers must not mutate
     return out
 
@@ -241,6 +251,9 @@ def reference_scores(
         heuristic_kmeans_snapped_episode_ee_mbit_per_j=col("heuristic_kmeans_snapped", index=0),
         heuristic_kmeans_snapped_deployment_ee_mbit_per_j=col("heuristic_kmeans_snapped", index=1),
         kmeans_snapped_wall_s=col("kmeans_snapped_s"),
+        kmeans_snapped_best_ee_mbit_per_j=col("kmeans_snapped_best_ee", to_mbit),
+        kmeans_snapped_best_layouts=np.stack([r["kmeans_snapped_best_xy"] for r in rows]),
+        kmeans_snapped_best_wall_s=col("kmeans_snapped_best_s"),
         per_user={f"{ref}_{metric}": np.array([r["per_user"][ref][metric] for r in rows])
                   for ref in PER_USER_REFERENCES for metric in (*qos.PER_USER_METRICS, "objective_mbit_per_j")},
     )
