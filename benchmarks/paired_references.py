@@ -2,7 +2,8 @@
 
 For each ``compare`` output folder and each algorithm in it: per seed, the mean over the evaluation episodes of the
 run's deployment EE minus a reference's on the same episode, then the mean ± 95% t-interval of those over the seeds.
-The references are k-means snapped (from the folder's stored ``references/``) and, for runs with residual actions
+The references are k-means snapped and its best restart by the objective (from the folder's stored
+``references/``; "–" where a file predates the latter) and, for runs with residual actions
 (``hint_residual_m`` > 0), the zero residual: every action zero, flown with ``evaluate_deployment_policy`` on the same
 reset seeds (the learner's untrained start, the teacher's layout). Pairing removes the episode-to-episode spread that
 the unpaired intervals carry (docs/ALGORITHMS.md, issue 21). Runs evaluated on held-out layouts (``compare
@@ -39,23 +40,27 @@ def paired_row(label: str, runs_ee: list[np.ndarray], refs: dict, config: AeBSCo
     """One table row: ``runs_ee`` (per seed, the deployment EE per episode) against the stored references ``refs``
     of the same episodes and, under residual actions, the zero residual flown in ``config`` on them."""
     snapped = np.asarray(refs["kmeans_snapped_ee_mbit_per_j"])
+    # absent from the reference files written before the best restart was a reference
+    best = np.asarray(refs["kmeans_snapped_best_ee_mbit_per_j"]) if "kmeans_snapped_best_ee_mbit_per_j" in refs \
+        else None
     zero = zero_residual_ee(config, refs["seeds"]) if config.hint_residual_m > 0 else None
-    vs_snapped, vs_zero = [], []
+    references = (snapped, best, zero)
+    differences: list[list[float]] = [[], [], []]
     for ee in runs_ee:
         if ee.shape != snapped.shape:
             raise SystemExit(f"{label}: {ee.size} evaluation episodes against {snapped.size} references")
-        vs_snapped.append(float(np.mean(ee - snapped)))
-        if zero is not None:
-            vs_zero.append(float(np.mean(ee - zero)))
+        for reference, values in zip(references, differences, strict=True):
+            if reference is not None:
+                values.append(float(np.mean(ee - reference)))
     cells = []
-    for values in (vs_snapped, vs_zero):
+    for values in differences:
         if len(values) < 2:
             cells.append("–")
             continue
         summary = mean_confidence_interval(np.asarray(values))
         cells.append(f"{summary.mean:+.3f} ± {summary.half_width:.3f}")
-    zero_mean = f"{zero.mean():.3f}" if zero is not None else "–"
-    return f"| {label} | {len(runs_ee)} | {snapped.mean():.3f} | {zero_mean} | {cells[0]} | {cells[1]} |"
+    means = [f"{r.mean():.3f}" if r is not None else "–" for r in references]
+    return f"| {label} | {len(runs_ee)} | {' | '.join(means)} | {' | '.join(cells)} |"
 
 
 def paired_rows(folder: Path) -> list[str]:
@@ -97,8 +102,9 @@ def main() -> None:
             parser.error(f"{folder} is not a compare output folder (no runs/ in it)")
     print("deployment EE (Mbit/J), per seed the mean over the evaluation episodes of the difference on each episode; "
           "mean ± 95% t-interval over seeds")
-    print("| algorithm (folder) | seeds | k-means snapped | zero residual | run − k-means snapped | run − zero residual |")
-    print("|---|---|---|---|---|---|")
+    print("| algorithm (folder) | seeds | k-means snapped | its best restart | zero residual | run − k-means snapped "
+          "| run − best restart | run − zero residual |")
+    print("|---|---|---|---|---|---|---|---|")
     for folder in args.folders:
         for row in paired_rows(folder):
             print(row)
