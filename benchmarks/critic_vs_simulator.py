@@ -25,7 +25,8 @@ flat, so the first is the critic's maximum). For every AeBS, the critic's gradie
 position moves by R times the action) against the gradient of the hover objective with respect to its position
 (central differences of 1 m). Per run, over the AeBSs and episodes: the
 mean cosine of the two, the share of AeBSs where it is positive, and the true gain of moving that AeBS 5 m along
-the critic's gradient against 5 m along the objective's own.
+the critic's gradient against 5 m along the objective's own; and how far from its hinted site the policy leaves an
+AeBS.
 
     python benchmarks/critic_vs_simulator.py results/snap1000-vdn/runs/*/vdn-*/seed* --episodes 10
 
@@ -126,9 +127,9 @@ _STEP_M = 5.0  #: the local move whose true gain is reported
 
 
 def slope_alignment(model, config: AeBSConfig, seed: int, at_teacher: bool = False) -> np.ndarray:
-    """(M, 3) per AeBS at the end of the episode of reset ``seed`` (flown by the policy, or with ``at_teacher`` by
-    the zero residual): the cosine of the critic's action gradient with the objective's position gradient, and the
-    true gains (Mbit/J) of moving it ``_STEP_M`` along each."""
+    """(M, 4) per AeBS at the end of the episode of reset ``seed`` (flown by the policy, or with ``at_teacher`` by
+    the zero residual): the cosine of the critic's action gradient with the objective's position gradient, the
+    true gains (Mbit/J) of moving it ``_STEP_M`` along each, and the distance (m) from its hinted site."""
     env, obs, policy_action = _final_state(model, config, seed, at_teacher)
     sim = env.sim
     xy, ue, tx = sim.aebs_xy.copy(), sim.ue_xy, sim.tx_power_w
@@ -151,7 +152,7 @@ def slope_alignment(model, config: AeBSConfig, seed: int, at_teacher: bool = Fal
         moved = np.repeat(xy[None], m, axis=0)
         moved[np.arange(m), np.arange(m)] += _STEP_M * unit
         steps.append(_objective_mbit_per_j(moved, ue, tx, config) - _objective_mbit_per_j(xy, ue, tx, config))
-    return np.stack([cosine, *steps], axis=1)
+    return np.stack([cosine, *steps, np.linalg.norm(xy - sim.site_xy, axis=1)], axis=1)
 
 
 def _print_table(names: list[str], rows: np.ndarray) -> None:
@@ -180,18 +181,21 @@ _RANKING = ["Spearman's rho (critic gain, true gain)", "Spearman's rho (critic g
 
 
 def _slope_row(model, config: AeBSConfig, seed: int) -> list[float]:
-    row = []
+    row, distance = [], 0.0
     for at_teacher in (False, True):
         per_aebs = slope_alignment(model, config, seed, at_teacher)
         row += [per_aebs[:, 0].mean(), float(np.mean(per_aebs[:, 0] > 0)), per_aebs[:, 1].mean(),
                 per_aebs[:, 2].mean()]
-    return row
+        if not at_teacher:
+            distance = float(per_aebs[:, 3].mean())
+    return row + [distance]
 
 
 _SLOPE = [f"{where}: {quantity}" for where in ("at the policy's layout", "at the teacher's sites") for quantity in (
     "cosine of the critic's gradient with the objective's", "share of AeBSs with a positive cosine",
     f"true gain of {_STEP_M:g} m along the critic's gradient (Mbit/J, per AeBS)",
-    f"true gain of {_STEP_M:g} m along the objective's gradient (Mbit/J, per AeBS)")]
+    f"true gain of {_STEP_M:g} m along the objective's gradient (Mbit/J, per AeBS)")] + [
+    "where the policy ends: mean distance of an AeBS from its hinted site (m)"]
 
 
 def main() -> None:
