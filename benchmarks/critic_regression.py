@@ -39,6 +39,7 @@ from critic_vs_simulator import _objective_mbit_per_j, slope_alignment  # noqa: 
 from paired_references import zero_residual_ee  # noqa: E402
 
 from env import AeBSConfig, MultiAeBSJointEnv  # noqa: E402
+from env.config import OBJECTIVES  # noqa: E402
 from env.evaluation import evaluate_deployment_policy  # noqa: E402
 from env.evaluation.statistics import mean_confidence_interval  # noqa: E402
 from env.simulator import residual_to_move  # noqa: E402
@@ -119,9 +120,15 @@ def main() -> None:
                         help="> 0: the states one step off the sites, by residuals of this spread (0: on the sites)")
     parser.add_argument("--actor-steps", type=int, default=0,
                         help="> 0: also train the actor against the fitted critic and evaluate its policy")
+    parser.add_argument("--actor-reg", type=float, default=None,
+                        help="the actor's penalty on its squared pre-tanh action (default: the model's actor_reg_coef): "
+                             "a pull towards the zero residual, the teacher")
+    parser.add_argument("--objective", choices=OBJECTIVES, default="ee", help="the env's objective (default ee)")
     parser.add_argument("--runs", type=int, default=5)
     parser.add_argument("--episodes", type=int, default=10, help="evaluation episodes from reset seed 100000")
     args = parser.parse_args()
+    if args.actor_reg is not None and not args.actor_reg >= 0.0:
+        parser.error(f"--actor-reg must be >= 0, got {args.actor_reg}")
     if args.actor_steps < 0:
         parser.error(f"--actor-steps must be >= 0, got {args.actor_steps}")
     for name in ("states", "actions", "steps", "batch_size", "runs", "episodes"):
@@ -132,35 +139,42 @@ def main() -> None:
     if not args.state_sigma >= 0.0:
         parser.error(f"--state-sigma must be >= 0, got {args.state_sigma}")
     th.set_num_threads(1)
-    print(f"VDN critic fitted by regression to exact one-step rewards: {args.states} states x {args.actions} "
+    config = CONFIG.replace(objective=args.objective)
+    print(f"objective {args.objective}: VDN critic fitted by regression to exact one-step rewards: {args.states} states x {args.actions} "
           f"residuals, {args.steps} Adam steps of {args.batch_size}; at the teacher's sites of {args.episodes} "
-          f"evaluation episodes; states {'on the sites' if not args.state_sigma else f'one step of N(0, {args.state_sigma:g}) residuals off them'}; "
+          f"evaluation episodes; actor {args.actor_steps} steps"
+          f"{'' if args.actor_reg is None else f' with actor_reg_coef={args.actor_reg:g}'}; states {'on the sites' if not args.state_sigma else f'one step of N(0, {args.state_sigma:g}) residuals off them'}; "
           f"mean ± 95% t-interval over {args.runs} runs")
-    policy_columns = " | its policy: deployment EE | coverage | run − zero residual, paired" if args.actor_steps else ""
+    policy_columns = (" | its policy: deployment EE | coverage | Jain's index | 5th pct rate (Mbit/s) "
+                      "| run − zero residual, paired") if args.actor_steps else ""
     print("| residual spread σ | fit RMSE (Mbit/J) | reward std (Mbit/J) | cosine | share positive "
           f"| 5 m along the critic's gradient | 5 m along the EE's{policy_columns} | CPU s per run |")
-    print("|---|---|---|---|---|---|---|" + "---|" * (3 if args.actor_steps else 0) + "---|")
-    zero = zero_residual_ee(CONFIG, list(range(100_000, 100_000 + args.episodes))) if args.actor_steps else None
+    print("|---|---|---|---|---|---|---|" + "---|" * (5 if args.actor_steps else 0) + "---|")
+    zero = zero_residual_ee(config, list(range(100_000, 100_000 + args.episodes))) if args.actor_steps else None
     for sigma in args.sigma:
         rows, cpu = [], []
         for run in range(args.runs):
             t0 = time.process_time()
-            data = dataset(CONFIG, args.states, args.actions, sigma, np.random.default_rng(run), args.state_sigma)
-            model, mse = fit_critic(CONFIG, data, args.steps, args.batch_size, run)
-            per_episode = [slope_alignment(model, CONFIG, 100_000 + k, at_teacher=True) for k in range(args.episodes)]
+            data = dataset(config, args.states, args.actions, sigma, np.random.default_rng(run), args.state_sigma)
+            model, mse = fit_critic(config, data, args.steps, args.batch_size, run)
+            per_episode = [slope_alignment(model, config, 100_000 + k, at_teacher=True) for k in range(args.episodes)]
             per_aebs = np.concatenate(per_episode)
             rows.append([np.sqrt(mse), float(np.std(data[2])), per_aebs[:, 0].mean(), np.mean(per_aebs[:, 0] > 0),
                          per_aebs[:, 1].mean(), per_aebs[:, 2].mean()])
             if args.actor_steps:
+                if args.actor_reg is not None:
+                    model.actor_reg_coef = args.actor_reg
                 fit_actor(model, data[0], args.actor_steps, args.batch_size, run)
-                result = evaluate_deployment_policy(model, CONFIG, n_episodes=args.episodes, seed=100_000)
+                result = evaluate_deployment_policy(model, config, n_episodes=args.episodes, seed=100_000)
                 ee = np.asarray(result.deployment_ee_mbit_per_j)
-                rows[-1] += [ee.mean(), float(np.mean(result.deployment_coverage)), float(np.mean(ee - zero))]
+                rows[-1] += [ee.mean(), float(np.mean(result.deployment_coverage)),
+                             float(np.mean(result.deployment_jain_index)), float(np.mean(result.deployment_p5_rate_mbps)),
+                             float(np.mean(ee - zero))]
             cpu.append(time.process_time() - t0)
         cells = []
         patterns = ("{:.4f}", "{:.4f}", "{:+.2f}", "{:.0%}", "{:+.4f}", "{:+.4f}")
         if args.actor_steps:
-            patterns += ("{:.3f}", "{:.1%}", "{:+.3f}")
+            patterns += ("{:.3f}", "{:.1%}", "{:.2f}", "{:.1f}", "{:+.3f}")
         for column, pattern in zip(np.array(rows).T, patterns, strict=True):
             s = mean_confidence_interval(column)
             cells.append(f"{pattern.format(s.mean)} ± {pattern.format(s.half_width).lstrip('+')}")
