@@ -11,6 +11,8 @@ reward of one step:
   0 .. ``--states`` − 1 (the training episodes' layouts, transmit powers and sites); with ``--state-sigma`` > 0,
   one env step later, each AeBS moved off its site by a residual drawn from N(0, state_sigma), as the policy's
   own residuals move it in training;
+- with ``--resample-ues`` every reset seed draws its own uniform UE layout, so the evaluation episodes' layouts
+  are ones the critic never saw;
 - the actions: ``--actions`` joint residuals per state, each coordinate drawn from N(0, ``--sigma``) and clipped
   to [-1, 1] (0.1 is the learners' exploration noise);
 - the reward: what the env's step would pay, the objective in Mbit/J of the moved layout at the realised speed.
@@ -124,6 +126,8 @@ def main() -> None:
                         help="the actor's penalty on its squared pre-tanh action (default: the model's actor_reg_coef): "
                              "a pull towards the zero residual, the teacher")
     parser.add_argument("--objective", choices=OBJECTIVES, default="ee", help="the env's objective (default ee)")
+    parser.add_argument("--resample-ues", action="store_true",
+                        help="a fresh uniform UE layout per reset seed: fitted on 100 layouts, measured on unseen ones")
     parser.add_argument("--runs", type=int, default=5)
     parser.add_argument("--episodes", type=int, default=10, help="evaluation episodes from reset seed 100000")
     args = parser.parse_args()
@@ -139,8 +143,8 @@ def main() -> None:
     if not args.state_sigma >= 0.0:
         parser.error(f"--state-sigma must be >= 0, got {args.state_sigma}")
     th.set_num_threads(1)
-    config = CONFIG.replace(objective=args.objective)
-    print(f"objective {args.objective}: VDN critic fitted by regression to exact one-step rewards: {args.states} states x {args.actions} "
+    config = CONFIG.replace(objective=args.objective, resample_ues=args.resample_ues)
+    print(f"objective {args.objective}{', a fresh UE layout per reset seed' if args.resample_ues else ''}: VDN critic fitted by regression to exact one-step rewards: {args.states} states x {args.actions} "
           f"residuals, {args.steps} Adam steps of {args.batch_size}; at the teacher's sites of {args.episodes} "
           f"evaluation episodes; actor {args.actor_steps} steps"
           f"{'' if args.actor_reg is None else f' with actor_reg_coef={args.actor_reg:g}'}; states {'on the sites' if not args.state_sigma else f'one step of N(0, {args.state_sigma:g}) residuals off them'}; "

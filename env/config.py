@@ -130,7 +130,7 @@ class AeBSConfig:
     collision_penalty: float = 1.0
     boundary_penalty: float = 0.0
     agent_reward: str = "shared"  #: "shared" (the paper) or "difference" (AGENT_REWARDS); the team reward is unchanged
-    reward_baseline: str = "none"  #: "none" (the paper) or "hint": the team reward minus the hinted sites' (REWARD_BASELINES)
+    reward_baseline: str = "none"  #: "none" (the paper) or "hint": minus the hinted sites' objective (REWARD_BASELINES)
     # --- objective and per-user quality of service [D] (docs/MODEL.md §10)
     objective: str = "ee"  #: "ee" (the paper) or "ee_qos" (OBJECTIVES)
     min_rate_bps: float = 10e6  #: the per-UE minimum rate: coverage counts UEs at or above it; "ee_qos" enforces it
@@ -231,11 +231,11 @@ class AeBSConfig:
             raise ValueError(f"site_hint={self.site_hint!r} applies to obs_mode='local' only, got "
                              f"obs_mode={self.obs_mode!r} (use site_hint='none')")
         if self.reward_baseline == "hint" and self.site_hint == "none":
-            raise ValueError("reward_baseline='hint' measures the reward against the hinted sites: it needs a site_hint "
-                             "(e.g. site_hint='kmeans_snapped_best'), or reward_baseline='none'")
+            raise ValueError("reward_baseline='hint' measures the reward against the hinted sites: it needs a "
+                             "site_hint (e.g. site_hint='kmeans_snapped_best'), or reward_baseline='none'")
         if self.reward_baseline == "hint" and self.agent_reward == "difference":
-            raise ValueError("reward_baseline='hint' shifts the team reward, and agent_reward='difference' rewards each "
-                             "agent with its marginal contribution instead: use one of them")
+            raise ValueError("reward_baseline='hint' shifts the team reward, and agent_reward='difference' rewards "
+                             "each agent with its marginal contribution instead: use one of them")
         if self.hint_residual_m > 0.0 and self.site_hint == "none":
             raise ValueError(f"hint_residual_m={self.hint_residual_m!r} is a residual around the move onto the hinted "
                              "site: it needs a site_hint (e.g. site_hint='kmeans_snapped'), or hint_residual_m=0")

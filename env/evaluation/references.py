@@ -62,7 +62,7 @@ class ReferenceScores:
     heuristic_kmeans_snapped_deployment_ee_mbit_per_j: np.ndarray = field(default_factory=lambda: np.zeros(0))
     kmeans_snapped_wall_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
     #: (n,) the best of the same restarts by the hover objective at the episode's powers
-    #: (``kmeans_snapped_layout(select="objective")``, issue 21): never below k-means snapped under "ee"
+    #: (``kmeans_snapped_layout(select="objective")``, issue 21): never below k-means snapped in the objective
     kmeans_snapped_best_ee_mbit_per_j: np.ndarray = field(default_factory=lambda: np.zeros(0))
     kmeans_snapped_best_layouts: np.ndarray = field(default_factory=lambda: np.zeros((0, 0, 2)))  #: (n, M, 2) m
     kmeans_snapped_best_wall_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
@@ -117,9 +117,9 @@ def _episode_references(
     optimizer_time_limit_s: float | None,
 ) -> dict[str, Any]:
     """The references of one episode: the EE (bit/J) and the layout of random (mean EE), k-means, k-means snapped,
-    its best restart by the objective and optimized, whether the optimizer timed out, the heuristic's episode and deployment EE (Mbit/J) to the
-    k-means, snapped and optimized sites, the wall time of computing each layout (s; NaN when skipped), and the
-    per-user metrics of each (``per_user``: reference -> metric -> value).
+    its best restart by the objective and optimized, whether the optimizer timed out, the heuristic's episode and
+    deployment EE (Mbit/J) to the k-means, snapped and optimized sites, the wall time of computing each layout (s;
+    NaN when skipped), and the per-user metrics of each (``per_user``: reference -> metric -> value).
 
     Cached per argument tuple (``AeBSConfig`` is frozen, hence hashable): the optimizer costs seconds per episode.
     The references draw from independent streams, so changing the optimizer's starts leaves the random and k-means
