@@ -104,7 +104,7 @@ def fit_actor(model: HCMIXDDPG, observations: np.ndarray, steps: int, batch_size
     for _ in range(steps):
         batch = obs[th.randint(0, obs.shape[0], (batch_size,), generator=gen)]
         pre_tanh = actor.forward_preactivation(batch)
-        loss = -critic.q1_forward(batch, th.tanh(pre_tanh).flatten(1)).mean()
+        loss = model.actor_q_loss(critic.q1_forward(batch, th.tanh(pre_tanh).flatten(1)))
         loss = loss + model.actor_reg_coef * pre_tanh.pow(2).mean()
         actor.optimizer.zero_grad()
         loss.backward()
@@ -123,8 +123,8 @@ def main() -> None:
     parser.add_argument("--actor-steps", type=int, default=0,
                         help="> 0: also train the actor against the fitted critic and evaluate its policy")
     parser.add_argument("--actor-reg", type=float, default=None,
-                        help="the actor's penalty on its squared pre-tanh action (default: the model's actor_reg_coef): "
-                             "a pull towards the zero residual, the teacher")
+                        help="the actor's penalty on its squared pre-tanh action (default: the model's "
+                             "actor_reg_coef): a pull towards the zero residual, the teacher")
     parser.add_argument("--objective", choices=OBJECTIVES, default="ee", help="the env's objective (default ee)")
     parser.add_argument("--resample-ues", action="store_true",
                         help="a fresh uniform UE layout per reset seed: fitted on 100 layouts, measured on unseen ones")
@@ -144,11 +144,13 @@ def main() -> None:
         parser.error(f"--state-sigma must be >= 0, got {args.state_sigma}")
     th.set_num_threads(1)
     config = CONFIG.replace(objective=args.objective, resample_ues=args.resample_ues)
-    print(f"objective {args.objective}{', a fresh UE layout per reset seed' if args.resample_ues else ''}: VDN critic fitted by regression to exact one-step rewards: {args.states} states x {args.actions} "
-          f"residuals, {args.steps} Adam steps of {args.batch_size}; at the teacher's sites of {args.episodes} "
-          f"evaluation episodes; actor {args.actor_steps} steps"
-          f"{'' if args.actor_reg is None else f' with actor_reg_coef={args.actor_reg:g}'}; states {'on the sites' if not args.state_sigma else f'one step of N(0, {args.state_sigma:g}) residuals off them'}; "
-          f"mean ± 95% t-interval over {args.runs} runs")
+    layouts = ", a fresh UE layout per reset seed" if args.resample_ues else ""
+    pull = "" if args.actor_reg is None else f" with actor_reg_coef={args.actor_reg:g}"
+    states = f"one step of N(0, {args.state_sigma:g}) residuals off them" if args.state_sigma else "on the sites"
+    print(f"objective {args.objective}{layouts}: VDN critic fitted by regression to exact one-step rewards: "
+          f"{args.states} states x {args.actions} residuals, {args.steps} Adam steps of {args.batch_size}; at the "
+          f"teacher's sites of {args.episodes} evaluation episodes; actor {args.actor_steps} steps{pull}; states "
+          f"{states}; mean ± 95% t-interval over {args.runs} runs")
     policy_columns = (" | its policy: deployment EE | coverage | Jain's index | 5th pct rate (Mbit/s) "
                       "| run − zero residual, paired") if args.actor_steps else ""
     print("| residual spread σ | fit RMSE (Mbit/J) | reward std (Mbit/J) | cosine | share positive "
@@ -171,8 +173,8 @@ def main() -> None:
                 fit_actor(model, data[0], args.actor_steps, args.batch_size, run)
                 result = evaluate_deployment_policy(model, config, n_episodes=args.episodes, seed=100_000)
                 ee = np.asarray(result.deployment_ee_mbit_per_j)
-                rows[-1] += [ee.mean(), float(np.mean(result.deployment_coverage)),
-                             float(np.mean(result.deployment_jain_index)), float(np.mean(result.deployment_p5_rate_mbps)),
+                rows[-1] += [ee.mean(), *(float(np.mean(getattr(result, f"deployment_{k}")))
+                                          for k in ("coverage", "jain_index", "p5_rate_mbps")),
                              float(np.mean(ee - zero))]
             cpu.append(time.process_time() - t0)
         cells = []

@@ -202,7 +202,8 @@ def plot_deployment_maps(results_by_algo: Mapping[str, Mapping[str, Any]], refer
 
 #: The reference layouts drawn beside the learners: label, key of the layouts in a reference file.
 _REFERENCE_LAYOUTS = (("k-means", "kmeans_layouts"), ("k-means snapped", "kmeans_snapped_layouts"),
-                      ("k-means snapped, best restart", "kmeans_snapped_best_layouts"), ("optimized", "optimized_layouts"))
+                      ("k-means snapped, best restart", "kmeans_snapped_best_layouts"),
+                      ("optimized", "optimized_layouts"))
 
 
 def _episode_panels(results_by_algo: Mapping[str, Mapping[str, Any]], references: Mapping[str, Any] | None,

@@ -78,11 +78,12 @@ HEURISTIC_REFERENCES = {"heuristic_kmeans": "heuristic_kmeans", "heuristic_kmean
 #: The reference layouts: reference name -> its EE key in a reference file.
 LAYOUT_REFERENCES = {"random": "random_ee_mbit_per_j", "kmeans": "kmeans_ee_mbit_per_j",
                      "kmeans_snapped": "kmeans_snapped_ee_mbit_per_j",
-                     "kmeans_snapped_best": "kmeans_snapped_best_ee_mbit_per_j", "optimized": "optimized_ee_mbit_per_j"}
+                     "kmeans_snapped_best": "kmeans_snapped_best_ee_mbit_per_j",
+                     "optimized": "optimized_ee_mbit_per_j"}
 #: How the console names a reference (default: its name).
 REFERENCE_LABELS = {"kmeans_snapped": "k-means snapped", "kmeans_snapped_best": "k-means snapped, best restart",
-                    "heuristic_kmeans": "heuristic→kmeans",
-                    "heuristic_kmeans_snapped": "heuristic→k-means snapped", "heuristic_optimized": "heuristic→optimized"}
+                    "heuristic_kmeans": "heuristic→kmeans", "heuristic_kmeans_snapped": "heuristic→k-means snapped",
+                    "heuristic_optimized": "heuristic→optimized"}
 
 
 def _arr(values: Any) -> np.ndarray:

@@ -138,8 +138,8 @@ def test_train_evaluate_compare_end_to_end(tmp_path: Path, fast_hp: str, capsys:
     doc = read_json(out_dir / "compare.json")
     assert {r["algo"] for r in doc["rows"]} == {"vdn", "iddpg"}
     assert {r["reference"] for r in doc["references"]} == {"random", "kmeans", "kmeans_snapped",
-                                                           "kmeans_snapped_best", "optimized", "heuristic_kmeans", "heuristic_kmeans_snapped",
-                                                           "heuristic_optimized"}
+                                                           "kmeans_snapped_best", "optimized", "heuristic_kmeans",
+                                                           "heuristic_kmeans_snapped", "heuristic_optimized"}
     # what the users get, for learners and references alike (issue 20)
     assert "Coverage" in out and "Jain's index" in out and "reference: k-means snapped" in out
     for r in (*doc["rows"], *doc["references"]):

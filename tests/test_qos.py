@@ -201,7 +201,7 @@ def test_references_and_evaluation_report_what_each_user_gets() -> None:
 def test_the_best_snapped_reference_is_the_objectives_choice_among_k_means_snappeds_restarts(objective) -> None:
     """The "kmeans_snapped_best" reference is kmeans_snapped_layout(select="objective") at the episode's powers on
     the restarts k-means snapped drew: never below k-means snapped in the objective, and above it on some episode;
-    adding it left every other reference as it was (the same streams)."""
+    k-means snapped still draws its own stream, untouched by the new reference."""
     from env.evaluation.references import _REFERENCE_SALT, _episode_state
 
     cfg = AeBSConfig(n_aebs=4, n_ues=40, objective=objective)
@@ -214,7 +214,8 @@ def test_the_best_snapped_reference_is_the_objectives_choice_among_k_means_snapp
         stream = np.random.SeedSequence([_REFERENCE_SALT, episode]).spawn(4)[3]
         np.testing.assert_array_equal(scores.kmeans_snapped_layouts[i],
                                       refs.kmeans_snapped_layout(ue, cfg, np.random.default_rng(stream)))
-        expected = refs.kmeans_snapped_layout(ue, cfg, np.random.default_rng(stream), select="objective", tx_power_w=tx)
+        expected = refs.kmeans_snapped_layout(ue, cfg, np.random.default_rng(stream), select="objective",
+                                              tx_power_w=tx)
         np.testing.assert_array_equal(scores.kmeans_snapped_best_layouts[i], expected)
         ee = float(evaluate_deployment(expected, ue, tx, cfg).energy_efficiency) * 1e-6
         assert scores.kmeans_snapped_best_ee_mbit_per_j[i] == pytest.approx(ee, rel=1e-12)
