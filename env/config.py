@@ -149,6 +149,8 @@ class AeBSConfig:
     #: with hint_residual_m > 0: the residual's target (the site plus hint_residual_m m per axis times the action)
     #: is moved onto its nearest UE, and the AeBS flies there at full speed (docs/MODEL.md §6)
     hint_snap_to_ue: bool = False
+    #: with a site_hint: the k-means restarts the hint's layout is chosen from (docs/MODEL.md §6)
+    hint_restarts: int = 10
 
     def __post_init__(self) -> None:
         self._check_choice("scenario", SCENARIOS)
@@ -163,6 +165,7 @@ class AeBSConfig:
         for name in ("n_aebs", "n_ues", "n_beams", "max_steps", "sensing_sectors", "sensing_rings", "n_hotspots"):
             self._check_int(name, minimum=1)
         self._check_int("ue_seed", minimum=0)
+        self._check_int("hint_restarts", minimum=1)
         if self.agent_reward == "difference" and self.n_aebs < 2:
             raise ValueError(f"agent_reward='difference' needs n_aebs >= 2 (an AeBS's contribution is the objective "
                              f"with it minus without it), got n_aebs={self.n_aebs}")
@@ -239,6 +242,9 @@ class AeBSConfig:
         if self.hint_residual_m > 0.0 and self.site_hint == "none":
             raise ValueError(f"hint_residual_m={self.hint_residual_m!r} is a residual around the move onto the hinted "
                              "site: it needs a site_hint (e.g. site_hint='kmeans_snapped'), or hint_residual_m=0")
+        if self.hint_restarts != 10 and self.site_hint == "none":
+            raise ValueError(f"hint_restarts={self.hint_restarts!r} sets the hint's k-means restarts: it needs a "
+                             "site_hint (e.g. site_hint='kmeans_snapped_best'), or hint_restarts=10")
         if self.hint_snap_to_ue and self.hint_residual_m == 0.0:
             raise ValueError("hint_snap_to_ue=True moves the residual's target onto a UE: it needs hint_residual_m > 0 "
                              "(and a site_hint), got hint_residual_m=0.0")

@@ -441,6 +441,28 @@ class BatchedAeBSSimulator:
             return BatchedStepOutcome(reward, collisions, speed_mps, clipped_m, contribution, agent_reward)
         return BatchedStepOutcome(reward, collisions, speed_mps, clipped_m)
 
+    def load_tiled(self, source: BatchedAeBSSimulator, k: int) -> None:
+        """Set this simulation to ``k`` copies of each copy of ``source`` (copy c of ``source`` becomes copies
+        c * k .. c * k + k - 1): the state a step starts from, so that stepping them evaluates k actions from each of
+        ``source``'s states while ``source`` stays as it is (:meth:`env.AeBSVecEnv.simulate_actions`)."""
+        if source.config != self.config or source.n_envs * k != self.n_envs:
+            raise ValueError(f"load_tiled needs a source of the same config and {self.n_envs} / k copies, got "
+                             f"{source.n_envs} copies and k={k!r}")
+        if source.metrics is None:
+            raise RuntimeError("call reset() on the source first")
+
+        def tiled(a: np.ndarray) -> np.ndarray:
+            return np.repeat(a, k, axis=0)
+
+        self.ue_xy, self._ue_histogram = tiled(source.ue_xy), tiled(source._ue_histogram)
+        self.site_xy = None if source.site_xy is None else tiled(source.site_xy)
+        self.reward_baseline_mbit_per_j = tiled(source.reward_baseline_mbit_per_j)
+        self.aebs_xy, self.tx_power_w, self.t = tiled(source.aebs_xy), tiled(source.tx_power_w), tiled(source.t)
+        self._dist_m = tiled(source._dist_m)
+        self.metrics = physics.DeploymentMetrics(**{f: tiled(np.asarray(getattr(source.metrics, f)))
+                                                    for f in _METRIC_FIELDS})
+        self._ue_counts = None  # of the source's positions: the step recomputes them
+
     @property
     def truncated(self) -> np.ndarray:
         """(n,) bool: the copies whose episode reached ``max_steps``."""

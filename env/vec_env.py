@@ -10,7 +10,8 @@ It is exactly ``DummyVecEnv([MultiAeBSJointEnv(config)] * n)``: the same seeding
 ``TimeLimit.truncated`` and ``terminal_observation``), ``reset_infos`` and auto-reset, bit for bit (tested). It has
 no per-copy env objects: ``get_attr`` answers for the simulation state (``aebs_xy``, ``ue_xy``, ``tx_power_w``, per
 copy) and for what all copies share (``config``, ``joint_layout``, ``render_mode``, the spaces); ``env_method`` and
-``set_attr`` raise ``AttributeError``. It does not render. Wrap it in SB3's ``VecMonitor`` for episode statistics
+``set_attr`` raise ``AttributeError``. It does not render. :meth:`AeBSVecEnv.simulate_actions` says what other
+actions would do from the present states without changing them (the counterfactual query of HCMIX-DDPG). Wrap it in SB3's ``VecMonitor`` for episode statistics
 (:func:`experiments.algorithms.build_model` does).
 """
 
@@ -53,6 +54,7 @@ class AeBSVecEnv(VecEnv):
         super().__init__(self.sim.n_envs, observation_space, action_space)
         self._rngs: list[np.random.Generator | None] = [None] * self.num_envs
         self._actions: np.ndarray | None = None
+        self._shadow: BatchedAeBSSimulator | None = None  #: the copies simulate_actions steps (built on first use)
 
     @property
     def joint_layout(self) -> dict[str, int]:
@@ -103,6 +105,34 @@ class AeBSVecEnv(VecEnv):
                 self.reset_infos[c] = fresh_infos[c]
             obs[ended] = fresh_obs[ended]
         return obs, rewards, dones, infos
+
+    def simulate_actions(self, actions: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """What ``k`` joint actions would do from each copy's present state, the state left as it is.
+
+        ``actions`` (n_envs, k, 2M), checked as :meth:`step` checks them, are stepped from k copies of every copy's
+        state in one batched call. Returns the next observations (n_envs, k, obs_dim) float32, the rewards
+        (n_envs, k) float32 and the terminations (n_envs, k) bool (all False: episodes end by the time limit only)
+        that :meth:`step` would give, bit for bit, without the auto-reset. It is the counterfactual query of
+        ``HCMIXDDPG(counterfactual_actions=k)`` (docs/ALGORITHMS.md); nothing of this env, its generators
+        included, changes.
+        """
+        if self.sim.metrics is None:
+            raise RuntimeError("simulate_actions() called before reset()")
+        shape = np.shape(actions)
+        dim = 2 * self.config.n_aebs
+        if len(shape) != 3 or shape[0] != self.num_envs or shape[2] != dim or shape[1] < 1:
+            raise ValueError(f"actions must have shape ({self.num_envs}, k, {dim}) (n_envs, k >= 1, 2 * n_aebs), "
+                             f"got {shape}")
+        k = shape[1]
+        if self._shadow is None or self._shadow.n_envs != self.num_envs * k:
+            self._shadow = BatchedAeBSSimulator(self.config, self.num_envs * k)
+        flat = np.reshape(actions, (self.num_envs * k, dim))
+        checked = validate_actions(flat.reshape(-1, 2), flat.shape[0] * self.config.n_aebs, name="actions")
+        self._shadow.load_tiled(self.sim, k)
+        outcome = self._shadow.step(checked.reshape(self.num_envs * k, self.config.n_aebs, 2))
+        obs = self._shadow.joint_observation().reshape(self.num_envs, k, -1)
+        rewards = outcome.reward.astype(np.float32).reshape(self.num_envs, k)
+        return obs, rewards, np.zeros((self.num_envs, k), dtype=bool)
 
     def _check_actions(self, actions: Any) -> np.ndarray:
         """(n, M, 2) float64 actions from (n, 2M): the joint env's rules (clipped; NaN/inf, complex, wrong shape:

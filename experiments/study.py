@@ -41,7 +41,8 @@ EVAL_SEED = 1_000_000
 #: settings and of the digest in its default name while at the default, so that a study stored (and named) before
 #: the field existed is found and stored as before. Resuming does not need the list: :func:`tuning.study.open_study`
 #: compares the readable settings, where an absent config field reads as its default.
-LATE_CONFIG_FIELDS: dict[str, Any] = {"site_hint": "none", "hint_residual_m": 0.0, "hint_snap_to_ue": False}
+LATE_CONFIG_FIELDS: dict[str, Any] = {"site_hint": "none", "hint_residual_m": 0.0, "hint_snap_to_ue": False,
+                                      "reward_baseline": "none", "hint_restarts": 10}
 
 
 @dataclasses.dataclass(frozen=True)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import copy
+
 import numpy as np
 import pytest
 from stable_baselines3.common.vec_env import DummyVecEnv
@@ -150,3 +152,53 @@ def test_training_on_it_is_training_on_the_joint_envs() -> None:
             assert model._n_updates > 0
             params.append(th.cat([p.detach().flatten() for p in model.policy.parameters()]))
         assert th.equal(params[0], params[1])
+
+
+@pytest.mark.parametrize("name", ["local", "hint residual resampled", "hint baseline resampled qos", "collisions"])
+def test_simulate_actions_is_the_step_it_simulates_and_changes_nothing(name) -> None:
+    """simulate_actions: action k from every copy's state gives what step() would (bit for bit, before the
+    auto-reset), and the env then steps exactly as a twin that was never asked."""
+    cfg = CONFIGS[name]
+    queried, twin = AeBSVecEnv(cfg, 3), AeBSVecEnv(cfg, 3)
+    queried.seed(11), twin.seed(11)
+    queried.reset(), twin.reset()
+    rng = np.random.default_rng(0)
+    dim = 2 * cfg.n_aebs
+    for _ in range(3 * cfg.max_steps):
+        taken = rng.uniform(-1.0, 1.0, (3, dim))
+        candidates = rng.uniform(-1.3, 1.3, (3, 4, dim))  # out of range is clipped, as step clips
+        candidates[:, 2] = taken
+        next_obs, rewards, terminated = queried.simulate_actions(candidates)
+        branch_obs, branch_rewards, _, _ = copy.deepcopy(queried).step(candidates[:, 0])
+        assert next_obs.shape == (3, 4, queried.observation_space.shape[0]) and next_obs.dtype == np.float32
+        assert rewards.shape == (3, 4) and rewards.dtype == np.float32 and not terminated.any()
+        obs, step_rewards, dones, infos = queried.step(taken)
+        twin_obs, twin_rewards, _, twin_infos = twin.step(taken)
+        np.testing.assert_array_equal(obs, twin_obs)
+        np.testing.assert_array_equal(step_rewards, twin_rewards)
+        for info, twin_info in zip(infos, twin_infos, strict=True):
+            _assert_same_info(info, twin_info)
+        np.testing.assert_array_equal(rewards[:, 2], step_rewards)
+        for c in range(3):
+            np.testing.assert_array_equal(next_obs[c, 2], infos[c]["terminal_observation"] if dones[c] else obs[c])
+        # another candidate is what a deep copy of the env, taken before the step, does when stepped with it
+        for c in range(3):
+            if not dones[c]:
+                np.testing.assert_array_equal(next_obs[c, 0], branch_obs[c])
+        np.testing.assert_array_equal(rewards[:, 0], branch_rewards)
+        assert not np.array_equal(rewards[:, 0], rewards[:, 2])
+
+
+def test_simulate_actions_refuses_bad_input_clearly() -> None:
+    venv = AeBSVecEnv(CONFIGS["local"], 2)
+    with pytest.raises(RuntimeError, match="before reset"):
+        venv.simulate_actions(np.zeros((2, 1, 8)))
+    venv.seed(0)
+    venv.reset()
+    for shape in [(2, 8), (3, 1, 8), (2, 1, 6), (2, 0, 8)]:
+        with pytest.raises(ValueError, match=r"actions must have shape \(2, k, 8\) \(n_envs, k >= 1, 2 \* n_aebs\)"):
+            venv.simulate_actions(np.zeros(shape))
+    bad = np.zeros((2, 3, 8))
+    bad[1, 2, 5] = np.inf
+    with pytest.raises(ValueError, match="actions must be finite"):
+        venv.simulate_actions(bad)

@@ -73,6 +73,8 @@ INVALID: dict[str, tuple[list, list]] = {
     "hint_residual_m": ([-1.0, NAN, INF, 25.0], ["1", None, False, [1.0]]),
     # snapping moves a residual's target: the default config has none
     "hint_snap_to_ue": ([True], BOOL[1]),
+    # 50 restarts are the hint's, and the default config has no site hint
+    "hint_restarts": ([0, -1, 50], [1.5, "10", None, True]),
     "min_rate_bps": NON_NEGATIVE,
     "qos_penalty_mbit_per_j": NON_NEGATIVE,
     "obs_visibility_bits": BOOL,

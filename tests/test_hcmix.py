@@ -1068,3 +1068,74 @@ def test_damaged_replay_buffer_is_one_line_and_keeps_the_buffer(saved_hcmix, tmp
         assert model.replay_buffer is buffer
     with pytest.raises(FileNotFoundError, match="'[^']*nothing' does not exist"):
         model.load_replay_buffer(str(tmp_path / "nothing"))
+
+
+# ---------------------------------------------------------------------------------------------- counterfactuals
+def test_counterfactual_actions_store_what_the_env_simulates_from_each_state() -> None:
+    """Every env step adds k transitions from the state before it, with perturbed actions, holding exactly what
+    the env's simulate_actions gives for them (replayed on a twin env), then the real transition."""
+    from env.vec_env import AeBSVecEnv, make_aebs_vec_env
+
+    k, n = 3, 2
+    model = VDNDDPG("MlpPolicy", make_aebs_vec_env(TINY, n, seed=4), counterfactual_actions=k,
+                    counterfactual_noise=0.2, seed=0, **{**FAST, "learning_starts": 10_000})
+    model.learn(30 * n)  # warm-up only: no gradient step changes what is stored
+    buffer = model.replay_buffer
+    assert buffer.pos == 30 * (k + 1)
+    twin = AeBSVecEnv(TINY, n)
+    twin.seed(0)  # the model's seed reseeds its env
+    obs = twin.reset()
+    for t in range(30):
+        rows = slice(t * (k + 1), (t + 1) * (k + 1))
+        np.testing.assert_array_equal(buffer.observations[rows], np.broadcast_to(obs, (k + 1, *obs.shape)))
+        actions = buffer.actions[rows]  # (k + 1, n, d): k counterfactuals, then the action taken
+        assert np.all(np.abs(actions) <= 1.0) and not np.array_equal(actions[0], actions[k])
+        env_actions = model.policy.unscale_action(actions)  # what SB3 hands the env for a stored action
+        next_obs, rewards, terminated = twin.simulate_actions(env_actions[:k].transpose(1, 0, 2))
+        np.testing.assert_array_equal(buffer.next_observations[rows][:k], next_obs.transpose(1, 0, 2))
+        np.testing.assert_array_equal(buffer.rewards[rows][:k], rewards.T)
+        np.testing.assert_array_equal(buffer.dones[rows][:k], terminated.T.astype(np.float32))
+        assert not buffer.timeouts[rows][:k].any()
+        obs, step_rewards, _, _ = twin.step(env_actions[k])
+        np.testing.assert_array_equal(buffer.rewards[rows][k], step_rewards)
+    # the perturbations are Gaussian of the given scale around the action taken (before clipping)
+    offsets = (buffer.actions[: buffer.pos].reshape(30, k + 1, -1)[:, :k]
+               - buffer.actions[: buffer.pos].reshape(30, k + 1, -1)[:, k:])
+    inside = np.abs(buffer.actions[: buffer.pos].reshape(30, k + 1, -1)[:, :k]) < 1.0
+    assert np.std(offsets[inside]) == pytest.approx(0.2, rel=0.1)
+
+
+def test_counterfactual_actions_train_and_round_trip(tmp_path) -> None:
+    from env.vec_env import make_aebs_vec_env
+
+    model = HCMIXDDPG("MlpPolicy", make_aebs_vec_env(TINY, 2, seed=0), counterfactual_actions=2,
+                      counterfactual_noise=0.3, seed=0, **FAST)
+    model.learn(120)
+    assert model._n_updates > 0 and model.replay_buffer.pos == 60 * 3
+    model.save(tmp_path / "m")
+    loaded = HCMIXDDPG.load(tmp_path / "m", env=make_aebs_vec_env(TINY, 2, seed=1))
+    assert (loaded.counterfactual_actions, loaded.counterfactual_noise) == (2, 0.3)
+    loaded.learn(20)
+
+
+@pytest.mark.parametrize(("kwargs", "match"), [
+    ({"counterfactual_actions": -1}, "counterfactual_actions must be an integer >= 0"),
+    ({"counterfactual_actions": 1.5}, "counterfactual_actions must be an integer >= 0"),
+    ({"counterfactual_actions": True}, "counterfactual_actions must be an integer >= 0"),
+    ({"counterfactual_actions": 2, "counterfactual_noise": 0.0}, "counterfactual_noise must be a finite number > 0"),
+    ({"counterfactual_noise": float("nan")}, "counterfactual_noise must be a finite number > 0"),
+    ({"counterfactual_actions": 2, "n_steps": 3}, "counterfactual_actions > 0 needs n_steps=1"),
+    ({"counterfactual_actions": 2, "optimize_memory_usage": True, "replay_buffer_kwargs": {
+        "handle_timeout_termination": False}}, "needs optimize_memory_usage=False"),
+])
+def test_counterfactual_settings_are_validated(kwargs: dict, match: str) -> None:
+    with pytest.raises(ValueError, match=match):
+        VDNDDPG("MlpPolicy", DummyVecEnv([make_env]), **FAST, **kwargs)
+
+
+def test_counterfactual_actions_need_an_env_that_simulates_them() -> None:
+    model = VDNDDPG("MlpPolicy", DummyVecEnv([make_env]), counterfactual_actions=2, **FAST)
+    with pytest.raises(ValueError, match=r"counterfactual_actions=2 needs an env with simulate_actions\(actions\)"
+                                         r".*got MultiAeBSJointEnv"):
+        model.learn(10)
+    assert model.num_timesteps == 0

@@ -298,6 +298,26 @@ def test_the_best_hint_is_the_objectives_choice_among_the_same_restarts():
         refs.hint_sites(ue, config.replace(site_hint="none"))
 
 
+@pytest.mark.parametrize("hint, select", [("kmeans_snapped", "inertia"), ("kmeans_snapped_best", "objective")])
+def test_hint_restarts_is_the_number_of_restarts_the_hint_chooses_from(hint, select):
+    """hint_restarts=N: the hint's sites are those of N k-means restarts from the hint's seed, and the env's
+    sites at reset are them, assigned."""
+    from env import physics
+    from env import references as refs
+
+    config = AeBSConfig(n_aebs=4, n_ues=30, site_hint=hint, hint_restarts=25)
+    ue = MultiAeBSJointEnv(config).sim.ue_xy
+    sites = refs.hint_sites(ue, config)
+    expected = refs.kmeans_snapped_layout(ue, config, np.random.default_rng(0), n_init=25, select=select)
+    np.testing.assert_array_equal(sites, expected)
+    assert not np.array_equal(sites, refs.hint_sites(ue, config.replace(hint_restarts=1)))
+    env = MultiAeBSJointEnv(config)
+    env.reset(seed=2)
+    np.testing.assert_array_equal(env.sim.site_xy, sites[refs.assign_sites(env.sim.aebs_xy, sites)])
+    with pytest.raises(ValueError, match="hint_restarts=25 sets the hint's k-means restarts: it needs a site_hint"):
+        AeBSConfig(n_aebs=4, n_ues=30, hint_restarts=25)
+
+
 def test_site_hint_is_validated_and_off_by_default():
     assert AeBSConfig().site_hint == "none"
     with pytest.raises(ValueError, match="site_hint must be one of"):

@@ -237,6 +237,16 @@ def test_resume_with_other_settings_is_refused(tmp_path):
                   eval_freq=0, eval_episodes=1, fixed=FAST)
 
 
+def test_config_fields_added_later_leave_the_names_of_earlier_studies_alone():
+    """The default name of a study of TINY is the one the version before ``reward_baseline`` gave it (fbb9ee8~1):
+    a field added to AeBSConfig since must be in LATE_CONFIG_FIELDS, or every stored study's name changes."""
+    from experiments.study import LATE_CONFIG_FIELDS, default_study_name
+
+    assert default_study_name("vdn", TINY) == "vdn-n_aebs3-n_ues20-max_steps10-2ec2eb04"
+    defaults = AeBSConfig().to_dict()
+    assert all(defaults[k] == v for k, v in LATE_CONFIG_FIELDS.items())
+
+
 def test_a_study_stored_before_a_config_field_existed_resumes(tmp_path):
     """A study whose stored config lacks a field added since (site_hint, at its default) resumes; the field set to
     another value is a difference, and the refusal names the raw setting when the readable forms agree."""

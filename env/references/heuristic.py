@@ -85,15 +85,16 @@ HINT_KMEANS_SEED = 0
 
 def hint_sites(ue_xy: np.ndarray, config: AeBSConfig) -> np.ndarray:
     """The sites (M, 2) m that ``config.site_hint`` points the AeBSs to (docs/MODEL.md §6): the k-means-snapped
-    layout of ``ue_xy`` (:func:`env.references.kmeans_snapped_layout`) from a generator seeded with
-    :data:`HINT_KMEANS_SEED`, its restart chosen by inertia under ``"kmeans_snapped"`` and by the hover objective at
-    the mean transmit power under ``"kmeans_snapped_best"``; the env gives each AeBS its site with
-    :func:`assign_sites`, as the heuristic does."""
+    layout of ``ue_xy`` (:func:`env.references.kmeans_snapped_layout`, ``config.hint_restarts`` restarts) from a
+    generator seeded with :data:`HINT_KMEANS_SEED`, its restart chosen by inertia under ``"kmeans_snapped"`` and by
+    the hover objective at the mean transmit power under ``"kmeans_snapped_best"``; the env gives each AeBS its
+    site with :func:`assign_sites`, as the heuristic does."""
     cfg = _check_config(config)
     if cfg.site_hint == "none":
         raise ValueError("hint_sites needs a config with a site_hint, got site_hint='none'")
     select = "objective" if cfg.site_hint == "kmeans_snapped_best" else "inertia"
-    return kmeans_snapped_layout(ue_xy, cfg, np.random.default_rng(HINT_KMEANS_SEED), select=select)
+    return kmeans_snapped_layout(ue_xy, cfg, np.random.default_rng(HINT_KMEANS_SEED), n_init=cfg.hint_restarts,
+                                 select=select)
 
 
 class EnergyAwareController:

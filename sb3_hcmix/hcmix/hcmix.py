@@ -112,6 +112,15 @@ class HCMIXDDPG(DDPG):
     :param bc_normalize_q: Divide the actors' Q_tot term by the minibatch's mean |Q_tot| (no gradient through the
         divisor; TD3+BC, Fujimoto & Gu 2021), so that ``bc_coef`` weighs the cloning against a Q term of unit
         scale whatever the rewards' scale: ``bc_coef=0.4`` is TD3+BC's alpha = 2.5. Off by default.
+    :param counterfactual_actions: After every env step, also store this many transitions from the same states
+        with perturbed actions, evaluated by the env itself (0, the default: off). The env must answer
+        ``simulate_actions(actions)`` for (n_envs, k, action_dim) actions with the next observations, rewards and
+        terminations of each from its present state, leaving the state as it is (:meth:`env.AeBSVecEnv.simulate_actions`
+        does). A simulator's free counterfactuals give the critic what one trajectory cannot: the same state under
+        different actions, hence the reward's action slope (Dyna with the true model, docs/ALGORITHMS.md). Needs
+        ``n_steps=1``, no ``optimize_memory_usage`` and no ``VecNormalize``.
+    :param counterfactual_noise: Standard deviation of the Gaussian perturbation of the counterfactual actions
+        around the action taken, in [-1, 1] action units (clipped to the bounds).
     :param replay_buffer_class: Replay buffer class (default :class:`ReplayBuffer`).
     :param replay_buffer_kwargs: Keyword arguments of the replay buffer on creation.
     :param optimize_memory_usage: SB3's memory-efficient replay buffer (incompatible with timeout handling).
@@ -163,6 +172,8 @@ class HCMIXDDPG(DDPG):
         bc_coef: float | str = 0.0,
         bc_q_filter: bool = True,
         bc_normalize_q: bool = False,
+        counterfactual_actions: int = 0,
+        counterfactual_noise: float = 0.1,
         replay_buffer_class: type[ReplayBuffer] | None = None,
         replay_buffer_kwargs: dict[str, Any] | None = None,
         optimize_memory_usage: bool = False,
@@ -194,6 +205,7 @@ class HCMIXDDPG(DDPG):
         _check_behaviour_cloning(bc_coef, bc_q_filter)
         if not isinstance(bc_normalize_q, bool):
             raise TypeError(f"bc_normalize_q must be a bool, got {bc_normalize_q!r}")
+        _check_counterfactuals(counterfactual_actions, counterfactual_noise, n_steps, optimize_memory_usage)
         policy_kwargs = _mixer_in_policy_kwargs(policy_kwargs, mixer, mixer_class, mixer_kwargs, self.default_mixer)
         super().__init__(
             policy=policy,
@@ -242,6 +254,11 @@ class HCMIXDDPG(DDPG):
         #: the demonstrations of :meth:`add_demonstrations` (not saved with the model, as the replay buffer)
         self.demo_buffer: ReplayBuffer | None = None
         self.action_noise_sigma = float(action_noise_sigma)
+        self.counterfactual_actions = int(counterfactual_actions)
+        self.counterfactual_noise = float(counterfactual_noise)
+        #: (actions, next observations, rewards, terminations) the env simulated for the step being taken
+        self._pending_counterfactuals: tuple[np.ndarray, ...] | None = None
+        self._counterfactual_rng: np.random.Generator | None = None
         if not (isinstance(self.policy_class, type) and issubclass(self.policy_class, HCMIXPolicy)):
             raise TypeError(f"{type(self).__name__} needs an HCMIXPolicy (or 'MlpPolicy'), got {self.policy_class!r}")
         self._epsilon_rng: np.random.Generator | None = None
@@ -293,6 +310,8 @@ class HCMIXDDPG(DDPG):
             self.action_noise = NormalActionNoise(np.zeros(dim), self.action_noise_sigma * np.ones(dim))
         if getattr(self, "_epsilon_rng", None) is None:
             self._epsilon_rng = np.random.default_rng(self.seed)
+        if getattr(self, "_counterfactual_rng", None) is None:
+            self._counterfactual_rng = _counterfactual_generator(self.seed)
         self._bc_schedule = learning_rate_schedule(self.bc_coef, "bc_coef")
         super()._setup_model()
         # cached once: building these lists walks every submodule, which costs more than the small updates themselves
@@ -312,6 +331,7 @@ class HCMIXDDPG(DDPG):
         super().set_random_seed(seed)
         if seed is not None:
             self._epsilon_rng = np.random.default_rng(seed)
+            self._counterfactual_rng = _counterfactual_generator(seed)
 
     def _create_aliases(self) -> None:
         super()._create_aliases()
@@ -331,6 +351,7 @@ class HCMIXDDPG(DDPG):
             "_polyak_target_params",
             "demo_buffer",
             "_bc_schedule",
+            "_pending_counterfactuals",
         ]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
@@ -579,7 +600,19 @@ class HCMIXDDPG(DDPG):
                 scaled[replace] = uniform[replace]
                 buffer_action = scaled.reshape(n_envs, layout.action_dim)
                 action = self.policy.unscale_action(buffer_action)
+        if self.counterfactual_actions > 0:
+            self._pending_counterfactuals = self._simulate_counterfactuals(np.asarray(buffer_action))
         return action, buffer_action
+
+    def _simulate_counterfactuals(self, buffer_action: np.ndarray) -> tuple[np.ndarray, ...]:
+        """``counterfactual_actions`` perturbations of ``buffer_action`` (n_envs, action_dim) in [-1, 1] and what
+        the env says each would do from its present state: (actions (n, k, d), next obs, rewards, terminations)."""
+        n, dim = buffer_action.shape
+        noise = self._counterfactual_rng.standard_normal((n, self.counterfactual_actions, dim))
+        actions = np.clip(buffer_action[:, None, :] + self.counterfactual_noise * noise, -1.0, 1.0).astype(np.float32)
+        env_actions = self.policy.unscale_action(actions.reshape(-1, dim)).reshape(actions.shape)
+        next_obs, rewards, terminated = self.env.simulate_actions(env_actions)  # type: ignore[union-attr]
+        return actions, np.asarray(next_obs), np.asarray(rewards), np.asarray(terminated)
 
     def _draw_epsilon(self, shape: tuple[int, int, int]) -> tuple[np.ndarray, np.ndarray]:
         rng = self._epsilon_rng
@@ -603,6 +636,13 @@ class HCMIXDDPG(DDPG):
     def _store_transition(self, replay_buffer, buffer_action, new_obs, reward, dones, infos) -> None:  # noqa: ANN001
         if self.epsilon_hold == "episode":
             self._redraw_held_epsilon(dones)
+        if self._pending_counterfactuals is not None:
+            actions, next_obs, rewards, terminated = self._pending_counterfactuals
+            self._pending_counterfactuals = None
+            no_timeouts = [{} for _ in range(actions.shape[0])]  # a termination is one: nothing to bootstrap past
+            for k in range(actions.shape[1]):  # from the state before this step (self._last_obs)
+                replay_buffer.add(self._last_obs, next_obs[:, k], actions[:, k], rewards[:, k], terminated[:, k],
+                                  no_timeouts)
         super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
 
     def learn(
@@ -624,6 +664,7 @@ class HCMIXDDPG(DDPG):
         :param progress_bar: Display a progress bar (tqdm + rich).
         :return: The trained model.
         """
+        self._check_counterfactual_env()
         return super().learn(
             total_timesteps=total_timesteps,
             callback=callback,
@@ -632,6 +673,17 @@ class HCMIXDDPG(DDPG):
             reset_num_timesteps=reset_num_timesteps,
             progress_bar=progress_bar,
         )
+
+    def _check_counterfactual_env(self) -> None:
+        """With ``counterfactual_actions``: a clear error for an env that cannot simulate them, before any step."""
+        if self.counterfactual_actions == 0 or self.env is None:
+            return
+        if self._vec_normalize_env is not None:
+            raise ValueError("counterfactual_actions > 0 needs an env without VecNormalize (the simulated "
+                             "observations and rewards are not normalized)")
+        if not callable(getattr(self.env, "simulate_actions", None)):
+            raise ValueError(f"counterfactual_actions={self.counterfactual_actions} needs an env with "
+                             f"simulate_actions(actions) (e.g. env.AeBSVecEnv), got {_env_name(self.env)}")
 
     # ------------------------------------------------------------------ decentralised execution
     def export_actor(
@@ -644,6 +696,26 @@ class HCMIXDDPG(DDPG):
         :param method: ``"script"`` (torch.jit.script), ``"trace"`` (torch.jit.trace) or ``"export"`` (torch.export).
         """
         export.export_actor(self, path, agent=agent, method=method)
+
+
+def _counterfactual_generator(seed: int | None) -> np.random.Generator:
+    """The perturbations' own generator: seeded apart from the epsilon draws, so that switching
+    ``counterfactual_actions`` on leaves every other random stream of a seeded run as it was."""
+    return np.random.default_rng(None if seed is None else [int(seed), 1])
+
+
+def _check_counterfactuals(n_actions: Any, noise: Any, n_steps: Any, optimize_memory_usage: Any) -> None:
+    """ValueError naming the argument for a bad counterfactual setting, or one the replay cannot hold."""
+    if isinstance(n_actions, bool) or not isinstance(n_actions, (int, np.integer)) or n_actions < 0:
+        raise ValueError(f"counterfactual_actions must be an integer >= 0 (0: off), got {n_actions!r}")
+    if isinstance(noise, bool) or not isinstance(noise, (int, float)) or not (np.isfinite(noise) and noise > 0):
+        raise ValueError(f"counterfactual_noise must be a finite number > 0, got {noise!r}")
+    if n_actions > 0 and n_steps != 1:
+        # an n-step return runs along the buffer's order, which the extra transitions would cut into
+        raise ValueError(f"counterfactual_actions > 0 needs n_steps=1, got n_steps={n_steps!r}")
+    if n_actions > 0 and optimize_memory_usage:
+        # that buffer reads a transition's next observation from the next slot
+        raise ValueError("counterfactual_actions > 0 needs optimize_memory_usage=False")
 
 
 #: How long an epsilon-random action lasts (``epsilon_hold``).

@@ -1,0 +1,69 @@
+"""Why the site hint's sites are worth less than the reference "k-means snapped, best restart" (issue 21).
+
+Both keep the best of 10 k-means-snapped restarts by the hover objective. The hint
+(``site_hint="kmeans_snapped_best"``, :func:`env.references.hint_sites`) draws its restarts from one fixed seed
+(:data:`env.references.heuristic.HINT_KMEANS_SEED`) and scores them with every AeBS at the mean transmit power; the
+reference draws them from each episode's own reference stream and scores them at the episode's powers. On the
+evaluation episodes (the UE layout and powers a learner is scored on) this prints the hover EE of each of the four
+combinations, then of the hint's choice with other seeds and more restarts: which difference is worth what.
+
+    python benchmarks/hint_restarts.py --seed 100000 --episodes 10
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+
+import env.references as refs
+from env import AeBSConfig
+from env.evaluation.references import _REFERENCE_SALT, _episode_state
+from env.evaluation.statistics import mean_confidence_interval
+from env.physics import evaluate_deployment
+from env.references.heuristic import HINT_KMEANS_SEED
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seed", type=int, default=100_000, help="reset seed of the first episode (default 100000)")
+    parser.add_argument("--episodes", type=int, default=10)
+    parser.add_argument("--restarts", type=int, nargs="*", default=[10, 50, 100], metavar="N")
+    parser.add_argument("--hint-seeds", type=int, nargs="*", default=[0, 1, 2], metavar="S")
+    args = parser.parse_args()
+    cfg = AeBSConfig()
+    episodes = [(s, *_episode_state(cfg, s)) for s in range(args.seed, args.seed + args.episodes)]
+
+    def hover_ee(pick) -> str:  # noqa: ANN001
+        values = []
+        for seed, ue_xy, tx_w in episodes:
+            xy = pick(seed, ue_xy, tx_w)
+            values.append(float(evaluate_deployment(xy, ue_xy, tx_w, cfg).energy_efficiency) * 1e-6)
+        s = mean_confidence_interval(values)
+        return f"{s.mean:.3f} ± {s.half_width:.3f}"
+
+    def stream(seed: int) -> np.random.Generator:  # the reference's: streams[3] of the episode (as k-means snapped)
+        return np.random.default_rng(np.random.SeedSequence([_REFERENCE_SALT, seed]).spawn(4)[3])
+
+    def best(rng, ue_xy, tx_w, n_init=10):  # noqa: ANN001, ANN202
+        return refs.kmeans_snapped_layout(ue_xy, cfg, rng, n_init=n_init, select="objective", tx_power_w=tx_w)
+
+    print(f"hover EE (Mbit/J) on the episodes of reset seeds {args.seed}..{args.seed + args.episodes - 1}, "
+          "mean ± 95% t-interval over episodes")
+    print("| restarts drawn from | scored at | restarts | EE (Mbit/J) |\n|---|---|---|---|")
+    fixed = HINT_KMEANS_SEED
+    print(f"| the hint's seed {fixed} | the mean power (the hint) | 10 | "
+          f"{hover_ee(lambda s, u, t: best(np.random.default_rng(fixed), u, None))} |")
+    print(f"| the hint's seed {fixed} | the episode's powers | 10 | "
+          f"{hover_ee(lambda s, u, t: best(np.random.default_rng(fixed), u, t))} |")
+    print(f"| the episode's stream | the mean power | 10 | {hover_ee(lambda s, u, t: best(stream(s), u, None))} |")
+    print("| the episode's stream | the episode's powers (the reference) | 10 | "
+          f"{hover_ee(lambda s, u, t: best(stream(s), u, t))} |")
+    for n in args.restarts:
+        for hint_seed in args.hint_seeds:
+            print(f"| seed {hint_seed} | the mean power | {n} | "
+                  f"{hover_ee(lambda s, u, t, g=hint_seed, n=n: best(np.random.default_rng(g), u, None, n))} |")
+
+
+if __name__ == "__main__":
+    main()
