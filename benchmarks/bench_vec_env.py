@@ -10,6 +10,9 @@ Three tables, at each ``--n-envs`` (default 1, 4, 16, 64), default config (M = 1
    ``train_freq=1`` (one step of every copy) and ``gradient_steps`` = ``--gradient-steps`` per vector step, after a
    warm-up of ``learning_starts`` (excluded from the timing).
 
+``--counterfactuals K ...`` adds a fourth table: the CPU time of ``AeBSVecEnv.simulate_actions`` with K actions per
+copy (what ``HCMIXDDPG(counterfactual_actions=K)`` asks before every vector step) beside one step.
+
 An env step is one step of one copy. The median of ``--repeats`` timings is reported. One torch thread.
 ``--breakdown`` adds where the time of one simulation step goes at the largest ``--n-envs`` (CPU time per vector
 step of each stage, the fastest of ``--repeats``).
@@ -19,6 +22,8 @@ Usage::
     python benchmarks/bench_vec_env.py
     python benchmarks/bench_vec_env.py --n-envs 1 64 --train-steps 0
     python benchmarks/bench_vec_env.py --n-envs 64 --train-steps 0 --breakdown
+    python benchmarks/bench_vec_env.py --n-envs 4 16 --train-steps 0 --counterfactuals 4 16 \
+        --env-set site_hint='"kmeans_snapped_best"' hint_residual_m=25   # simulate_actions beside step
     python benchmarks/bench_vec_env.py --n-envs 1 16 --train-steps 0 --env-set resample_ues=true \
         site_hint='"kmeans_snapped"'      # any AeBSConfig field (value parsed as JSON)
 """
@@ -126,6 +131,23 @@ def bench_vec(venv, n: int, config: AeBSConfig, steps: int, repeats: int) -> tup
     return _median_rate(step, steps, n, repeats)
 
 
+def bench_counterfactuals(config: AeBSConfig, n: int, k: int, steps: int, repeats: int) -> float:
+    """CPU ms of one ``AeBSVecEnv.simulate_actions`` call of k joint actions per copy (what
+    ``HCMIXDDPG(counterfactual_actions=k)`` asks before every vector step), the fastest of ``repeats``."""
+    venv = AeBSVecEnv(config, n)
+    venv.seed(0)
+    venv.reset()
+    actions = np.random.default_rng(0).uniform(-1.0, 1.0, size=(n, k, 2 * config.n_aebs)).astype(np.float32)
+    venv.simulate_actions(actions)  # builds the shadow copies once
+    best = float("inf")
+    for _ in range(repeats):
+        start = time.process_time()
+        for _ in range(steps):
+            venv.simulate_actions(actions)
+        best = min(best, (time.process_time() - start) / steps)
+    return best * 1e3
+
+
 def bench_training(algo: str, config: AeBSConfig, n: int, vector_steps: int, gradient_steps: int,
                    learning_starts: int) -> tuple[float, float, float, float]:
     """(env steps/s, gradient steps/s, gradient steps per CPU second, CPU ms of ``AeBSVecEnv.step_wait`` per vector
@@ -167,6 +189,8 @@ def main() -> None:
     parser.add_argument("--learning-starts", type=int, default=256)
     parser.add_argument("--breakdown", action="store_true", help="where a simulation step's time goes (largest n)")
     parser.add_argument("--env-set", nargs="*", default=[], metavar="FIELD=JSON", help="AeBSConfig fields")
+    parser.add_argument("--counterfactuals", type=int, nargs="*", default=[], metavar="K",
+                        help="also time simulate_actions with K counterfactual actions per copy")
     args = parser.parse_args()
     th.set_num_threads(1)
     from experiments.options import parse_assignments
@@ -196,6 +220,16 @@ def main() -> None:
         print("|---|---|")
         for name, ms in bench_breakdown(config, n, args.steps, args.repeats):
             print(f"| {name} | {ms:.3f} |")
+    if args.counterfactuals:
+        ks = args.counterfactuals
+        print("\nsimulate_actions (counterfactual_actions=k): CPU ms per vector step, fastest of "
+              f"{args.repeats}, beside one AeBSVecEnv.step\n")
+        print("| n_envs | step | " + " | ".join(f"k = {k}" for k in ks) + " |")
+        print("|---|---|" + "---|" * len(ks))
+        for n in args.n_envs:
+            step_ms = 1e3 / bench_vec(AeBSVecEnv(config, n), n, config, args.steps, args.repeats)[1] * n
+            cells = " | ".join(f"{bench_counterfactuals(config, n, k, args.steps, args.repeats):.2f}" for k in ks)
+            print(f"| {n} | {step_ms:.2f} | {cells} |", flush=True)
     if args.train_steps > 0:
         print(f"\n{args.algo}, train_freq 1, gradient_steps {args.gradient_steps} per vector step, batch 256, "
               f"[64, 64] (the default preset otherwise), after {args.learning_starts} warm-up steps:")

@@ -7,6 +7,10 @@ reference draws them from each episode's own reference stream and scores them at
 evaluation episodes (the UE layout and powers a learner is scored on) this prints the hover EE of each of the four
 combinations, then of the hint's choice with other seeds and more restarts: which difference is worth what.
 
+Each layout is scored as the references are: site i with the transmit power of AeBS i. The env gives each AeBS
+its site by the heuristic's assignment from its initial position, so the hint as the learners fly it (the zero
+residual) pairs sites and powers differently; the last column is that value, for the hint's own seed.
+
     python benchmarks/hint_restarts.py --seed 100000 --episodes 10
 """
 
@@ -17,7 +21,7 @@ import argparse
 import numpy as np
 
 import env.references as refs
-from env import AeBSConfig
+from env import AeBSConfig, MultiAeBSJointEnv
 from env.evaluation.references import _REFERENCE_SALT, _episode_state
 from env.evaluation.statistics import mean_confidence_interval
 from env.physics import evaluate_deployment
@@ -50,19 +54,34 @@ def main() -> None:
 
     print(f"hover EE (Mbit/J) on the episodes of reset seeds {args.seed}..{args.seed + args.episodes - 1}, "
           "mean ± 95% t-interval over episodes")
-    print("| restarts drawn from | scored at | restarts | EE (Mbit/J) |\n|---|---|---|---|")
+    def as_flown(n_init: int) -> str:  # the env's hint, each site with the power of the AeBS assigned to it
+        hinted = cfg.replace(site_hint="kmeans_snapped_best", hint_restarts=n_init)
+        values = []
+        for seed, _, _ in episodes:
+            env = MultiAeBSJointEnv(hinted)
+            env.reset(seed=seed)
+            sim = env.sim
+            values.append(float(evaluate_deployment(sim.site_xy, sim.ue_xy, sim.tx_power_w, cfg).energy_efficiency)
+                          * 1e-6)
+        s = mean_confidence_interval(values)
+        return f"{s.mean:.3f} ± {s.half_width:.3f}"
+
+    print("| restarts drawn from | scored at | restarts | EE (Mbit/J) | as the env's hint assigns the sites |\n"
+          "|---|---|---|---|---|")
     fixed = HINT_KMEANS_SEED
     print(f"| the hint's seed {fixed} | the mean power (the hint) | 10 | "
-          f"{hover_ee(lambda s, u, t: best(np.random.default_rng(fixed), u, None))} |")
+          f"{hover_ee(lambda s, u, t: best(np.random.default_rng(fixed), u, None))} | {as_flown(10)} |")
     print(f"| the hint's seed {fixed} | the episode's powers | 10 | "
-          f"{hover_ee(lambda s, u, t: best(np.random.default_rng(fixed), u, t))} |")
-    print(f"| the episode's stream | the mean power | 10 | {hover_ee(lambda s, u, t: best(stream(s), u, None))} |")
+          f"{hover_ee(lambda s, u, t: best(np.random.default_rng(fixed), u, t))} | – |")
+    print(f"| the episode's stream | the mean power | 10 | {hover_ee(lambda s, u, t: best(stream(s), u, None))} | – |")
     print("| the episode's stream | the episode's powers (the reference) | 10 | "
-          f"{hover_ee(lambda s, u, t: best(stream(s), u, t))} |")
+          f"{hover_ee(lambda s, u, t: best(stream(s), u, t))} | – |")
     for n in args.restarts:
         for hint_seed in args.hint_seeds:
+            flown = as_flown(n) if hint_seed == fixed else "–"
             print(f"| seed {hint_seed} | the mean power | {n} | "
-                  f"{hover_ee(lambda s, u, t, g=hint_seed, n=n: best(np.random.default_rng(g), u, None, n))} |")
+                  f"{hover_ee(lambda s, u, t, g=hint_seed, n=n: best(np.random.default_rng(g), u, None, n))} "
+                  f"| {flown} |")
 
 
 if __name__ == "__main__":

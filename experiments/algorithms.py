@@ -66,9 +66,10 @@ DISPLAY_NAMES = {
     "sac": "SAC (joint)",
 }
 #: Names of the built-in presets; ``"tuned"`` and a file name are the other sources :func:`resolve_preset` reads.
-#: ``"long"`` is derived from the tuned presets (:func:`long_run_preset`), ``"resampled"`` (changing layouts) is
-#: :func:`sb3_hcmix.get_preset`'s, for the mixing learners only, the others are :data:`_BUILTIN`.
-BUILTIN_PRESETS = ("default", "paper", "long", "resampled")
+#: ``"long"`` is derived from the tuned presets (:func:`long_run_preset`), ``"resampled"`` (changing layouts) and
+#: ``"residual"`` (residual actions around a site hint) are :func:`sb3_hcmix.get_preset`'s, for the mixing learners
+#: only, the others are :data:`_BUILTIN`.
+BUILTIN_PRESETS = ("default", "paper", "long", "resampled", "residual")
 
 #: One source of defaults: the mixing learners' "default" is HCMIXDDPG's constructor defaults
 #: (:data:`sb3_hcmix.presets.PRESETS`), and every other algorithm takes the same values of the arguments it shares.
@@ -186,11 +187,12 @@ def resolve_preset(algo: str, source: str = "default", *, n_envs: int = 1) -> di
     check_algo(algo)
     if source in _BUILTIN:
         return copy.deepcopy(_BUILTIN[source][algo])
-    if source == "resampled":
+    if source in ("resampled", "residual"):
         if algo not in MIXER_OF:
-            raise ValueError(f"preset 'resampled' is for {list(MIXER_OF)} (measured on changing layouts), not "
-                             f"{algo!r}; use default, tuned or a file")
-        return get_hcmix_preset("resampled", n_envs=n_envs)
+            where = "on changing layouts" if source == "resampled" else "with residual actions"
+            raise ValueError(f"preset {source!r} is for {list(MIXER_OF)} (measured {where}), not {algo!r}; use "
+                             "default, tuned or a file")
+        return get_hcmix_preset(source, n_envs=n_envs)
     if source == "long":
         return long_run_preset(algo)
     if source == "tuned":

@@ -202,10 +202,11 @@ def add_experiment_options(parser: argparse.ArgumentParser, command: str) -> Non
                    help="training seeds per algorithm and setting (default: the budget's)")
     g.add_argument("--timesteps", type=positive_int, default=None, metavar="N",
                    help="environment steps per run (default: the budget's)")
-    g.add_argument("--hyperparams", default=None, metavar="default|paper|long|resampled|tuned|FILE",
+    g.add_argument("--hyperparams", default=None, metavar="default|paper|long|resampled|residual|tuned|FILE",
                    help="the preset (constructor keywords of each algorithm): built-in default, the paper's Table 2, "
                         "long (the tuned keywords with a decaying rate, for ~100k-step runs), resampled (HCMIX/QMIX/"
-                        "VDN-DDPG on layouts that change every episode), the tuned presets, or "
+                        "VDN-DDPG on layouts that change every episode), residual (HCMIX/QMIX/VDN-DDPG with "
+                        "residual actions around a site hint), the tuned presets, or "
                         "a JSON / YAML file (one dict for every algorithm, or {algo: dict}) (default: long for "
                         "compare --budget paper, default otherwise)")
     add_params_option(g)
@@ -264,10 +265,11 @@ def _add_train_parser(sub: Any) -> None:
                    help="env copies trained on at once, stepped in one batched simulation; --timesteps counts the "
                         "steps of all copies (default 1)")
     p.add_argument("--out", required=True, metavar="DIR", help="run directory to create")
-    p.add_argument("--hyperparams", default="default", metavar="default|paper|long|resampled|tuned|FILE",
+    p.add_argument("--hyperparams", default="default", metavar="default|paper|long|resampled|residual|tuned|FILE",
                    help="the preset (constructor keywords of the algorithm): built-in default, the paper's Table 2, "
                         "long (the tuned keywords with a decaying rate, for ~100k-step runs), resampled (HCMIX/QMIX/"
-                        "VDN-DDPG on layouts that change every episode, scaled to --n-envs), the tuned preset, or a "
+                        "VDN-DDPG on layouts that change every episode, scaled to --n-envs), residual (the same, with "
+                        "residual actions around a site hint), the tuned preset, or a "
                         "JSON / YAML file, e.g. an --export-best preset (default: default)")
     add_params_option(p)
     p.add_argument("--device", type=torch_device, default="cpu",

@@ -875,6 +875,20 @@ def test_resampled_preset_is_hypothesis_2_with_critic_layer_norm_on_one_copy_and
     assert get_preset("mpe", n_envs=16)["gradient_steps"] == 4 and get_preset("mpe", n_envs=16)["gamma"] == 0.95
 
 
+def test_residual_preset_is_the_measured_setting_on_four_copies() -> None:
+    """The residual-actions preset: the defaults with a short horizon, the pull towards the teacher and a critic
+    warm-up; on 4 copies one gradient step per vector step, as measured (docs/ALGORITHMS.md)."""
+    from experiments.algorithms import resolve_preset
+
+    default = get_preset("default")
+    changed = {"gamma": 0.5, "actor_reg_coef": 1.0, "actor_learning_starts": 2_500}
+    assert get_preset("residual") == {**default, **changed, "train_freq": 4}
+    assert get_preset("residual", n_envs=4) == {**default, **changed, "train_freq": 1, "gradient_steps": 1}
+    assert resolve_preset("vdn", "residual", n_envs=4) == get_preset("residual", n_envs=4)
+    with pytest.raises(ValueError, match="preset 'residual' is for .*measured with residual actions"):
+        resolve_preset("iddpg", "residual")
+
+
 def test_per_copies_rejects_what_cannot_keep_the_ratio() -> None:
     from sb3_hcmix.presets import per_copies
 

@@ -302,7 +302,6 @@ def test_the_best_hint_is_the_objectives_choice_among_the_same_restarts():
 def test_hint_restarts_is_the_number_of_restarts_the_hint_chooses_from(hint, select):
     """hint_restarts=N: the hint's sites are those of N k-means restarts from the hint's seed, and the env's
     sites at reset are them, assigned."""
-    from env import physics
     from env import references as refs
 
     config = AeBSConfig(n_aebs=4, n_ues=30, site_hint=hint, hint_restarts=25)

@@ -36,6 +36,13 @@ Built in (:data:`PRESETS`, for :class:`sb3_hcmix.HCMIXDDPG` and QMIX/VDN-DDPG):
   HCMIX-DDPG seed in four collapsed with its AeBSs at the edge. On n > 1 copies: the constructor defaults at the
   same gradient steps per env step (one every 4; ``train_freq=1, gradient_steps=4`` on 16 copies), which beat the
   one-copy settings there (2 to 8 copies were not measured).
+- ``"residual"``: for actions that are a residual around a teacher's (an AeBS env with ``hint_residual_m``),
+  measured on 4 copies, where it is the defaults at one gradient step per vector step (docs/ALGORITHMS.md,
+  "Hypothesis: counterfactual actions from the simulator"): a short horizon (``gamma=0.5``), a pull of the actors
+  towards the zero residual, i.e. the teacher (``actor_reg_coef=1``), and a critic warm-up of 2,500 gradient steps
+  (``actor_learning_starts``). Stated for one copy (one gradient step every 4 env steps), so that
+  ``get_preset("residual", n_envs=4)`` is the measured setting. With the defaults the learner ends level with its
+  teacher; with this preset above it, on every budget measured.
 
 :func:`get_preset` with ``n_envs`` keeps a preset's gradient steps per env step on a VecEnv of ``n_envs`` copies
 (:func:`per_copies`); the built-in presets are stated for one copy.
@@ -112,6 +119,14 @@ PRESETS["mpe"] = {
     "clip_td_target": True,
 }
 
+PRESETS["residual"] = {
+    **copy.deepcopy(PRESETS["default"]),
+    "train_freq": 4,
+    "gamma": 0.5,
+    "actor_reg_coef": 1.0,
+    "actor_learning_starts": 2_500,
+}
+
 PRESETS["resampled"] = {
     **copy.deepcopy(PRESETS["default"]),
     "train_freq": 4,
@@ -162,7 +177,7 @@ def learning_rate_schedule(value: Any, parameter: str = "learning_rate") -> Any:
 def get_preset(name: str, n_envs: int = 1) -> dict[str, Any]:
     """A fresh copy of the keyword arguments of a built-in HCMIX/QMIX/VDN-DDPG preset.
 
-    :param name: ``"paper"``, ``"default"``, ``"mpe"`` or ``"resampled"``.
+    :param name: ``"paper"``, ``"default"``, ``"mpe"``, ``"resampled"`` or ``"residual"``.
     :param n_envs: copies of the env the model trains on; the preset's gradient steps per env step are kept
         (:func:`per_copies`), and a preset measured differently on many copies (:data:`MANY_COPIES`) gives those
         settings for ``n_envs > 1``. With the default 1 the preset is returned as it is stated.
