@@ -9,7 +9,9 @@ combinations, then of the hint's choice with other seeds and more restarts: whic
 
 Each layout is scored as the references are: site i with the transmit power of AeBS i. The env gives each AeBS
 its site by the heuristic's assignment from its initial position, so the hint as the learners fly it (the zero
-residual) pairs sites and powers differently; the last column is that value, for the hint's own seed.
+residual) pairs sites and powers differently; the next column is that value, for the hint's own seed, and the last
+the CPU time of computing the hint's sites (``hint_sites``, what a deployment on a new layout pays before its first
+step), the median over ``--repeats`` rounds of the mean over the episodes.
 
     python benchmarks/hint_restarts.py --seed 100000 --episodes 10
 """
@@ -17,6 +19,8 @@ residual) pairs sites and powers differently; the last column is that value, for
 from __future__ import annotations
 
 import argparse
+import statistics
+import time
 
 import numpy as np
 
@@ -34,6 +38,7 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=10)
     parser.add_argument("--restarts", type=int, nargs="*", default=[10, 50, 100], metavar="N")
     parser.add_argument("--hint-seeds", type=int, nargs="*", default=[0, 1, 2], metavar="S")
+    parser.add_argument("--repeats", type=int, default=5, help="timing rounds of the hint (median reported)")
     args = parser.parse_args()
     cfg = AeBSConfig()
     episodes = [(s, *_episode_state(cfg, s)) for s in range(args.seed, args.seed + args.episodes)]
@@ -64,21 +69,28 @@ def main() -> None:
             values.append(float(evaluate_deployment(sim.site_xy, sim.ue_xy, sim.tx_power_w, cfg).energy_efficiency)
                           * 1e-6)
         s = mean_confidence_interval(values)
-        return f"{s.mean:.3f} ± {s.half_width:.3f}"
+        rounds = []
+        for _ in range(args.repeats):
+            start = time.process_time()
+            for _, ue_xy, _ in episodes:
+                refs.hint_sites(ue_xy, hinted)
+            rounds.append((time.process_time() - start) / len(episodes) * 1e3)
+        return f"{s.mean:.3f} ± {s.half_width:.3f} | {statistics.median(rounds):.1f}"
 
-    print("| restarts drawn from | scored at | restarts | EE (Mbit/J) | as the env's hint assigns the sites |\n"
-          "|---|---|---|---|---|")
+    print("| restarts drawn from | scored at | restarts | EE (Mbit/J) | as the env's hint assigns the sites | "
+          "hint's CPU ms per layout |\n|---|---|---|---|---|---|")
     fixed = HINT_KMEANS_SEED
     print(f"| the hint's seed {fixed} | the mean power (the hint) | 10 | "
           f"{hover_ee(lambda s, u, t: best(np.random.default_rng(fixed), u, None))} | {as_flown(10)} |")
     print(f"| the hint's seed {fixed} | the episode's powers | 10 | "
-          f"{hover_ee(lambda s, u, t: best(np.random.default_rng(fixed), u, t))} | – |")
-    print(f"| the episode's stream | the mean power | 10 | {hover_ee(lambda s, u, t: best(stream(s), u, None))} | – |")
+          f"{hover_ee(lambda s, u, t: best(np.random.default_rng(fixed), u, t))} | – | – |")
+    print(f"| the episode's stream | the mean power | 10 | {hover_ee(lambda s, u, t: best(stream(s), u, None))} "
+          "| – | – |")
     print("| the episode's stream | the episode's powers (the reference) | 10 | "
-          f"{hover_ee(lambda s, u, t: best(stream(s), u, t))} | – |")
+          f"{hover_ee(lambda s, u, t: best(stream(s), u, t))} | – | – |")
     for n in args.restarts:
         for hint_seed in args.hint_seeds:
-            flown = as_flown(n) if hint_seed == fixed else "–"
+            flown = as_flown(n) if hint_seed == fixed else "– | –"
             print(f"| seed {hint_seed} | the mean power | {n} | "
                   f"{hover_ee(lambda s, u, t, g=hint_seed, n=n: best(np.random.default_rng(g), u, None, n))} "
                   f"| {flown} |")

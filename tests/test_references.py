@@ -113,6 +113,17 @@ def test_kmeans_layout_beats_random_on_the_default_config() -> None:
     assert 3.3e6 < np.mean(km_ee) < 4.3e6
 
 
+def test_kmeans_squared_distances_are_bitwise_the_summed_squares() -> None:
+    """The restarts' distances are summed by hand for speed; they must be exactly what the reduction gave, so that
+    every k-means (and every reference built on it) is unchanged."""
+    from env.references.kmeans import _sq_dist
+
+    rng = np.random.default_rng(0)
+    points, centers = rng.uniform(0.0, 2000.0, (100, 2)), rng.uniform(0.0, 2000.0, (7, 10, 2))
+    expected = np.sum((points[None, :, None, :] - centers[:, None, :, :]) ** 2, axis=-1)
+    assert np.array_equal(_sq_dist(points, centers), expected)
+
+
 def test_kmeans_layout_is_near_the_cluster_centroids() -> None:
     # three tight blobs and three AeBSs: the layout must find the blob centres
     config = AeBSConfig(n_aebs=3, n_ues=90)

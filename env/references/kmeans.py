@@ -50,6 +50,16 @@ def _separate(xy: np.ndarray, config: AeBSConfig, rng: np.random.Generator, max_
     raise RuntimeError("could not separate the AeBSs to min_separation_m")
 
 
+def _sq_dist(points: np.ndarray, centers: np.ndarray) -> np.ndarray:
+    """(R, U, k) squared distances of ``points`` (U, 2) to each restart's ``centers`` (R, k, 2).
+
+    The two axes are summed by hand: bit for bit ``np.sum((p - c) ** 2, axis=-1)`` (a sum of two terms is one
+    addition either way), without its (R, U, k, 2) temporary and numpy's slow reduction over an axis of length 2."""
+    dx = points[None, :, None, 0] - centers[:, None, :, 0]
+    dy = points[None, :, None, 1] - centers[:, None, :, 1]
+    return dx * dx + dy * dy
+
+
 def _kmeans_pp_init(points: np.ndarray, k: int, n_init: int, rng: np.random.Generator) -> np.ndarray:
     """k-means++ seeding for ``n_init`` independent restarts at once: (n_init, k, 2)."""
     n_pts = points.shape[0]
@@ -77,7 +87,7 @@ def _kmeans_restarts(points: np.ndarray, k: int, rng: np.random.Generator, n_ini
     centers = _kmeans_pp_init(points, k, n_init, rng)
     rows = np.arange(n_init)[:, None]
     for _ in range(max_iter):
-        d2 = np.sum((points[None, :, None, :] - centers[:, None, :, :]) ** 2, axis=-1)  # (R, U, k)
+        d2 = _sq_dist(points, centers)  # (R, U, k)
         labels = np.argmin(d2, axis=-1)  # (R, U)
         flat = (labels + rows * k).ravel()
         counts = np.bincount(flat, minlength=n_init * k).reshape(n_init, k)
@@ -94,8 +104,7 @@ def _kmeans_restarts(points: np.ndarray, k: int, rng: np.random.Generator, n_ini
             centers = new
             break
         centers = new
-    d2 = np.sum((points[None, :, None, :] - centers[:, None, :, :]) ** 2, axis=-1)
-    return centers, d2.min(axis=-1).sum(axis=-1)
+    return centers, _sq_dist(points, centers).min(axis=-1).sum(axis=-1)
 
 
 def _kmeans(points: np.ndarray, k: int, rng: np.random.Generator, n_init: int, max_iter: int) -> np.ndarray:
