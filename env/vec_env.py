@@ -11,8 +11,8 @@ It is exactly ``DummyVecEnv([MultiAeBSJointEnv(config)] * n)``: the same seeding
 no per-copy env objects: ``get_attr`` answers for the simulation state (``aebs_xy``, ``ue_xy``, ``tx_power_w``, per
 copy) and for what all copies share (``config``, ``joint_layout``, ``render_mode``, the spaces); ``env_method`` and
 ``set_attr`` raise ``AttributeError``. It does not render. :meth:`AeBSVecEnv.simulate_actions` says what other
-actions would do from the present states without changing them (the counterfactual query of HCMIX-DDPG). Wrap it in SB3's ``VecMonitor`` for episode statistics
-(:func:`experiments.algorithms.build_model` does).
+actions would do from the present states without changing them (the counterfactual query of HCMIX-DDPG). Wrap it
+in SB3's ``VecMonitor`` for episode statistics (:func:`experiments.algorithms.build_model` does).
 """
 
 from __future__ import annotations

@@ -115,7 +115,7 @@ class HCMIXDDPG(DDPG):
     :param counterfactual_actions: After every env step, also store this many transitions from the same states
         with perturbed actions, evaluated by the env itself (0, the default: off). The env must answer
         ``simulate_actions(actions)`` for (n_envs, k, action_dim) actions with the next observations, rewards and
-        terminations of each from its present state, leaving the state as it is (:meth:`env.AeBSVecEnv.simulate_actions`
+        terminations of each from its present state, leaving the state as it is (the AeBS env's ``AeBSVecEnv``
         does). A simulator's free counterfactuals give the critic what one trajectory cannot: the same state under
         different actions, hence the reward's action slope (Dyna with the true model, docs/ALGORITHMS.md). Needs
         ``n_steps=1``, no ``optimize_memory_usage`` and no ``VecNormalize``.
