@@ -25,7 +25,7 @@ import time
 import numpy as np
 
 import env.references as refs
-from env import AeBSConfig, MultiAeBSJointEnv
+from env import AeBSConfig, MultiAeBSJointEnv, qos
 from env.evaluation.references import _REFERENCE_SALT, _episode_state
 from env.evaluation.statistics import mean_confidence_interval
 from env.physics import evaluate_deployment
@@ -43,13 +43,20 @@ def main() -> None:
     cfg = AeBSConfig()
     episodes = [(s, *_episode_state(cfg, s)) for s in range(args.seed, args.seed + args.episodes)]
 
+    def scored(layouts: list[np.ndarray], powers: list[np.ndarray]) -> str:
+        """Hover EE (mean ± 95% t-interval over the episodes) and what the users get (means) of one layout each."""
+        ee, users = [], []
+        for xy, (_, ue_xy, _), tx_w in zip(layouts, episodes, powers, strict=True):
+            metrics = evaluate_deployment(xy, ue_xy, tx_w, cfg)
+            ee.append(float(metrics.energy_efficiency) * 1e-6)
+            users.append(qos.per_user_metrics(metrics, cfg))
+        s = mean_confidence_interval(ee)
+        mean = {k: float(np.mean([u[k] for u in users])) for k in ("coverage", "jain_index", "p5_rate_mbps")}
+        return (f"{s.mean:.3f} ± {s.half_width:.3f} | {100 * mean['coverage']:.1f}% | {mean['jain_index']:.2f} | "
+                f"{mean['p5_rate_mbps']:.1f}")
+
     def hover_ee(pick) -> str:  # noqa: ANN001
-        values = []
-        for seed, ue_xy, tx_w in episodes:
-            xy = pick(seed, ue_xy, tx_w)
-            values.append(float(evaluate_deployment(xy, ue_xy, tx_w, cfg).energy_efficiency) * 1e-6)
-        s = mean_confidence_interval(values)
-        return f"{s.mean:.3f} ± {s.half_width:.3f}"
+        return scored([pick(seed, ue_xy, tx_w) for seed, ue_xy, tx_w in episodes], [tx for _, _, tx in episodes])
 
     def stream(seed: int) -> np.random.Generator:  # the reference's: streams[3] of the episode (as k-means snapped)
         return np.random.default_rng(np.random.SeedSequence([_REFERENCE_SALT, seed]).spawn(4)[3])
@@ -57,40 +64,40 @@ def main() -> None:
     def best(rng, ue_xy, tx_w, n_init=10):  # noqa: ANN001, ANN202
         return refs.kmeans_snapped_layout(ue_xy, cfg, rng, n_init=n_init, select="objective", tx_power_w=tx_w)
 
-    print(f"hover EE (Mbit/J) on the episodes of reset seeds {args.seed}..{args.seed + args.episodes - 1}, "
+    print(f"hover EE (Mbit/J) and what the users get on the episodes of reset seeds {args.seed}..{args.seed + args.episodes - 1}, "
           "mean ± 95% t-interval over episodes")
     def as_flown(n_init: int) -> str:  # the env's hint, each site with the power of the AeBS assigned to it
         hinted = cfg.replace(site_hint="kmeans_snapped_best", hint_restarts=n_init)
-        values = []
+        sites, powers = [], []
         for seed, _, _ in episodes:
             env = MultiAeBSJointEnv(hinted)
             env.reset(seed=seed)
-            sim = env.sim
-            values.append(float(evaluate_deployment(sim.site_xy, sim.ue_xy, sim.tx_power_w, cfg).energy_efficiency)
-                          * 1e-6)
-        s = mean_confidence_interval(values)
+            sites.append(env.sim.site_xy.copy())
+            powers.append(env.sim.tx_power_w.copy())
+        flown = scored(sites, powers)
         rounds = []
         for _ in range(args.repeats):
             start = time.process_time()
             for _, ue_xy, _ in episodes:
                 refs.hint_sites(ue_xy, hinted)
             rounds.append((time.process_time() - start) / len(episodes) * 1e3)
-        return f"{s.mean:.3f} ± {s.half_width:.3f} | {statistics.median(rounds):.1f}"
+        return f"{flown} | {statistics.median(rounds):.1f}"
 
-    print("| restarts drawn from | scored at | restarts | EE (Mbit/J) | as the env's hint assigns the sites | "
-          "hint's CPU ms per layout |\n|---|---|---|---|---|---|")
+    print("| restarts drawn from | scored at | restarts | EE (Mbit/J) | coverage | Jain's index | 5th pct (Mbit/s) "
+          "| as the env's hint assigns the sites: EE | coverage | Jain's index | 5th pct | hint's CPU ms per layout |\n"
+          "|---|---|---|---|---|---|---|---|---|---|---|---|")
     fixed = HINT_KMEANS_SEED
     print(f"| the hint's seed {fixed} | the mean power (the hint) | 10 | "
           f"{hover_ee(lambda s, u, t: best(np.random.default_rng(fixed), u, None))} | {as_flown(10)} |")
     print(f"| the hint's seed {fixed} | the episode's powers | 10 | "
-          f"{hover_ee(lambda s, u, t: best(np.random.default_rng(fixed), u, t))} | – | – |")
+          f"{hover_ee(lambda s, u, t: best(np.random.default_rng(fixed), u, t))} | – | – | – | – | – |")
     print(f"| the episode's stream | the mean power | 10 | {hover_ee(lambda s, u, t: best(stream(s), u, None))} "
-          "| – | – |")
+          "| – | – | – | – | – |")
     print("| the episode's stream | the episode's powers (the reference) | 10 | "
-          f"{hover_ee(lambda s, u, t: best(stream(s), u, t))} | – | – |")
+          f"{hover_ee(lambda s, u, t: best(stream(s), u, t))} | – | – | – | – | – |")
     for n in args.restarts:
         for hint_seed in args.hint_seeds:
-            flown = as_flown(n) if hint_seed == fixed else "– | –"
+            flown = as_flown(n) if hint_seed == fixed else "– | – | – | – | –"
             print(f"| seed {hint_seed} | the mean power | {n} | "
                   f"{hover_ee(lambda s, u, t, g=hint_seed, n=n: best(np.random.default_rng(g), u, None, n))} "
                   f"| {flown} |")
